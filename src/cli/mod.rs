@@ -1,0 +1,1 @@
+//! TODO(layer owner): see src/lib.rs for this layer's rule.

@@ -1,0 +1,1 @@
+//! NatNet wire protocol (owner: wire).
