@@ -1,1 +1,129 @@
-//! TODO(layer owner): see src/lib.rs for this layer's rule.
+//! The `facebridge` command line: one file per subcommand, ripgrep style.
+//!
+//! `src/main.rs` only parses [`Cli`], calls [`run`] and turns the result into an exit code with
+//! [`CliError::exit_code`]. Each subcommand module owns
+//!
+//! * a clap `Args` struct (the raw flags, with help text that says what the flag really does),
+//! * a validation step turning it into a config struct (`Args::into_config() -> Result<Config, CliError>`:
+//!   every bad value becomes a [`CliError::Usage`] naming the flag and what was expected),
+//! * `run(config, &Globals) -> Result<(), CliError>`.
+//!
+//! Adding a subcommand = one new file, one `pub mod`, one [`Command`] variant and one match arm
+//! in [`run`].
+//!
+//! Exit codes: 0 success, 1 runtime failure (I/O, a packet that failed to decode, a lost
+//! connection), 2 usage or configuration error (clap's own parse errors also exit with 2).
+
+use std::fmt;
+
+use clap::{Parser, Subcommand};
+
+pub mod inspect;
+
+/// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
+#[derive(Debug, Parser)]
+#[command(name = "facebridge", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    /// More output: -v shows per-packet details and info logs, -vv debug logs, -vvv trace logs.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+
+    /// Less output: -q shows only errors in the log, -qq silences the log. RUST_LOG, when set,
+    /// overrides both flags for the log (e.g. RUST_LOG=facebridge=debug).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true, conflicts_with = "verbose")]
+    pub quiet: u8,
+
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Decode NatNet packets from raw packet files (.bin), pcap/pcapng captures or a live server and print them.
+    Inspect(inspect::InspectArgs),
+}
+
+/// Options every subcommand sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Globals {
+    /// Net verbosity: `-v` count minus `-q` count.
+    pub verbosity: i8,
+}
+
+impl Globals {
+    pub fn from_cli(cli: &Cli) -> Globals {
+        Globals {
+            verbosity: (cli.verbose.min(100) as i8) - (cli.quiet.min(100) as i8),
+        }
+    }
+}
+
+/// What went wrong, and therefore which exit code to use.
+#[derive(Debug)]
+pub enum CliError {
+    /// Bad flags or configuration (exit code 2): the message names the flag, file or key and
+    /// what was expected.
+    Usage(String),
+    /// A failure while running (exit code 1).
+    Runtime(String),
+}
+
+impl CliError {
+    /// 2 for usage/config errors, 1 for runtime failures.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Usage(_) => 2,
+            CliError::Runtime(_) => 1,
+        }
+    }
+
+    pub fn usage(msg: impl Into<String>) -> Self {
+        CliError::Usage(msg.into())
+    }
+
+    pub fn runtime(msg: impl Into<String>) -> Self {
+        CliError::Runtime(msg.into())
+    }
+}
+
+impl fmt::Display for CliError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            CliError::Usage(m) => write!(f, "{m}"),
+            CliError::Runtime(m) => write!(f, "{m}"),
+        }
+    }
+}
+
+impl std::error::Error for CliError {}
+
+/// Installs the `tracing` subscriber: log lines go to stderr (stdout is for command output);
+/// the level comes from `RUST_LOG` if set, else from `-v`/`-q` (default: warnings).
+pub fn init_logging(globals: Globals) {
+    use tracing_subscriber::EnvFilter;
+    let default = match globals.verbosity {
+        i8::MIN..=-2 => "off",
+        -1 => "error",
+        0 => "warn",
+        1 => "info",
+        2 => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    // A second initialisation (tests calling run twice) is harmless: keep the first.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    let globals = Globals::from_cli(&cli);
+    init_logging(globals);
+    match cli.command {
+        Command::Inspect(args) => inspect::run(args.into_config()?, globals),
+    }
+}

@@ -1,1 +1,7 @@
-//! TODO(layer owner): see src/lib.rs for this layer's rule.
+//! I/O edges: packet captures, UDP sockets, the NatNet client driver and the OSC sender.
+//!
+//! Everything here touches the operating system; the formats themselves are parsed by the
+//! sans-IO code in [`crate::wire`]. Errors say whether retrying helps.
+
+pub mod capture;
+pub mod reassembly;

@@ -2,4 +2,5 @@
 //! caller-provided buffer. Nothing here touches a socket or a clock, and no input can make a parser
 //! panic, loop or allocate.
 
+pub mod ip;
 pub mod natnet;
