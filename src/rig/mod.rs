@@ -2,8 +2,10 @@
 //!
 //! Geometry layer: everything here is loaded and validated once at set-up.
 
+pub mod blendshapes;
 pub mod mesh;
 pub mod tags;
 
-pub use mesh::Mesh;
+pub use blendshapes::Blendshapes;
+pub use mesh::{Mesh, MeshError, MeshErrorKind};
 pub use tags::Tags;
