@@ -1,1 +1,16 @@
-//! TODO(layer owner): see src/lib.rs for this layer's rule.
+//! Deformation: spread the avatar feature-point displacements over the face mesh.
+//!
+//! Geometry layer: pure and deterministic. [`cluster::cluster`] (feature-point clusters and
+//! weights, paper §3.2/§4.1) and [`Lbs::new`] run once at set-up and may allocate;
+//! [`Lbs::deform_into`] / [`Lbs::deform_mask_into`] (paper Eq. 5) run per frame with no
+//! allocation, no lock and no system call.
+
+pub mod cluster;
+pub mod lbs;
+
+pub use crate::retarget::LengthMismatch;
+pub use cluster::{
+    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, ClusterWeights, Falloff,
+    WeightsError,
+};
+pub use lbs::{Lbs, LbsError};

@@ -1,0 +1,723 @@
+//! Feature-point clusters: which feature points move which mask vertex, and how much
+//! (paper §3.2, §3.4, §4.1, and its future work).
+//!
+//! The paper's modified k-nearest-neighbour clustering treats the feature points as fixed
+//! centroids: every vertex of the face mask is measured against every feature point (Eq. 1,
+//! Euclidean distance), assigned to the clusters of its `k` nearest feature points, and weighted
+//! by its similarity to each centroid, with `w ∈ [0, 1]`. Choices the paper leaves open, made
+//! here and documented in `docs/method.md`:
+//!
+//! * **Distance** ([`ClusterVariant`]): `Paper` is Euclidean. `Geodesic` is the shortest path
+//!   over mesh edges whose two ends are both in the mask (Dijkstra), so a path cannot cut through
+//!   the mouth or eye openings: the upper lip is far from the lower lip's feature points.
+//!   `GeodesicRegions` additionally forbids a feature point to influence — or to propagate its
+//!   distance through — any vertex carrying an opposite region tag ([`Tags::conflicts`]).
+//!   Edge-graph Dijkstra overestimates true geodesics by a few percent on irregular meshes; the
+//!   error is the same for every feature point and the falloff radius below is measured in the
+//!   same metric, so the bias largely cancels in the weights.
+//! * **Weights** ([`Falloff`]): `Partition` is the paper's Σw = 1 everywhere, as Franke–Little
+//!   modified Shepard weights over the k nearest, `w_i ∝ ((R − d_i)/(R d_i))²` with `R` the
+//!   distance to the (k+1)-th nearest feature point (continuous where the neighbour set changes;
+//!   `w = 1` at a feature point itself). `Compact` gives each feature point a support radius
+//!   `R_i = radius_scale ×` (distance to its nearest other feature point, in the variant's metric)
+//!   and the kernel `φ_i(d) = (1 − (d/R_i)²)²` for `d < R_i`, else 0; then
+//!   `w_i = (φ_i/d_i²) / Σ_j (φ_j/d_j²) · min(1, Σ_j φ_j)`: Shepard weights (so a feature
+//!   point's own vertex follows it exactly) times a coverage envelope that is 1 where the supports
+//!   overlap enough (between feature points) and falls smoothly to 0 away from all of them, so a
+//!   vertex far from every marker stays still instead of copying the nearest marker's motion.
+//!
+//! Vertices outside the mask get no weights and never move. Weights are stored sparse with a
+//! fixed `k` per mask vertex in contiguous index / weight arrays (unused slots: index 0, weight
+//! 0) so the LBS hot loop has no branches.
+//!
+//! Set-up only: clustering allocates and runs one Dijkstra per feature point.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use glam::Vec3;
+
+use crate::rig::{Mesh, Tags};
+
+/// Which distance the clustering uses (see module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ClusterVariant {
+    /// The paper: Euclidean distance (Eq. 1).
+    Paper,
+    /// Geodesic distance over the mask's edges.
+    Geodesic,
+    /// Geodesic distance plus region tags that forbid influence across a tag boundary.
+    GeodesicRegions,
+}
+
+impl ClusterVariant {
+    pub const ALL: [ClusterVariant; 3] = [
+        ClusterVariant::Paper,
+        ClusterVariant::Geodesic,
+        ClusterVariant::GeodesicRegions,
+    ];
+
+    /// The name used in configuration files and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            ClusterVariant::Paper => "paper",
+            ClusterVariant::Geodesic => "geodesic",
+            ClusterVariant::GeodesicRegions => "geodesic_regions",
+        }
+    }
+
+    /// Parses [`ClusterVariant::name`].
+    pub fn from_name(s: &str) -> Option<ClusterVariant> {
+        Self::ALL.into_iter().find(|v| v.name() == s)
+    }
+
+    fn geodesic(self) -> bool {
+        self != ClusterVariant::Paper
+    }
+}
+
+/// How a vertex's weight falls off with its distance to a feature point (see module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Falloff {
+    /// Σw = 1 everywhere (modified Shepard over the k nearest): the paper's partition of unity.
+    Partition,
+    /// Compact support of `radius_scale ×` the feature point's nearest-neighbour spacing;
+    /// normalised only where the kernels sum above 1.
+    Compact { radius_scale: f32 },
+}
+
+/// Clustering parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClusterOptions {
+    pub variant: ClusterVariant,
+    /// Feature points per vertex (fixed, for the hot path).
+    pub k: usize,
+    pub falloff: Falloff,
+}
+
+impl Default for ClusterOptions {
+    /// Geodesic + regions with a compact falloff of 1.5× the feature-point spacing, k = 4: the
+    /// best of the measured variants on ICT-FaceKit (docs/quality.md).
+    fn default() -> Self {
+        ClusterOptions {
+            variant: ClusterVariant::GeodesicRegions,
+            k: 4,
+            falloff: Falloff::Compact { radius_scale: 1.5 },
+        }
+    }
+}
+
+/// Why clustering failed. Indices are vertex ids in the mesh or positions in the input slices.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ClusterError {
+    /// No feature points.
+    NoFeaturePoints,
+    /// `k` is 0 or larger than the number of feature points.
+    BadK { k: usize, feature_points: usize },
+    /// The compact radius scale is not a positive finite number.
+    BadRadiusScale,
+    /// Feature point `fp` names vertex `vertex`, which the mesh does not have.
+    FeaturePointOutOfRange { fp: usize, vertex: u32 },
+    /// Two feature points sit on the same vertex.
+    DuplicateFeaturePoint { a: usize, b: usize },
+    /// A geodesic variant needs every feature point's vertex inside the mask.
+    FeaturePointNotInMask { fp: usize, vertex: u32 },
+    /// Mask entry `at` is out of range of the mesh.
+    MaskOutOfRange { at: usize, vertex: u32 },
+    /// The mask is not strictly increasing at entry `at`.
+    MaskNotSorted { at: usize },
+    /// A triangle index is out of range of the mesh.
+    TriangleOutOfRange { triangle: usize },
+    /// A position is not finite.
+    NonFinite { vertex: u32 },
+    /// A tag slice is neither empty nor as long as expected.
+    TagCount {
+        per_vertex: bool,
+        expected: usize,
+        got: usize,
+    },
+}
+
+impl std::fmt::Display for ClusterError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            ClusterError::NoFeaturePoints => write!(f, "clustering needs at least one feature point"),
+            ClusterError::BadK { k, feature_points } => write!(
+                f,
+                "cluster k = {k} must be between 1 and the number of feature points ({feature_points})"
+            ),
+            ClusterError::BadRadiusScale => {
+                write!(f, "cluster radius_scale must be a positive finite number")
+            }
+            ClusterError::FeaturePointOutOfRange { fp, vertex } => write!(
+                f,
+                "feature point {fp} names vertex {vertex}, which is not in the mesh"
+            ),
+            ClusterError::DuplicateFeaturePoint { a, b } => {
+                write!(f, "feature points {a} and {b} sit on the same vertex")
+            }
+            ClusterError::FeaturePointNotInMask { fp, vertex } => write!(
+                f,
+                "feature point {fp} (vertex {vertex}) is outside the face mask; geodesic clustering needs it inside"
+            ),
+            ClusterError::MaskOutOfRange { at, vertex } => {
+                write!(f, "mask entry {at} names vertex {vertex}, which is not in the mesh")
+            }
+            ClusterError::MaskNotSorted { at } => write!(
+                f,
+                "mask must be strictly increasing vertex ids; entry {at} is not"
+            ),
+            ClusterError::TriangleOutOfRange { triangle } => {
+                write!(f, "triangle {triangle} has a vertex index out of range")
+            }
+            ClusterError::NonFinite { vertex } => {
+                write!(f, "vertex {vertex} has a non-finite position")
+            }
+            ClusterError::TagCount {
+                per_vertex,
+                expected,
+                got,
+            } => write!(
+                f,
+                "{} tags: expected none or {expected}, got {got}",
+                if per_vertex { "vertex" } else { "feature point" }
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ClusterError {}
+
+/// The inputs of [`cluster`], plain so they do not depend on the rig file format.
+#[derive(Debug, Clone, Copy)]
+pub struct ClusterInput<'a> {
+    /// The avatar's neutral mesh.
+    pub mesh: &'a Mesh,
+    /// The vertex each feature point sits on.
+    pub fp_vertices: &'a [u32],
+    /// The face mask: strictly increasing vertex ids.
+    pub mask: &'a [u32],
+    /// Region tags per mesh vertex (empty = untagged). Used by `GeodesicRegions` only.
+    pub vertex_tags: &'a [Tags],
+    /// Region tags per feature point (empty = untagged). Used by `GeodesicRegions` only.
+    pub fp_tags: &'a [Tags],
+}
+
+/// Sparse per-vertex weights: fixed `k` slots per mask vertex, contiguous.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterWeights {
+    vertex_count: usize,
+    fp_count: usize,
+    k: usize,
+    mask: Vec<u32>,
+    indices: Vec<u32>,
+    weights: Vec<f32>,
+    radii: Vec<f32>,
+}
+
+impl ClusterWeights {
+    /// Builds weights from raw arrays (synthetic rigs, benchmarks, tests). Validates shapes,
+    /// ranges and `w ∈ [0, 1]`.
+    pub fn from_parts(
+        vertex_count: usize,
+        fp_count: usize,
+        k: usize,
+        mask: Vec<u32>,
+        indices: Vec<u32>,
+        weights: Vec<f32>,
+    ) -> Result<ClusterWeights, WeightsError> {
+        if k == 0 || indices.len() != mask.len() * k || weights.len() != mask.len() * k {
+            return Err(WeightsError::Shape {
+                k,
+                mask: mask.len(),
+                indices: indices.len(),
+                weights: weights.len(),
+            });
+        }
+        for (at, w) in mask.windows(2).enumerate() {
+            if w[0] >= w[1] {
+                return Err(WeightsError::MaskNotSorted { at: at + 1 });
+            }
+        }
+        if let Some(at) = mask.iter().position(|&v| v as usize >= vertex_count) {
+            return Err(WeightsError::MaskOutOfRange { at });
+        }
+        if let Some(at) = indices.iter().position(|&i| i as usize >= fp_count) {
+            return Err(WeightsError::IndexOutOfRange { at });
+        }
+        if let Some(at) = weights
+            .iter()
+            .position(|w| !(w.is_finite() && (0.0..=1.0).contains(w)))
+        {
+            return Err(WeightsError::BadWeight { at });
+        }
+        Ok(ClusterWeights {
+            vertex_count,
+            fp_count,
+            k,
+            mask,
+            indices,
+            weights,
+            radii: Vec::new(),
+        })
+    }
+
+    /// Vertices of the whole mesh.
+    pub fn vertex_count(&self) -> usize {
+        self.vertex_count
+    }
+    /// Feature points.
+    pub fn fp_count(&self) -> usize {
+        self.fp_count
+    }
+    /// Slots per mask vertex.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+    /// The mask vertex ids (strictly increasing).
+    pub fn mask(&self) -> &[u32] {
+        &self.mask
+    }
+    /// Feature point indices, `k` per mask vertex, in mask order.
+    pub fn indices(&self) -> &[u32] {
+        &self.indices
+    }
+    /// Weights, `k` per mask vertex, in mask order.
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+    /// The compact support radius of each feature point (empty for `Partition` or `from_parts`).
+    pub fn radii(&self) -> &[f32] {
+        &self.radii
+    }
+    /// The `(feature point, weight)` slots of a mesh vertex, or `None` outside the mask.
+    pub fn of_vertex(&self, vertex: u32) -> Option<(&[u32], &[f32])> {
+        let at = self.mask.binary_search(&vertex).ok()?;
+        let r = at * self.k..(at + 1) * self.k;
+        Some((&self.indices[r.clone()], &self.weights[r]))
+    }
+}
+
+/// Why raw weights were rejected by [`ClusterWeights::from_parts`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightsError {
+    Shape {
+        k: usize,
+        mask: usize,
+        indices: usize,
+        weights: usize,
+    },
+    MaskNotSorted {
+        at: usize,
+    },
+    MaskOutOfRange {
+        at: usize,
+    },
+    IndexOutOfRange {
+        at: usize,
+    },
+    BadWeight {
+        at: usize,
+    },
+}
+
+impl std::fmt::Display for WeightsError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            WeightsError::Shape {
+                k,
+                mask,
+                indices,
+                weights,
+            } => write!(
+                f,
+                "weights need k >= 1 and k × mask = {k} × {mask} indices and weights, got {indices} and {weights}"
+            ),
+            WeightsError::MaskNotSorted { at } => {
+                write!(f, "weight mask is not strictly increasing at entry {at}")
+            }
+            WeightsError::MaskOutOfRange { at } => {
+                write!(f, "weight mask entry {at} is out of range of the mesh")
+            }
+            WeightsError::IndexOutOfRange { at } => {
+                write!(f, "weight slot {at} names a feature point that does not exist")
+            }
+            WeightsError::BadWeight { at } => {
+                write!(f, "weight slot {at} is not a number in [0, 1]")
+            }
+        }
+    }
+}
+
+impl std::error::Error for WeightsError {}
+
+/// One candidate feature point of a vertex.
+#[derive(Debug, Clone, Copy)]
+struct Cand {
+    fp: u32,
+    dist: f64,
+    /// Ranking key: `dist` (Partition) or `dist / R_fp` (Compact).
+    key: f64,
+}
+
+/// Clusters the mask vertices around the feature points (see module docs).
+pub fn cluster(
+    input: ClusterInput<'_>,
+    opts: ClusterOptions,
+) -> Result<ClusterWeights, ClusterError> {
+    let mesh = input.mesh;
+    let nv = mesh.positions.len();
+    let nfp = input.fp_vertices.len();
+    if nfp == 0 {
+        return Err(ClusterError::NoFeaturePoints);
+    }
+    if opts.k == 0 || opts.k > nfp {
+        return Err(ClusterError::BadK {
+            k: opts.k,
+            feature_points: nfp,
+        });
+    }
+    if let Falloff::Compact { radius_scale } = opts.falloff {
+        if !(radius_scale.is_finite() && radius_scale > 0.0) {
+            return Err(ClusterError::BadRadiusScale);
+        }
+    }
+    for (at, &v) in input.mask.iter().enumerate() {
+        if v as usize >= nv {
+            return Err(ClusterError::MaskOutOfRange { at, vertex: v });
+        }
+        if at > 0 && input.mask[at - 1] >= v {
+            return Err(ClusterError::MaskNotSorted { at });
+        }
+        if !mesh.positions[v as usize].is_finite() {
+            return Err(ClusterError::NonFinite { vertex: v });
+        }
+    }
+    let mut fp_at = vec![u32::MAX; nv];
+    for (fp, &v) in input.fp_vertices.iter().enumerate() {
+        if v as usize >= nv {
+            return Err(ClusterError::FeaturePointOutOfRange { fp, vertex: v });
+        }
+        if fp_at[v as usize] != u32::MAX {
+            return Err(ClusterError::DuplicateFeaturePoint {
+                a: fp_at[v as usize] as usize,
+                b: fp,
+            });
+        }
+        fp_at[v as usize] = fp as u32;
+        if !mesh.positions[v as usize].is_finite() {
+            return Err(ClusterError::NonFinite { vertex: v });
+        }
+    }
+    if !input.vertex_tags.is_empty() && input.vertex_tags.len() != nv {
+        return Err(ClusterError::TagCount {
+            per_vertex: true,
+            expected: nv,
+            got: input.vertex_tags.len(),
+        });
+    }
+    if !input.fp_tags.is_empty() && input.fp_tags.len() != nfp {
+        return Err(ClusterError::TagCount {
+            per_vertex: false,
+            expected: nfp,
+            got: input.fp_tags.len(),
+        });
+    }
+    let regions = opts.variant == ClusterVariant::GeodesicRegions;
+    let vtag = |v: usize| input.vertex_tags.get(v).copied().unwrap_or(Tags::NONE);
+    let ftag = |f: usize| input.fp_tags.get(f).copied().unwrap_or(Tags::NONE);
+
+    // Local (mask) numbering.
+    let nm = input.mask.len();
+    let mut local = vec![u32::MAX; nv];
+    for (i, &v) in input.mask.iter().enumerate() {
+        local[v as usize] = i as u32;
+    }
+    let mask_pos: Vec<Vec3> = input
+        .mask
+        .iter()
+        .map(|&v| mesh.positions[v as usize])
+        .collect();
+    let adjacency = if opts.variant.geodesic() {
+        for (fp, &v) in input.fp_vertices.iter().enumerate() {
+            if local[v as usize] == u32::MAX {
+                return Err(ClusterError::FeaturePointNotInMask { fp, vertex: v });
+            }
+        }
+        Some(MaskGraph::new(mesh, &local, &mask_pos)?)
+    } else {
+        None
+    };
+
+    // Distances from each feature point over the mask, then its nearest-neighbour spacing.
+    let slots = opts.k + 1;
+    let mut best: Vec<Cand> = vec![
+        Cand {
+            fp: 0,
+            dist: f64::INFINITY,
+            key: f64::INFINITY,
+        };
+        nm * slots
+    ];
+    let mut dist = vec![f64::INFINITY; nm];
+    let mut radii = vec![0f32; nfp];
+    let mut spacing = vec![f64::INFINITY; nfp];
+    let mut heap = BinaryHeap::new();
+    for fp in 0..nfp {
+        let src = mesh.positions[input.fp_vertices[fp] as usize];
+        let blocked = |v: usize| regions && ftag(fp).conflicts(vtag(v));
+        match &adjacency {
+            None => {
+                for (i, p) in mask_pos.iter().enumerate() {
+                    dist[i] = p.as_dvec3().distance(src.as_dvec3());
+                }
+            }
+            Some(g) => {
+                let start = local[input.fp_vertices[fp] as usize];
+                g.dijkstra(start, &mut dist, &mut heap, |l| {
+                    blocked(input.mask[l as usize] as usize)
+                });
+            }
+        }
+        if regions {
+            for (i, d) in dist.iter_mut().enumerate() {
+                if blocked(input.mask[i] as usize) {
+                    *d = f64::INFINITY;
+                }
+            }
+        }
+        // Spacing: distance (same metric) to the nearest other feature point.
+        for (other, &v) in input.fp_vertices.iter().enumerate() {
+            if other == fp {
+                continue;
+            }
+            let d = match &adjacency {
+                None => mesh.positions[v as usize]
+                    .as_dvec3()
+                    .distance(src.as_dvec3()),
+                Some(_) => {
+                    let l = local[v as usize];
+                    dist[l as usize]
+                }
+            };
+            if regions && ftag(fp).conflicts(ftag(other)) {
+                continue;
+            }
+            spacing[fp] = spacing[fp].min(d);
+        }
+        if !spacing[fp].is_finite() {
+            // Isolated in its metric: fall back to the Euclidean spacing, or for a lone feature
+            // point to the farthest mask vertex it reaches.
+            spacing[fp] = input
+                .fp_vertices
+                .iter()
+                .enumerate()
+                .filter(|&(o, _)| o != fp)
+                .map(|(_, &v)| {
+                    mesh.positions[v as usize]
+                        .as_dvec3()
+                        .distance(src.as_dvec3())
+                })
+                .fold(f64::INFINITY, f64::min);
+            if !spacing[fp].is_finite() {
+                spacing[fp] = dist
+                    .iter()
+                    .copied()
+                    .filter(|d| d.is_finite())
+                    .fold(0.0, f64::max)
+                    .max(f64::MIN_POSITIVE);
+            }
+        }
+        let r = match opts.falloff {
+            Falloff::Partition => 1.0,
+            Falloff::Compact { radius_scale } => {
+                let r = spacing[fp] * radius_scale as f64;
+                radii[fp] = r as f32;
+                r
+            }
+        };
+        for (i, &d) in dist.iter().enumerate() {
+            if !d.is_finite() {
+                continue;
+            }
+            let key = d / r;
+            let row = &mut best[i * slots..(i + 1) * slots];
+            if key < row[slots - 1].key {
+                // Insertion into the sorted row.
+                let mut j = slots - 1;
+                while j > 0 && row[j - 1].key > key {
+                    row[j] = row[j - 1];
+                    j -= 1;
+                }
+                row[j] = Cand {
+                    fp: fp as u32,
+                    dist: d,
+                    key,
+                };
+            }
+        }
+    }
+
+    let k = opts.k;
+    let mut indices = vec![0u32; nm * k];
+    let mut weights = vec![0f32; nm * k];
+    let mut w = vec![0f64; k];
+    for i in 0..nm {
+        let row = &best[i * slots..(i + 1) * slots];
+        let n = row[..k].iter().filter(|c| c.dist.is_finite()).count();
+        w.iter_mut().for_each(|x| *x = 0.0);
+        match opts.falloff {
+            Falloff::Partition => partition_weights(row, k, n, &mut w),
+            Falloff::Compact { .. } => compact_weights(&row[..n], &mut w),
+        }
+        for j in 0..k {
+            if j < n && w[j] > 0.0 {
+                indices[i * k + j] = row[j].fp;
+                weights[i * k + j] = (w[j] as f32).clamp(0.0, 1.0);
+            }
+        }
+    }
+    Ok(ClusterWeights {
+        vertex_count: nv,
+        fp_count: nfp,
+        k,
+        mask: input.mask.to_vec(),
+        indices,
+        weights,
+        radii,
+    })
+}
+
+/// Compact falloff: Shepard weights `φ_i / d_i²` (normalised, so `w = 1` at a feature point's
+/// own vertex) scaled by the coverage `min(1, Σ φ_j)`, which falls to 0 away from all supports.
+fn compact_weights(row: &[Cand], w: &mut [f64]) {
+    let mut coverage = 0.0;
+    let mut total = 0.0;
+    for (j, c) in row.iter().enumerate() {
+        let u = c.key;
+        if u < 1.0 {
+            let t = 1.0 - u * u;
+            let phi = t * t;
+            coverage += phi;
+            if c.dist == 0.0 {
+                w.iter_mut().for_each(|x| *x = 0.0);
+                w[j] = 1.0;
+                return;
+            }
+            w[j] = phi / (c.dist * c.dist);
+            total += w[j];
+        }
+    }
+    if total > 0.0 {
+        let scale = coverage.min(1.0) / total;
+        w.iter_mut().for_each(|x| *x *= scale);
+    }
+}
+
+/// Franke–Little modified Shepard weights over the `n ≤ k` finite nearest candidates.
+fn partition_weights(row: &[Cand], k: usize, n: usize, w: &mut [f64]) {
+    if n == 0 {
+        return;
+    }
+    if let Some(j) = row[..n].iter().position(|c| c.dist == 0.0) {
+        w[j] = 1.0;
+        return;
+    }
+    // R: the (k+1)-th nearest, or twice the farthest used one when there is none.
+    let r = if n == k && row[k].dist.is_finite() {
+        row[k].dist
+    } else {
+        2.0 * row[n - 1].dist
+    };
+    let mut sum = 0.0;
+    for j in 0..n {
+        let d = row[j].dist;
+        let s = ((r - d).max(0.0) / (r * d)).powi(2);
+        w[j] = s;
+        sum += s;
+    }
+    if sum > 0.0 {
+        w[..n].iter_mut().for_each(|x| *x /= sum);
+    } else {
+        // All k tie with the (k+1)-th: equal shares.
+        w[..n].iter_mut().for_each(|x| *x = 1.0 / n as f64);
+    }
+}
+
+/// The mask's edge graph in compressed sparse rows (local vertex numbering).
+struct MaskGraph {
+    start: Vec<u32>,
+    to: Vec<u32>,
+    len: Vec<f64>,
+}
+
+impl MaskGraph {
+    fn new(mesh: &Mesh, local: &[u32], pos: &[Vec3]) -> Result<MaskGraph, ClusterError> {
+        let nv = mesh.positions.len();
+        let mut edges: Vec<(u32, u32)> = Vec::new();
+        for (t, tri) in mesh.triangles.iter().enumerate() {
+            if tri.iter().any(|&v| v as usize >= nv) {
+                return Err(ClusterError::TriangleOutOfRange { triangle: t });
+            }
+            for e in 0..3 {
+                let (a, b) = (local[tri[e] as usize], local[tri[(e + 1) % 3] as usize]);
+                if a != u32::MAX && b != u32::MAX && a != b {
+                    edges.push((a, b));
+                    edges.push((b, a));
+                }
+            }
+        }
+        edges.sort_unstable();
+        edges.dedup();
+        let n = pos.len();
+        let mut start = vec![0u32; n + 1];
+        for &(a, _) in &edges {
+            start[a as usize + 1] += 1;
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let to: Vec<u32> = edges.iter().map(|&(_, b)| b).collect();
+        let len: Vec<f64> = edges
+            .iter()
+            .map(|&(a, b)| {
+                pos[a as usize]
+                    .as_dvec3()
+                    .distance(pos[b as usize].as_dvec3())
+            })
+            .collect();
+        Ok(MaskGraph { start, to, len })
+    }
+
+    /// Single-source shortest paths; `blocked` vertices are never entered.
+    fn dijkstra(
+        &self,
+        source: u32,
+        dist: &mut [f64],
+        heap: &mut BinaryHeap<Reverse<(u64, u32)>>,
+        blocked: impl Fn(u32) -> bool,
+    ) {
+        dist.iter_mut().for_each(|d| *d = f64::INFINITY);
+        heap.clear();
+        dist[source as usize] = 0.0;
+        // Non-negative f64 order like their bit patterns.
+        heap.push(Reverse((0f64.to_bits(), source)));
+        while let Some(Reverse((bits, v))) = heap.pop() {
+            let d = f64::from_bits(bits);
+            if d > dist[v as usize] {
+                continue;
+            }
+            let (s, e) = (
+                self.start[v as usize] as usize,
+                self.start[v as usize + 1] as usize,
+            );
+            for (&u, &l) in self.to[s..e].iter().zip(&self.len[s..e]) {
+                let nd = d + l;
+                if nd < dist[u as usize] && !blocked(u) {
+                    dist[u as usize] = nd;
+                    heap.push(Reverse((nd.to_bits(), u)));
+                }
+            }
+        }
+    }
+}
