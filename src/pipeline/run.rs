@@ -1,0 +1,816 @@
+//! The three threads, their rings, the deadline policy and shutdown.
+
+use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::{self, JoinHandle, Thread};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
+use hdrhistogram::Histogram;
+use ringbuf::traits::{Consumer, Observer, Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+
+use super::clock;
+use super::frame::{MarkerFrame, SolvedFrame};
+use super::stats::{new_histogram, Counters, ErrorText, Event, RateLimit, Stats};
+use super::traits::{Decoded, FrameDecoder, PacketSource, Sink, Solver, SourceError};
+
+/// Which pipeline thread a [`Config::thread_hook`] is called on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Receives packets and decodes them into marker frames.
+    Reader,
+    /// Retargets and deforms.
+    Solver,
+    /// Runs the sinks.
+    Emitter,
+}
+
+impl fmt::Display for Role {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Role::Reader => "reader",
+            Role::Solver => "solver",
+            Role::Emitter => "emitter",
+        })
+    }
+}
+
+/// The per-frame deadline: how long after its receive time a frame may still be solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Deadline {
+    /// One frame period of the incoming stream, measured from receive times (an average over
+    /// recent inter-arrival times). Until the period is known, `fallback_ns` applies.
+    Auto {
+        /// Deadline before two frames have arrived.
+        fallback_ns: u64,
+    },
+    /// A fixed deadline in nanoseconds.
+    Fixed(u64),
+    /// No deadline: frames are only ever superseded, never late.
+    None,
+}
+
+/// Pipeline set-up parameters.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Receive buffer size: the largest packet accepted (NatNet frames can reach 64 KiB).
+    pub max_packet: usize,
+    /// Capacity of the reader → solver ring (frames).
+    pub input_ring: usize,
+    /// Capacity of the solver → emitter ring (frames); `output_ring + 3` solved slots are
+    /// allocated.
+    pub output_ring: usize,
+    /// The frame deadline.
+    pub deadline: Deadline,
+    /// How often the emitter publishes histogram snapshots to the control side.
+    pub stats_interval: Duration,
+    /// How long an idle solver or emitter parks before re-checking its ring and stop flag
+    /// (it is woken earlier by `unpark` when a frame arrives).
+    pub idle_park: Duration,
+    /// Error events per second per thread before events are only counted.
+    pub events_per_second: u32,
+    /// Called first thing on each pipeline thread (set priorities or affinity, or mark the thread
+    /// for an allocation-counting test).
+    pub thread_hook: Option<fn(Role)>,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            max_packet: 65_536,
+            input_ring: 8,
+            output_ring: 4,
+            deadline: Deadline::Auto {
+                fallback_ns: 100_000_000,
+            },
+            stats_interval: Duration::from_secs(1),
+            idle_park: Duration::from_millis(2),
+            events_per_second: 20,
+            thread_hook: None,
+        }
+    }
+}
+
+/// Set-up failures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PipelineError {
+    /// A configuration field is out of range.
+    Config {
+        /// The field.
+        field: &'static str,
+        /// What it must be.
+        expected: &'static str,
+    },
+    /// A thread could not be spawned.
+    Spawn(std::io::ErrorKind),
+    /// A pipeline thread panicked (a bug: every error path is meant to be counted, not panic).
+    Panicked(Role),
+}
+
+impl fmt::Display for PipelineError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PipelineError::Config { field, expected } => {
+                write!(f, "pipeline config: `{field}` must be {expected}")
+            }
+            PipelineError::Spawn(k) => write!(f, "cannot spawn pipeline thread: {k}"),
+            PipelineError::Panicked(r) => write!(f, "pipeline {r} thread panicked"),
+        }
+    }
+}
+
+impl std::error::Error for PipelineError {}
+
+/// Stops a running pipeline from anywhere (a Ctrl-C / SIGTERM handler, another thread).
+///
+/// ```no_run
+/// # fn f(p: &facebridge::pipeline::Pipeline) {
+/// let stopper = p.stopper();
+/// ctrlc::set_handler(move || stopper.stop()).expect("signal handler");
+/// # }
+/// ```
+#[derive(Debug, Clone)]
+pub struct Stopper(Arc<AtomicBool>);
+
+impl Stopper {
+    /// Asks every thread to finish: the reader stops reading, the solver and emitter drain what
+    /// is already in their rings, then all exit.
+    pub fn stop(&self) {
+        self.0.store(true, Ordering::Release);
+    }
+
+    /// Whether a stop was requested.
+    pub fn is_stopped(&self) -> bool {
+        self.0.load(Ordering::Acquire)
+    }
+}
+
+type Hists = (Histogram<u64>, Histogram<u64>);
+
+/// A running pipeline.
+pub struct Pipeline {
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+    events: Receiver<Event>,
+    hist_rx: Receiver<Hists>,
+    hist_return: Sender<Hists>,
+    latest: Option<Hists>,
+    started: Instant,
+    reader: Option<JoinHandle<()>>,
+    solver: Option<JoinHandle<()>>,
+    emitter: Option<JoinHandle<Hists>>,
+}
+
+struct Flags {
+    stop: Arc<AtomicBool>,
+    reader_done: AtomicBool,
+    solver_done: AtomicBool,
+}
+
+impl Pipeline {
+    /// Allocates everything (buffers, rings, solved-frame slots, histograms) and starts the
+    /// reader, solver and emitter threads. Nothing is allocated after this returns, on any
+    /// pipeline thread, as long as the source, decoder, solver and sinks keep the same rule.
+    pub fn spawn<S, D, V>(
+        config: Config,
+        source: S,
+        decoder: D,
+        solver: V,
+        sinks: Vec<Box<dyn Sink + Send>>,
+    ) -> Result<Pipeline, PipelineError>
+    where
+        S: PacketSource + Send + 'static,
+        D: FrameDecoder + Send + 'static,
+        V: Solver + Send + 'static,
+    {
+        if config.max_packet == 0 {
+            return Err(PipelineError::Config {
+                field: "max_packet",
+                expected: "at least 1 byte",
+            });
+        }
+        if config.input_ring == 0 {
+            return Err(PipelineError::Config {
+                field: "input_ring",
+                expected: "at least 1 frame",
+            });
+        }
+        if config.output_ring == 0 {
+            return Err(PipelineError::Config {
+                field: "output_ring",
+                expected: "at least 1 frame",
+            });
+        }
+        if let Deadline::Fixed(0) | Deadline::Auto { fallback_ns: 0 } = config.deadline {
+            return Err(PipelineError::Config {
+                field: "deadline",
+                expected: "greater than 0 ns",
+            });
+        }
+        let started = Instant::now();
+        let _ = clock::epoch();
+        let counters = Arc::new(Counters::default());
+        counters.deadline_ns.store(
+            match config.deadline {
+                Deadline::Auto { fallback_ns } => fallback_ns,
+                Deadline::Fixed(ns) => ns,
+                Deadline::None => u64::MAX,
+            },
+            Ordering::Release,
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        let flags = Arc::new(Flags {
+            stop: stop.clone(),
+            reader_done: AtomicBool::new(false),
+            solver_done: AtomicBool::new(false),
+        });
+        let (event_tx, events) = bounded(256);
+
+        let (in_prod, in_cons) = HeapRb::<MarkerFrame>::new(config.input_ring).split();
+        let (out_prod, out_cons) = HeapRb::<SolvedFrame>::new(config.output_ring).split();
+        // The solver holds one slot, the emitter at most two while it drains, the forward ring
+        // at most `output_ring`: with three more slots the return ring is never empty when the
+        // solver needs a slot after a successful push.
+        let slots = config.output_ring + 3;
+        let (mut free_prod, free_cons) = HeapRb::<SolvedFrame>::new(slots).split();
+        let layout = solver.layout();
+        for _ in 0..slots {
+            let _ = free_prod.try_push(SolvedFrame::new(layout));
+        }
+
+        let (hist_tx, hist_rx) = bounded::<Hists>(2);
+        let (hist_return, hist_blank) = bounded::<Hists>(2);
+        for _ in 0..2 {
+            let _ = hist_return.try_send((new_histogram(), new_histogram()));
+        }
+
+        let spawn_err = |e: std::io::Error| PipelineError::Spawn(e.kind());
+
+        let emitter = {
+            let ctx = EmitterCtx {
+                flags: flags.clone(),
+                counters: counters.clone(),
+                events: event_tx.clone(),
+                limit: RateLimit::new(config.events_per_second),
+                out_cons,
+                free_prod,
+                sinks,
+                hist_tx,
+                hist_blank,
+                hists: (new_histogram(), new_histogram()),
+                config: config.clone(),
+            };
+            thread::Builder::new()
+                .name("facebridge-emitter".into())
+                .spawn(move || ctx.run())
+                .map_err(spawn_err)?
+        };
+        let solver_handle = {
+            let ctx = SolverCtx {
+                flags: flags.clone(),
+                counters: counters.clone(),
+                events: event_tx.clone(),
+                limit: RateLimit::new(config.events_per_second),
+                in_cons,
+                out_prod,
+                free_cons,
+                solver,
+                emitter: emitter.thread().clone(),
+                config: config.clone(),
+            };
+            let spawned = thread::Builder::new()
+                .name("facebridge-solver".into())
+                .spawn(move || ctx.run());
+            match spawned {
+                Ok(h) => h,
+                Err(e) => {
+                    flags.stop.store(true, Ordering::Release);
+                    flags.solver_done.store(true, Ordering::Release);
+                    let _ = emitter.join();
+                    return Err(spawn_err(e));
+                }
+            }
+        };
+        let reader = {
+            let ctx = ReaderCtx {
+                flags: flags.clone(),
+                counters: counters.clone(),
+                events: event_tx,
+                limit: RateLimit::new(config.events_per_second),
+                in_prod,
+                buf: vec![0u8; config.max_packet],
+                source,
+                decoder,
+                solver: solver_handle.thread().clone(),
+                config,
+            };
+            let spawned = thread::Builder::new()
+                .name("facebridge-reader".into())
+                .spawn(move || ctx.run());
+            match spawned {
+                Ok(h) => h,
+                Err(e) => {
+                    flags.stop.store(true, Ordering::Release);
+                    flags.reader_done.store(true, Ordering::Release);
+                    solver_handle.thread().unpark();
+                    let _ = solver_handle.join();
+                    let _ = emitter.join();
+                    return Err(spawn_err(e));
+                }
+            }
+        };
+
+        Ok(Pipeline {
+            stop,
+            counters,
+            events,
+            hist_rx,
+            hist_return,
+            latest: None,
+            started,
+            reader: Some(reader),
+            solver: Some(solver_handle),
+            emitter: Some(emitter),
+        })
+    }
+
+    /// A handle that stops the pipeline; give it to a signal handler.
+    pub fn stopper(&self) -> Stopper {
+        Stopper(self.stop.clone())
+    }
+
+    /// Error events from the real-time threads (rate-limited; every one is also counted).
+    pub fn events(&self) -> &Receiver<Event> {
+        &self.events
+    }
+
+    /// `true` once every thread has exited (the source ended, failed, or a stop was requested).
+    pub fn is_finished(&self) -> bool {
+        [
+            self.reader.as_ref().map(|h| h.is_finished()),
+            self.solver.as_ref().map(|h| h.is_finished()),
+            self.emitter.as_ref().map(|h| h.is_finished()),
+        ]
+        .iter()
+        .all(|f| f.unwrap_or(true))
+    }
+
+    /// A snapshot of the counters now, with the most recent histogram copy the emitter published
+    /// (at most [`Config::stats_interval`] old). Runs on the control side; may allocate.
+    pub fn stats(&mut self) -> Stats {
+        while let Ok(h) = self.hist_rx.try_recv() {
+            if let Some(old) = self.latest.replace(h) {
+                let _ = self.hist_return.try_send(old);
+            }
+        }
+        let (lat, solve) = match &self.latest {
+            Some((l, s)) => (l.clone(), s.clone()),
+            None => (new_histogram(), new_histogram()),
+        };
+        self.counters.snapshot(self.elapsed_ns(), lat, solve)
+    }
+
+    fn elapsed_ns(&self) -> u64 {
+        u64::try_from(self.started.elapsed().as_nanos()).unwrap_or(u64::MAX)
+    }
+
+    /// Requests a stop and waits for every thread; returns the final statistics (`in_flight` is
+    /// 0: the solver and emitter drain their rings before exiting).
+    pub fn stop(self) -> Result<Stats, PipelineError> {
+        self.stop.store(true, Ordering::Release);
+        self.wait()
+    }
+
+    /// Waits for the pipeline to finish by itself (source ended or failed, or a [`Stopper`]
+    /// was used) and returns the final statistics.
+    pub fn wait(mut self) -> Result<Stats, PipelineError> {
+        let mut result = Ok(());
+        if let Some(h) = self.reader.take() {
+            if h.join().is_err() {
+                result = Err(PipelineError::Panicked(Role::Reader));
+            }
+        }
+        if let Some(h) = self.solver.take() {
+            if h.join().is_err() && result.is_ok() {
+                result = Err(PipelineError::Panicked(Role::Solver));
+            }
+        }
+        let hists = match self.emitter.take().map(|h| h.join()) {
+            Some(Ok(h)) => h,
+            Some(Err(_)) => {
+                if result.is_ok() {
+                    result = Err(PipelineError::Panicked(Role::Emitter));
+                }
+                (new_histogram(), new_histogram())
+            }
+            None => (new_histogram(), new_histogram()),
+        };
+        result?;
+        Ok(self.counters.snapshot(self.elapsed_ns(), hists.0, hists.1))
+    }
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        for h in [self.reader.take(), self.solver.take()]
+            .into_iter()
+            .flatten()
+        {
+            let _ = h.join();
+        }
+        if let Some(h) = self.emitter.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn report(events: &Sender<Event>, limit: &mut RateLimit, counters: &Counters, event: Event) {
+    if limit.allow(clock::now_ns()) {
+        match events.try_send(event) {
+            Ok(()) => return,
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {}
+        }
+    }
+    Counters::bump(&counters.events_suppressed);
+}
+
+/// Exponentially weighted moving average with weight 1/8, in integer nanoseconds.
+fn ewma(avg: u64, sample: u64) -> u64 {
+    if avg == 0 {
+        sample
+    } else {
+        avg - avg / 8 + sample / 8
+    }
+}
+
+struct ReaderCtx<S, D> {
+    flags: Arc<Flags>,
+    counters: Arc<Counters>,
+    events: Sender<Event>,
+    limit: RateLimit,
+    in_prod: HeapProd<MarkerFrame>,
+    buf: Vec<u8>,
+    source: S,
+    decoder: D,
+    solver: Thread,
+    config: Config,
+}
+
+impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
+    fn run(mut self) {
+        if let Some(hook) = self.config.thread_hook {
+            hook(Role::Reader);
+        }
+        let mut buf = std::mem::take(&mut self.buf);
+        let mut frame = MarkerFrame::default();
+        // A frame the ring had no room for. The reader never blocks on a full ring: the newest
+        // frame waits here and a newer one replaces it (the replaced one counts as superseded),
+        // so what the solver gets next is always the newest frame the reader has.
+        let mut staged: Option<MarkerFrame> = None;
+        let mut last_recv_ns = 0u64;
+        let mut period_ns = 0u64;
+        let mut frames = 0u64;
+        loop {
+            if let Some(f) = staged.take() {
+                match self.in_prod.try_push(f) {
+                    Ok(()) => self.solver.unpark(),
+                    Err(f) => staged = Some(f),
+                }
+            }
+            if self.flags.stop.load(Ordering::Acquire) {
+                break;
+            }
+            let rx = match self.source.next_packet(&mut buf) {
+                Ok(rx) => rx,
+                Err(SourceError::Timeout) => continue,
+                Err(SourceError::End) => {
+                    report(
+                        &self.events,
+                        &mut self.limit,
+                        &self.counters,
+                        Event::SourceEnded,
+                    );
+                    break;
+                }
+                Err(e @ SourceError::TooLarge { .. }) => {
+                    Counters::bump(&self.counters.received);
+                    Counters::bump(&self.counters.malformed);
+                    report(
+                        &self.events,
+                        &mut self.limit,
+                        &self.counters,
+                        Event::Source(e),
+                    );
+                    continue;
+                }
+                Err(e @ SourceError::Io { retry, .. }) => {
+                    Counters::bump(&self.counters.source_errors);
+                    report(
+                        &self.events,
+                        &mut self.limit,
+                        &self.counters,
+                        Event::Source(e),
+                    );
+                    if retry {
+                        continue;
+                    }
+                    break;
+                }
+            };
+            Counters::bump(&self.counters.received);
+            let packet_no = self.counters.received.load(Ordering::Relaxed);
+            if rx.len > buf.len() {
+                Counters::bump(&self.counters.malformed);
+                let e = SourceError::TooLarge { len: rx.len };
+                report(
+                    &self.events,
+                    &mut self.limit,
+                    &self.counters,
+                    Event::Source(e),
+                );
+                continue;
+            }
+            frame.clear();
+            frame.recv_ns = rx.recv_ns;
+            match self.decoder.decode(&buf[..rx.len], &rx, &mut frame) {
+                Ok(Decoded::Frame) => {
+                    frame.parsed_ns = clock::now_ns();
+                    frames += 1;
+                    if frames > 1 && rx.recv_ns > last_recv_ns {
+                        period_ns = ewma(period_ns, rx.recv_ns - last_recv_ns);
+                        self.counters.period_ns.store(period_ns, Ordering::Relaxed);
+                        if let Deadline::Auto { .. } = self.config.deadline {
+                            self.counters
+                                .deadline_ns
+                                .store(period_ns, Ordering::Relaxed);
+                        }
+                    }
+                    last_recv_ns = rx.recv_ns;
+                    if staged.take().is_some() {
+                        Counters::bump(&self.counters.superseded);
+                    }
+                    match self.in_prod.try_push(frame) {
+                        Ok(()) => self.solver.unpark(),
+                        Err(f) => staged = Some(f),
+                    }
+                }
+                Ok(Decoded::Control) => Counters::bump(&self.counters.control),
+                Err(e) => {
+                    Counters::bump(&self.counters.malformed);
+                    let error = ErrorText::of(&e);
+                    report(
+                        &self.events,
+                        &mut self.limit,
+                        &self.counters,
+                        Event::Malformed {
+                            packet: packet_no,
+                            error,
+                        },
+                    );
+                }
+            }
+        }
+        // Hand over the last staged frame: the solver keeps running until `reader_done`.
+        while let Some(f) = staged.take() {
+            match self.in_prod.try_push(f) {
+                Ok(()) => self.solver.unpark(),
+                Err(f) => {
+                    staged = Some(f);
+                    self.solver.unpark();
+                    thread::yield_now();
+                }
+            }
+        }
+        self.flags.reader_done.store(true, Ordering::Release);
+        self.solver.unpark();
+    }
+}
+
+struct SolverCtx<V> {
+    flags: Arc<Flags>,
+    counters: Arc<Counters>,
+    events: Sender<Event>,
+    limit: RateLimit,
+    in_cons: HeapCons<MarkerFrame>,
+    out_prod: HeapProd<SolvedFrame>,
+    free_cons: HeapCons<SolvedFrame>,
+    solver: V,
+    emitter: Thread,
+    config: Config,
+}
+
+impl<V: Solver> SolverCtx<V> {
+    fn deadline_ns(&self) -> u64 {
+        match self.config.deadline {
+            Deadline::None => u64::MAX,
+            Deadline::Fixed(ns) => ns,
+            Deadline::Auto { .. } => self.counters.deadline_ns.load(Ordering::Relaxed),
+        }
+    }
+
+    fn run(mut self) {
+        if let Some(hook) = self.config.thread_hook {
+            hook(Role::Solver);
+        }
+        let mut slot: Option<SolvedFrame> = self.free_cons.try_pop();
+        // `pending`: `slot` holds a solved frame the forward ring had no room for yet.
+        let mut pending = false;
+        // Predicted solve time: an average over solves that finished in time, so one slow
+        // outlier (which is dropped as late anyway) does not make the following frames look late.
+        let mut predicted_ns = 0u64;
+        loop {
+            if pending {
+                if let Some(s) = slot.take() {
+                    match self.out_prod.try_push(s) {
+                        Ok(()) => {
+                            pending = false;
+                            self.emitter.unpark();
+                            slot = self.free_cons.try_pop();
+                        }
+                        Err(s) => slot = Some(s),
+                    }
+                }
+            }
+            // Latest wins: take the newest frame, count the older ones as superseded.
+            let mut newest: Option<MarkerFrame> = None;
+            while let Some(f) = self.in_cons.try_pop() {
+                if newest.replace(f).is_some() {
+                    Counters::bump(&self.counters.superseded);
+                }
+            }
+            let Some(input) = newest else {
+                if self.flags.reader_done.load(Ordering::Acquire) && self.in_cons.is_empty() {
+                    if !pending {
+                        break;
+                    }
+                    thread::yield_now();
+                } else {
+                    thread::park_timeout(self.config.idle_park);
+                }
+                continue;
+            };
+            if slot.is_none() {
+                slot = self.free_cons.try_pop();
+            }
+            let Some(out) = slot.as_mut() else {
+                // Unreachable with `output_ring + 3` slots; counted rather than lost if it ever is.
+                Counters::bump(&self.counters.superseded);
+                continue;
+            };
+            let start = clock::now_ns();
+            let deadline = input.recv_ns.saturating_add(self.deadline_ns());
+            if start >= deadline || start.saturating_add(predicted_ns) > deadline {
+                Counters::bump(&self.counters.late);
+                continue;
+            }
+            if pending {
+                // The emitter has not taken the previous solved frame; this one replaces it.
+                pending = false;
+                Counters::bump(&self.counters.superseded);
+            }
+            out.frame = input.frame;
+            out.model_generation = input.model_generation;
+            out.source_time = input.source_time;
+            out.recv_ns = input.recv_ns;
+            out.parsed_ns = input.parsed_ns;
+            out.solve_start_ns = start;
+            out.solved_ns = 0;
+            out.deformed_ns = 0;
+            out.sent_ns = 0;
+            let layout = out.layout();
+            let result = self.solver.solve_into(&input, out);
+            let done = clock::now_ns();
+            out.deformed_ns = done;
+            if out.solved_ns == 0 {
+                out.solved_ns = done;
+            }
+            match result {
+                Err(e) => {
+                    Counters::bump(&self.counters.failed);
+                    let error = ErrorText::of(&e);
+                    let ev = Event::SolveFailed {
+                        frame: input.frame,
+                        error,
+                    };
+                    report(&self.events, &mut self.limit, &self.counters, ev);
+                }
+                Ok(()) if out.layout() != layout => {
+                    Counters::bump(&self.counters.failed);
+                    let error = ErrorText::of(&"solver resized the output frame");
+                    let ev = Event::SolveFailed {
+                        frame: input.frame,
+                        error,
+                    };
+                    report(&self.events, &mut self.limit, &self.counters, ev);
+                    // Never reuse a slot with the wrong size: give it back its layout.
+                    out.points.resize(layout.points, glam::Vec3::ZERO);
+                    out.vertices.resize(layout.vertices, glam::Vec3::ZERO);
+                }
+                Ok(()) if done > deadline => Counters::bump(&self.counters.late),
+                Ok(()) => {
+                    predicted_ns = ewma(predicted_ns, done - start);
+                    pending = true;
+                }
+            }
+        }
+        self.flags.solver_done.store(true, Ordering::Release);
+        self.emitter.unpark();
+    }
+}
+
+struct EmitterCtx {
+    flags: Arc<Flags>,
+    counters: Arc<Counters>,
+    events: Sender<Event>,
+    limit: RateLimit,
+    out_cons: HeapCons<SolvedFrame>,
+    free_prod: HeapProd<SolvedFrame>,
+    sinks: Vec<Box<dyn Sink + Send>>,
+    hist_tx: Sender<Hists>,
+    hist_blank: Receiver<Hists>,
+    hists: Hists,
+    config: Config,
+}
+
+impl EmitterCtx {
+    fn recycle(&mut self, f: SolvedFrame) {
+        // The return ring holds every slot, so this cannot fail; a failure would only shrink the
+        // pool (the solver then counts frames it has no slot for).
+        let _ = self.free_prod.try_push(f);
+    }
+
+    fn run(mut self) -> Hists {
+        if let Some(hook) = self.config.thread_hook {
+            hook(Role::Emitter);
+        }
+        let interval_ns = u64::try_from(self.config.stats_interval.as_nanos()).unwrap_or(u64::MAX);
+        let mut last_publish = clock::now_ns();
+        loop {
+            let mut newest: Option<SolvedFrame> = None;
+            while let Some(f) = self.out_cons.try_pop() {
+                if let Some(old) = newest.replace(f) {
+                    Counters::bump(&self.counters.superseded);
+                    self.recycle(old);
+                }
+            }
+            let Some(mut frame) = newest else {
+                if self.flags.solver_done.load(Ordering::Acquire) && self.out_cons.is_empty() {
+                    break;
+                }
+                thread::park_timeout(self.config.idle_park);
+                continue;
+            };
+            frame.sent_ns = clock::now_ns();
+            for (i, sink) in self.sinks.iter_mut().enumerate() {
+                if let Err(error) = sink.emit(&frame) {
+                    self.counters
+                        .sink_errors
+                        .fetch_add(u64::from(error.failures.max(1)), Ordering::Release);
+                    let ev = Event::SinkFailed {
+                        sink: i,
+                        frame: frame.frame,
+                        error,
+                    };
+                    report(&self.events, &mut self.limit, &self.counters, ev);
+                }
+            }
+            let done = clock::now_ns();
+            Counters::bump(&self.counters.emitted);
+            let (latency, solve) = &mut self.hists;
+            latency.saturating_record(done.saturating_sub(frame.recv_ns).max(1));
+            solve.saturating_record(
+                frame
+                    .deformed_ns
+                    .saturating_sub(frame.solve_start_ns)
+                    .max(1),
+            );
+            self.recycle(frame);
+            if done.saturating_sub(last_publish) >= interval_ns {
+                last_publish = done;
+                if let Ok((mut l, mut s)) = self.hist_blank.try_recv() {
+                    l.reset();
+                    s.reset();
+                    // Equal bounds: `add` sums counts element-wise, no resize, cannot fail.
+                    let _ = l.add(&self.hists.0);
+                    let _ = s.add(&self.hists.1);
+                    let _ = self.hist_tx.try_send((l, s));
+                }
+            }
+        }
+        for (i, sink) in self.sinks.iter_mut().enumerate() {
+            if let Err(error) = sink.finish() {
+                Counters::bump(&self.counters.sink_errors);
+                let ev = Event::SinkFailed {
+                    sink: i,
+                    frame: 0,
+                    error,
+                };
+                report(&self.events, &mut self.limit, &self.counters, ev);
+            }
+        }
+        self.hists
+    }
+}

@@ -1,0 +1,360 @@
+//! Frame accounting, latency histograms and the error events that leave the real-time threads.
+//!
+//! Counters are atomics bumped by the thread that decides a frame's fate and read by whoever
+//! asks for a [`Stats`] snapshot; the latency histograms belong to the emitter thread, which
+//! copies them into recycled histograms at a low rate (no allocation) for the control side.
+//!
+//! **Accounting invariant** (checked by `tests/pipeline_*.rs`): every packet the source delivered
+//! is counted exactly once as
+//! `received = control + malformed + superseded + late + failed + emitted + in_flight`,
+//! where `in_flight` is what sits in a ring or a thread at the moment of the snapshot (0 after
+//! [`super::Pipeline::stop`]). `control` (valid packets without a frame) and `failed` (solver
+//! errors) extend the issue's list so that nothing is folded into another category.
+
+use std::fmt::{self, Write as _};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use hdrhistogram::Histogram;
+
+use super::traits::{SinkError, SourceError};
+
+/// Shared frame counters. Outcome counters are bumped with `Release` after `received`, and a
+/// snapshot reads the outcomes before `received`, so a snapshot never sees more outcomes than
+/// packets.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub(crate) received: AtomicU64,
+    pub(crate) control: AtomicU64,
+    pub(crate) malformed: AtomicU64,
+    pub(crate) superseded: AtomicU64,
+    pub(crate) late: AtomicU64,
+    pub(crate) failed: AtomicU64,
+    pub(crate) emitted: AtomicU64,
+    pub(crate) source_errors: AtomicU64,
+    pub(crate) sink_errors: AtomicU64,
+    pub(crate) events_suppressed: AtomicU64,
+    pub(crate) period_ns: AtomicU64,
+    pub(crate) deadline_ns: AtomicU64,
+}
+
+impl Counters {
+    pub(crate) fn bump(c: &AtomicU64) {
+        c.fetch_add(1, Ordering::Release);
+    }
+
+    /// Reads all counters into a snapshot (histograms are filled in by the caller).
+    pub(crate) fn snapshot(
+        &self,
+        elapsed_ns: u64,
+        latency: Histogram<u64>,
+        solve: Histogram<u64>,
+    ) -> Stats {
+        let get = |c: &AtomicU64| c.load(Ordering::Acquire);
+        let control = get(&self.control);
+        let malformed = get(&self.malformed);
+        let superseded = get(&self.superseded);
+        let late = get(&self.late);
+        let failed = get(&self.failed);
+        let emitted = get(&self.emitted);
+        let received = get(&self.received);
+        let done = control + malformed + superseded + late + failed + emitted;
+        Stats {
+            received,
+            control,
+            malformed,
+            superseded,
+            late,
+            failed,
+            emitted,
+            in_flight: received.saturating_sub(done),
+            source_errors: get(&self.source_errors),
+            sink_errors: get(&self.sink_errors),
+            events_suppressed: get(&self.events_suppressed),
+            period_ns: get(&self.period_ns),
+            deadline_ns: get(&self.deadline_ns),
+            elapsed_ns,
+            latency,
+            solve,
+        }
+    }
+}
+
+/// A snapshot of the pipeline's accounting; `Display` prints the one-line report the CLI shows
+/// periodically and at exit.
+#[derive(Debug, Clone)]
+pub struct Stats {
+    /// Packets delivered by the source.
+    pub received: u64,
+    /// Valid packets that carried no frame (server info, model definitions).
+    pub control: u64,
+    /// Packets the decoder rejected (or that did not fit the receive buffer).
+    pub malformed: u64,
+    /// Frames replaced by a newer one before they were solved or sent (latest wins).
+    pub superseded: u64,
+    /// Frames dropped because their solve would finish, or did finish, past the deadline.
+    pub late: u64,
+    /// Frames the solver returned an error for.
+    pub failed: u64,
+    /// Frames handed to every sink.
+    pub emitted: u64,
+    /// Frames in a ring or a thread at the time of the snapshot.
+    pub in_flight: u64,
+    /// Errors reported by the source (timeouts excluded).
+    pub source_errors: u64,
+    /// Failed sink sends (a frame can count several, one per failed datagram).
+    pub sink_errors: u64,
+    /// Error events not sent to the control side because of the rate limit (still counted above).
+    pub events_suppressed: u64,
+    /// Frame period measured from the stream (ns, 0 until two frames arrived).
+    pub period_ns: u64,
+    /// Deadline in force (ns after receive time; `u64::MAX` = none).
+    pub deadline_ns: u64,
+    /// Time since the pipeline started.
+    pub elapsed_ns: u64,
+    /// Receive → all sinks done, ns.
+    pub latency: Histogram<u64>,
+    /// Solver pick-up → solve done, ns.
+    pub solve: Histogram<u64>,
+}
+
+impl Stats {
+    /// Sum of the final outcomes plus `in_flight`; equals `received` when the books balance.
+    pub fn accounted(&self) -> u64 {
+        self.control
+            + self.malformed
+            + self.superseded
+            + self.late
+            + self.failed
+            + self.emitted
+            + self.in_flight
+    }
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1000.0
+}
+
+impl fmt::Display for Stats {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let rate = if self.period_ns > 0 {
+            1e9 / self.period_ns as f64
+        } else {
+            0.0
+        };
+        write!(
+            f,
+            "received {} (control {}, malformed {}), superseded {}, late {}, failed {}, emitted {}, in flight {}; \
+             source errors {}, sink errors {}; stream {:.1} Hz",
+            self.received,
+            self.control,
+            self.malformed,
+            self.superseded,
+            self.late,
+            self.failed,
+            self.emitted,
+            self.in_flight,
+            self.source_errors,
+            self.sink_errors,
+            rate,
+        )?;
+        if self.deadline_ns != u64::MAX && self.deadline_ns != 0 {
+            write!(f, ", deadline {:.0} µs", us(self.deadline_ns))?;
+        }
+        for (name, h) in [("latency", &self.latency), ("solve", &self.solve)] {
+            if !h.is_empty() {
+                write!(
+                    f,
+                    "; {name} µs p50 {:.0} p99 {:.0} max {:.0}",
+                    us(h.value_at_quantile(0.5)),
+                    us(h.value_at_quantile(0.99)),
+                    us(h.max())
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Capacity of an [`ErrorText`].
+pub const ERROR_TEXT_LEN: usize = 120;
+
+/// An error message in a fixed buffer, so an error's `Display` text can leave a real-time thread
+/// without allocating. Longer messages are cut at a character boundary.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct ErrorText {
+    len: u8,
+    buf: [u8; ERROR_TEXT_LEN],
+}
+
+impl ErrorText {
+    /// Formats `value` into a new text.
+    pub fn of(value: &dyn fmt::Display) -> Self {
+        let mut t = ErrorText {
+            len: 0,
+            buf: [0; ERROR_TEXT_LEN],
+        };
+        // Our `write_str` never fails: it truncates.
+        let _ = write!(t, "{value}");
+        t
+    }
+
+    /// The text.
+    pub fn as_str(&self) -> &str {
+        std::str::from_utf8(&self.buf[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+impl fmt::Write for ErrorText {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        let used = usize::from(self.len);
+        let room = ERROR_TEXT_LEN - used;
+        let mut n = s.len().min(room);
+        while !s.is_char_boundary(n) {
+            n -= 1;
+        }
+        self.buf[used..used + n].copy_from_slice(&s.as_bytes()[..n]);
+        self.len = u8::try_from(used + n).unwrap_or(u8::MAX);
+        Ok(())
+    }
+}
+
+impl fmt::Display for ErrorText {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl fmt::Debug for ErrorText {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fmt::Debug::fmt(self.as_str(), f)
+    }
+}
+
+/// Something the control side should hear about; sent over a bounded channel with `try_send`
+/// under a rate limit, so a flood of bad packets cannot slow the real-time threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// The decoder rejected packet number `packet` (1-based count of received packets).
+    Malformed {
+        /// Which packet.
+        packet: u64,
+        /// The decoder's message.
+        error: ErrorText,
+    },
+    /// The source reported an error (timeouts are not reported).
+    Source(SourceError),
+    /// The solver failed on a frame.
+    SolveFailed {
+        /// The frame number.
+        frame: u32,
+        /// The solver's message.
+        error: ErrorText,
+    },
+    /// A sink failed to deliver (part of) a frame.
+    SinkFailed {
+        /// Index of the sink in the list given to [`super::Pipeline::spawn`].
+        sink: usize,
+        /// The frame number.
+        frame: u32,
+        /// What failed.
+        error: SinkError,
+    },
+    /// The source ended; the pipeline drains and stops.
+    SourceEnded,
+}
+
+impl fmt::Display for Event {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Event::Malformed { packet, error } => write!(f, "packet {packet} malformed: {error}"),
+            Event::Source(e) => write!(f, "{e}"),
+            Event::SolveFailed { frame, error } => {
+                write!(f, "frame {frame}: solve failed: {error}")
+            }
+            Event::SinkFailed { sink, frame, error } => {
+                write!(f, "frame {frame}: sink {sink}: {error}")
+            }
+            Event::SourceEnded => write!(f, "source ended"),
+        }
+    }
+}
+
+/// At most `max` events per second per thread; the rest are counted as suppressed.
+#[derive(Debug)]
+pub(crate) struct RateLimit {
+    window_start_ns: u64,
+    sent: u32,
+    max: u32,
+}
+
+impl RateLimit {
+    pub(crate) fn new(max: u32) -> Self {
+        RateLimit {
+            window_start_ns: 0,
+            sent: 0,
+            max,
+        }
+    }
+
+    pub(crate) fn allow(&mut self, now_ns: u64) -> bool {
+        if now_ns.saturating_sub(self.window_start_ns) >= 1_000_000_000 {
+            self.window_start_ns = now_ns;
+            self.sent = 0;
+        }
+        if self.sent < self.max {
+            self.sent += 1;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Histogram bounds shared by the emitter's live histograms and their recycled copies (equal
+/// bounds make `Histogram::add` a plain element-wise sum, without resizing).
+pub(crate) fn new_histogram() -> Histogram<u64> {
+    // 1 ns .. 60 s at 3 significant digits: ~200 KiB each, allocated at set-up only.
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("constant histogram bounds are valid")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn error_text_truncates_on_char_boundary() {
+        let long = "é".repeat(100);
+        let t = ErrorText::of(&long);
+        assert!(t.as_str().len() <= ERROR_TEXT_LEN);
+        assert!(t.as_str().chars().all(|c| c == 'é'));
+        assert_eq!(ErrorText::of(&"short").as_str(), "short");
+    }
+
+    #[test]
+    fn rate_limit_windows() {
+        let mut r = RateLimit::new(2);
+        assert!(r.allow(1));
+        assert!(r.allow(2));
+        assert!(!r.allow(3));
+        assert!(r.allow(1_000_000_002));
+    }
+
+    #[test]
+    fn display_mentions_every_outcome() {
+        let c = Counters::default();
+        Counters::bump(&c.received);
+        Counters::bump(&c.emitted);
+        let s = c.snapshot(1, new_histogram(), new_histogram());
+        assert_eq!(s.accounted(), s.received);
+        let text = s.to_string();
+        for word in [
+            "received 1",
+            "superseded 0",
+            "late 0",
+            "emitted 1",
+            "in flight 0",
+        ] {
+            assert!(text.contains(word), "{text}");
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! The four seams of the pipeline: where packets come from, how they become marker frames, how a
+//! marker frame becomes a solved avatar frame, and where solved frames go.
+//!
+//! The pipeline is generic over [`PacketSource`], [`FrameDecoder`] and [`Solver`] (one of each,
+//! moved into their threads, so the per-frame calls are statically dispatched and inlinable), and
+//! takes sinks as `Box<dyn Sink + Send>` because a bridge sends to several destinations of
+//! different kinds at once. All four traits are object-safe and implemented for `Box<T>`, so a
+//! CLI that chooses the source at run time (live NatNet, serial, log replay, simulator) can pass
+//! a `Box<dyn PacketSource + Send>` without a second code path.
+//!
+//! Every method here runs on a real-time thread once per packet or frame: implementations must
+//! not allocate, take locks or block other than in the I/O itself (a source's bounded wait).
+
+use std::fmt;
+
+use super::frame::{MarkerFrame, SolvedFrame, SolvedLayout};
+
+/// Which channel a packet arrived on; NatNet unicast frames may arrive on the command socket as
+/// well as the data socket, so a decoder may care.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PacketKind {
+    /// The data channel (NatNet data port 1511, a serial stream, a replayed data packet).
+    Data,
+    /// The command channel (NatNet command port 1510: server info, model definitions, responses).
+    Command,
+}
+
+/// What [`PacketSource::next_packet`] wrote into the caller's buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Received {
+    /// Bytes written at the start of the buffer; never more than the buffer's length.
+    pub len: usize,
+    /// Receive time on [`crate::pipeline::clock`], taken right after the receive call returned
+    /// (a replayed log stamps the time it hands the packet out, or the logged time under a
+    /// fixed clock).
+    pub recv_ns: u64,
+    /// The channel the packet came from.
+    pub kind: PacketKind,
+}
+
+/// Why a source produced no packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceError {
+    /// Nothing arrived within the source's bounded wait. Not an error: it lets the reader check
+    /// its stop flag, so a source must return it at least every few hundred milliseconds.
+    Timeout,
+    /// The source is exhausted (end of a replayed log); the pipeline drains and finishes.
+    End,
+    /// A packet did not fit the buffer (`len` is its size as far as the source knows it); it is
+    /// counted as malformed and the reader goes on.
+    TooLarge {
+        /// Size of the packet that was cut, if known (else the buffer size).
+        len: usize,
+    },
+    /// An I/O error. `retry: true` means the reader should go on (the source reconnects by itself
+    /// or the error was transient); `false` stops the pipeline.
+    Io {
+        /// The error's kind.
+        kind: std::io::ErrorKind,
+        /// Whether calling `next_packet` again can help.
+        retry: bool,
+    },
+}
+
+impl fmt::Display for SourceError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SourceError::Timeout => write!(f, "no packet within the source's wait"),
+            SourceError::End => write!(f, "source ended"),
+            SourceError::TooLarge { len } => {
+                write!(f, "packet of {len} bytes does not fit the receive buffer")
+            }
+            SourceError::Io { kind, retry } => write!(
+                f,
+                "source I/O error: {kind} ({})",
+                if *retry { "retrying" } else { "giving up" }
+            ),
+        }
+    }
+}
+
+impl std::error::Error for SourceError {}
+
+/// Where packets come from: the live NatNet client, a serial reader, a log replayer, the
+/// simulator, or a wrapper (recorder, fault injector) around any of them.
+pub trait PacketSource {
+    /// Waits a bounded time for the next packet and copies it into `buf`.
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError>;
+}
+
+impl<T: PacketSource + ?Sized> PacketSource for Box<T> {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        (**self).next_packet(buf)
+    }
+}
+
+/// What a decoder made of a packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decoded {
+    /// `out` holds a new marker frame.
+    Frame,
+    /// The packet was valid but carries no frame (server info, model definitions, a response);
+    /// it may have changed the decoder's state (version, labels, model generation).
+    Control,
+}
+
+/// Packet bytes → [`MarkerFrame`]. Stateful: it keeps what earlier packets told it (NatNet
+/// version from server info, marker labels from model definitions).
+pub trait FrameDecoder {
+    /// A decode failure; its `Display` text travels in a fixed-size [`super::ErrorText`].
+    type Error: fmt::Display;
+
+    /// Decodes `packet` (as described by `rx`). On [`Decoded::Frame`] the decoder has filled
+    /// `out` (which the pipeline cleared and stamped with `rx.recv_ns` beforehand).
+    fn decode(
+        &mut self,
+        packet: &[u8],
+        rx: &Received,
+        out: &mut MarkerFrame,
+    ) -> Result<Decoded, Self::Error>;
+}
+
+impl<T: FrameDecoder + ?Sized> FrameDecoder for Box<T> {
+    type Error = T::Error;
+    fn decode(
+        &mut self,
+        packet: &[u8],
+        rx: &Received,
+        out: &mut MarkerFrame,
+    ) -> Result<Decoded, Self::Error> {
+        (**self).decode(packet, rx, out)
+    }
+}
+
+/// [`MarkerFrame`] → [`SolvedFrame`]: label mapping, stabilisation, RBF retarget, LBS deform.
+pub trait Solver {
+    /// A solve failure (e.g. too few markers visible); the frame is counted as failed.
+    type Error: fmt::Display;
+
+    /// The sizes of the frames this solver writes; every [`SolvedFrame`] is allocated with it.
+    fn layout(&self) -> SolvedLayout;
+
+    /// Solves `input` into `out` in place. The pipeline has already copied the frame number,
+    /// model generation and timestamps into `out`; the solver fills `points`, `vertices`, `head`
+    /// and may stamp `solved_ns` between retargeting and deformation. It must not resize the
+    /// vectors.
+    fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame)
+        -> Result<(), Self::Error>;
+}
+
+impl<T: Solver + ?Sized> Solver for Box<T> {
+    type Error = T::Error;
+    fn layout(&self) -> SolvedLayout {
+        (**self).layout()
+    }
+    fn solve_into(
+        &mut self,
+        input: &MarkerFrame,
+        out: &mut SolvedFrame,
+    ) -> Result<(), Self::Error> {
+        (**self).solve_into(input, out)
+    }
+}
+
+/// A sink could not deliver (all or part of) a frame. `Copy`, so it leaves the emitter thread
+/// without allocating.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SinkError {
+    /// The first error's kind (`ConnectionRefused` for an OSC destination nobody listens on).
+    pub kind: std::io::ErrorKind,
+    /// How many sends of this frame failed.
+    pub failures: u32,
+}
+
+impl fmt::Display for SinkError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} send(s) failed: {}", self.failures, self.kind)
+    }
+}
+
+impl std::error::Error for SinkError {}
+
+/// Where solved frames go: OSC destinations, files.
+pub trait Sink {
+    /// Sends one frame. Must never block and never stop on a failed destination: report the
+    /// failure and carry on with the next frame.
+    fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError>;
+
+    /// Called once when the pipeline stops (flush a file, say goodbye); may block briefly.
+    fn finish(&mut self) -> Result<(), SinkError> {
+        Ok(())
+    }
+}
+
+impl<T: Sink + ?Sized> Sink for Box<T> {
+    fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
+        (**self).emit(frame)
+    }
+    fn finish(&mut self) -> Result<(), SinkError> {
+        (**self).finish()
+    }
+}
