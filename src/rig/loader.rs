@@ -1,0 +1,382 @@
+//! The loaded [`Rig`] and its TOML loader (format: docs/rigs.md). Set-up only; the per-frame
+//! path reads the finished `Rig` (e.g. [`Rig::fp_for_label`], a hash lookup without allocation).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use serde::Deserialize;
+
+use super::error::{RigError, RigErrorKind};
+use super::select::{self, Context, Selector};
+use super::{Mesh, Tags};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    name: String,
+    mesh: String,
+    gltf_mesh: Option<String>,
+    units: Option<String>,
+    scale: Option<f32>,
+    up: Option<String>,
+    feature_points: Vec<FpFile>,
+    #[serde(default)]
+    markers: BTreeMap<String, String>,
+    mask: MaskFile,
+    #[serde(default)]
+    tags: Vec<TagRule>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FpFile {
+    name: String,
+    vertex: Option<u32>,
+    position: Option<[f32; 3]>,
+    #[serde(default)]
+    tags: Vec<String>,
+    #[serde(default)]
+    stable: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MaskFile {
+    include: Vec<Selector>,
+    #[serde(default)]
+    exclude: Vec<Selector>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TagRule {
+    tag: String,
+    select: Vec<Selector>,
+}
+
+/// One feature point of a rig.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeaturePoint {
+    /// Name, the same on every rig for the same anatomical spot (`BrowInnerL`, …).
+    pub name: String,
+    /// The mesh vertex it sits on.
+    pub vertex: u32,
+    /// Its neutral position: `mesh.positions[vertex]`, metres, Y-up.
+    pub position: Vec3,
+    /// Its region tags.
+    pub tags: Tags,
+    /// True for points used for head stabilisation (bone that expressions barely move).
+    pub stable: bool,
+}
+
+/// A loaded, validated rig: mesh in metres and Y-up, feature points, marker-label map, face mask
+/// and region tags. Every index in it is valid for `mesh`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    /// The rig's `name`.
+    pub name: String,
+    /// The rig file it was loaded from.
+    pub file: PathBuf,
+    /// The mesh file (resolved relative to the rig file).
+    pub mesh_file: PathBuf,
+    /// The mesh, converted to metres and Y-up (face toward +Z on the shipped rigs). Vertex ids
+    /// are the mesh file's.
+    pub mesh: Mesh,
+    /// Metres per unit of the mesh file (0.01 for a centimetre mesh).
+    pub metres_per_unit: f32,
+    /// The feature points, in file order.
+    pub feature_points: Vec<FeaturePoint>,
+    /// Mocap marker label → index into `feature_points`.
+    pub label_to_fp: HashMap<String, usize>,
+    /// Vertices that may move, sorted ascending.
+    pub mask: Vec<u32>,
+    /// Per vertex: is it in `mask`.
+    pub in_mask: Vec<bool>,
+    /// Per vertex region tags (`Tags::NONE` outside the mask).
+    pub vertex_tags: Vec<Tags>,
+    /// Per feature point region tags (same order as `feature_points`).
+    pub fp_tags: Vec<Tags>,
+    /// Indices into `feature_points` of the stable points, ascending.
+    pub stable: Vec<usize>,
+}
+
+impl Rig {
+    /// Loads and validates a rig file. See docs/rigs.md for the format; every failure is a
+    /// [`RigError`] naming the file and the key.
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let err = |key: &str, kind| RigError {
+            file: path.to_path_buf(),
+            key: key.to_string(),
+            kind,
+        };
+        let text =
+            std::fs::read_to_string(path).map_err(|e| err("", RigErrorKind::Io(e.kind())))?;
+        let file: RigFile =
+            toml::from_str(&text).map_err(|e| err("", RigErrorKind::Toml(e.to_string())))?;
+
+        // Units and axes first: cheap to check before loading a large mesh.
+        let metres_per_unit = match (&file.units, file.scale) {
+            (Some(u), None) => match u.as_str() {
+                "mm" => 0.001,
+                "cm" => 0.01,
+                "m" => 1.0,
+                "inch" | "in" => 0.0254,
+                _ => return Err(err("units", RigErrorKind::BadUnits(u.clone()))),
+            },
+            (None, Some(s)) if s.is_finite() && s > 0.0 => s,
+            (None, Some(s)) => return Err(err("scale", RigErrorKind::BadUnits(s.to_string()))),
+            (Some(_), Some(_)) => {
+                return Err(err(
+                    "scale",
+                    RigErrorKind::BadUnits("units and scale".into()),
+                ))
+            }
+            (None, None) => return Err(err("units", RigErrorKind::BadUnits(String::new()))),
+        };
+        let z_up = match file.up.as_deref().unwrap_or("+y") {
+            "+y" | "y" => false,
+            "+z" | "z" => true,
+            other => return Err(err("up", RigErrorKind::BadUp(other.to_string()))),
+        };
+
+        let mesh_file = path.parent().unwrap_or(Path::new(".")).join(&file.mesh);
+        let raw = Mesh::load(&mesh_file, file.gltf_mesh.as_deref())
+            .map_err(|e| err("mesh", RigErrorKind::Mesh(e)))?;
+        let n = raw.vertex_count();
+
+        // Feature point names first: selectors may refer to them.
+        let mut fp_names: Vec<String> = Vec::with_capacity(file.feature_points.len());
+        for (i, fp) in file.feature_points.iter().enumerate() {
+            if fp_names.contains(&fp.name) {
+                return Err(err(
+                    &format!("feature_points[{i}].name"),
+                    RigErrorKind::DuplicateFeaturePoint(fp.name.clone()),
+                ));
+            }
+            fp_names.push(fp.name.clone());
+        }
+
+        // Mask = union(include) − union(exclude), in the file's frame.
+        let cx = Context {
+            positions: &raw.positions,
+            voronoi: None,
+            fp_names: &fp_names,
+        };
+        let mut in_mask = vec![false; n];
+        for (i, s) in file.mask.include.iter().enumerate() {
+            select::apply(s, &cx, &mut in_mask)
+                .map_err(|(k, e)| err(&format!("mask.include[{i}]{k}"), e))?;
+        }
+        let mut excluded = vec![false; n];
+        for (i, s) in file.mask.exclude.iter().enumerate() {
+            select::apply(s, &cx, &mut excluded)
+                .map_err(|(k, e)| err(&format!("mask.exclude[{i}]{k}"), e))?;
+        }
+        for (m, x) in in_mask.iter_mut().zip(&excluded) {
+            *m &= !x;
+        }
+        let mask: Vec<u32> = (0..n as u32).filter(|&v| in_mask[v as usize]).collect();
+        if mask.is_empty() {
+            return Err(err("mask", RigErrorKind::EmptyMask));
+        }
+
+        // Feature points: vertex or snapped position, inside the mask, distinct vertices.
+        let mut fp_vertices: Vec<u32> = Vec::with_capacity(fp_names.len());
+        let mut fp_tags = Vec::with_capacity(fp_names.len());
+        for (i, fp) in file.feature_points.iter().enumerate() {
+            let key = |k: &str| format!("feature_points[{i}].{k}");
+            let vertex = match (fp.vertex, fp.position) {
+                (Some(v), None) => {
+                    if v as usize >= n {
+                        return Err(err(
+                            &key("vertex"),
+                            RigErrorKind::VertexOutOfRange { index: v, count: n },
+                        ));
+                    }
+                    if !in_mask[v as usize] {
+                        return Err(err(
+                            &key("vertex"),
+                            RigErrorKind::FeaturePointOutsideMask {
+                                name: fp.name.clone(),
+                                vertex: v,
+                            },
+                        ));
+                    }
+                    v
+                }
+                (None, Some(p)) => {
+                    let p = Vec3::from_array(p);
+                    if !p.is_finite() {
+                        return Err(err(&key("position"), RigErrorKind::BadNumber));
+                    }
+                    // Snapped to the nearest mask vertex, so it is inside the mask by construction.
+                    *mask
+                        .iter()
+                        .min_by(|&&a, &&b| {
+                            raw.positions[a as usize]
+                                .distance_squared(p)
+                                .total_cmp(&raw.positions[b as usize].distance_squared(p))
+                        })
+                        .expect("mask is not empty")
+                }
+                _ => return Err(err(&key("vertex"), RigErrorKind::VertexOrPosition)),
+            };
+            if fp_vertices.contains(&vertex) {
+                return Err(err(&key("vertex"), RigErrorKind::SharedVertex { vertex }));
+            }
+            fp_vertices.push(vertex);
+            let mut tags = Tags::NONE;
+            for (j, t) in fp.tags.iter().enumerate() {
+                let tag = Tags::from_name(t).ok_or_else(|| {
+                    err(
+                        &format!("feature_points[{i}].tags[{j}]"),
+                        RigErrorKind::UnknownTag(t.clone()),
+                    )
+                })?;
+                tags = tags.union(tag);
+            }
+            fp_tags.push(tags);
+        }
+        let stable: Vec<usize> = (0..fp_names.len())
+            .filter(|&i| file.feature_points[i].stable)
+            .collect();
+        if stable.len() < 3 {
+            return Err(err(
+                "feature_points",
+                RigErrorKind::TooFewStable { got: stable.len() },
+            ));
+        }
+
+        // Marker labels (a label mapped twice is a duplicate TOML key, reported by the parser).
+        let mut label_to_fp = HashMap::with_capacity(file.markers.len());
+        for (label, fp) in &file.markers {
+            let i = fp_names.iter().position(|n| n == fp).ok_or_else(|| {
+                err(
+                    &format!("markers.{label}"),
+                    RigErrorKind::UnknownFeaturePoint(fp.clone()),
+                )
+            })?;
+            label_to_fp.insert(label.clone(), i);
+        }
+
+        // Vertex tags: each rule's selectors, restricted to the mask.
+        let voronoi =
+            select::geodesic_voronoi(&raw.positions, &raw.triangles, &in_mask, &fp_vertices);
+        let cx = Context {
+            positions: &raw.positions,
+            voronoi: Some(&voronoi),
+            fp_names: &fp_names,
+        };
+        let mut vertex_tags = vec![Tags::NONE; n];
+        for (i, rule) in file.tags.iter().enumerate() {
+            let tag = Tags::from_name(&rule.tag).ok_or_else(|| {
+                err(
+                    &format!("tags[{i}].tag"),
+                    RigErrorKind::UnknownTag(rule.tag.clone()),
+                )
+            })?;
+            let mut picked = vec![false; n];
+            for (j, s) in rule.select.iter().enumerate() {
+                select::apply(s, &cx, &mut picked)
+                    .map_err(|(k, e)| err(&format!("tags[{i}].select[{j}]{k}"), e))?;
+            }
+            for v in 0..n {
+                if picked[v] && in_mask[v] {
+                    vertex_tags[v] = vertex_tags[v].union(tag);
+                }
+            }
+        }
+
+        // Finally: metres, Y-up.
+        let convert = |p: Vec3| {
+            let p = if z_up { Vec3::new(p.x, p.z, -p.y) } else { p };
+            p * metres_per_unit
+        };
+        let mesh = Mesh {
+            positions: raw.positions.iter().map(|&p| convert(p)).collect(),
+            triangles: raw.triangles,
+        };
+        let feature_points = fp_names
+            .into_iter()
+            .zip(&fp_vertices)
+            .zip(&fp_tags)
+            .enumerate()
+            .map(|(i, ((name, &vertex), &tags))| FeaturePoint {
+                name,
+                vertex,
+                position: mesh.positions[vertex as usize],
+                tags,
+                stable: file.feature_points[i].stable,
+            })
+            .collect();
+        Ok(Rig {
+            name: file.name,
+            file: path.to_path_buf(),
+            mesh_file,
+            mesh,
+            metres_per_unit,
+            feature_points,
+            label_to_fp,
+            mask,
+            in_mask,
+            vertex_tags,
+            fp_tags,
+            stable,
+        })
+    }
+
+    /// Number of feature points.
+    pub fn fp_count(&self) -> usize {
+        self.feature_points.len()
+    }
+
+    /// Index of the feature point called `name`.
+    pub fn fp_index(&self, name: &str) -> Option<usize> {
+        self.feature_points.iter().position(|f| f.name == name)
+    }
+
+    /// The feature point a mocap marker label drives (a label as received, e.g. from a NatNet
+    /// marker set description). No allocation: safe on the per-frame path.
+    pub fn fp_for_label(&self, label: &[u8]) -> Option<usize> {
+        std::str::from_utf8(label)
+            .ok()
+            .and_then(|s| self.label_to_fp.get(s).copied())
+    }
+
+    /// The feature point a label drives, for `&str` labels.
+    pub fn fp_for_label_str(&self, label: &str) -> Option<usize> {
+        self.label_to_fp.get(label).copied()
+    }
+
+    /// The label(s) of feature point `fp`, sorted (set-up helper, allocates).
+    pub fn labels_of(&self, fp: usize) -> Vec<&str> {
+        let mut l: Vec<&str> = self
+            .label_to_fp
+            .iter()
+            .filter(|&(_, &i)| i == fp)
+            .map(|(k, _)| k.as_str())
+            .collect();
+        l.sort_unstable();
+        l
+    }
+
+    /// Feature point vertex ids, in feature point order (the plain input of the retarget and
+    /// deform layers).
+    pub fn fp_vertices(&self) -> Vec<u32> {
+        self.feature_points.iter().map(|f| f.vertex).collect()
+    }
+
+    /// Feature point neutral positions (metres), in feature point order.
+    pub fn fp_positions(&self) -> Vec<Vec3> {
+        self.feature_points.iter().map(|f| f.position).collect()
+    }
+
+    /// Feature point names, in order.
+    pub fn fp_names(&self) -> Vec<&str> {
+        self.feature_points
+            .iter()
+            .map(|f| f.name.as_str())
+            .collect()
+    }
+}
