@@ -27,6 +27,7 @@
 pub mod cli;
 pub mod deform;
 pub mod io;
+pub mod natnet_client;
 pub mod pipeline;
 pub mod retarget;
 pub mod rig;

@@ -4,5 +4,6 @@
 //! sans-IO code in [`crate::wire`]. Errors say whether retrying helps.
 
 pub mod capture;
+pub mod natnet;
 pub mod reassembly;
 pub mod udp;
