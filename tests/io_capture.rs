@@ -352,3 +352,35 @@ fn fragment_flood_is_bounded_and_reported() {
     assert_eq!(evicted, 200 - ReassemblyLimits::default().max_datagrams);
     assert_eq!(r.stats().incomplete, 200);
 }
+
+#[test]
+fn real_motive_session_pcapng() {
+    let path: std::path::PathBuf = [
+        env!("CARGO_MANIFEST_DIR"),
+        "tests/data/natnet/motive-2.1.0-natnet-3.0-session.pcapng",
+    ]
+    .iter()
+    .collect();
+    let mut r = CaptureReader::open(&path).unwrap();
+    let mut d = Vec::new();
+    while let Some(e) = r.next_event() {
+        match e.unwrap() {
+            CaptureEvent::Datagram(x) => d.push(x),
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!(d.len(), 550);
+    assert_eq!(d[0].src, "192.168.0.100:49465".parse().unwrap());
+    assert_eq!(d[0].dst, "192.168.0.255:1510".parse().unwrap());
+    assert_eq!(d[10].dst, SocketAddrV4::new(GROUP, 1511));
+    assert_eq!(d[10].payload.len(), 336);
+    let golden =
+        std::fs::read(path.with_file_name("motive-2.1.0-natnet-3.0-frame-162734.bin")).unwrap();
+    assert_eq!(d[10].payload, golden, "pcapng #10 is the 162734 fixture");
+    let last =
+        std::fs::read(path.with_file_name("motive-2.1.0-natnet-3.0-frame-163251.bin")).unwrap();
+    assert_eq!(d[549].payload, last);
+    // 2017-10-29, microsecond resolution
+    assert_eq!(d[10].timestamp.as_micros(), 1_509_244_025_141_882);
+    assert_eq!(r.stats().packets, 550);
+}

@@ -123,6 +123,8 @@ pub enum Event {
 }
 
 /// What [`Client::handle_datagram`] made of one datagram.
+// The frame view is the big variant and the common one; boxing it would allocate per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum Datagram<'a> {
     /// A validated frame of data, borrowed from the datagram.
