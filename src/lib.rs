@@ -31,6 +31,7 @@ pub mod natnet_client;
 pub mod pipeline;
 pub mod retarget;
 pub mod rig;
+pub mod score;
 #[path = "../simulators/mod.rs"]
 pub mod sim;
 pub mod wire;

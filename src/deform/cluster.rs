@@ -19,8 +19,10 @@
 //!   modified Shepard weights over the k nearest, `w_i ∝ ((R − d_i)/(R d_i))²` with `R` the
 //!   distance to the (k+1)-th nearest feature point (continuous where the neighbour set changes;
 //!   `w = 1` at a feature point itself). `Compact` gives each feature point a support radius
-//!   `R_i = radius_scale ×` (distance to its nearest other feature point, in the variant's metric)
-//!   and the kernel `φ_i(d) = (1 − (d/R_i)²)²` for `d < R_i`, else 0; then
+//!   `R_i = radius_scale ×` (Euclidean distance to its nearest other feature point — a measure of
+//!   the local marker density, the same for every variant; measured on ICT-FaceKit, taking it in
+//!   the geodesic / region metric instead made an upper-lid marker's support reach the brow, and
+//!   a blink scored worse than doing nothing) and the kernel `φ_i(d) = (1 − (d/R_i)²)²` for `d < R_i`, else 0; then
 //!   `w_i = (φ_i/d_i²) / Σ_j (φ_j/d_j²) · min(1, Σ_j φ_j)`: Shepard weights (so a feature
 //!   point's own vertex follows it exactly) times a coverage envelope that is 1 where the supports
 //!   overlap enough (between feature points) and falls smoothly to 0 away from all of them, so a
@@ -486,47 +488,24 @@ pub fn cluster(
                 }
             }
         }
-        // Spacing: distance (same metric) to the nearest other feature point.
-        for (other, &v) in input.fp_vertices.iter().enumerate() {
-            if other == fp {
-                continue;
-            }
-            let d = match &adjacency {
-                None => mesh.positions[v as usize]
-                    .as_dvec3()
-                    .distance(src.as_dvec3()),
-                Some(_) => {
-                    let l = local[v as usize];
-                    dist[l as usize]
-                }
-            };
-            if regions && ftag(fp).conflicts(ftag(other)) {
-                continue;
-            }
-            spacing[fp] = spacing[fp].min(d);
-        }
+        // Spacing: Euclidean distance to the nearest other feature point, whatever the metric
+        // (see module docs: it measures marker density, and an upper lid's radius must stay as
+        // small as its distance to the lower lid even though regions forbid that influence).
+        spacing[fp] = input
+            .fp_vertices
+            .iter()
+            .enumerate()
+            .filter(|&(o, _)| o != fp)
+            .map(|(_, &v)| mesh.positions[v as usize].as_dvec3().distance(src.as_dvec3()))
+            .fold(f64::INFINITY, f64::min);
         if !spacing[fp].is_finite() {
-            // Isolated in its metric: fall back to the Euclidean spacing, or for a lone feature
-            // point to the farthest mask vertex it reaches.
-            spacing[fp] = input
-                .fp_vertices
+            // A lone feature point: the farthest mask vertex it reaches.
+            spacing[fp] = dist
                 .iter()
-                .enumerate()
-                .filter(|&(o, _)| o != fp)
-                .map(|(_, &v)| {
-                    mesh.positions[v as usize]
-                        .as_dvec3()
-                        .distance(src.as_dvec3())
-                })
-                .fold(f64::INFINITY, f64::min);
-            if !spacing[fp].is_finite() {
-                spacing[fp] = dist
-                    .iter()
-                    .copied()
-                    .filter(|d| d.is_finite())
-                    .fold(0.0, f64::max)
-                    .max(f64::MIN_POSITIVE);
-            }
+                .copied()
+                .filter(|d| d.is_finite())
+                .fold(0.0, f64::max)
+                .max(f64::MIN_POSITIVE);
         }
         let r = match opts.falloff {
             Falloff::Partition => 1.0,
