@@ -23,7 +23,7 @@ use crate::deform::{
 };
 use crate::retarget::{LengthMismatch, RbfOptions, RetargetError, RetargetOutput, Retargeter};
 use crate::rig::blendshapes::BlendError;
-use crate::rig::{Blendshapes, Mesh, Tags};
+use crate::rig::{Blendshapes, Mesh, Rig, Tags};
 
 /// The rig as the score needs it, plain (no file format). Everything in metres.
 #[derive(Debug, Clone, Copy)]
@@ -42,6 +42,30 @@ pub struct ScoreRig<'a> {
     pub vertex_tags: &'a [Tags],
     /// Region tags per feature point (empty = none).
     pub fp_tags: &'a [Tags],
+}
+
+/// Scores a loaded rig (its mesh, feature points, stable points, mask and tags) against
+/// blendshapes whose deltas are in metres in the rig's axes.
+pub fn score_rig(
+    rig: &Rig,
+    shapes: &Blendshapes,
+    expressions: &[Expression],
+    methods: &[Method],
+) -> Result<Report, ScoreError> {
+    let fp_vertices = rig.fp_vertices();
+    score(
+        &ScoreRig {
+            mesh: &rig.mesh,
+            shapes,
+            fp_vertices: &fp_vertices,
+            stable: &rig.stable,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        },
+        expressions,
+        methods,
+    )
 }
 
 /// One scored expression: blend weights over the rig's shapes.
@@ -70,15 +94,27 @@ pub fn standard_expressions(shapes: &Blendshapes) -> Vec<Expression> {
         ("blink_both", &[("eyeBlink_L", 1.0), ("eyeBlink_R", 1.0)]),
         (
             "smile_open",
-            &[("mouthSmile_L", 0.8), ("mouthSmile_R", 0.8), ("jawOpen", 0.5)],
+            &[
+                ("mouthSmile_L", 0.8),
+                ("mouthSmile_R", 0.8),
+                ("jawOpen", 0.5),
+            ],
         ),
         (
             "surprise",
-            &[("browInnerUp_L", 1.0), ("browInnerUp_R", 1.0), ("jawOpen", 0.7)],
+            &[
+                ("browInnerUp_L", 1.0),
+                ("browInnerUp_R", 1.0),
+                ("jawOpen", 0.7),
+            ],
         ),
         (
             "frown_pucker",
-            &[("browDown_L", 0.7), ("browDown_R", 0.7), ("mouthPucker", 0.8)],
+            &[
+                ("browDown_L", 0.7),
+                ("browDown_R", 0.7),
+                ("mouthPucker", 0.8),
+            ],
         ),
     ];
     'mix: for (name, parts) in mixes {
@@ -117,8 +153,18 @@ impl Method {
     }
 }
 
+/// The shipped default: [`ClusterOptions::default`] and [`RbfOptions::default`], as the live
+/// bridge runs it (with head stabilisation).
+pub fn default_method() -> Method {
+    Method {
+        cluster: ClusterOptions::default(),
+        rbf: RbfOptions::default(),
+        stabilize: true,
+    }
+}
+
 /// The standard grid: every clustering variant × {partition, compact ×1, ×1.5, ×2} falloff ×
-/// affine off / on, k = 4.
+/// affine off / on, k = 4, without stabilisation; then the default with stabilisation.
 pub fn standard_methods() -> Vec<Method> {
     let mut out = Vec::new();
     for variant in ClusterVariant::ALL {
@@ -141,6 +187,7 @@ pub fn standard_methods() -> Vec<Method> {
             }
         }
     }
+    out.push(default_method());
     out
 }
 
@@ -287,7 +334,11 @@ impl Report {
                 if m.method.rbf.affine { "on" } else { "off" },
                 if m.method.stabilize { "yes" } else { "no" }
             );
-            for (v, b) in m.per_expression_mean.iter().zip(&self.do_nothing_per_expression) {
+            for (v, b) in m
+                .per_expression_mean
+                .iter()
+                .zip(&self.do_nothing_per_expression)
+            {
                 let _ = write!(s, " {:.2} |", rel(*v, *b));
             }
             let _ = writeln!(s);
@@ -300,9 +351,15 @@ impl Report {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ScoreError {
     /// The blendshapes are for a mesh with another vertex count.
-    VertexCount { mesh: usize, shapes: usize },
+    VertexCount {
+        mesh: usize,
+        shapes: usize,
+    },
     /// An expression's weights do not match the shapes.
-    Blend { expression: usize, error: BlendError },
+    Blend {
+        expression: usize,
+        error: BlendError,
+    },
     Cluster(ClusterError),
     Retarget(RetargetError),
     Lbs(LbsError),
@@ -408,7 +465,10 @@ pub fn score(
     // Identity at neutral, both RBF forms.
     let mut neutral_displacement = [0.0; 2];
     let mut out = RetargetOutput::new(nfp);
-    for (slot, opts) in [RbfOptions::PAPER, RbfOptions::AFFINE].into_iter().enumerate() {
+    for (slot, opts) in [RbfOptions::PAPER, RbfOptions::AFFINE]
+        .into_iter()
+        .enumerate()
+    {
         let mut r = Retargeter::new(&s0, &s0, rig.stable, opts).map_err(ScoreError::Retarget)?;
         r.solve_into(&s0, &mut out)?;
         neutral_displacement[slot] = out

@@ -19,6 +19,7 @@ use std::fmt;
 use clap::{Parser, Subcommand};
 
 pub mod inspect;
+pub mod score;
 
 /// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
 #[derive(Debug, Parser)]
@@ -42,6 +43,8 @@ pub struct Cli {
 pub enum Command {
     /// Decode NatNet packets from raw packet files (.bin), pcap/pcapng captures or a live server and print them.
     Inspect(inspect::InspectArgs),
+    /// Score the retargeting method against blendshape ground truth (mean / p95 vertex error per variant).
+    Score(score::ScoreArgs),
 }
 
 /// Options every subcommand sees.
@@ -125,5 +128,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     init_logging(globals);
     match cli.command {
         Command::Inspect(args) => inspect::run(args.into_config()?, globals),
+        Command::Score(args) => score::run(args.into_config()?, globals),
     }
 }

@@ -98,13 +98,15 @@ pub struct ClusterOptions {
 }
 
 impl Default for ClusterOptions {
-    /// Geodesic + regions with a compact falloff of 1.5× the feature-point spacing, k = 4: the
-    /// best of the measured variants on ICT-FaceKit (docs/quality.md).
+    /// Geodesic + regions with a compact falloff of 2× the feature-point spacing, k = 4. Measured
+    /// on ICT-FaceKit (docs/quality.md): mean vertex error 0.49 of doing nothing, within 1 % of
+    /// the best pooled mean (Euclidean, ×1.5), best jaw opening of the compact-falloff rows, and the only
+    /// family that guarantees no influence across the lips and lids.
     fn default() -> Self {
         ClusterOptions {
             variant: ClusterVariant::GeodesicRegions,
             k: 4,
-            falloff: Falloff::Compact { radius_scale: 1.5 },
+            falloff: Falloff::Compact { radius_scale: 2.0 },
         }
     }
 }
@@ -496,7 +498,11 @@ pub fn cluster(
             .iter()
             .enumerate()
             .filter(|&(o, _)| o != fp)
-            .map(|(_, &v)| mesh.positions[v as usize].as_dvec3().distance(src.as_dvec3()))
+            .map(|(_, &v)| {
+                mesh.positions[v as usize]
+                    .as_dvec3()
+                    .distance(src.as_dvec3())
+            })
             .fold(f64::INFINITY, f64::min);
         if !spacing[fp].is_finite() {
             // A lone feature point: the farthest mask vertex it reaches.
