@@ -20,6 +20,8 @@ struct RigFile {
     units: Option<String>,
     scale: Option<f32>,
     up: Option<String>,
+    #[serde(default)]
+    stitch_seams: bool,
     feature_points: Vec<FpFile>,
     #[serde(default)]
     markers: BTreeMap<String, String>,
@@ -141,8 +143,11 @@ impl Rig {
         };
 
         let mesh_file = path.parent().unwrap_or(Path::new(".")).join(&file.mesh);
-        let raw = Mesh::load(&mesh_file, file.gltf_mesh.as_deref())
+        let mut raw = Mesh::load(&mesh_file, file.gltf_mesh.as_deref())
             .map_err(|e| err("mesh", RigErrorKind::Mesh(e)))?;
+        if file.stitch_seams {
+            raw.stitch_seams();
+        }
         let n = raw.vertex_count();
 
         // Feature point names first: selectors may refer to them.

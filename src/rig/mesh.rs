@@ -36,6 +36,31 @@ impl Mesh {
         self.positions.len()
     }
 
+    /// Joins vertices that sit at bitwise-identical positions (UV or normal seams: glTF splits a
+    /// vertex wherever its texture coordinates differ) by appending one zero-area triangle
+    /// `[a, b, b]` per duplicate `b` of a first occurrence `a`. Vertex ids and positions stay as
+    /// they are (the renderer addresses them), but every edge-graph consumer (mask geodesics,
+    /// clustering) now sees the zero-length edge `a`–`b` and so walks across the seam instead of
+    /// treating each UV island as a separate surface. Returns the number of stitches added.
+    pub fn stitch_seams(&mut self) -> usize {
+        let mut first: std::collections::HashMap<[u32; 3], u32> =
+            std::collections::HashMap::with_capacity(self.positions.len());
+        let mut added = 0;
+        for (v, p) in self.positions.iter().enumerate() {
+            let key = p.to_array().map(f32::to_bits);
+            match first.get(&key) {
+                Some(&a) => {
+                    self.triangles.push([a, v as u32, v as u32]);
+                    added += 1;
+                }
+                None => {
+                    first.insert(key, v as u32);
+                }
+            }
+        }
+        added
+    }
+
     /// Loads an OBJ, GLB or glTF file, chosen by extension (`.obj`, `.glb`, `.gltf`).
     ///
     /// For glTF files `gltf_mesh` names the mesh to take (`None`: the file must hold exactly one
@@ -310,6 +335,15 @@ mod tests {
         assert_eq!(m.vertex_count(), 5);
         assert_eq!(m.positions[4], Vec3::splat(9.0));
         assert_eq!(m.triangles, vec![[3, 2, 1], [3, 1, 0], [2, 3, 4]]);
+    }
+
+    #[test]
+    fn seams_are_stitched_with_zero_area_triangles() {
+        let text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\nf 4 5 3\n";
+        let mut m = Mesh::parse_obj(text).unwrap();
+        assert_eq!(m.stitch_seams(), 1);
+        assert_eq!(m.triangles.last(), Some(&[1, 3, 3]));
+        assert_eq!(m.vertex_count(), 5);
     }
 
     #[test]
