@@ -329,7 +329,7 @@ fn read_body<'a>(
             let asset_id = r.i32()?;
             let n = r.count(Section::DescriptionAssetRigidBodies, rb_desc_min_len(v))?;
             let rigid_bodies = Items::walk(r, n, v, read_asset_rb_desc)?;
-            let n = r.count(Section::DescriptionAssetMarkers, 27)?;
+            let n = r.count(Section::DescriptionAssetMarkers, 23)?;
             let markers = Items::walk(r, n, v, read_asset_marker_desc)?;
             DescriptionView::Asset(AssetDescView {
                 name,
