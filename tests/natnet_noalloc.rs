@@ -52,12 +52,23 @@ fn captures() -> Vec<(Version, Vec<u8>)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).expect("data dir") {
         let p = e.expect("entry").path();
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let name = p
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default()
+            .to_string();
         if !name.ends_with(".bin") {
             continue;
         }
-        let v = name.split("natnet-").nth(1).and_then(|s| s.split('-').next()).expect("version");
-        out.push((v.parse().expect("version"), std::fs::read(&p).expect("read")));
+        let v = name
+            .split("natnet-")
+            .nth(1)
+            .and_then(|s| s.split('-').next())
+            .expect("version");
+        out.push((
+            v.parse().expect("version"),
+            std::fs::read(&p).expect("read"),
+        ));
     }
     out
 }
@@ -68,20 +79,34 @@ fn walk_frame(f: &FrameView<'_>) -> f64 {
     for m in f.marker_sets() {
         acc += m.name.len() as f64 + m.markers.iter().map(|p| f64::from(p[0])).sum::<f64>();
     }
-    acc += f.legacy_markers().iter().map(|p| f64::from(p[1])).sum::<f64>();
+    acc += f
+        .legacy_markers()
+        .iter()
+        .map(|p| f64::from(p[1]))
+        .sum::<f64>();
     let rb = |r: RigidBodyView<'_>| {
-        f64::from(r.id) + f64::from(r.position[2]) + f64::from(r.orientation[3]) + r.markers.ids.iter().map(f64::from).sum::<f64>()
+        f64::from(r.id)
+            + f64::from(r.position[2])
+            + f64::from(r.orientation[3])
+            + r.markers.ids.iter().map(f64::from).sum::<f64>()
     };
     acc += f.rigid_bodies().map(rb).sum::<f64>();
     for s in f.skeletons() {
         acc += s.bones.map(rb).sum::<f64>();
     }
     for a in f.assets() {
-        acc += a.rigid_bodies.map(|r| f64::from(r.id)).sum::<f64>() + a.markers.map(|m| f64::from(m.size)).sum::<f64>();
+        acc += a.rigid_bodies.map(|r| f64::from(r.id)).sum::<f64>()
+            + a.markers.map(|m| f64::from(m.size)).sum::<f64>();
     }
-    acc += f.labeled_markers().map(|m| f64::from(m.model_id()) + f64::from(m.position[0])).sum::<f64>();
+    acc += f
+        .labeled_markers()
+        .map(|m| f64::from(m.model_id()) + f64::from(m.position[0]))
+        .sum::<f64>();
     for b in f.force_plates().chain(f.devices()) {
-        acc += b.channels.map(|c| c.iter().map(f64::from).sum::<f64>()).sum::<f64>();
+        acc += b
+            .channels
+            .map(|c| c.iter().map(f64::from).sum::<f64>())
+            .sum::<f64>();
     }
     acc + f.suffix().timestamp.unwrap_or(0.0)
 }
@@ -105,10 +130,15 @@ fn parsing_and_emitting_frames_does_not_allocate() {
     let caps = captures();
     assert!(caps.len() >= 39);
     // The counter is live: the owned form does allocate.
-    let (v, frame) = caps.iter().find(|(v, b)| FrameRepr::parse(b, *v).is_ok()).expect("a frame capture");
+    let (v, frame) = caps
+        .iter()
+        .find(|(v, b)| FrameRepr::parse(b, *v).is_ok())
+        .expect("a frame capture");
     assert!(allocations_during(|| drop(std::hint::black_box(FrameRepr::parse(frame, *v)))) > 0);
-    let frames: Vec<FrameRepr> =
-        caps.iter().filter_map(|(v, b)| FrameRepr::parse(b, *v).ok()).collect();
+    let frames: Vec<FrameRepr> = caps
+        .iter()
+        .filter_map(|(v, b)| FrameRepr::parse(b, *v).ok())
+        .collect();
     assert_eq!(frames.len(), 13);
     let mut out = vec![0u8; MAX_PACKET_SIZE];
     let mut sink = 0.0;
@@ -131,7 +161,11 @@ fn parsing_and_emitting_frames_does_not_allocate() {
             sizes += f.emit(&mut out).expect("fits");
         }
         sizes += emit_keep_alive(&mut out).expect("fits");
-        sizes += EchoRequest { client_timestamp: 1 }.emit(&mut out).expect("fits");
+        sizes += EchoRequest {
+            client_timestamp: 1,
+        }
+        .emit(&mut out)
+        .expect("fits");
     });
     assert!(sink.is_finite() || sink.is_nan());
     assert!(sizes > 0);

@@ -19,14 +19,21 @@ fn quat() -> impl Strategy<Value = Quat> {
 fn name() -> impl Strategy<Value = Name> {
     vec(1u8..=255, 0..10).prop_map(Name)
 }
-fn when<T: std::fmt::Debug + Clone + 'static>(present: bool, s: impl Strategy<Value = T> + 'static) -> BoxedStrategy<Option<T>> {
+fn when<T: std::fmt::Debug + Clone + 'static>(
+    present: bool,
+    s: impl Strategy<Value = T> + 'static,
+) -> BoxedStrategy<Option<T>> {
     if present {
         s.prop_map(Some).boxed()
     } else {
         Just(None).boxed()
     }
 }
-fn items<T: std::fmt::Debug + Clone + 'static>(present: bool, s: impl Strategy<Value = T> + 'static, max: usize) -> BoxedStrategy<Vec<T>> {
+fn items<T: std::fmt::Debug + Clone + 'static>(
+    present: bool,
+    s: impl Strategy<Value = T> + 'static,
+    max: usize,
+) -> BoxedStrategy<Vec<T>> {
     if present {
         vec(s, 0..max).boxed()
     } else {
@@ -35,34 +42,77 @@ fn items<T: std::fmt::Debug + Clone + 'static>(present: bool, s: impl Strategy<V
 }
 
 fn rigid_body(v: Version) -> impl Strategy<Value = RigidBody> {
-    let marker = (vec3(), any::<i32>(), coord()).prop_map(|(position, id, size)| RigidBodyMarker { position, id, size });
-    (any::<i32>(), vec3(), quat(), items(v.has_rb_marker_block(), marker, 3), coord(), when(v.has_rb_params(), any::<u16>()))
-        .prop_map(|(id, position, orientation, markers, mean_error, params)| RigidBody {
-            id,
-            position,
-            orientation,
-            markers,
-            mean_error,
-            params,
-        })
+    let marker = (vec3(), any::<i32>(), coord()).prop_map(|(position, id, size)| RigidBodyMarker {
+        position,
+        id,
+        size,
+    });
+    (
+        any::<i32>(),
+        vec3(),
+        quat(),
+        items(v.has_rb_marker_block(), marker, 3),
+        coord(),
+        when(v.has_rb_params(), any::<u16>()),
+    )
+        .prop_map(
+            |(id, position, orientation, markers, mean_error, params)| RigidBody {
+                id,
+                position,
+                orientation,
+                markers,
+                mean_error,
+                params,
+            },
+        )
 }
 
 fn bundle() -> impl Strategy<Value = AnalogBundle> {
-    (any::<i32>(), vec(vec(coord(), 0..4), 0..3)).prop_map(|(id, channels)| AnalogBundle { id, channels })
+    (any::<i32>(), vec(vec(coord(), 0..4), 0..3))
+        .prop_map(|(id, channels)| AnalogBundle { id, channels })
 }
 
 fn asset() -> impl Strategy<Value = Asset> {
-    let rb = (any::<i32>(), vec3(), quat(), coord(), any::<u16>()).prop_map(|(id, position, orientation, mean_error, params)| {
-        AssetRigidBody { id, position, orientation, mean_error, params }
-    });
-    let m = (any::<i32>(), vec3(), coord(), any::<u16>(), coord())
-        .prop_map(|(id, position, size, params, residual)| AssetMarker { id, position, size, params, residual });
-    (any::<i32>(), vec(rb, 0..3), vec(m, 0..3)).prop_map(|(id, rigid_bodies, markers)| Asset { id, rigid_bodies, markers })
+    let rb = (any::<i32>(), vec3(), quat(), coord(), any::<u16>()).prop_map(
+        |(id, position, orientation, mean_error, params)| AssetRigidBody {
+            id,
+            position,
+            orientation,
+            mean_error,
+            params,
+        },
+    );
+    let m = (any::<i32>(), vec3(), coord(), any::<u16>(), coord()).prop_map(
+        |(id, position, size, params, residual)| AssetMarker {
+            id,
+            position,
+            size,
+            params,
+            residual,
+        },
+    );
+    (any::<i32>(), vec(rb, 0..3), vec(m, 0..3)).prop_map(|(id, rigid_bodies, markers)| Asset {
+        id,
+        rigid_bodies,
+        markers,
+    })
 }
 
 fn labeled(v: Version) -> impl Strategy<Value = LabeledMarker> {
-    (any::<u32>(), vec3(), coord(), when(v.has_marker_params(), any::<u16>()), when(v.has_residual(), coord()))
-        .prop_map(|(id, position, size, params, residual)| LabeledMarker { id, position, size, params, residual })
+    (
+        any::<u32>(),
+        vec3(),
+        coord(),
+        when(v.has_marker_params(), any::<u16>()),
+        when(v.has_residual(), coord()),
+    )
+        .prop_map(|(id, position, size, params, residual)| LabeledMarker {
+            id,
+            position,
+            size,
+            params,
+            residual,
+        })
 }
 
 fn suffix(v: Version) -> impl Strategy<Value = FrameSuffix> {
@@ -77,27 +127,37 @@ fn suffix(v: Version) -> impl Strategy<Value = FrameSuffix> {
         when(v.has_latency(), coord()),
         any::<(u32, u32)>(),
         timestamp,
-        (when(ticks, any::<u64>()), when(ticks, any::<u64>()), when(ticks, any::<u64>())),
+        (
+            when(ticks, any::<u64>()),
+            when(ticks, any::<u64>()),
+            when(ticks, any::<u64>()),
+        ),
         (when(precise, any::<u32>()), when(precise, any::<u32>())),
         when(v.has_frame_params(), any::<u16>()),
     )
-        .prop_map(|(latency, (timecode, timecode_subframe), timestamp, (a, b, c), (ps, pf), params)| FrameSuffix {
-            latency,
-            timecode,
-            timecode_subframe,
-            timestamp,
-            camera_mid_exposure: a,
-            camera_data_received: b,
-            transmit: c,
-            precision_timestamp_secs: ps,
-            precision_timestamp_frac: pf,
-            params,
-        })
+        .prop_map(
+            |(latency, (timecode, timecode_subframe), timestamp, (a, b, c), (ps, pf), params)| {
+                FrameSuffix {
+                    latency,
+                    timecode,
+                    timecode_subframe,
+                    timestamp,
+                    camera_mid_exposure: a,
+                    camera_data_received: b,
+                    transmit: c,
+                    precision_timestamp_secs: ps,
+                    precision_timestamp_frac: pf,
+                    params,
+                }
+            },
+        )
 }
 
 fn frame(v: Version) -> impl Strategy<Value = FrameRepr> {
-    let marker_set = (name(), vec(vec3(), 0..4)).prop_map(|(name, markers)| MarkerSet { name, markers });
-    let skeleton = (any::<i32>(), vec(rigid_body(v), 0..3)).prop_map(|(id, bones)| Skeleton { id, bones });
+    let marker_set =
+        (name(), vec(vec3(), 0..4)).prop_map(|(name, markers)| MarkerSet { name, markers });
+    let skeleton =
+        (any::<i32>(), vec(rigid_body(v), 0..3)).prop_map(|(id, bones)| Skeleton { id, bones });
     (
         any::<i32>(),
         vec(marker_set, 0..3),
@@ -110,9 +170,8 @@ fn frame(v: Version) -> impl Strategy<Value = FrameRepr> {
         items(v.has_devices(), bundle(), 2),
         suffix(v),
     )
-        .prop_map(move |(frame_number, marker_sets, legacy_markers, rigid_bodies, skeletons, assets, labeled_markers, force_plates, devices, suffix)| {
-            FrameRepr {
-                version: v,
+        .prop_map(
+            move |(
                 frame_number,
                 marker_sets,
                 legacy_markers,
@@ -123,78 +182,165 @@ fn frame(v: Version) -> impl Strategy<Value = FrameRepr> {
                 force_plates,
                 devices,
                 suffix,
-            }
-        })
+            )| {
+                FrameRepr {
+                    version: v,
+                    frame_number,
+                    marker_sets,
+                    legacy_markers,
+                    rigid_bodies,
+                    skeletons,
+                    assets,
+                    labeled_markers,
+                    force_plates,
+                    devices,
+                    suffix,
+                }
+            },
+        )
 }
 
 fn rb_desc(v: Version) -> impl Strategy<Value = RigidBodyDesc> {
     let with_names = v.has_description_marker_names();
-    let marker = (vec3(), any::<i32>(), when(with_names, name()))
-        .prop_map(|(position, required_label, name)| RigidBodyDescMarker { position, required_label, name });
-    (name(), any::<i32>(), any::<i32>(), vec3(), when(v.has_rotation_offset(), quat()), items(v.has_description_markers(), marker, 3))
-        .prop_map(|(name, id, parent_id, offset, rotation_offset, markers)| RigidBodyDesc {
+    let marker = (vec3(), any::<i32>(), when(with_names, name())).prop_map(
+        |(position, required_label, name)| RigidBodyDescMarker {
+            position,
+            required_label,
             name,
-            id,
-            parent_id,
-            offset,
-            rotation_offset,
-            markers,
-        })
+        },
+    );
+    (
+        name(),
+        any::<i32>(),
+        any::<i32>(),
+        vec3(),
+        when(v.has_rotation_offset(), quat()),
+        items(v.has_description_markers(), marker, 3),
+    )
+        .prop_map(
+            |(name, id, parent_id, offset, rotation_offset, markers)| RigidBodyDesc {
+                name,
+                id,
+                parent_id,
+                offset,
+                rotation_offset,
+                markers,
+            },
+        )
 }
 
 fn description(v: Version) -> BoxedStrategy<Description> {
-    let marker_set = (name(), vec(name(), 0..4)).prop_map(|(name, marker_names)| Description::MarkerSet(MarkerSetDesc { name, marker_names }));
+    let marker_set = (name(), vec(name(), 0..4)).prop_map(|(name, marker_names)| {
+        Description::MarkerSet(MarkerSetDesc { name, marker_names })
+    });
     let skeleton = (name(), any::<i32>(), vec(rb_desc(v), 0..3))
         .prop_map(|(name, id, bones)| Description::Skeleton(SkeletonDesc { name, id, bones }));
-    let camera = (name(), vec3(), quat())
-        .prop_map(|(name, position, orientation)| Description::Camera(CameraDesc { name, position, orientation }));
-    let mut choices: Vec<BoxedStrategy<Description>> =
-        vec![marker_set.boxed(), rb_desc(v).prop_map(Description::RigidBody).boxed(), skeleton.boxed(), camera.boxed()];
+    let camera = (name(), vec3(), quat()).prop_map(|(name, position, orientation)| {
+        Description::Camera(CameraDesc {
+            name,
+            position,
+            orientation,
+        })
+    });
+    let mut choices: Vec<BoxedStrategy<Description>> = vec![
+        marker_set.boxed(),
+        rb_desc(v).prop_map(Description::RigidBody).boxed(),
+        skeleton.boxed(),
+        camera.boxed(),
+    ];
     if v.has_analog_descriptions() {
         let plate = (
             (any::<i32>(), name(), coord(), coord(), vec3()),
-            (vec(coord(), 144), vec(coord(), 12), any::<i32>(), any::<i32>(), vec(name(), 0..3)),
+            (
+                vec(coord(), 144),
+                vec(coord(), 12),
+                any::<i32>(),
+                any::<i32>(),
+                vec(name(), 0..3),
+            ),
         )
-            .prop_map(|((id, serial, width, length, origin), (cal_matrix, corners, plate_type, channel_data_type, channel_names))| {
-                Description::ForcePlate(ForcePlateDesc {
-                    id,
-                    serial,
-                    width,
-                    length,
-                    origin,
-                    cal_matrix,
-                    corners,
-                    plate_type,
-                    channel_data_type,
-                    channel_names,
-                })
-            });
-        let device = (any::<i32>(), name(), name(), any::<i32>(), any::<i32>(), vec(name(), 0..3)).prop_map(
-            |(id, name, serial, device_type, channel_data_type, channel_names)| {
-                Description::Device(DeviceDesc { id, name, serial, device_type, channel_data_type, channel_names })
-            },
-        );
+            .prop_map(
+                |(
+                    (id, serial, width, length, origin),
+                    (cal_matrix, corners, plate_type, channel_data_type, channel_names),
+                )| {
+                    Description::ForcePlate(ForcePlateDesc {
+                        id,
+                        serial,
+                        width,
+                        length,
+                        origin,
+                        cal_matrix,
+                        corners,
+                        plate_type,
+                        channel_data_type,
+                        channel_names,
+                    })
+                },
+            );
+        let device = (
+            any::<i32>(),
+            name(),
+            name(),
+            any::<i32>(),
+            any::<i32>(),
+            vec(name(), 0..3),
+        )
+            .prop_map(
+                |(id, name, serial, device_type, channel_data_type, channel_names)| {
+                    Description::Device(DeviceDesc {
+                        id,
+                        name,
+                        serial,
+                        device_type,
+                        channel_data_type,
+                        channel_names,
+                    })
+                },
+            );
         choices.push(plate.boxed());
         choices.push(device.boxed());
     }
     if v.has_assets() {
-        let marker = (name(), any::<i32>(), vec3(), coord(), any::<u16>())
-            .prop_map(|(name, id, position, size, params)| AssetMarkerDesc { name, id, position, size, params });
-        let asset = (name(), any::<i32>(), any::<i32>(), vec(rb_desc(v), 0..2), vec(marker, 0..3)).prop_map(
-            |(name, asset_type, asset_id, rigid_bodies, markers)| {
-                Description::Asset(AssetDesc { name, asset_type, asset_id, rigid_bodies, markers })
+        let marker = (name(), any::<i32>(), vec3(), coord(), any::<u16>()).prop_map(
+            |(name, id, position, size, params)| AssetMarkerDesc {
+                name,
+                id,
+                position,
+                size,
+                params,
             },
         );
+        let asset = (
+            name(),
+            any::<i32>(),
+            any::<i32>(),
+            vec(rb_desc(v), 0..2),
+            vec(marker, 0..3),
+        )
+            .prop_map(|(name, asset_type, asset_id, rigid_bodies, markers)| {
+                Description::Asset(AssetDesc {
+                    name,
+                    asset_type,
+                    asset_id,
+                    rigid_bodies,
+                    markers,
+                })
+            });
         choices.push(asset.boxed());
         // 4.1+ descriptions carry their size, so unknown types survive as raw bodies.
-        let unparsed = (7i32..1000, vec(any::<u8>(), 0..12)).prop_map(|(kind, body)| Description::Unparsed { kind, body });
+        let unparsed = (7i32..1000, vec(any::<u8>(), 0..12))
+            .prop_map(|(kind, body)| Description::Unparsed { kind, body });
         choices.push(unparsed.boxed());
     }
     proptest::strategy::Union::new(choices).boxed()
 }
 
 fn modeldef(v: Version) -> impl Strategy<Value = ModelDefRepr> {
-    vec(description(v), 0..5).prop_map(move |descriptions| ModelDefRepr { version: v, descriptions })
+    vec(description(v), 0..5).prop_map(move |descriptions| ModelDefRepr {
+        version: v,
+        descriptions,
+    })
 }
 
 fn check_frame(repr: &FrameRepr) -> Result<(), TestCaseError> {
@@ -207,13 +353,24 @@ fn check_frame(repr: &FrameRepr) -> Result<(), TestCaseError> {
     prop_assert_eq!(&view.to_repr(), repr);
     // Too small a buffer is an error, never a panic or a partial write reported as success.
     let short = repr.emit(&mut buf[..len - 1]);
-    prop_assert!(matches!(short, Err(Error::BufferTooSmall { .. })), "{:?}", short);
+    prop_assert!(
+        matches!(short, Err(Error::BufferTooSmall { .. })),
+        "{:?}",
+        short
+    );
     if repr.version.has_section_sizes() {
         // 4.1+: an unwanted section is skipped by its byte count and the rest still decodes.
-        let lean = FrameOfData::parse_with(&buf, repr.version, Sections::LABELED_MARKERS).expect("parses");
-        prop_assert_eq!(lean.section(Section::RigidBodies).state, SectionState::Skipped);
+        let lean =
+            FrameOfData::parse_with(&buf, repr.version, Sections::LABELED_MARKERS).expect("parses");
+        prop_assert_eq!(
+            lean.section(Section::RigidBodies).state,
+            SectionState::Skipped
+        );
         prop_assert_eq!(lean.rigid_bodies().count(), 0);
-        prop_assert_eq!(lean.labeled_markers().collect::<Vec<_>>(), repr.labeled_markers.clone());
+        prop_assert_eq!(
+            lean.labeled_markers().collect::<Vec<_>>(),
+            repr.labeled_markers.clone()
+        );
     }
     Ok(())
 }

@@ -15,7 +15,9 @@ use pcap_file::pcapng::{Block, PcapNgReader};
 const V3_0: Version = Version::new(3, 0);
 
 fn data(name: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/natnet").join(name)
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/natnet")
+        .join(name)
 }
 
 #[derive(Debug)]
@@ -43,9 +45,17 @@ fn strip(frame: &[u8]) -> Option<Udp> {
     if *ip.get(9)? != 17 || total < ihl + 8 {
         return None;
     }
-    let addr = |o: usize| -> Option<Ipv4Addr> { Some(Ipv4Addr::new(*ip.get(o)?, *ip.get(o + 1)?, *ip.get(o + 2)?, *ip.get(o + 3)?)) };
+    let addr = |o: usize| -> Option<Ipv4Addr> {
+        Some(Ipv4Addr::new(
+            *ip.get(o)?,
+            *ip.get(o + 1)?,
+            *ip.get(o + 2)?,
+            *ip.get(o + 3)?,
+        ))
+    };
     let udp = ip.get(ihl..total)?;
-    let port = |o: usize| -> Option<u16> { Some(u16::from_be_bytes([*udp.get(o)?, *udp.get(o + 1)?])) };
+    let port =
+        |o: usize| -> Option<u16> { Some(u16::from_be_bytes([*udp.get(o)?, *udp.get(o + 1)?])) };
     let udp_len = usize::from(port(4)?);
     Some(Udp {
         src: (addr(12)?, port(0)?),
@@ -55,7 +65,8 @@ fn strip(frame: &[u8]) -> Option<Udp> {
 }
 
 fn session() -> Vec<Udp> {
-    let file = std::fs::File::open(data("motive-2.1.0-natnet-3.0-session.pcapng")).expect("pcapng present");
+    let file = std::fs::File::open(data("motive-2.1.0-natnet-3.0-session.pcapng"))
+        .expect("pcapng present");
     let mut reader = PcapNgReader::new(file).expect("pcapng header");
     let mut out = Vec::new();
     while let Some(block) = reader.next_block() {
@@ -97,26 +108,67 @@ fn every_packet_of_the_session_decodes() {
     assert_eq!(ids.get(&13), Some(&9));
 
     // Handshake shape.
-    assert!(matches!(Packet::parse(&packets[0].payload, V3_0), Ok(Packet::Discovery(_))));
-    assert_eq!((packets[0].src, packets[0].dst), ((CLIENT, 49465), (Ipv4Addr::new(192, 168, 0, 255), 1510)));
+    assert!(matches!(
+        Packet::parse(&packets[0].payload, V3_0),
+        Ok(Packet::Discovery(_))
+    ));
+    assert_eq!(
+        (packets[0].src, packets[0].dst),
+        ((CLIENT, 49465), (Ipv4Addr::new(192, 168, 0, 255), 1510))
+    );
     for i in [1, 3] {
-        let Ok(Packet::ServerInfo(info)) = Packet::parse(&packets[i].payload, V3_0) else { panic!("#{i} server info") };
+        let Ok(Packet::ServerInfo(info)) = Packet::parse(&packets[i].payload, V3_0) else {
+            panic!("#{i} server info")
+        };
         assert_eq!(info.bitstream_version(), V3_0);
         assert_eq!(packets[i].src, (SERVER, 1510));
     }
-    assert_eq!(packets[1].dst, (CLIENT, 49465), "answers the discovery's source port");
-    assert!(matches!(Packet::parse(&packets[2].payload, V3_0), Ok(Packet::Connect(ConnectView::Sender(_)))));
-    assert_eq!((packets[2].src, packets[2].dst), ((CLIENT, 49467), (SERVER, 1510)));
+    assert_eq!(
+        packets[1].dst,
+        (CLIENT, 49465),
+        "answers the discovery's source port"
+    );
+    assert!(matches!(
+        Packet::parse(&packets[2].payload, V3_0),
+        Ok(Packet::Connect(ConnectView::Sender(_)))
+    ));
+    assert_eq!(
+        (packets[2].src, packets[2].dst),
+        ((CLIENT, 49467), (SERVER, 1510))
+    );
     assert_eq!(packets[3].dst, (CLIENT, 49467));
-    for (req, resp) in [(7, 9), (45, 46), (77, 78), (111, 112), (145, 146), (179, 180), (211, 212), (243, 244), (275, 276)] {
-        let Ok(Packet::EchoRequest(q)) = Packet::parse(&packets[req].payload, V3_0) else { panic!("#{req} echo request") };
-        let Ok(Packet::EchoResponse(r)) = Packet::parse(&packets[resp].payload, V3_0) else { panic!("#{resp} echo response") };
+    for (req, resp) in [
+        (7, 9),
+        (45, 46),
+        (77, 78),
+        (111, 112),
+        (145, 146),
+        (179, 180),
+        (211, 212),
+        (243, 244),
+        (275, 276),
+    ] {
+        let Ok(Packet::EchoRequest(q)) = Packet::parse(&packets[req].payload, V3_0) else {
+            panic!("#{req} echo request")
+        };
+        let Ok(Packet::EchoResponse(r)) = Packet::parse(&packets[resp].payload, V3_0) else {
+            panic!("#{resp} echo response")
+        };
         assert_eq!(q.client_timestamp, r.client_timestamp, "#{req}/#{resp}");
     }
-    let Ok(Packet::Response(ResponseView::Value(v))) = Packet::parse(&packets[8].payload, V3_0) else { panic!("#8") };
+    let Ok(Packet::Response(ResponseView::Value(v))) = Packet::parse(&packets[8].payload, V3_0)
+    else {
+        panic!("#8")
+    };
     assert_eq!(v.as_f32(), 120.0);
-    assert!(matches!(Packet::parse(&packets[18].payload, V3_0), Ok(Packet::UnrecognizedRequest(_))));
-    assert!(matches!(Packet::parse(&packets[20].payload, V3_0), Ok(Packet::ModelDef(_))));
+    assert!(matches!(
+        Packet::parse(&packets[18].payload, V3_0),
+        Ok(Packet::UnrecognizedRequest(_))
+    ));
+    assert!(matches!(
+        Packet::parse(&packets[20].payload, V3_0),
+        Ok(Packet::ModelDef(_))
+    ));
 
     // The extracted captures are these packets, byte for byte.
     for (i, file) in [
@@ -124,24 +176,49 @@ fn every_packet_of_the_session_decodes() {
         (1, "motive-2.1.0-natnet-3.0-serverinfo.bin"),
         (2, "motive-2.1.0-natnet-3.0-connect-from-client.bin"),
         (3, "motive-2.1.0-natnet-3.0-serverinfo.bin"),
-        (4, "motive-2.1.0-natnet-3.0-request-opaque-service20-from-client.bin"),
+        (
+            4,
+            "motive-2.1.0-natnet-3.0-request-opaque-service20-from-client.bin",
+        ),
         (5, "motive-2.1.0-natnet-3.0-response-opaque-service20.bin"),
-        (6, "motive-2.1.0-natnet-3.0-request-framerate-from-client.bin"),
-        (7, "motive-2.1.0-natnet-3.0-echo-request-from-client-first.bin"),
+        (
+            6,
+            "motive-2.1.0-natnet-3.0-request-framerate-from-client.bin",
+        ),
+        (
+            7,
+            "motive-2.1.0-natnet-3.0-echo-request-from-client-first.bin",
+        ),
         (8, "motive-2.1.0-natnet-3.0-response-framerate.bin"),
         (9, "motive-2.1.0-natnet-3.0-echo-response-first.bin"),
         (10, "motive-2.1.0-natnet-3.0-frame-162734.bin"),
-        (14, "motive-2.1.0-natnet-3.0-request-analogsamplespermocapframe-from-client.bin"),
-        (15, "motive-2.1.0-natnet-3.0-response-analogsamplespermocapframe.bin"),
-        (17, "motive-2.1.0-natnet-3.0-request-testrequest-from-client.bin"),
+        (
+            14,
+            "motive-2.1.0-natnet-3.0-request-analogsamplespermocapframe-from-client.bin",
+        ),
+        (
+            15,
+            "motive-2.1.0-natnet-3.0-response-analogsamplespermocapframe.bin",
+        ),
+        (
+            17,
+            "motive-2.1.0-natnet-3.0-request-testrequest-from-client.bin",
+        ),
         (18, "motive-2.1.0-natnet-3.0-unrecognized-request.bin"),
-        (19, "motive-2.1.0-natnet-3.0-request-modeldef-from-client.bin"),
+        (
+            19,
+            "motive-2.1.0-natnet-3.0-request-modeldef-from-client.bin",
+        ),
         (20, "motive-2.1.0-natnet-3.0-modeldef.bin"),
         (45, "motive-2.1.0-natnet-3.0-echo-request-from-client.bin"),
         (46, "motive-2.1.0-natnet-3.0-echo-response.bin"),
         (549, "motive-2.1.0-natnet-3.0-frame-163251.bin"),
     ] {
-        assert_eq!(packets[i].payload, std::fs::read(data(file)).expect("capture"), "#{i} = {file}");
+        assert_eq!(
+            packets[i].payload,
+            std::fs::read(data(file)).expect("capture"),
+            "#{i} = {file}"
+        );
     }
 }
 
@@ -157,11 +234,22 @@ struct Printed {
 }
 
 fn sample_client_output() -> Vec<(i32, Printed)> {
-    let text = std::fs::read_to_string(data("motive-2.1.0-natnet-3.0-session-SampleClient-output.txt")).expect("txt");
+    let text = std::fs::read_to_string(data(
+        "motive-2.1.0-natnet-3.0-session-SampleClient-output.txt",
+    ))
+    .expect("txt");
     let mut out: Vec<(i32, Printed)> = Vec::new();
-    let num = |s: &str| -> f64 { s.split_whitespace().next().and_then(|x| x.parse().ok()).expect("number") };
+    let num = |s: &str| -> f64 {
+        s.split_whitespace()
+            .next()
+            .and_then(|x| x.parse().ok())
+            .expect("number")
+    };
     let count = |s: &str| -> usize {
-        s.split("Count=").nth(1).and_then(|x| x.trim_end_matches(']').parse().ok()).expect("count")
+        s.split("Count=")
+            .nth(1)
+            .and_then(|x| x.trim_end_matches(']').parse().ok())
+            .expect("count")
     };
     for line in text.lines() {
         let (key, value) = match line.split_once(" : ") {
@@ -172,7 +260,9 @@ fn sample_client_output() -> Vec<(i32, Printed)> {
             out.push((value.parse().expect("frame id"), Printed::default()));
             continue;
         }
-        let Some((_, p)) = out.last_mut() else { continue };
+        let Some((_, p)) = out.last_mut() else {
+            continue;
+        };
         match key {
             "Timestamp" => p.timestamp = num(value),
             "Software latency" => p.software_ms = num(value),
@@ -189,7 +279,9 @@ fn sample_client_output() -> Vec<(i32, Printed)> {
 #[test]
 fn sample_client_output_agrees_with_the_decode() {
     let packets = session();
-    let Ok(Packet::ServerInfo(info)) = Packet::parse(&packets[1].payload, V3_0) else { panic!("server info") };
+    let Ok(Packet::ServerInfo(info)) = Packet::parse(&packets[1].payload, V3_0) else {
+        panic!("server info")
+    };
     let clock = info.ext.expect("3.0 extension").high_res_clock_frequency;
     let mut decoded = HashMap::new();
     for p in &packets {
@@ -203,13 +295,30 @@ fn sample_client_output_agrees_with_the_decode() {
     // Printed with 2 decimals: agree to half a unit in the last place (plus float slack).
     let agrees = |a: f64, b: f64| (a - b).abs() <= 0.005 + 1e-9;
     for (id, p) in &printed {
-        let f = decoded.get(id).unwrap_or_else(|| panic!("frame {id} in pcapng"));
+        let f = decoded
+            .get(id)
+            .unwrap_or_else(|| panic!("frame {id} in pcapng"));
         let (sw, sys) = f.suffix.latencies(clock).expect("3.0 ticks");
-        assert!(agrees(f.suffix.timestamp.expect("timestamp"), p.timestamp), "frame {id} timestamp");
-        assert!(agrees(sw * 1e3, p.software_ms), "frame {id} software latency {sw} vs {}", p.software_ms);
-        assert!(agrees(sys * 1e3, p.system_ms), "frame {id} system latency {sys} vs {}", p.system_ms);
+        assert!(
+            agrees(f.suffix.timestamp.expect("timestamp"), p.timestamp),
+            "frame {id} timestamp"
+        );
+        assert!(
+            agrees(sw * 1e3, p.software_ms),
+            "frame {id} software latency {sw} vs {}",
+            p.software_ms
+        );
+        assert!(
+            agrees(sys * 1e3, p.system_ms),
+            "frame {id} system latency {sys} vs {}",
+            p.system_ms
+        );
         assert_eq!(
-            (f.legacy_markers.len(), f.rigid_bodies.len(), f.labeled_markers.len()),
+            (
+                f.legacy_markers.len(),
+                f.rigid_bodies.len(),
+                f.labeled_markers.len()
+            ),
             (p.other, p.rigid_bodies, p.labeled),
             "frame {id} counts"
         );
