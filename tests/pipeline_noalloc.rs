@@ -9,6 +9,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
+use facebridge::io::osc::{AvatarLayout, OscMode, OscSink, OscSinkConfig};
 use facebridge::pipeline::{
     clock, Config, Deadline, PacketKind, PacketSource, Pipeline, Received, Role, SolvedLayout,
     SourceError,
@@ -105,6 +106,31 @@ fn per_frame_path_does_not_allocate() {
         frames: Arc::new(Mutex::new(Vec::with_capacity(FRAMES as usize + 16))),
         delay: None,
     });
+    // Real OSC sinks too: a mesh destination on a loopback socket nobody reads (its buffer fills
+    // and the kernel drops), a points destination nobody listens on (refused sends), and one
+    // in fp mode. The encoder and the error paths must not allocate either.
+    let avatar = Arc::new(AvatarLayout {
+        feature_points: (0..33).map(|i| format!("fp{i}")).collect(),
+        vertex_count: 4_000,
+        mask: (0..2_000).collect(),
+    });
+    let quiet = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let dead = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let mut mesh_cfg = OscSinkConfig::new(quiet.local_addr().unwrap(), OscMode::Mesh);
+    // Repeat the description often so its path is exercised after warm-up as well.
+    mesh_cfg.description_interval = std::time::Duration::from_millis(20);
+    let mesh = OscSink::new(mesh_cfg, avatar.clone()).unwrap();
+    let mesh_counters = mesh.counters();
+    let refused = OscSink::new(OscSinkConfig::new(dead, OscMode::Points), avatar.clone()).unwrap();
+    let refused_counters = refused.counters();
+    let fp = OscSink::new(
+        OscSinkConfig::new(quiet.local_addr().unwrap(), OscMode::FeaturePoints),
+        avatar,
+    )
+    .unwrap();
     let config = Config {
         deadline: Deadline::None,
         thread_hook: Some(mark),
@@ -117,10 +143,17 @@ fn per_frame_path_does_not_allocate() {
         BurstSource { next: 1 },
         TestDecoder { markers: 40 },
         solver,
-        vec![sink],
+        vec![sink, Box::new(mesh), Box::new(refused), Box::new(fp)],
     )
     .unwrap();
     let s = p.wait().unwrap();
+    let m = mesh_counters.snapshot();
+    assert!(m.datagrams > 100 * 10 && m.descriptions > 3, "{m:?}");
+    assert!(
+        refused_counters.snapshot().refused > 10,
+        "{:?}",
+        refused_counters.snapshot()
+    );
     assert_eq!(s.received, u64::from(FRAMES));
     assert_eq!(s.accounted(), s.received, "{s}");
     assert!(

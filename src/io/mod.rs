@@ -5,5 +5,6 @@
 
 pub mod capture;
 pub mod natnet;
+pub mod osc;
 pub mod reassembly;
 pub mod udp;

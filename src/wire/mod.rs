@@ -4,3 +4,4 @@
 
 pub mod ip;
 pub mod natnet;
+pub mod osc;

@@ -1,0 +1,877 @@
+//! OSC 1.0 encoding into caller buffers, and facebridge's frame schema (docs/osc.md) on top.
+//!
+//! # Why our own encoder
+//!
+//! rosc 0.11's `encoder::encode_into` writes into a reusable output, but its input is an
+//! `OscPacket` whose messages own a `String` address, a `Vec` of arguments and `Vec<u8>` blobs:
+//! building one per frame allocates, and keeping prebuilt ones and copying a 26k-vertex mesh into
+//! their blob `Vec`s every frame doubles the memory traffic. OSC 1.0 is small (big-endian
+//! int32/float32/int64/float64/timetag, NUL-terminated strings and size-prefixed blobs, all padded
+//! to 4 bytes; bundles of size-prefixed elements), so [`encode_message`] writes straight from
+//! borrowed arguments into `&mut [u8]` and allocates nothing; the tests decode every message with
+//! rosc's decoder and compare field by field, and `tests/osc_*.rs` count allocations.
+//!
+//! Blobs carrying geometry hold **little-endian** f32 / u32 values (the byte order of every
+//! renderer's host CPU, so a receiver can reinterpret the blob in place); all OSC framing stays
+//! big-endian as the spec requires.
+//!
+//! # The frame schema
+//!
+//! [`FramePacker`] turns one solved frame into OSC bundles, each no larger than the configured
+//! maximum datagram, greedily packing messages; a mesh is split into `…/mesh` chunks that each
+//! carry their frame number and vertex offset, followed by `…/mesh/end`. The address schema is
+//! documented (and kept stable) in `docs/osc.md`.
+
+use std::fmt;
+
+use glam::{Quat, Vec3};
+
+/// Bundle timetag meaning "immediately" (OSC 1.0: 63 zero bits followed by a one).
+pub const IMMEDIATELY: u64 = 1;
+/// Bytes of a bundle header: `#bundle\0` and the 8-byte timetag.
+pub const BUNDLE_HEADER_LEN: usize = 16;
+/// Bytes of a bundle element's size prefix.
+pub const ELEMENT_PREFIX_LEN: usize = 4;
+/// Largest UDP payload over IPv4.
+pub const MAX_UDP_PAYLOAD: usize = 65_507;
+
+/// Encoding failures. `Copy`, each saying what did not fit or was invalid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OscError {
+    /// The output buffer is too small: `need` bytes, `have` available.
+    BufferTooSmall {
+        /// Bytes required.
+        need: usize,
+        /// Bytes available.
+        have: usize,
+    },
+    /// An address must start with `/` and contain only printable ASCII other than space and the
+    /// pattern characters `#*,?[]{}`; `at` is the offending byte's index.
+    BadAddress {
+        /// Byte index in the address.
+        at: usize,
+    },
+    /// A string argument contains a NUL or non-ASCII byte at `at`.
+    BadString {
+        /// Byte index in the string.
+        at: usize,
+    },
+    /// A blob longer than `i32::MAX` bytes.
+    BlobTooLong,
+    /// A single message of `len` bytes cannot fit a datagram of `max` bytes even alone.
+    MessageTooLarge {
+        /// Encoded message length including its bundle framing.
+        len: usize,
+        /// The configured maximum datagram size.
+        max: usize,
+    },
+}
+
+impl fmt::Display for OscError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            OscError::BufferTooSmall { need, have } => {
+                write!(f, "OSC buffer too small: need {need} bytes, have {have}")
+            }
+            OscError::BadAddress { at } => write!(f, "invalid OSC address character at byte {at}"),
+            OscError::BadString { at } => write!(f, "invalid OSC string byte at {at}"),
+            OscError::BlobTooLong => write!(f, "OSC blob longer than 2^31-1 bytes"),
+            OscError::MessageTooLarge { len, max } => write!(
+                f,
+                "OSC message of {len} bytes does not fit a {max}-byte datagram"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for OscError {}
+
+/// One OSC argument, borrowed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Arg<'a> {
+    /// `i`: int32.
+    Int(i32),
+    /// `f`: float32.
+    Float(f32),
+    /// `h`: int64.
+    Long(i64),
+    /// `d`: float64.
+    Double(f64),
+    /// `t`: NTP timetag.
+    Time(u64),
+    /// `s`: ASCII string.
+    Str(&'a str),
+    /// `b`: raw bytes.
+    Blob(&'a [u8]),
+    /// `b`: points as consecutive little-endian f32 x, y, z (12 bytes per point).
+    Vec3Blob(&'a [Vec3]),
+    /// `b`: little-endian u32 values (4 bytes each).
+    U32Blob(&'a [u32]),
+}
+
+/// `n` rounded up to a multiple of 4.
+pub const fn pad4(n: usize) -> usize {
+    (n + 3) & !3
+}
+
+fn string_len(s: &str) -> usize {
+    pad4(s.len() + 1)
+}
+
+impl Arg<'_> {
+    fn tag(&self) -> u8 {
+        match self {
+            Arg::Int(_) => b'i',
+            Arg::Float(_) => b'f',
+            Arg::Long(_) => b'h',
+            Arg::Double(_) => b'd',
+            Arg::Time(_) => b't',
+            Arg::Str(_) => b's',
+            Arg::Blob(_) | Arg::Vec3Blob(_) | Arg::U32Blob(_) => b'b',
+        }
+    }
+
+    fn blob_len(&self) -> Option<usize> {
+        match self {
+            Arg::Blob(b) => Some(b.len()),
+            Arg::Vec3Blob(p) => Some(p.len() * 12),
+            Arg::U32Blob(v) => Some(v.len() * 4),
+            _ => None,
+        }
+    }
+
+    /// Encoded size of the argument's data (without its type tag).
+    pub fn encoded_len(&self) -> usize {
+        match self {
+            Arg::Int(_) | Arg::Float(_) => 4,
+            Arg::Long(_) | Arg::Double(_) | Arg::Time(_) => 8,
+            Arg::Str(s) => string_len(s),
+            _ => 4 + pad4(self.blob_len().unwrap_or(0)),
+        }
+    }
+}
+
+/// Encoded size of a message with this address and these arguments.
+pub fn message_len(addr: &str, args: &[Arg<'_>]) -> usize {
+    string_len(addr) + pad4(args.len() + 2) + args.iter().map(Arg::encoded_len).sum::<usize>()
+}
+
+fn check_address(addr: &str) -> Result<(), OscError> {
+    let bytes = addr.as_bytes();
+    if bytes.first() != Some(&b'/') {
+        return Err(OscError::BadAddress { at: 0 });
+    }
+    for (at, &b) in bytes.iter().enumerate() {
+        let ok = b.is_ascii_graphic() && !b"#*,?[]{}".contains(&b);
+        if !ok {
+            return Err(OscError::BadAddress { at });
+        }
+    }
+    Ok(())
+}
+
+/// Checks that `s` is usable as an OSC address (see [`OscError::BadAddress`]).
+pub fn validate_address(addr: &str) -> Result<(), OscError> {
+    check_address(addr)
+}
+
+/// A cursor over the output buffer; every write is bounds-checked up front by the caller.
+struct Out<'b> {
+    buf: &'b mut [u8],
+    pos: usize,
+}
+
+impl Out<'_> {
+    fn bytes(&mut self, b: &[u8]) {
+        self.buf[self.pos..self.pos + b.len()].copy_from_slice(b);
+        self.pos += b.len();
+    }
+    fn zeros(&mut self, n: usize) {
+        self.buf[self.pos..self.pos + n].fill(0);
+        self.pos += n;
+    }
+    fn padded_str(&mut self, s: &[u8]) {
+        self.bytes(s);
+        self.zeros(pad4(s.len() + 1) - s.len());
+    }
+}
+
+/// Encodes one OSC message at the start of `buf`; returns its length.
+pub fn encode_message(buf: &mut [u8], addr: &str, args: &[Arg<'_>]) -> Result<usize, OscError> {
+    check_address(addr)?;
+    for a in args {
+        match a {
+            Arg::Str(s) => {
+                if let Some(at) = s.bytes().position(|b| b == 0 || !b.is_ascii()) {
+                    return Err(OscError::BadString { at });
+                }
+            }
+            _ => {
+                if a.blob_len().is_some_and(|n| n > i32::MAX as usize) {
+                    return Err(OscError::BlobTooLong);
+                }
+            }
+        }
+    }
+    let need = message_len(addr, args);
+    if need > buf.len() {
+        return Err(OscError::BufferTooSmall {
+            need,
+            have: buf.len(),
+        });
+    }
+    let mut o = Out { buf, pos: 0 };
+    o.padded_str(addr.as_bytes());
+    // Type tag string: ',' + one tag per argument, NUL, padding.
+    o.bytes(b",");
+    for a in args {
+        o.bytes(&[a.tag()]);
+    }
+    o.zeros(pad4(args.len() + 2) - (args.len() + 1));
+    for a in args {
+        match *a {
+            Arg::Int(v) => o.bytes(&v.to_be_bytes()),
+            Arg::Float(v) => o.bytes(&v.to_be_bytes()),
+            Arg::Long(v) => o.bytes(&v.to_be_bytes()),
+            Arg::Double(v) => o.bytes(&v.to_be_bytes()),
+            Arg::Time(v) => o.bytes(&v.to_be_bytes()),
+            Arg::Str(s) => o.padded_str(s.as_bytes()),
+            Arg::Blob(b) => {
+                o.bytes(&(b.len() as u32).to_be_bytes());
+                o.bytes(b);
+                o.zeros(pad4(b.len()) - b.len());
+            }
+            Arg::Vec3Blob(p) => {
+                o.bytes(&((p.len() * 12) as u32).to_be_bytes());
+                for v in p {
+                    o.bytes(&v.x.to_le_bytes());
+                    o.bytes(&v.y.to_le_bytes());
+                    o.bytes(&v.z.to_le_bytes());
+                }
+            }
+            Arg::U32Blob(v) => {
+                o.bytes(&((v.len() * 4) as u32).to_be_bytes());
+                for x in v {
+                    o.bytes(&x.to_le_bytes());
+                }
+            }
+        }
+    }
+    debug_assert_eq!(o.pos, need);
+    Ok(need)
+}
+
+/// Writes OSC bundles of at most `max` bytes into a borrowed buffer, handing each finished
+/// bundle to `out` and starting the next one when a message does not fit.
+pub struct Bundler<'b, 'o> {
+    buf: &'b mut [u8],
+    max: usize,
+    len: usize,
+    timetag: u64,
+    out: &'o mut dyn FnMut(&[u8]),
+    datagrams: u32,
+}
+
+impl<'b, 'o> Bundler<'b, 'o> {
+    /// A bundler over `buf`, producing bundles of at most `min(max, buf.len())` bytes.
+    pub fn new(buf: &'b mut [u8], max: usize, timetag: u64, out: &'o mut dyn FnMut(&[u8])) -> Self {
+        let max = max.min(buf.len());
+        Bundler {
+            buf,
+            max,
+            len: 0,
+            timetag,
+            out,
+            datagrams: 0,
+        }
+    }
+
+    /// Bytes a message may take in the current bundle without starting a new one.
+    pub fn room(&self) -> usize {
+        let used = if self.len == 0 {
+            BUNDLE_HEADER_LEN
+        } else {
+            self.len
+        };
+        self.max.saturating_sub(used + ELEMENT_PREFIX_LEN)
+    }
+
+    /// Bytes a message may take in an empty bundle.
+    pub fn capacity(&self) -> usize {
+        self.max
+            .saturating_sub(BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN)
+    }
+
+    /// Appends a message, flushing the current bundle first if the message does not fit it.
+    pub fn push(&mut self, addr: &str, args: &[Arg<'_>]) -> Result<(), OscError> {
+        let n = message_len(addr, args);
+        if n > self.capacity() {
+            return Err(OscError::MessageTooLarge {
+                len: n + BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN,
+                max: self.max,
+            });
+        }
+        if n > self.room() {
+            self.flush();
+        }
+        if self.len == 0 {
+            self.buf[..8].copy_from_slice(b"#bundle\0");
+            self.buf[8..16].copy_from_slice(&self.timetag.to_be_bytes());
+            self.len = BUNDLE_HEADER_LEN;
+        }
+        let start = self.len + ELEMENT_PREFIX_LEN;
+        let written = encode_message(&mut self.buf[start..self.max], addr, args)?;
+        self.buf[self.len..start].copy_from_slice(&(written as u32).to_be_bytes());
+        self.len = start + written;
+        Ok(())
+    }
+
+    /// Sends the current bundle if it holds any message.
+    pub fn flush(&mut self) {
+        if self.len > BUNDLE_HEADER_LEN {
+            (self.out)(&self.buf[..self.len]);
+            self.datagrams += 1;
+        }
+        self.len = 0;
+    }
+
+    /// Flushes and returns how many datagrams were produced.
+    pub fn finish(mut self) -> u32 {
+        self.flush();
+        self.datagrams
+    }
+}
+
+/// What a destination receives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OscMode {
+    /// `…/frame`, `…/head` and `…/points` (feature points as one blob).
+    Points,
+    /// `points` plus the deformed mask vertices in `…/mesh` chunks and `…/mesh/end`.
+    Mesh,
+    /// `…/frame`, `…/head` and one `…/fp/<name> x y z` float message per feature point, for
+    /// Max, TouchDesigner and other patchers.
+    FeaturePoints,
+}
+
+impl std::str::FromStr for OscMode {
+    type Err = &'static str;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "points" => Ok(OscMode::Points),
+            "mesh" => Ok(OscMode::Mesh),
+            "fp" | "feature-points" => Ok(OscMode::FeaturePoints),
+            _ => Err("one of `points`, `mesh`, `fp`"),
+        }
+    }
+}
+
+impl fmt::Display for OscMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            OscMode::Points => "points",
+            OscMode::Mesh => "mesh",
+            OscMode::FeaturePoints => "fp",
+        })
+    }
+}
+
+/// One frame's data as the OSC schema sends it (borrowed from the pipeline's solved frame).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameData<'a> {
+    /// Source frame number.
+    pub frame: u32,
+    /// Model-definition generation.
+    pub model_generation: u32,
+    /// Source timestamp in seconds (`NaN` when absent).
+    pub source_timestamp_s: f64,
+    /// Camera mid-exposure time in source ticks (0 when absent).
+    pub mid_exposure_ticks: u64,
+    /// Source transmit time in ticks (0 when absent).
+    pub transmit_ticks: u64,
+    /// Source tick frequency (0 when unknown).
+    pub tick_hz: u64,
+    /// Receive, parse, solve, deform and send times on the bridge's monotonic clock (ns).
+    pub recv_ns: u64,
+    /// See `recv_ns`.
+    pub parsed_ns: u64,
+    /// See `recv_ns`.
+    pub solved_ns: u64,
+    /// See `recv_ns`.
+    pub deformed_ns: u64,
+    /// See `recv_ns`.
+    pub sent_ns: u64,
+    /// Wall-clock send time (ns since the Unix epoch), so a receiver on the same host can
+    /// measure the bridge-to-renderer hop.
+    pub sent_unix_ns: u64,
+    /// Whether `rotation`/`translation` are from this frame.
+    pub head_valid: bool,
+    /// Head rotation.
+    pub rotation: Quat,
+    /// Head translation.
+    pub translation: Vec3,
+    /// Avatar feature points.
+    pub points: &'a [Vec3],
+    /// Deformed mask vertices (mesh mode).
+    pub vertices: &'a [Vec3],
+}
+
+/// Set-up parameters of a [`FramePacker`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackerConfig {
+    /// Address prefix, default `/facebridge`.
+    pub prefix: String,
+    /// Largest datagram (UDP payload) produced, default 1472 (an Ethernet MTU minus IPv4 and UDP
+    /// headers, and well under the 4096-byte buffer of stock OSC receivers).
+    pub max_datagram: usize,
+    /// Bundle timetag, default [`IMMEDIATELY`].
+    pub timetag: u64,
+    /// What this destination gets.
+    pub mode: OscMode,
+}
+
+impl Default for PackerConfig {
+    fn default() -> Self {
+        PackerConfig {
+            prefix: "/facebridge".to_owned(),
+            max_datagram: 1472,
+            timetag: IMMEDIATELY,
+            mode: OscMode::Mesh,
+        }
+    }
+}
+
+/// Why a [`FramePacker`] cannot be set up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PackerError {
+    /// `prefix` is not a valid OSC address (or ends with `/`).
+    Prefix(OscError),
+    /// `max_datagram` out of range.
+    MaxDatagram {
+        /// The configured value.
+        value: usize,
+        /// The smallest value that fits this schema's largest fixed message.
+        min: usize,
+    },
+    /// A feature-point name cannot form an OSC address even after sanitising (empty).
+    FeaturePointName {
+        /// Index of the feature point.
+        index: usize,
+    },
+}
+
+impl fmt::Display for PackerError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PackerError::Prefix(e) => write!(
+                f,
+                "OSC `prefix` must be an OSC address like `/facebridge` without a trailing `/`: {e}"
+            ),
+            PackerError::MaxDatagram { value, min } => write!(
+                f,
+                "OSC `max_datagram` is {value}: must be between {min} and {MAX_UDP_PAYLOAD} bytes"
+            ),
+            PackerError::FeaturePointName { index } => {
+                write!(f, "feature point {index} has an empty name")
+            }
+        }
+    }
+}
+
+impl std::error::Error for PackerError {}
+
+/// Replaces characters OSC does not allow in an address part with `_`.
+pub fn sanitize_name(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_graphic() && !"#*,?[]{}/".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// Addresses of the schema, built once at set-up.
+#[derive(Debug, Clone)]
+struct Addresses {
+    frame: String,
+    head: String,
+    points: String,
+    mesh: String,
+    mesh_end: String,
+    desc: String,
+    desc_mask: String,
+    desc_fp: String,
+    desc_end: String,
+    fp: Vec<String>,
+}
+
+/// The mesh description a late-joining renderer needs to map mesh chunks to vertices.
+#[derive(Debug, Clone, Copy)]
+pub struct Description<'a> {
+    /// Vertex count of the whole avatar mesh.
+    pub vertex_count: u32,
+    /// Mask vertex indices, in the order `…/mesh` chunks carry them.
+    pub mask: &'a [u32],
+}
+
+/// Encodes frames and mesh descriptions into datagrams for one destination. Allocates at set-up
+/// only (addresses, one datagram buffer).
+#[derive(Debug, Clone)]
+pub struct FramePacker {
+    config: PackerConfig,
+    addr: Addresses,
+    fp_names: Vec<String>,
+    buf: Vec<u8>,
+}
+
+/// Fixed part of a `…/mesh` chunk message (everything but the blob payload).
+fn mesh_chunk_fixed(addr: &str) -> usize {
+    message_len(
+        addr,
+        &[Arg::Int(0), Arg::Int(0), Arg::Int(0), Arg::Blob(&[])],
+    )
+}
+
+impl FramePacker {
+    /// Validates the configuration against the schema's largest fixed-size message and the
+    /// feature-point blob, and builds the addresses.
+    pub fn new(config: PackerConfig, feature_points: &[&str]) -> Result<Self, PackerError> {
+        check_address(&config.prefix).map_err(PackerError::Prefix)?;
+        if config.prefix.ends_with('/') {
+            return Err(PackerError::Prefix(OscError::BadAddress {
+                at: config.prefix.len() - 1,
+            }));
+        }
+        let p = &config.prefix;
+        let mut fp_names = Vec::with_capacity(feature_points.len());
+        let mut fp = Vec::with_capacity(feature_points.len());
+        for (index, name) in feature_points.iter().enumerate() {
+            let clean = sanitize_name(name);
+            if clean.is_empty() {
+                return Err(PackerError::FeaturePointName { index });
+            }
+            fp.push(format!("{p}/fp/{clean}"));
+            fp_names.push(clean);
+        }
+        let addr = Addresses {
+            frame: format!("{p}/frame"),
+            head: format!("{p}/head"),
+            points: format!("{p}/points"),
+            mesh: format!("{p}/mesh"),
+            mesh_end: format!("{p}/mesh/end"),
+            desc: format!("{p}/desc"),
+            desc_mask: format!("{p}/desc/mask"),
+            desc_fp: format!("{p}/desc/fp"),
+            desc_end: format!("{p}/desc/end"),
+            fp,
+        };
+        let points = vec![Vec3::ZERO; feature_points.len()];
+        let mut largest = [
+            message_len(&addr.frame, &frame_args(&dummy_frame(&points))),
+            message_len(&addr.head, &head_args(&dummy_frame(&points))),
+            mesh_chunk_fixed(&addr.mesh) + 12 * 16,
+            message_len(&addr.desc, &[Arg::Int(0); 3]),
+            message_len(
+                &addr.desc_mask,
+                &[Arg::Int(0), Arg::Int(0), Arg::Blob(&[0; 64])],
+            ),
+            message_len(&addr.desc_end, &[Arg::Int(0); 2]),
+            message_len(&addr.mesh_end, &[Arg::Int(0); 3]),
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(0);
+        match config.mode {
+            OscMode::Points | OscMode::Mesh => {
+                largest = largest.max(message_len(
+                    &addr.points,
+                    &[Arg::Int(0), Arg::Int(0), Arg::Vec3Blob(&points)],
+                ));
+                for (i, name) in fp_names.iter().enumerate() {
+                    let n = message_len(&addr.desc_fp, &[Arg::Int(i as i32), Arg::Str(name)]);
+                    largest = largest.max(n);
+                }
+            }
+            OscMode::FeaturePoints => {
+                for a in &addr.fp {
+                    largest = largest.max(message_len(a, &[Arg::Float(0.0); 3]));
+                }
+            }
+        }
+        let min = largest + BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN;
+        if config.max_datagram < min || config.max_datagram > MAX_UDP_PAYLOAD {
+            return Err(PackerError::MaxDatagram {
+                value: config.max_datagram,
+                min,
+            });
+        }
+        let buf = vec![0; config.max_datagram];
+        Ok(FramePacker {
+            config,
+            addr,
+            fp_names,
+            buf,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PackerConfig {
+        &self.config
+    }
+
+    /// Vertices a `…/mesh` chunk carries at most (in an otherwise empty datagram).
+    pub fn max_chunk_vertices(&self) -> usize {
+        (self.config.max_datagram
+            - BUNDLE_HEADER_LEN
+            - ELEMENT_PREFIX_LEN
+            - mesh_chunk_fixed(&self.addr.mesh))
+            / 12
+    }
+
+    /// Encodes one frame into datagrams passed to `out`; returns how many.
+    pub fn pack_frame(
+        &mut self,
+        f: &FrameData<'_>,
+        out: &mut dyn FnMut(&[u8]),
+    ) -> Result<u32, OscError> {
+        let mode = self.config.mode;
+        let addr = &self.addr;
+        let mut b = Bundler::new(
+            &mut self.buf,
+            self.config.max_datagram,
+            self.config.timetag,
+            out,
+        );
+        b.push(&addr.frame, &frame_args(f))?;
+        b.push(&addr.head, &head_args(f))?;
+        match mode {
+            OscMode::Points | OscMode::Mesh => {
+                b.push(
+                    &addr.points,
+                    &[
+                        Arg::Int(f.frame as i32),
+                        Arg::Int(f.points.len() as i32),
+                        Arg::Vec3Blob(f.points),
+                    ],
+                )?;
+            }
+            OscMode::FeaturePoints => {
+                for (a, p) in addr.fp.iter().zip(f.points) {
+                    b.push(a, &[Arg::Float(p.x), Arg::Float(p.y), Arg::Float(p.z)])?;
+                }
+            }
+        }
+        if mode == OscMode::Mesh {
+            let fixed = mesh_chunk_fixed(&addr.mesh);
+            let full = b.capacity().saturating_sub(fixed) / 12;
+            let mut offset = 0usize;
+            let mut chunks = 0i32;
+            while offset < f.vertices.len() {
+                let left = f.vertices.len() - offset;
+                let mut n = (b.room().saturating_sub(fixed) / 12).min(left);
+                // Do not split off tiny fragments: start a fresh datagram instead.
+                if n < left.min(16) {
+                    b.flush();
+                    n = full.min(left);
+                }
+                let chunk = &f.vertices[offset..offset + n];
+                b.push(
+                    &addr.mesh,
+                    &[
+                        Arg::Int(f.frame as i32),
+                        Arg::Int(offset as i32),
+                        Arg::Int(n as i32),
+                        Arg::Vec3Blob(chunk),
+                    ],
+                )?;
+                offset += n;
+                chunks += 1;
+            }
+            b.push(
+                &addr.mesh_end,
+                &[
+                    Arg::Int(f.frame as i32),
+                    Arg::Int(f.vertices.len() as i32),
+                    Arg::Int(chunks),
+                ],
+            )?;
+        }
+        Ok(b.finish())
+    }
+
+    /// Encodes the mesh description (mesh mode: vertex count, mask indices in chunks; points and
+    /// mesh modes: the feature-point names) into datagrams passed to `out`.
+    pub fn pack_description(
+        &mut self,
+        d: &Description<'_>,
+        out: &mut dyn FnMut(&[u8]),
+    ) -> Result<u32, OscError> {
+        let mode = self.config.mode;
+        if mode == OscMode::FeaturePoints {
+            return Ok(0);
+        }
+        let addr = &self.addr;
+        let mask: &[u32] = if mode == OscMode::Mesh { d.mask } else { &[] };
+        let mut b = Bundler::new(
+            &mut self.buf,
+            self.config.max_datagram,
+            self.config.timetag,
+            out,
+        );
+        b.push(
+            &addr.desc,
+            &[
+                Arg::Int(d.vertex_count as i32),
+                Arg::Int(mask.len() as i32),
+                Arg::Int(self.fp_names.len() as i32),
+            ],
+        )?;
+        for (i, name) in self.fp_names.iter().enumerate() {
+            b.push(&addr.desc_fp, &[Arg::Int(i as i32), Arg::Str(name)])?;
+        }
+        let fixed = message_len(&addr.desc_mask, &[Arg::Int(0), Arg::Int(0), Arg::Blob(&[])]);
+        let full = b.capacity().saturating_sub(fixed) / 4;
+        let mut offset = 0usize;
+        let mut chunks = 0i32;
+        while offset < mask.len() {
+            let left = mask.len() - offset;
+            let mut n = (b.room().saturating_sub(fixed) / 4).min(left);
+            if n < left.min(16) {
+                b.flush();
+                n = full.min(left);
+            }
+            b.push(
+                &addr.desc_mask,
+                &[
+                    Arg::Int(offset as i32),
+                    Arg::Int(n as i32),
+                    Arg::U32Blob(&mask[offset..offset + n]),
+                ],
+            )?;
+            offset += n;
+            chunks += 1;
+        }
+        b.push(
+            &addr.desc_end,
+            &[Arg::Int(mask.len() as i32), Arg::Int(chunks)],
+        )?;
+        Ok(b.finish())
+    }
+}
+
+fn dummy_frame(points: &[Vec3]) -> FrameData<'_> {
+    FrameData {
+        frame: 0,
+        model_generation: 0,
+        source_timestamp_s: 0.0,
+        mid_exposure_ticks: 0,
+        transmit_ticks: 0,
+        tick_hz: 0,
+        recv_ns: 0,
+        parsed_ns: 0,
+        solved_ns: 0,
+        deformed_ns: 0,
+        sent_ns: 0,
+        sent_unix_ns: 0,
+        head_valid: false,
+        rotation: Quat::IDENTITY,
+        translation: Vec3::ZERO,
+        points,
+        vertices: &[],
+    }
+}
+
+fn ns(v: u64) -> Arg<'static> {
+    Arg::Long(i64::try_from(v).unwrap_or(i64::MAX))
+}
+
+/// `…/frame` arguments, in the order docs/osc.md lists them.
+fn frame_args(f: &FrameData<'_>) -> [Arg<'static>; 13] {
+    [
+        Arg::Int(f.frame as i32),
+        Arg::Int(f.model_generation as i32),
+        Arg::Double(f.source_timestamp_s),
+        ns(f.mid_exposure_ticks),
+        ns(f.transmit_ticks),
+        ns(f.tick_hz),
+        ns(f.recv_ns),
+        ns(f.parsed_ns),
+        ns(f.solved_ns),
+        ns(f.deformed_ns),
+        ns(f.sent_ns),
+        ns(f.sent_unix_ns),
+        Arg::Int(f.vertices.len() as i32),
+    ]
+}
+
+/// `…/head` arguments.
+fn head_args(f: &FrameData<'_>) -> [Arg<'static>; 9] {
+    [
+        Arg::Int(f.frame as i32),
+        Arg::Int(i32::from(f.head_valid)),
+        Arg::Float(f.translation.x),
+        Arg::Float(f.translation.y),
+        Arg::Float(f.translation.z),
+        Arg::Float(f.rotation.x),
+        Arg::Float(f.rotation.y),
+        Arg::Float(f.rotation.z),
+        Arg::Float(f.rotation.w),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spec_example_bytes() {
+        // OSC 1.0 spec example: "/oscillator/4/frequency" ,f 440.0
+        let mut buf = [0u8; 64];
+        let n = encode_message(&mut buf, "/oscillator/4/frequency", &[Arg::Float(440.0)]).unwrap();
+        let want: &[u8] = b"/oscillator/4/frequency\0,f\0\0\x43\xdc\x00\x00";
+        assert_eq!(&buf[..n], want);
+    }
+
+    #[test]
+    fn errors_are_typed() {
+        let mut buf = [0u8; 8];
+        assert_eq!(
+            encode_message(&mut buf, "/a", &[Arg::Int(1), Arg::Int(2)]),
+            Err(OscError::BufferTooSmall { need: 16, have: 8 })
+        );
+        assert_eq!(
+            encode_message(&mut [0u8; 64], "no-slash", &[]),
+            Err(OscError::BadAddress { at: 0 })
+        );
+        assert_eq!(
+            encode_message(&mut [0u8; 64], "/a b", &[]),
+            Err(OscError::BadAddress { at: 2 })
+        );
+        assert_eq!(
+            encode_message(&mut [0u8; 64], "/a", &[Arg::Str("x\0")]),
+            Err(OscError::BadString { at: 1 })
+        );
+    }
+
+    #[test]
+    fn config_is_validated() {
+        let bad = PackerConfig {
+            prefix: "facebridge".into(),
+            ..PackerConfig::default()
+        };
+        assert!(matches!(
+            FramePacker::new(bad, &[]),
+            Err(PackerError::Prefix(_))
+        ));
+        let small = PackerConfig {
+            max_datagram: 64,
+            ..PackerConfig::default()
+        };
+        let err = FramePacker::new(small, &["a"]).unwrap_err();
+        assert!(err.to_string().contains("`max_datagram` is 64"), "{err}");
+        assert_eq!(sanitize_name("lip upper/L"), "lip_upper_L");
+    }
+}
