@@ -5,3 +5,4 @@
 pub mod ip;
 pub mod natnet;
 pub mod osc;
+pub mod serial;
