@@ -433,6 +433,8 @@ impl<W: Write> Inspector<W> {
                     };
                     self.error(&origin, &m.error.to_string())?;
                 }
+                // Only yielded when asked for with `pass_link_types`, which inspect does not do.
+                Ok(CaptureEvent::Link(_)) => {}
                 Err(e) => self.error(&whole, &e.to_string())?,
             }
         }

@@ -20,6 +20,7 @@ use clap::{Parser, Subcommand};
 
 pub mod inspect;
 pub mod score;
+pub mod record;
 
 /// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
 #[derive(Debug, Parser)]
@@ -45,6 +46,8 @@ pub enum Command {
     Inspect(inspect::InspectArgs),
     /// Score the retargeting method against blendshape ground truth (mean / p95 vertex error per variant).
     Score(score::ScoreArgs),
+    /// Join a live NatNet server and write every packet with its receive time to a pcapng log.
+    Record(record::RecordArgs),
 }
 
 /// Options every subcommand sees.
@@ -129,5 +132,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Inspect(args) => inspect::run(args.into_config()?, globals),
         Command::Score(args) => score::run(args.into_config()?, globals),
+        Command::Record(args) => record::run(args.into_config()?, globals),
     }
 }

@@ -55,6 +55,23 @@ pub struct MalformedPacket {
     pub error: HeaderError,
 }
 
+/// A packet record on a link type the caller asked to receive as is
+/// ([`CaptureReader::pass_link_types`]): facebridge logs store serial marker frames under
+/// `LINKTYPE_USER0` (147) on their own pcapng interface.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkFrame {
+    /// Index of the packet record (as in [`CapturedDatagram::index`]).
+    pub index: usize,
+    /// Capture timestamp (since the Unix epoch).
+    pub timestamp: Duration,
+    /// pcapng interface id (0 in pcap files).
+    pub interface: u32,
+    /// The interface's link type.
+    pub link_type: u32,
+    /// The record's bytes.
+    pub data: Vec<u8>,
+}
+
 /// What the reader yields.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CaptureEvent {
@@ -62,6 +79,8 @@ pub enum CaptureEvent {
     /// Fragments of a datagram that could not be put together.
     Incomplete(Incomplete),
     Malformed(MalformedPacket),
+    /// A record on a passed-through link type (only when asked for).
+    Link(LinkFrame),
 }
 
 /// Counts of everything the reader saw, including what it skipped.
@@ -218,6 +237,7 @@ enum Parser {
 struct Record<'a> {
     link: Option<LinkType>,
     link_raw: u32,
+    interface: u32,
     timestamp: Duration,
     data: Cow<'a, [u8]>,
 }
@@ -286,6 +306,7 @@ pub struct CaptureReader<R: Read> {
     format: FileFormat,
     finished: bool,
     pending_error: Option<CaptureError>,
+    pass_link_types: Vec<u32>,
 }
 
 impl CaptureReader<File> {
@@ -375,7 +396,15 @@ impl<R: Read> CaptureReader<R> {
             format,
             finished: false,
             pending_error: None,
+            pass_link_types: Vec::new(),
         })
+    }
+
+    /// Yields records on these (pcapng interface) link types as [`CaptureEvent::Link`] instead
+    /// of stopping with [`CaptureError::UnsupportedLinkType`].
+    pub fn pass_link_types(mut self, link_types: &[u32]) -> Self {
+        self.pass_link_types = link_types.to_vec();
+        self
     }
 
     /// What was counted so far.
@@ -422,6 +451,7 @@ impl<R: Read> CaptureReader<R> {
                     let record = Record {
                         link: Some(*link),
                         link_raw: 0,
+                        interface: 0,
                         timestamp: p.timestamp,
                         data: p.data,
                     };
@@ -434,6 +464,7 @@ impl<R: Read> CaptureReader<R> {
                         Record {
                             link: iface.and_then(|i| i.link),
                             link_raw: iface.map_or(u32::MAX, |i| i.link_raw),
+                            interface: u32::try_from(id).unwrap_or(u32::MAX),
                             timestamp: match (iface, ticks) {
                                 (Some(i), Some(t)) => ticks_to_duration(t, i),
                                 _ => Duration::ZERO,
@@ -467,6 +498,17 @@ impl<R: Read> CaptureReader<R> {
                     self.decoder.stats.packets += 1;
                     let Some(link) = record.link else {
                         let link_type = record.link_raw;
+                        if self.pass_link_types.contains(&link_type) {
+                            self.decoder.pending.push_back(CaptureEvent::Link(LinkFrame {
+                                index,
+                                timestamp: record.timestamp,
+                                interface: record.interface,
+                                link_type,
+                                data: record.data.into_owned(),
+                            }));
+                            self.input.pos += consumed;
+                            return Ok(true);
+                        }
                         self.input.pos += consumed;
                         return Err(CaptureError::UnsupportedLinkType {
                             path: self.path.clone(),

@@ -7,4 +7,6 @@ pub mod capture;
 pub mod natnet;
 pub mod osc;
 pub mod reassembly;
+pub mod record;
+pub mod replay;
 pub mod udp;
