@@ -151,7 +151,11 @@ fn record_from_a_natnet_server_for_one_second() {
     let summary = record(&config, &stop).expect("record");
     let sent = server.sent.load(Ordering::Relaxed) as u64;
     drop(server);
-    assert!(summary.frames <= sent, "{} frames logged, {sent} sent", summary.frames);
+    assert!(
+        summary.frames <= sent,
+        "{} frames logged, {sent} sent",
+        summary.frames
+    );
     assert_eq!(summary.version, Version::new(3, 0));
     assert_eq!(summary.stats.dropped, 0);
     assert!(
@@ -222,14 +226,28 @@ fn tshark_reads_udp(path: &std::path::Path, expected: usize) {
     let out = match std::process::Command::new("tshark")
         .arg("-r")
         .arg(path)
-        .args(["-T", "fields", "-e", "udp.srcport", "-e", "ip.checksum.status"])
+        .args([
+            "-T",
+            "fields",
+            "-e",
+            "udp.srcport",
+            "-e",
+            "ip.checksum.status",
+        ])
         .args(["-e", "udp.checksum.status"])
-        .args(["-o", "ip.check_checksum:TRUE", "-o", "udp.check_checksum:TRUE"])
+        .args([
+            "-o",
+            "ip.check_checksum:TRUE",
+            "-o",
+            "udp.check_checksum:TRUE",
+        ])
         .output()
     {
         Ok(o) => o,
         Err(_) => {
-            eprintln!("note: tshark is not installed; the Wireshark compatibility check was skipped");
+            eprintln!(
+                "note: tshark is not installed; the Wireshark compatibility check was skipped"
+            );
             return;
         }
     };
@@ -246,7 +264,11 @@ fn tshark_reads_udp(path: &std::path::Path, expected: usize) {
         let port = f.next().unwrap_or("");
         assert!(port == "1510" || port == "1511", "not UDP 1510/1511: {l}");
         // Checksum status: 0 = bad, 1 = good, 2 = unverified.
-        assert_eq!(f.next().unwrap_or(""), "1", "IPv4 header checksum not good: {l}");
+        assert_eq!(
+            f.next().unwrap_or(""),
+            "1",
+            "IPv4 header checksum not good: {l}"
+        );
         assert_eq!(f.next().unwrap_or(""), "1", "UDP checksum not good: {l}");
     }
 }
@@ -353,7 +375,12 @@ fn serial_frames_go_to_a_user0_interface_and_replay_as_data() {
             &[0xA5, i, i, i]
         ));
     }
-    assert!(recorder.record(LogChannel::NatNet, PacketKind::Command, 50_000_000, b"\x01\x00\x00\x00"));
+    assert!(recorder.record(
+        LogChannel::NatNet,
+        PacketKind::Command,
+        50_000_000,
+        b"\x01\x00\x00\x00"
+    ));
     recorder.finish().unwrap();
     let reader = CaptureReader::open(&path)
         .unwrap()
@@ -372,7 +399,9 @@ fn serial_frames_go_to_a_user0_interface_and_replay_as_data() {
     }
     let log = ReplayLog::load(&path, LoadOptions::default()).unwrap();
     assert_eq!(log.packets().len(), 11);
-    assert!(log.packets()[..10].iter().all(|p| p.serial && p.kind == PacketKind::Data));
+    assert!(log.packets()[..10]
+        .iter()
+        .all(|p| p.serial && p.kind == PacketKind::Data));
     assert_eq!(log.packets()[3].t_ns, 12_000_000);
     assert_eq!(log.packets()[10].kind, PacketKind::Command);
     // The interface descriptions name the sources (pcapng IDB options, read raw here).

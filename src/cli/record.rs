@@ -252,9 +252,8 @@ pub fn record(config: &RecordConfig, stop: &AtomicBool) -> Result<RecordSummary,
         "NatNet {version} from {name} {}.{}.{}.{}",
         app[0], app[1], app[2], app[3]
     ));
-    let mut recorder = Recorder::start(&config.out, &log).map_err(|e| {
-        CliError::runtime(format!("cannot write the packet log: {e}"))
-    })?;
+    let mut recorder = Recorder::start(&config.out, &log)
+        .map_err(|e| CliError::runtime(format!("cannot write the packet log: {e}")))?;
     let mut scratch = vec![0u8; 1 << 16];
     let mut control = 0u64;
     let mut emit_control = |recorder: &mut Recorder,

@@ -499,13 +499,15 @@ impl<R: Read> CaptureReader<R> {
                     let Some(link) = record.link else {
                         let link_type = record.link_raw;
                         if self.pass_link_types.contains(&link_type) {
-                            self.decoder.pending.push_back(CaptureEvent::Link(LinkFrame {
-                                index,
-                                timestamp: record.timestamp,
-                                interface: record.interface,
-                                link_type,
-                                data: record.data.into_owned(),
-                            }));
+                            self.decoder
+                                .pending
+                                .push_back(CaptureEvent::Link(LinkFrame {
+                                    index,
+                                    timestamp: record.timestamp,
+                                    interface: record.interface,
+                                    link_type,
+                                    data: record.data.into_owned(),
+                                }));
                             self.input.pos += consumed;
                             return Ok(true);
                         }

@@ -173,9 +173,7 @@ impl ReplayLog {
                     };
                     (d.timestamp, d.index, kind, false, d.payload)
                 }
-                Ok(CaptureEvent::Link(l)) => {
-                    (l.timestamp, l.index, PacketKind::Data, true, l.data)
-                }
+                Ok(CaptureEvent::Link(l)) => (l.timestamp, l.index, PacketKind::Data, true, l.data),
                 Ok(CaptureEvent::Incomplete(_)) => {
                     log.stats.incomplete += 1;
                     continue;
@@ -501,7 +499,10 @@ impl PacketSource for Replay {
         self.cursor += 1;
         let recv_ns = match self.options.clock {
             ReplayClock::Live => clock::now_ns(),
-            ReplayClock::Log => self.pass.saturating_mul(self.span_ns).saturating_add(rel_ns),
+            ReplayClock::Log => self
+                .pass
+                .saturating_mul(self.span_ns)
+                .saturating_add(rel_ns),
         };
         self.progress.packets.fetch_add(1, Ordering::Relaxed);
         self.progress.position_ns.store(p.t_ns, Ordering::Relaxed);
