@@ -19,8 +19,8 @@ use std::fmt;
 use clap::{Parser, Subcommand};
 
 pub mod inspect;
-pub mod score;
 pub mod record;
+pub mod score;
 
 /// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
 #[derive(Debug, Parser)]
