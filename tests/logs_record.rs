@@ -149,8 +149,10 @@ fn record_from_a_natnet_server_for_one_second() {
     };
     let stop = AtomicBool::new(false);
     let summary = record(&config, &stop).expect("record");
-    let sent = server.sent.load(Ordering::Relaxed) as u64;
+    // Read after the server thread has ended: it counts a frame after sending it.
+    let sent_counter = server.sent.clone();
     drop(server);
+    let sent = sent_counter.load(Ordering::Relaxed) as u64;
     assert!(
         summary.frames <= sent,
         "{} frames logged, {sent} sent",
