@@ -24,6 +24,7 @@
 //! paths; a late frame is dropped or superseded and counted, never queued behind.
 #![forbid(unsafe_code)]
 
+pub mod bench;
 pub mod cli;
 pub mod deform;
 pub mod io;

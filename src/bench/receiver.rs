@@ -1,0 +1,467 @@
+//! The bench's receiving end: a thread on a loopback UDP socket that stamps every datagram on
+//! [`crate::pipeline::clock`] right after `recv` returns and turns the stream back into frames.
+//!
+//! * [`ReceiverMode::NatNet`] (null relay phase): every datagram is a NatNet frame the relay
+//!   passed on unchanged; the receiver reads its frame number and transmit timestamp.
+//! * [`ReceiverMode::Osc`] (bridge phase): the bridge's OSC schema (docs/osc.md). `P/frame`
+//!   carries the frame number, the source transmit ticks and the bridge's own stamps (receive,
+//!   parsed, solved, deformed, sent); the frame counts as arrived when its last datagram does
+//!   (`P/mesh/end` with every vertex chunk seen in mesh mode, `P/points` in points mode,
+//!   `P/head` in fp mode). An incomplete frame is counted, not recorded.
+//!
+//! Records go into a vector allocated once for the expected number of frames (plus margin);
+//! frames beyond it are counted as overflow. The thread records its own thread id for the CPU
+//! accounting.
+
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use super::cpu;
+use super::oscread::{for_each_message, Message};
+use crate::io::udp::{bind_receiver, ReceiverConfig};
+use crate::pipeline::clock;
+use crate::wire::natnet::{FrameView, Version};
+
+/// What the receiver expects on its socket.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ReceiverMode {
+    /// Raw NatNet frames.
+    NatNet {
+        /// Bitstream version the source streams.
+        version: Version,
+        /// The source's tick frequency (NAT_SERVERINFO HighResClockFrequency).
+        tick_hz: u64,
+    },
+    /// The bridge's OSC schema under `prefix`, in `mode` (`"mesh"`, `"points"` or `"fp"`).
+    Osc {
+        /// Address prefix (default `/facebridge`).
+        prefix: String,
+        /// OSC mode of the destination.
+        mode: String,
+    },
+}
+
+/// One frame as the receiver saw it. Times are ns on [`crate::pipeline::clock`] except
+/// `transmit_ticks` (the source's clock, `tick_hz` per second; the simulator's is wall-clock
+/// ns); bridge stamps are 0 in the NatNet mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameRecord {
+    /// Source frame number (NatNet `iFrame`).
+    pub frame: u32,
+    /// Source transmit timestamp (NatNet 3.0+), 0 when absent.
+    pub transmit_ticks: u64,
+    /// Ticks per second of `transmit_ticks` (0 = unknown).
+    pub tick_hz: u64,
+    /// Bridge receive.
+    pub recv_ns: u64,
+    /// Bridge decode done.
+    pub parsed_ns: u64,
+    /// Bridge retarget done.
+    pub solved_ns: u64,
+    /// Bridge deformation done.
+    pub deformed_ns: u64,
+    /// Bridge emitter started sending.
+    pub sent_ns: u64,
+    /// The frame's last datagram reached the receiver.
+    pub arrived_ns: u64,
+}
+
+/// What the receiver counted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct ReceiverCounts {
+    /// Datagrams received.
+    pub datagrams: u64,
+    /// Datagrams that did not parse.
+    pub malformed: u64,
+    /// Frames whose end arrived without all their parts (a datagram was lost or reordered).
+    pub incomplete: u64,
+    /// Complete frames.
+    pub frames: u64,
+    /// Complete frames not recorded because the record vector was full.
+    pub overflow: u64,
+}
+
+/// A running receiver.
+#[derive(Debug)]
+pub struct Receiver {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    tid: Arc<AtomicU32>,
+    thread: Option<JoinHandle<(Vec<FrameRecord>, ReceiverCounts)>>,
+}
+
+impl Receiver {
+    /// Binds `127.0.0.1:port` (0 = ephemeral) with a 4 MiB receive buffer and starts the thread,
+    /// with room for `capacity` frame records.
+    pub fn spawn(mode: ReceiverMode, port: u16, capacity: usize) -> std::io::Result<Receiver> {
+        Self::spawn_on(mode, SocketAddrV4::new(Ipv4Addr::LOCALHOST, port), capacity)
+    }
+
+    /// Like [`Receiver::spawn`] on any local address (a real renderer's machine would be
+    /// measured by a receiver there, not here).
+    pub fn spawn_on(
+        mode: ReceiverMode,
+        bind: SocketAddrV4,
+        capacity: usize,
+    ) -> std::io::Result<Receiver> {
+        let mut socket = bind_receiver(&ReceiverConfig::unicast(bind))
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        let addr = socket.local_addr();
+        let stop = Arc::new(AtomicBool::new(false));
+        let tid = Arc::new(AtomicU32::new(0));
+        let thread = {
+            let stop = stop.clone();
+            let tid = tid.clone();
+            std::thread::Builder::new()
+                .name("facebridge-bench-rx".into())
+                .spawn(move || {
+                    tid.store(cpu::current_tid().unwrap_or(0), Ordering::Release);
+                    let mut state = State::new(mode, capacity);
+                    let mut buf = vec![0u8; 65_536];
+                    while !stop.load(Ordering::Acquire) {
+                        match socket.recv_into(&mut buf, Duration::from_millis(20)) {
+                            Ok(Some(rx)) => {
+                                let at = clock::instant_ns(rx.at);
+                                state.datagram(&buf[..rx.len], at);
+                            }
+                            Ok(None) => {}
+                            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+                        }
+                    }
+                    (state.records, state.counts)
+                })?
+        };
+        Ok(Receiver {
+            addr,
+            stop,
+            tid,
+            thread: Some(thread),
+        })
+    }
+
+    /// Where to send.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The receiver thread's kernel id (0 until it started).
+    pub fn tid(&self) -> u32 {
+        self.tid.load(Ordering::Acquire)
+    }
+
+    /// Stops the thread and returns the records (in arrival order) and the counts.
+    pub fn stop(mut self) -> (Vec<FrameRecord>, ReceiverCounts) {
+        self.stop.store(true, Ordering::Release);
+        self.thread
+            .take()
+            .and_then(|t| t.join().ok())
+            .unwrap_or_default()
+    }
+}
+
+impl Drop for Receiver {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The parsing state, separate from the socket so it can be tested with plain bytes.
+pub(crate) struct State {
+    mode: ReceiverMode,
+    frame_addr: String,
+    points_addr: String,
+    head_addr: String,
+    mesh_addr: String,
+    end_addr: String,
+    pending: Option<FrameRecord>,
+    expected_vertices: u64,
+    covered: u64,
+    pub(crate) records: Vec<FrameRecord>,
+    pub(crate) counts: ReceiverCounts,
+}
+
+impl State {
+    pub(crate) fn new(mode: ReceiverMode, capacity: usize) -> State {
+        let prefix = match &mode {
+            ReceiverMode::Osc { prefix, .. } => prefix.trim_end_matches('/').to_owned(),
+            ReceiverMode::NatNet { .. } => String::new(),
+        };
+        State {
+            frame_addr: format!("{prefix}/frame"),
+            points_addr: format!("{prefix}/points"),
+            head_addr: format!("{prefix}/head"),
+            mesh_addr: format!("{prefix}/mesh"),
+            end_addr: format!("{prefix}/mesh/end"),
+            mode,
+            pending: None,
+            expected_vertices: 0,
+            covered: 0,
+            records: Vec::with_capacity(capacity),
+            counts: ReceiverCounts::default(),
+        }
+    }
+
+    fn push(&mut self, r: FrameRecord) {
+        self.counts.frames += 1;
+        if self.records.len() < self.records.capacity() {
+            self.records.push(r);
+        } else {
+            self.counts.overflow += 1;
+        }
+    }
+
+    pub(crate) fn datagram(&mut self, d: &[u8], at: u64) {
+        self.counts.datagrams += 1;
+        match &self.mode {
+            ReceiverMode::NatNet { version, tick_hz } => match FrameView::parse(d, *version) {
+                Ok(f) => {
+                    let r = FrameRecord {
+                        frame: f.frame_number() as u32,
+                        transmit_ticks: f.suffix().transmit.unwrap_or(0),
+                        tick_hz: *tick_hz,
+                        arrived_ns: at,
+                        ..FrameRecord::default()
+                    };
+                    self.push(r);
+                }
+                Err(_) => self.counts.malformed += 1,
+            },
+            ReceiverMode::Osc { mode, .. } => {
+                let complete_on = match mode.as_str() {
+                    "points" => 1,
+                    "fp" => 2,
+                    _ => 0,
+                };
+                let mut done: Option<FrameRecord> = None;
+                let mut incomplete = 0;
+                let result = for_each_message(d, &mut |m: &Message<'_>| {
+                    on_message(
+                        m,
+                        at,
+                        complete_on,
+                        &Addrs {
+                            frame: &self.frame_addr,
+                            points: &self.points_addr,
+                            head: &self.head_addr,
+                            mesh: &self.mesh_addr,
+                            end: &self.end_addr,
+                        },
+                        &mut Track {
+                            pending: &mut self.pending,
+                            expected: &mut self.expected_vertices,
+                            covered: &mut self.covered,
+                        },
+                        &mut done,
+                        &mut incomplete,
+                    )
+                });
+                if result.is_err() {
+                    self.counts.malformed += 1;
+                }
+                self.counts.incomplete += incomplete;
+                if let Some(r) = done {
+                    self.push(r);
+                }
+            }
+        }
+    }
+}
+
+struct Addrs<'a> {
+    frame: &'a str,
+    points: &'a str,
+    head: &'a str,
+    mesh: &'a str,
+    end: &'a str,
+}
+
+struct Track<'a> {
+    pending: &'a mut Option<FrameRecord>,
+    expected: &'a mut u64,
+    covered: &'a mut u64,
+}
+
+fn stamp(m: &Message<'_>, i: usize) -> u64 {
+    m.long(i).map_or(0, |v| u64::try_from(v).unwrap_or(0))
+}
+
+/// One OSC message of the bridge schema (docs/osc.md): `P/frame` is
+/// `iidhhhhhhhhhi` = frame, generation, source s, mid-exposure ticks, transmit ticks, tick Hz,
+/// receive, parsed, solved, deformed, sent, sent wall, vertex count.
+fn on_message(
+    m: &Message<'_>,
+    at: u64,
+    complete_on: u8,
+    a: &Addrs<'_>,
+    t: &mut Track<'_>,
+    done: &mut Option<FrameRecord>,
+    incomplete: &mut u64,
+) {
+    let frame_of = |m: &Message<'_>| m.int(0).map(|f| f as u32);
+    if m.address == a.frame {
+        if t.pending.take().is_some() {
+            // The previous frame never completed.
+            *incomplete += 1;
+        }
+        let Some(frame) = frame_of(m) else { return };
+        *t.pending = Some(FrameRecord {
+            frame,
+            transmit_ticks: stamp(m, 4),
+            tick_hz: stamp(m, 5),
+            recv_ns: stamp(m, 6),
+            parsed_ns: stamp(m, 7),
+            solved_ns: stamp(m, 8),
+            deformed_ns: stamp(m, 9),
+            sent_ns: stamp(m, 10),
+            arrived_ns: 0,
+        });
+        *t.expected = m.int(12).map_or(0, |n| u64::try_from(n).unwrap_or(0));
+        *t.covered = 0;
+        return;
+    }
+    let Some(p) = *t.pending else { return };
+    if frame_of(m) != Some(p.frame) {
+        return;
+    }
+    let finish = |t: &mut Track<'_>, done: &mut Option<FrameRecord>| {
+        let mut r = p;
+        r.arrived_ns = at;
+        *done = Some(r);
+        *t.pending = None;
+    };
+    match complete_on {
+        1 if m.address == a.points => finish(t, done),
+        2 if m.address == a.head => finish(t, done),
+        0 if m.address == a.mesh => {
+            *t.covered += m.int(2).map_or(0, |n| u64::try_from(n).unwrap_or(0));
+        }
+        0 if m.address == a.end => {
+            let total = m.int(1).map_or(0, |n| u64::try_from(n).unwrap_or(0));
+            if *t.covered == total && total == *t.expected {
+                finish(t, done);
+            } else {
+                *incomplete += 1;
+                *t.pending = None;
+            }
+        }
+        _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rosc::{encoder, OscBundle, OscMessage, OscPacket, OscTime, OscType};
+
+    fn bundle(msgs: Vec<OscMessage>) -> Vec<u8> {
+        encoder::encode(&OscPacket::Bundle(OscBundle {
+            timetag: OscTime::from((0, 1)),
+            content: msgs.into_iter().map(OscPacket::Message).collect(),
+        }))
+        .unwrap()
+    }
+
+    fn msg(addr: &str, args: Vec<OscType>) -> OscMessage {
+        OscMessage {
+            addr: addr.into(),
+            args,
+        }
+    }
+
+    fn frame_msg(frame: i32, vertices: i32) -> OscMessage {
+        let mut args = vec![
+            OscType::Int(frame),
+            OscType::Int(1),
+            OscType::Double(0.5),
+            OscType::Long(0),
+            OscType::Long(1_000),
+            OscType::Long(1_000_000_000),
+        ];
+        for t in [10i64, 20, 30, 40, 50, 60] {
+            args.push(OscType::Long(t));
+        }
+        args.push(OscType::Int(vertices));
+        msg("/facebridge/frame", args)
+    }
+
+    #[test]
+    fn mesh_frames_complete_only_with_every_chunk() {
+        let mut s = State::new(
+            ReceiverMode::Osc {
+                prefix: "/facebridge".into(),
+                mode: "mesh".into(),
+            },
+            4,
+        );
+        let chunk = |f: i32, off: i32, n: i32| {
+            msg(
+                "/facebridge/mesh",
+                vec![
+                    OscType::Int(f),
+                    OscType::Int(off),
+                    OscType::Int(n),
+                    OscType::Blob(vec![0; 12 * n as usize]),
+                ],
+            )
+        };
+        let end = |f: i32, total: i32| {
+            msg(
+                "/facebridge/mesh/end",
+                vec![OscType::Int(f), OscType::Int(total), OscType::Int(2)],
+            )
+        };
+        s.datagram(&bundle(vec![frame_msg(5, 10), chunk(5, 0, 6)]), 100);
+        s.datagram(&bundle(vec![chunk(5, 6, 4), end(5, 10)]), 200);
+        // Frame 6 loses a chunk.
+        s.datagram(&bundle(vec![frame_msg(6, 10), chunk(6, 0, 6)]), 300);
+        s.datagram(&bundle(vec![end(6, 10)]), 400);
+        s.datagram(b"garbage", 500);
+        assert_eq!(s.records.len(), 1);
+        let r = s.records[0];
+        assert_eq!(
+            (r.frame, r.transmit_ticks, r.tick_hz),
+            (5, 1_000, 1_000_000_000)
+        );
+        assert_eq!(
+            (
+                r.recv_ns,
+                r.parsed_ns,
+                r.solved_ns,
+                r.deformed_ns,
+                r.sent_ns
+            ),
+            (10, 20, 30, 40, 50)
+        );
+        assert_eq!(r.arrived_ns, 200);
+        assert_eq!(s.counts.incomplete, 1);
+        assert_eq!(s.counts.malformed, 1);
+        assert_eq!(s.counts.datagrams, 5);
+    }
+
+    #[test]
+    fn points_mode_completes_on_points_and_counts_overflow() {
+        let mut s = State::new(
+            ReceiverMode::Osc {
+                prefix: "/facebridge/".into(),
+                mode: "points".into(),
+            },
+            1,
+        );
+        for f in 0..3 {
+            let pts = msg(
+                "/facebridge/points",
+                vec![OscType::Int(f), OscType::Int(1), OscType::Blob(vec![0; 12])],
+            );
+            s.datagram(&bundle(vec![frame_msg(f, 0), pts]), 10 * f as u64);
+        }
+        assert_eq!(s.counts.frames, 3);
+        assert_eq!(s.counts.overflow, 2);
+        assert_eq!(s.records.len(), 1);
+    }
+}

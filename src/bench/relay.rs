@@ -1,0 +1,245 @@
+//! The **null relay**: the bridge's sockets and threads with no decoding and no geometry.
+//!
+//! It runs the same [`crate::pipeline::Pipeline`] (reader → SPSC ring → solver → SPSC ring →
+//! emitter, the same parking and wake-ups) with the same packet source as the bridge, but its
+//! decoder only copies the datagram into a recycled buffer, its solver does nothing and its sink
+//! sends the original bytes on to the receiver. Whatever the bridge costs beyond the relay is the
+//! cost of decoding, retargeting, deforming and encoding; what the relay costs is the floor of
+//! this machine at this moment (loopback, scheduler wake-ups, ring hand-offs). The bench prints
+//! every bridge figure as a ratio to it, because ratios measured in one run survive the drift of
+//! a shared machine where absolute numbers do not.
+//!
+//! # How the bytes travel
+//!
+//! A [`MarkerFrame`] has no room for raw bytes, so the datagram goes beside it: the decoder
+//! (reader thread) pops a free buffer from a *pool* ring, copies the packet in and pushes it on
+//! a *bytes* ring to the sink (emitter thread), tagged with a sequence number that it also
+//! writes into `MarkerFrame::frame`. The sink pops buffers until it finds the frame's sequence
+//! number (earlier ones were superseded or late in the pipeline and are only recycled), sends
+//! it and returns every buffer to the pool. Both rings are SPSC (ringbuf), preallocated: the
+//! per-frame path allocates nothing and takes no lock, like the bridge's.
+
+use std::fmt;
+use std::net::{SocketAddr, UdpSocket};
+
+use ringbuf::traits::{Consumer, Producer, Split};
+use ringbuf::{HeapCons, HeapProd, HeapRb};
+
+use crate::pipeline::{
+    Decoded, FrameDecoder, MarkerFrame, PacketKind, Received, Sink, SinkError, SolvedFrame,
+    SolvedLayout, Solver,
+};
+
+/// One pooled packet buffer: sequence number, length, storage.
+type Slot = (u32, usize, Box<[u8]>);
+
+/// Why the relay decoder did not pass a packet on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RelayError {
+    /// Every pool buffer is in flight (the sink fell that far behind); the packet is counted as
+    /// malformed by the pipeline rather than silently lost.
+    PoolEmpty,
+    /// The packet is larger than a pool buffer.
+    TooLarge {
+        /// Its size.
+        len: usize,
+    },
+}
+
+impl fmt::Display for RelayError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RelayError::PoolEmpty => write!(f, "null relay: every packet buffer is in flight"),
+            RelayError::TooLarge { len } => {
+                write!(f, "null relay: packet of {len} bytes exceeds the buffer")
+            }
+        }
+    }
+}
+
+impl std::error::Error for RelayError {}
+
+/// The relay's "decoder": copies the packet, decodes nothing.
+pub struct RelayDecoder {
+    pool: HeapCons<Slot>,
+    bytes: HeapProd<Slot>,
+    seq: u32,
+    max_packet: usize,
+}
+
+/// The relay's "solver": does nothing (an empty layout: no points, no vertices).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct RelaySolver;
+
+/// The relay's sink: sends the original bytes of each frame that reaches it to `dest`.
+pub struct RelaySink {
+    pool: HeapProd<Slot>,
+    bytes: HeapCons<Slot>,
+    socket: UdpSocket,
+    dest: SocketAddr,
+}
+
+/// Builds the three relay parts with `buffers` pooled buffers of `max_packet` bytes, sending
+/// from `socket` (made non-blocking here: a sink must never block) to `dest`.
+pub fn relay(
+    buffers: usize,
+    max_packet: usize,
+    socket: UdpSocket,
+    dest: SocketAddr,
+) -> std::io::Result<(RelayDecoder, RelaySolver, RelaySink)> {
+    socket.set_nonblocking(true)?;
+    let buffers = buffers.max(1);
+    let (mut pool_prod, pool_cons) = HeapRb::<Slot>::new(buffers).split();
+    let (bytes_prod, bytes_cons) = HeapRb::<Slot>::new(buffers).split();
+    for _ in 0..buffers {
+        let _ = pool_prod.try_push((0, 0, vec![0u8; max_packet].into_boxed_slice()));
+    }
+    Ok((
+        RelayDecoder {
+            pool: pool_cons,
+            bytes: bytes_prod,
+            seq: 0,
+            max_packet,
+        },
+        RelaySolver,
+        RelaySink {
+            pool: pool_prod,
+            bytes: bytes_cons,
+            socket,
+            dest,
+        },
+    ))
+}
+
+impl FrameDecoder for RelayDecoder {
+    type Error = RelayError;
+
+    fn decode(
+        &mut self,
+        packet: &[u8],
+        rx: &Received,
+        out: &mut MarkerFrame,
+    ) -> Result<Decoded, RelayError> {
+        // Command-channel traffic (server info, model definitions, keep-alive replies) is not
+        // part of the frame stream the relay measures.
+        if rx.kind == PacketKind::Command {
+            return Ok(Decoded::Control);
+        }
+        if packet.len() > self.max_packet {
+            return Err(RelayError::TooLarge { len: packet.len() });
+        }
+        let Some((_, _, mut buf)) = self.pool.try_pop() else {
+            return Err(RelayError::PoolEmpty);
+        };
+        buf[..packet.len()].copy_from_slice(packet);
+        self.seq = self.seq.wrapping_add(1);
+        out.frame = self.seq;
+        // The bytes ring has as many places as there are buffers: this cannot fail.
+        let _ = self.bytes.try_push((self.seq, packet.len(), buf));
+        Ok(Decoded::Frame)
+    }
+}
+
+impl Solver for RelaySolver {
+    type Error = RelayError;
+
+    fn layout(&self) -> SolvedLayout {
+        SolvedLayout::default()
+    }
+
+    fn solve_into(&mut self, _: &MarkerFrame, _: &mut SolvedFrame) -> Result<(), RelayError> {
+        Ok(())
+    }
+}
+
+impl Sink for RelaySink {
+    fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
+        while let Some((seq, len, buf)) = self.bytes.try_pop() {
+            let result = if seq == frame.frame {
+                Some(self.socket.send_to(&buf[..len], self.dest))
+            } else {
+                None
+            };
+            // Returning a buffer to the pool it came from cannot fail.
+            let _ = self.pool.try_push((0, 0, buf));
+            match result {
+                None => continue,
+                Some(Ok(_)) => return Ok(()),
+                Some(Err(e)) => {
+                    return Err(SinkError {
+                        kind: e.kind(),
+                        failures: 1,
+                    })
+                }
+            }
+        }
+        // The frame's bytes were not found: a decoder/sink mismatch would be a bug; report it
+        // as a failed send instead of hiding it.
+        Err(SinkError {
+            kind: std::io::ErrorKind::NotFound,
+            failures: 1,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::clock;
+
+    fn rx(len: usize, kind: PacketKind) -> Received {
+        Received {
+            len,
+            recv_ns: clock::now_ns(),
+            kind,
+        }
+    }
+
+    #[test]
+    fn forwards_the_frame_it_is_given_and_recycles_superseded_ones() {
+        let out = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let dest = UdpSocket::bind("127.0.0.1:0").unwrap();
+        dest.set_read_timeout(Some(std::time::Duration::from_secs(2)))
+            .unwrap();
+        let (mut dec, mut solver, mut sink) =
+            relay(3, 64, out, dest.local_addr().unwrap()).unwrap();
+        let mut mf = MarkerFrame::default();
+        assert_eq!(
+            dec.decode(b"cmd", &rx(3, PacketKind::Command), &mut mf),
+            Ok(Decoded::Control)
+        );
+        dec.decode(b"first", &rx(5, PacketKind::Data), &mut mf)
+            .unwrap();
+        dec.decode(b"second", &rx(6, PacketKind::Data), &mut mf)
+            .unwrap();
+        let mut sf = SolvedFrame::new(solver.layout());
+        solver.solve_into(&mf, &mut sf).unwrap();
+        sf.frame = mf.frame;
+        // "first" was superseded: only "second" goes out, and both buffers come back.
+        sink.emit(&sf).unwrap();
+        let mut buf = [0u8; 64];
+        let n = dest.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"second");
+        for _ in 0..10 {
+            let payload = [7u8; 64];
+            dec.decode(&payload, &rx(64, PacketKind::Data), &mut mf)
+                .unwrap();
+            sf.frame = mf.frame;
+            sink.emit(&sf).unwrap();
+            let n = dest.recv(&mut buf).unwrap();
+            assert_eq!(&buf[..n], &payload);
+        }
+        assert_eq!(
+            dec.decode(&[0u8; 65], &rx(65, PacketKind::Data), &mut mf),
+            Err(RelayError::TooLarge { len: 65 })
+        );
+        // Exhaust the pool without emitting: the decoder says so instead of losing data.
+        for _ in 0..3 {
+            let _ = dec.decode(b"x", &rx(1, PacketKind::Data), &mut mf);
+        }
+        assert_eq!(
+            dec.decode(b"x", &rx(1, PacketKind::Data), &mut mf),
+            Err(RelayError::PoolEmpty)
+        );
+    }
+}

@@ -1,0 +1,503 @@
+//! Turning receiver records and pipeline statistics into the reported figures, the text table
+//! and the JSON document.
+
+use std::fmt::Write as _;
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use super::machine::Machine;
+use super::plot::{Curve, PlotData, Series};
+use super::receiver::{FrameRecord, ReceiverCounts};
+use super::summary::{new_histogram, record, Percentiles, Ratios};
+use super::wallclock::WallToMono;
+
+/// The intervals of one frame's trip, in order. `from → to` name the stamps.
+pub const STAGES: [(&str, &str, &str); 6] = [
+    ("network in", "sim send", "bridge receive"),
+    ("decode", "bridge receive", "parsed"),
+    ("solve", "parsed", "solved"),
+    ("deform", "solved", "deformed"),
+    ("to emitter", "deformed", "OSC sent"),
+    ("osc out", "OSC sent", "received"),
+];
+
+/// One stage's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageReport {
+    /// Stage name (see [`STAGES`]).
+    pub name: String,
+    /// Start stamp.
+    pub from: String,
+    /// End stamp.
+    pub to: String,
+    /// Latency.
+    pub latency: Percentiles,
+    /// This stage divided by the null relay's end-to-end latency at the same percentile: how
+    /// many "floors" the stage costs.
+    pub ratio_to_floor: Ratios,
+}
+
+/// CPU used by one thread during the measurement window.
+#[derive(Debug, Clone, Serialize)]
+pub struct ThreadCpu {
+    /// Thread role (`reader`, `solver`, `emitter`, `simulator`, `receiver`, `load`).
+    pub thread: String,
+    /// Kernel thread id.
+    pub tid: u32,
+    /// CPU time per frame processed in the window, µs.
+    pub cpu_us_per_frame: f64,
+    /// Share of one core over the window, %.
+    pub cpu_percent: f64,
+    /// Time spent runnable but waiting for a core, per frame, µs (`schedstat`; 0 if absent).
+    pub runqueue_wait_us_per_frame: f64,
+}
+
+/// The pipeline's accounting for a phase (see `pipeline::Stats`).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct PipelineCounts {
+    /// Packets delivered by the source.
+    pub received: u64,
+    /// Control packets.
+    pub control: u64,
+    /// Rejected packets.
+    pub malformed: u64,
+    /// Frames replaced by a newer one.
+    pub superseded: u64,
+    /// Frames dropped at the deadline: the deadline misses.
+    pub late: u64,
+    /// Frames the solver failed on.
+    pub failed: u64,
+    /// Frames given to every sink.
+    pub emitted: u64,
+    /// Failed sends.
+    pub sink_errors: u64,
+    /// Deadline in force, µs.
+    pub deadline_us: f64,
+}
+
+impl PipelineCounts {
+    /// From a pipeline snapshot.
+    pub fn of(s: &crate::pipeline::Stats) -> PipelineCounts {
+        PipelineCounts {
+            received: s.received,
+            control: s.control,
+            malformed: s.malformed,
+            superseded: s.superseded,
+            late: s.late,
+            failed: s.failed,
+            emitted: s.emitted,
+            sink_errors: s.sink_errors,
+            deadline_us: if s.deadline_ns == u64::MAX {
+                f64::INFINITY
+            } else {
+                s.deadline_ns as f64 / 1000.0
+            },
+        }
+    }
+}
+
+/// One latency phase (null relay or bridge).
+#[derive(Debug, Clone, Serialize)]
+pub struct PhaseReport {
+    /// `"null relay"` or `"bridge"`.
+    pub name: String,
+    /// Length of the measurement window (after warm-up), s.
+    pub window_s: f64,
+    /// Frames the simulator sent during the window (0 when the source is not the simulator).
+    pub frames_sent: u64,
+    /// Complete frames that reached the receiver during the window.
+    pub frames_received: u64,
+    /// Complete frames per second at the receiver.
+    pub fps: f64,
+    /// Frames sent but never received complete (superseded, late, failed or lost on the way).
+    pub drops: u64,
+    /// Frames the pipeline dropped at the deadline (whole phase, warm-up included).
+    pub deadline_misses: u64,
+    /// Source send → receiver, when the send time is known.
+    pub end_to_end: Percentiles,
+    /// Bridge receive → all sinks done (the pipeline's own histogram).
+    pub internal: Percentiles,
+    /// Per-stage figures (bridge only; empty for the null relay).
+    pub stages: Vec<StageReport>,
+    /// The pipeline's accounting.
+    pub pipeline: PipelineCounts,
+    /// The receiver's counts.
+    pub receiver: ReceiverCounts,
+    /// CPU per thread.
+    pub threads: Vec<ThreadCpu>,
+    /// How far the wall↔monotonic offset moved during the phase, ns (a large value means the wall
+    /// clock was stepped and the send stamps are suspect).
+    pub clock_drift_ns: f64,
+    /// Per-frame end-to-end latency over time, for the plot: `(s since phase start, µs)`.
+    #[serde(skip)]
+    pub timeline: Vec<(f64, f64)>,
+    /// The histograms behind `end_to_end` and the stages, for the plot.
+    #[serde(skip)]
+    pub histograms: Vec<(String, Histogram<u64>)>,
+}
+
+/// The throughput phase.
+#[derive(Debug, Clone, Serialize)]
+pub struct ThroughputReport {
+    /// Source of the frames (`"simulator frames from memory"`).
+    pub source: String,
+    /// Length, s.
+    pub elapsed_s: f64,
+    /// Frames decoded + solved + deformed + encoded and sent, per second.
+    pub frames_per_second: f64,
+    /// Packets decoded per second (≥ frames per second: superseded frames were decoded too).
+    pub packets_per_second: f64,
+    /// The pipeline's accounting.
+    pub pipeline: PipelineCounts,
+    /// CPU per thread.
+    pub threads: Vec<ThreadCpu>,
+}
+
+/// The run's configuration as reported.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunInfo {
+    /// Avatar rig file.
+    pub rig: String,
+    /// Actor rig file.
+    pub actor: String,
+    /// Avatar mask vertices deformed per frame.
+    pub vertices: usize,
+    /// Feature points.
+    pub feature_points: usize,
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// OSC mode.
+    pub mode: String,
+    /// Duration of each latency phase, s.
+    pub duration_s: f64,
+    /// Warm-up excluded from each phase, s.
+    pub warmup_s: f64,
+    /// Busy threads beside the bridge.
+    pub load_threads: usize,
+    /// NatNet bitstream version.
+    pub natnet_version: String,
+    /// Where the frames came from.
+    pub source: String,
+    /// Build profile of this binary (`release` or `debug`): debug figures are not performance
+    /// figures.
+    pub profile: String,
+}
+
+/// The budget from the issue, checked against this run.
+#[derive(Debug, Clone, Serialize)]
+pub struct BudgetCheck {
+    /// Bridge end-to-end p99 / null relay end-to-end p99.
+    pub p99_ratio: f64,
+    /// `p99_ratio ≤ 3`.
+    pub p99_ratio_ok: bool,
+    /// Deadline misses in the bridge phase.
+    pub deadline_misses: u64,
+    /// No deadline misses.
+    pub no_deadline_misses: bool,
+    /// Throughput, frames/s (NaN when the phase was skipped).
+    pub throughput_fps: f64,
+    /// `throughput_fps ≥ 20000`.
+    pub throughput_ok: bool,
+}
+
+/// Everything `facebridge bench` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// The machine.
+    pub machine: Machine,
+    /// The configuration.
+    pub run: RunInfo,
+    /// The floor.
+    pub null_relay: PhaseReport,
+    /// The bridge.
+    pub bridge: PhaseReport,
+    /// Bridge end to end / relay end to end, per percentile.
+    pub end_to_end_ratio: Ratios,
+    /// Bridge internal / relay internal, per percentile.
+    pub internal_ratio: Ratios,
+    /// The throughput phase, if it ran.
+    pub throughput: Option<ThroughputReport>,
+    /// The issue's budget.
+    pub budget: BudgetCheck,
+}
+
+/// What [`analyze`] needs to know about a phase besides the records.
+#[derive(Debug, Clone, Copy)]
+pub struct Window {
+    /// Phase start (ns, monotonic): time zero of the timeline.
+    pub start_ns: u64,
+    /// Frames arriving before this are warm-up.
+    pub from_ns: u64,
+    /// Frames arriving after this are ignored.
+    pub to_ns: u64,
+}
+
+/// The figures computed from receiver records.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// Complete frames in the window.
+    pub frames: u64,
+    /// Source send → arrival.
+    pub end_to_end: Histogram<u64>,
+    /// Per stage (bridge records; empty histograms for relay records).
+    pub stages: Vec<Histogram<u64>>,
+    /// `(s since start, end-to-end µs)` per frame.
+    pub timeline: Vec<(f64, f64)>,
+}
+
+/// Computes the end-to-end and stage histograms of the frames that arrived in `w`. Send times
+/// are the source's transmit ticks mapped onto the monotonic clock with `map` (when the ticks
+/// are wall-clock ns, i.e. `tick_hz` = 1e9, as the bundled simulator's are); frames without a
+/// send time count for the stages but not for end to end.
+pub fn analyze(records: &[FrameRecord], w: Window, map: Option<&WallToMono>) -> Analysis {
+    let mut a = Analysis {
+        frames: 0,
+        end_to_end: new_histogram(),
+        stages: (0..STAGES.len()).map(|_| new_histogram()).collect(),
+        timeline: Vec::with_capacity(records.len()),
+    };
+    for r in records {
+        if r.arrived_ns < w.from_ns || r.arrived_ns > w.to_ns {
+            continue;
+        }
+        a.frames += 1;
+        let send = match map {
+            Some(m) if r.transmit_ticks > 0 && r.tick_hz == 1_000_000_000 => {
+                Some(m.to_mono(r.transmit_ticks))
+            }
+            _ => None,
+        };
+        if let Some(send) = send {
+            let e2e = r.arrived_ns.saturating_sub(send);
+            record(&mut a.end_to_end, e2e);
+            a.timeline.push((
+                r.arrived_ns.saturating_sub(w.start_ns) as f64 / 1e9,
+                e2e as f64 / 1000.0,
+            ));
+        }
+        if r.recv_ns > 0 {
+            let stamps = [
+                send.unwrap_or(0),
+                r.recv_ns,
+                r.parsed_ns,
+                r.solved_ns,
+                r.deformed_ns,
+                r.sent_ns,
+                r.arrived_ns,
+            ];
+            for (i, h) in a.stages.iter_mut().enumerate() {
+                if stamps[i] > 0 && stamps[i + 1] >= stamps[i] {
+                    record(h, stamps[i + 1] - stamps[i]);
+                }
+            }
+        }
+    }
+    a
+}
+
+/// Percentile points of a histogram for the distribution plot (50 … 99.99 and max).
+pub fn curve(label: &str, h: &Histogram<u64>) -> Curve {
+    let mut points = Vec::new();
+    if !h.is_empty() {
+        for p in [
+            50.0, 75.0, 90.0, 95.0, 99.0, 99.5, 99.9, 99.95, 99.99, 99.999,
+        ] {
+            points.push((p, h.value_at_percentile(p) as f64 / 1000.0));
+        }
+        points.push((100.0 - 1e-4, h.max() as f64 / 1000.0));
+    }
+    Curve {
+        label: label.to_owned(),
+        points,
+    }
+}
+
+impl BenchReport {
+    /// The plot of this report.
+    pub fn plot_data(&self) -> PlotData {
+        let mut curves = Vec::new();
+        for (label, h) in &self.bridge.histograms {
+            curves.push(curve(&format!("bridge {label}"), h));
+        }
+        for (label, h) in &self.null_relay.histograms {
+            curves.push(curve(&format!("relay {label}"), h));
+        }
+        PlotData {
+            title: format!(
+                "facebridge bench: {} ({} vertices, {} mode) at {} Hz, load {} — {} × {}, {}",
+                self.run.rig,
+                self.run.vertices,
+                self.run.mode,
+                self.run.rate_hz,
+                self.run.load_threads,
+                self.machine.cores,
+                self.machine.cpu_model,
+                self.run.profile
+            ),
+            curves,
+            series: vec![
+                Series {
+                    label: "bridge".into(),
+                    points: self.bridge.timeline.clone(),
+                },
+                Series {
+                    label: "null relay".into(),
+                    points: self.null_relay.timeline.clone(),
+                },
+            ],
+            deadline_us: self.bridge.pipeline.deadline_us,
+        }
+    }
+
+    /// The human-readable report.
+    pub fn text(&self) -> String {
+        let mut s = String::new();
+        let m = &self.machine;
+        let r = &self.run;
+        let _ = writeln!(
+            s,
+            "machine: {} cores, {}, Linux {}, load average {:.2}",
+            m.cores, m.cpu_model, m.kernel, m.load_average_1m
+        );
+        let _ = writeln!(
+            s,
+            "run: {} → {} ({} vertices, {} feature points), {} mode, {} Hz, {:.1} s per phase (first {:.1} s warm-up), load {}, NatNet {}, {} build",
+            r.actor, r.rig, r.vertices, r.feature_points, r.mode, r.rate_hz, r.duration_s, r.warmup_s, r.load_threads, r.natnet_version, r.profile
+        );
+        let head = format!(
+            "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9}   ×floor p50 / p99 / p99.9",
+            "µs", "p50", "p90", "p99", "p99.9", "max"
+        );
+        for phase in [&self.null_relay, &self.bridge] {
+            let _ = writeln!(
+                s,
+                "\n{}: {} frames sent, {} received complete ({:.1} fps), {} dropped, {} deadline misses; pipeline: {} superseded, {} late, {} failed, {} malformed; receiver: {} incomplete",
+                phase.name,
+                phase.frames_sent,
+                phase.frames_received,
+                phase.fps,
+                phase.drops,
+                phase.deadline_misses,
+                phase.pipeline.superseded,
+                phase.pipeline.late,
+                phase.pipeline.failed,
+                phase.pipeline.malformed,
+                phase.receiver.incomplete
+            );
+            let _ = writeln!(s, "{head}");
+            let floor = &self.null_relay;
+            let row = |s: &mut String, name: &str, p: &Percentiles, ratio: Option<Ratios>| {
+                let v = p.values();
+                let _ = write!(
+                    s,
+                    "{:<22} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                    name, v[0], v[1], v[2], v[3], v[4]
+                );
+                if let Some(q) = ratio {
+                    let _ = write!(s, "   {:.2} / {:.2} / {:.2}", q.p50, q.p99, q.p999);
+                }
+                s.push('\n');
+            };
+            let is_bridge = std::ptr::eq(phase, &self.bridge);
+            for st in &phase.stages {
+                row(&mut s, &st.name, &st.latency, Some(st.ratio_to_floor));
+            }
+            row(
+                &mut s,
+                "end to end",
+                &phase.end_to_end,
+                is_bridge.then(|| phase.end_to_end.ratio_to(&floor.end_to_end)),
+            );
+            row(
+                &mut s,
+                "internal (recv→sent)",
+                &phase.internal,
+                is_bridge.then(|| phase.internal.ratio_to(&floor.internal)),
+            );
+            for t in &phase.threads {
+                let _ = writeln!(
+                    s,
+                    "  cpu {:<10} {:>8.1} µs/frame {:>6.1} % of a core, run-queue wait {:.1} µs/frame",
+                    t.thread, t.cpu_us_per_frame, t.cpu_percent, t.runqueue_wait_us_per_frame
+                );
+            }
+        }
+        if let Some(t) = &self.throughput {
+            let _ = writeln!(
+                s,
+                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s",
+                t.source, t.frames_per_second, t.packets_per_second, t.elapsed_s
+            );
+            for th in &t.threads {
+                let _ = writeln!(
+                    s,
+                    "  cpu {:<10} {:>8.1} µs/frame {:>6.1} % of a core",
+                    th.thread, th.cpu_us_per_frame, th.cpu_percent
+                );
+            }
+        }
+        let b = &self.budget;
+        let _ = writeln!(
+            s,
+            "\nbudget: end-to-end p99 {:.2}× the null relay ({}), {} deadline misses ({}), throughput {:.0} frames/s ({})",
+            b.p99_ratio,
+            if b.p99_ratio_ok { "ok, ≤ 3×" } else { "OVER 3×" },
+            b.deadline_misses,
+            if b.no_deadline_misses { "ok" } else { "MISSED" },
+            b.throughput_fps,
+            if b.throughput_ok { "ok, ≥ 20000" } else { "below 20000" }
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::wallclock::Offset;
+
+    #[test]
+    fn stages_and_end_to_end_from_records() {
+        let map = WallToMono::new(Offset {
+            at_mono_ns: 0,
+            wall_minus_mono_ns: 1_000_000,
+        });
+        let mut records = Vec::new();
+        for i in 0..100u64 {
+            let t = 10_000 + i * 1000;
+            records.push(FrameRecord {
+                frame: i as u32,
+                transmit_ticks: 1_000_000 + t,
+                tick_hz: 1_000_000_000,
+                recv_ns: t + 10,
+                parsed_ns: t + 30,
+                solved_ns: t + 60,
+                deformed_ns: t + 100,
+                sent_ns: t + 150,
+                arrived_ns: t + 210,
+            });
+        }
+        let w = Window {
+            start_ns: 0,
+            from_ns: 20_000,
+            to_ns: u64::MAX,
+        };
+        let a = analyze(&records, w, Some(&map));
+        assert_eq!(a.frames, 90);
+        let e2e = Percentiles::of(&a.end_to_end);
+        assert!((e2e.max_us - 0.21).abs() < 1e-3, "{e2e:?}");
+        let want = [10, 20, 30, 40, 50, 60];
+        for (h, w) in a.stages.iter().zip(want) {
+            assert_eq!(h.len(), 90);
+            assert_eq!(h.max(), w);
+        }
+        assert_eq!(a.timeline.len(), 90);
+        // Without a clock map there is no end to end, but stages remain.
+        let b = analyze(&records, w, None);
+        assert!(b.end_to_end.is_empty());
+        assert_eq!(b.stages[1].len(), 90);
+        let c = curve("x", &a.end_to_end);
+        assert!(c.points.windows(2).all(|p| p[0].1 <= p[1].1));
+    }
+}
