@@ -9,4 +9,5 @@ pub mod osc;
 pub mod reassembly;
 pub mod record;
 pub mod replay;
+pub mod serial;
 pub mod udp;

@@ -1,0 +1,172 @@
+//! The serial per-frame path allocates nothing: a counting global allocator counts allocations
+//! on the measuring thread while (a) frames are emitted and fed through the accumulator in
+//! memory, and (b) a `SerialReader` reads thousands of frames from a pseudo-terminal and a
+//! `SerialDecoder` turns them into `MarkerFrame`s.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::io::Write;
+use std::thread;
+use std::time::{Duration, Instant};
+
+use facebridge::io::serial::{SerialConfig, SerialDecoder, SerialReader};
+use facebridge::pipeline::{Decoded, FrameDecoder, MarkerFrame, PacketSource, SourceError};
+use facebridge::wire::serial::{
+    Accumulator, FeedResult, FrameRepr, MarkerRecord, MAX_FRAME_LEN, MAX_WIRE_LEN,
+};
+use serialport::{SerialPort, TTYPort};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    /// Allocations made by this thread while armed (per thread, so parallel tests don't mix).
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    if ARMED.try_with(Cell::get).unwrap_or(false) {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+fn allocs() -> u64 {
+    ALLOCS.with(Cell::get)
+}
+
+fn arm(on: bool) {
+    ARMED.with(|a| a.set(on));
+}
+
+// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
+// `System`'s guarantees hold; the counting only touches const-initialised thread-local `Cell`s
+// (no allocation, no destructor, `try_with` tolerates teardown).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same layout contract as our caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same layout contract as our caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn markers() -> [MarkerRecord; 33] {
+    let mut m = [MarkerRecord::default(); 33];
+    for (i, r) in m.iter_mut().enumerate() {
+        r.id = i as u16;
+        r.confidence = 255;
+        r.position = [i as f32 * 0.01, 1.6, 0.1];
+    }
+    m
+}
+
+#[test]
+fn emit_and_feed_do_not_allocate() {
+    let m = markers();
+    let mut acc = Box::new(Accumulator::new());
+    let mut wire = vec![0u8; MAX_WIRE_LEN];
+    let mut frames = 0u32;
+    let before = allocs();
+    arm(true);
+    for seq in 0..5000u32 {
+        let f = FrameRepr {
+            sequence: seq,
+            timestamp_us: u64::from(seq),
+            markers: &m,
+        };
+        let n = f.emit(&mut wire).unwrap();
+        // Split each frame across two feeds, as reads do.
+        let (a, b) = wire[..n].split_at(n / 3);
+        for part in [a, b] {
+            let mut rest = part;
+            loop {
+                match acc.feed(rest) {
+                    FeedResult::Consumed => break,
+                    FeedResult::Frame { packet, remaining } => {
+                        frames += u32::from(packet.marker_count() == 33);
+                        rest = remaining;
+                    }
+                    FeedResult::Error { remaining, .. } => rest = remaining,
+                }
+            }
+        }
+    }
+    arm(false);
+    assert_eq!(frames, 5000);
+    assert_eq!(allocs() - before, 0);
+}
+
+#[test]
+fn reader_and_decoder_do_not_allocate_per_frame() {
+    let (mut master, _slave) = TTYPort::pair().unwrap();
+    let path = _slave.name().unwrap();
+    let mut config = SerialConfig::new(path, 115_200);
+    config.read_timeout = Duration::from_millis(50);
+    let mut reader = SerialReader::open(config).unwrap();
+    let mut decoder = SerialDecoder::new();
+    const N: u32 = 3000;
+    let writer = thread::spawn(move || {
+        let m = markers();
+        let mut wire = vec![0u8; MAX_WIRE_LEN];
+        for seq in 0..N {
+            let n = FrameRepr {
+                sequence: seq,
+                timestamp_us: u64::from(seq) * 1000,
+                markers: &m,
+            }
+            .emit(&mut wire)
+            .unwrap();
+            master.write_all(&wire[..n]).unwrap();
+        }
+        master
+    });
+    let mut buf = vec![0u8; MAX_FRAME_LEN];
+    let mut frame = Box::new(MarkerFrame::default());
+    let mut got = 0u32;
+    let mut counted = 0u64;
+    let mut before = 0u64;
+    let end = Instant::now() + Duration::from_secs(20);
+    while got < N && Instant::now() < end {
+        // Warm-up: the first frames may meet lazily initialised state (tracing callsites).
+        if got == 10 {
+            before = allocs();
+            arm(true);
+        }
+        match reader.next_packet(&mut buf) {
+            Ok(rx) => {
+                frame.clear();
+                let d = decoder.decode(&buf[..rx.len], &rx, &mut frame).unwrap();
+                assert_eq!(d, Decoded::Frame);
+                assert_eq!(frame.frame, got);
+                assert_eq!(frame.len(), 33);
+                got += 1;
+            }
+            Err(SourceError::Timeout) => {}
+            Err(e) => panic!("{e}"),
+        }
+        if got == N {
+            arm(false);
+            counted = allocs() - before;
+        }
+    }
+    arm(false);
+    let _master = writer.join().unwrap();
+    assert_eq!(got, N);
+    assert_eq!(counted, 0, "allocations on the per-frame path");
+}
