@@ -44,7 +44,8 @@ use std::path::{Path, PathBuf};
 use glam::{EulerRot, Quat, Vec3};
 
 use super::rng::{self, SplitMix64};
-use crate::rig::{blendshapes::BlendshapeLoadError, Blendshapes, Rig, RigError};
+use crate::rig::blendshapes::{BlendError, BlendshapeLoadError};
+use crate::rig::{Blendshapes, Rig, RigError};
 
 /// Seconds between blink slots: one blink per slot, at a seeded instant.
 pub const BLINK_SLOT_S: f64 = 4.0;
@@ -243,7 +244,7 @@ enum Drive {
     Negative { channel: usize, side: Side },
     /// Pucker: `clamp(channel − 1.5·smile)`.
     Pucker { channel: usize, smile: usize },
-    /// Blink events plus a small lid flutter channel.
+    /// Blink events over a small lid flutter channel: `max(blink, flutter)`, so a blink always closes the eye.
     Blink { flutter: usize },
 }
 
@@ -463,7 +464,7 @@ impl Performance {
                 Drive::Plain { channel, side } => ch(channel) + asym * side.sign(),
                 Drive::Negative { channel, side } => -(ch(channel) + asym * side.sign()),
                 Drive::Pucker { channel, smile } => ch(channel) - 1.5 * ch(smile).max(0.0),
-                Drive::Blink { flutter } => blink + ch(flutter),
+                Drive::Blink { flutter } => blink.max(ch(flutter)),
             };
             *o = w.clamp(0.0, 1.0) as f32;
         }
@@ -521,6 +522,24 @@ impl Performance {
             let len = 1 + (h2 >> 32) % self.occ_run_max;
             (start..start + len).contains(&frame)
         })
+    }
+
+    /// The exact marker positions (mocap space) for given blend `weights` and head `pose`: the
+    /// noise-free model of the module documentation, for any weights (tests pin the neutral
+    /// face with all-zero weights). `weights.len()` must be [`Performance::shape_count`] and
+    /// `out.len()` [`Performance::marker_count`]. No allocation.
+    pub fn markers_for(
+        &self,
+        weights: &[f32],
+        pose: &HeadPose,
+        out: &mut [Vec3],
+    ) -> Result<(), BlendError> {
+        self.shapes
+            .sample_into(weights, &self.vertex_ids, &self.neutral, out)?;
+        for p in out.iter_mut() {
+            *p = pose.apply(*p);
+        }
+        Ok(())
     }
 
     /// Writes frame `frame`'s markers into `out` (`out.len()` must be
