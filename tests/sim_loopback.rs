@@ -168,7 +168,8 @@ fn stop_and_start_again_on_the_same_ports() {
     assert_eq!(info.ext.unwrap().data_port, data.port());
     let mut buf = vec![0u8; MAX_PACKET_SIZE];
     let got_frame = (0..20).any(|_| {
-        matches!(sock.recv_from(&mut buf), Ok(_) if buf[..2] == MessageId::FrameOfData.as_u16().to_le_bytes())
+        sock.recv_from(&mut buf).is_ok()
+            && buf[..2] == MessageId::FrameOfData.as_u16().to_le_bytes()
     });
     assert!(got_frame);
     second.stop().unwrap();
