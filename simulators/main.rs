@@ -20,6 +20,8 @@ struct Cli {
 enum SimCommand {
     /// Act as an OptiTrack Motive NatNet server streaming a simulated face.
     Natnet(NatnetArgs),
+    /// Act as a serial marker device streaming a simulated face (pty or serial device).
+    Serial(facebridge::sim::serial::SerialArgs),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +33,19 @@ fn main() -> ExitCode {
             return ExitCode::SUCCESS;
         }
         Some(SimCommand::Natnet(args)) => natnet::run(&args).map(|_| ()),
+        Some(SimCommand::Serial(args)) => {
+            return match facebridge::sim::serial::run(&args) {
+                Ok(_) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("facebridge-sim: error: {e}");
+                    use facebridge::sim::serial::SerialSimError as E;
+                    match e {
+                        E::Config { .. } | E::Performance(_) => ExitCode::from(2),
+                        E::Io { .. } => ExitCode::from(1),
+                    }
+                }
+            };
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -12,3 +12,4 @@
 pub mod natnet;
 pub mod performance;
 pub mod rng;
+pub mod serial;
