@@ -16,9 +16,10 @@
 //! Why COBS: it gives a delimiter (`0x00`) that never occurs inside a frame for a worst-case
 //! overhead of one byte in 254, so a receiver that joins mid-stream or loses bytes finds the next
 //! frame boundary without any length field it would have to trust. Why CRC-32C (Castagnoli,
-//! `CRC_32_ISCSI`): a 32-bit CRC with a Hamming distance of 6 up to ~5 kbit frames — far better
-//! than a sum against the burst errors of a noisy UART line — and hardware-accelerated on most
-//! MCUs and CPUs.
+//! `CRC_32_ISCSI`): a 32-bit CRC catches every burst error up to 32 bits — what a noisy UART line
+//! produces — where a checksum does not, Castagnoli's polynomial has a better Hamming distance
+//! than the Ethernet CRC-32 at frame lengths like these, and x86 (SSE 4.2) and ARMv8 compute it
+//! in hardware.
 //!
 //! Real-time contract: nothing here allocates, locks, blocks or panics on any input; every
 //! length is checked against the bytes present.
