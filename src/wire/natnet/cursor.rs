@@ -133,8 +133,9 @@ impl<'a> Reader<'a> {
             count: i64::from(raw),
         };
         let n = usize::try_from(raw).map_err(|_| bad)?;
+        // Every item counts as at least one byte, so no count can outrun the packet.
         match n.checked_mul(min_item.max(1)) {
-            Some(need) if need <= self.remaining() || min_item == 0 => Ok(n),
+            Some(need) if need <= self.remaining() => Ok(n),
             _ => Err(bad),
         }
     }
