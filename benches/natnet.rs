@@ -10,7 +10,9 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use facebridge::wire::natnet::*;
 
 fn capture(name: &str) -> Vec<u8> {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/natnet").join(name);
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/natnet")
+        .join(name);
     std::fs::read(path).expect("capture present")
 }
 
@@ -26,7 +28,10 @@ fn synthetic_41(markers: usize) -> Vec<u8> {
             residual: Some(0.0002),
         })
         .collect();
-    f.marker_sets = vec![MarkerSet { name: "Face".into(), markers: vec![[0.0, 1.5, 0.1]; 33] }];
+    f.marker_sets = vec![MarkerSet {
+        name: "Face".into(),
+        markers: vec![[0.0, 1.5, 0.1]; 33],
+    }];
     f.rigid_bodies = vec![RigidBody {
         id: 1,
         position: [0.0, 1.6, 0.0],
@@ -41,14 +46,28 @@ fn synthetic_41(markers: usize) -> Vec<u8> {
 }
 
 fn sum_markers(f: &FrameView<'_>) -> f32 {
-    f.labeled_markers().map(|m| m.position[0] + m.position[1] + m.position[2]).sum()
+    f.labeled_markers()
+        .map(|m| m.position[0] + m.position[1] + m.position[2])
+        .sum()
 }
 
 fn bench(c: &mut Criterion) {
     let inputs = [
-        ("3.0-capture-336B", Version::new(3, 0), capture("motive-2.1.0-natnet-3.0-frame-162734.bin")),
-        ("2.10-skeleton-3061B", Version::new(2, 10), capture("motive-1.10-natnet-2.10-frame-109238-skeleton.bin")),
-        ("4.1-synthetic-200-markers", Version::new(4, 1), synthetic_41(200)),
+        (
+            "3.0-capture-336B",
+            Version::new(3, 0),
+            capture("motive-2.1.0-natnet-3.0-frame-162734.bin"),
+        ),
+        (
+            "2.10-skeleton-3061B",
+            Version::new(2, 10),
+            capture("motive-1.10-natnet-2.10-frame-109238-skeleton.bin"),
+        ),
+        (
+            "4.1-synthetic-200-markers",
+            Version::new(4, 1),
+            synthetic_41(200),
+        ),
     ];
     let mut g = c.benchmark_group("natnet_frame_parse");
     for (name, v, bytes) in &inputs {
@@ -62,7 +81,10 @@ fn bench(c: &mut Criterion) {
     }
     let (_, v, bytes) = &inputs[2];
     g.bench_function("labeled-only-skip-others/4.1-synthetic-200-markers", |b| {
-        b.iter(|| FrameOfData::parse_with(black_box(bytes), *v, Sections::LABELED_MARKERS).map(|f| sum_markers(&f)))
+        b.iter(|| {
+            FrameOfData::parse_with(black_box(bytes), *v, Sections::LABELED_MARKERS)
+                .map(|f| sum_markers(&f))
+        })
     });
     g.finish();
 

@@ -1400,12 +1400,19 @@ fn modeldef_3_0_cameras() {
 #[test]
 fn owned_messages_serialize_to_json_for_inspect() {
     let b = load("motive-1.10-natnet-2.10-frame-109238-skeleton.bin");
-    let json = serde_json::to_value(Message::parse(&b, V2_10).expect("parses")).expect("serializes");
+    let json =
+        serde_json::to_value(Message::parse(&b, V2_10).expect("parses")).expect("serializes");
     assert_eq!(json["message"], "FrameOfData");
     assert_eq!(json["body"]["frame_number"], 109238);
     assert_eq!(json["body"]["version"]["minor"], 10);
-    assert_eq!(json["body"]["marker_sets"][1]["name"], "Karlie", "names as (lossy) strings");
-    assert!(json["body"]["skeletons"][0]["bones"][18]["mean_error"].is_null(), "NaN becomes null");
+    assert_eq!(
+        json["body"]["marker_sets"][1]["name"], "Karlie",
+        "names as (lossy) strings"
+    );
+    assert!(
+        json["body"]["skeletons"][0]["bones"][18]["mean_error"].is_null(),
+        "NaN becomes null"
+    );
     let b = load("motive-2.1.0-natnet-3.0-response-framerate.bin");
     let json = serde_json::to_value(Message::parse(&b, V3_0).expect("parses")).expect("serializes");
     assert_eq!(json["body"]["Value"]["f32"], 120.0);
