@@ -25,6 +25,7 @@
 #![forbid(unsafe_code)]
 
 pub mod bench;
+pub mod bridge;
 pub mod cli;
 pub mod deform;
 pub mod io;

@@ -4,6 +4,7 @@
 //! sans-IO code in [`crate::wire`]. Errors say whether retrying helps.
 
 pub mod capture;
+pub mod files;
 pub mod natnet;
 pub mod osc;
 pub mod reassembly;

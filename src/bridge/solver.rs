@@ -1,0 +1,428 @@
+//! The bridge's [`Solver`]: actor markers → stabilised actor feature points → RBF → avatar
+//! feature points → LBS → deformed avatar mask vertices.
+//!
+//! # Set-up ([`BridgeSolver::new`], may allocate)
+//! * The two rigs are matched **by feature-point name**: every actor feature point must exist on
+//!   the avatar and the other way round, else [`SetupError::FeaturePointNames`] names both files
+//!   and the names missing on each side. Internally everything is indexed in the *actor's*
+//!   feature-point order (the decoder writes actor feature-point indices into
+//!   [`Marker::slot`](crate::pipeline::Marker)); the avatar's feature points are permuted into that
+//!   order once. [`BridgeSolver::fp_names`] gives the order of [`SolvedFrame::points`].
+//! * S0 = the actor rig's neutral feature points, T0 = the avatar's (both metres, Y-up, as the rig
+//!   loader delivers them). The head [`Stabilizer`] is built on S0 with the actor's `stable`
+//!   points (Kabsch, see [`crate::retarget::stabilize`]); the RBF space transform (paper Eq. 2–4,
+//!   with or without the affine term) is fitted S0 → T0.
+//! * The avatar's face mask is clustered around its feature points ([`crate::deform::cluster`];
+//!   variant and falloff from [`SolverOptions`]) and an [`Lbs`] deformer (paper Eq. 5) is built.
+//!
+//! Stabiliser and RBF are used as two separate stages instead of through
+//! [`crate::retarget::Retargeter`] because the gap policy below acts *between* them.
+//!
+//! # One frame ([`Solver::solve_into`], no allocation)
+//! 1. Markers → actor feature-point array: a valid marker with a slot below the feature-point
+//!    count writes its position; everything else is NaN (occluded / not seen this frame).
+//! 2. Stabilise: the head pose is fitted on the visible stable points; every point is brought back
+//!    to the neutral head frame.
+//! 3. **Gaps**: a feature point that is NaN after stabilisation holds its last stabilised value,
+//!    or its neutral S0 position if it was never seen. Each held point is counted
+//!    ([`SolverCounters::held_points`]). Holding in the *stabilised* frame means an occluded
+//!    marker keeps its expression while the head keeps moving, rather than freezing in space.
+//!    Until a head pose has been fitted once, frames fail with [`SolveError::NoHeadPose`]
+//!    (counted as failed by the pipeline): without a pose, mocap coordinates cannot be related to
+//!    the neutral face at all.
+//! 4. RBF map into avatar feature points `F(s)`, displacements `d = F(s) − T0`, stamped
+//!    `solved_ns`.
+//! 5. LBS of the displacements over the mask: `v = v0 + Σ w d` into [`SolvedFrame::vertices`]
+//!    (mask order, [`BridgeSolver::mask`]).
+//!
+//! The head pose reported in [`SolvedFrame::head`] is the actor's (neutral → current, mocap
+//! space); `valid` is false on frames where it was held.
+
+use std::fmt;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use glam::Vec3;
+
+use crate::deform::{cluster, ClusterError, ClusterInput, ClusterOptions, Lbs, LbsError};
+use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
+use crate::retarget::{
+    LengthMismatch, PoseStatus, Rbf, RbfError, RbfOptions, StabilizeError, Stabilizer,
+};
+use crate::rig::Rig;
+
+/// Options of the geometry, beside the two rigs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SolverOptions {
+    /// RBF form (affine term, regularisation).
+    pub rbf: RbfOptions,
+    /// Clustering of the avatar's mask (variant, k, falloff).
+    pub cluster: ClusterOptions,
+}
+
+/// Why the solver could not be set up. Set-up only, so it may own strings.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetupError {
+    /// The two rigs do not have the same feature-point names.
+    FeaturePointNames {
+        actor: PathBuf,
+        avatar: PathBuf,
+        /// Actor feature points the avatar lacks.
+        missing_on_avatar: Vec<String>,
+        /// Avatar feature points the actor lacks.
+        missing_on_actor: Vec<String>,
+    },
+    /// The actor rig's stable points cannot stabilise the head.
+    Stabilize {
+        actor: PathBuf,
+        error: StabilizeError,
+    },
+    /// The RBF could not be fitted on the two neutral poses.
+    Rbf {
+        actor: PathBuf,
+        avatar: PathBuf,
+        error: RbfError,
+    },
+    /// The avatar's mask could not be clustered.
+    Cluster {
+        avatar: PathBuf,
+        error: ClusterError,
+    },
+    /// The deformer could not be built.
+    Lbs { avatar: PathBuf, error: LbsError },
+}
+
+impl fmt::Display for SetupError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SetupError::FeaturePointNames {
+                actor,
+                avatar,
+                missing_on_avatar,
+                missing_on_actor,
+            } => {
+                write!(
+                    f,
+                    "actor rig {} and avatar rig {} must have the same feature-point names",
+                    actor.display(),
+                    avatar.display()
+                )?;
+                if !missing_on_avatar.is_empty() {
+                    write!(
+                        f,
+                        "; missing on the avatar: {}",
+                        missing_on_avatar.join(", ")
+                    )?;
+                }
+                if !missing_on_actor.is_empty() {
+                    write!(f, "; missing on the actor: {}", missing_on_actor.join(", "))?;
+                }
+                Ok(())
+            }
+            SetupError::Stabilize { actor, error } => {
+                write!(
+                    f,
+                    "actor rig {}: stable feature points: {error}",
+                    actor.display()
+                )
+            }
+            SetupError::Rbf {
+                actor,
+                avatar,
+                error,
+            } => write!(
+                f,
+                "retargeting {} onto {}: {error}",
+                actor.display(),
+                avatar.display()
+            ),
+            SetupError::Cluster { avatar, error } => {
+                write!(
+                    f,
+                    "avatar rig {}: clustering the mask: {error}",
+                    avatar.display()
+                )
+            }
+            SetupError::Lbs { avatar, error } => {
+                write!(f, "avatar rig {}: {error}", avatar.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for SetupError {}
+
+/// Why one frame could not be solved. `Copy`: it leaves the solver thread without allocating.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolveError {
+    /// No head pose has been fitted yet (fewer than three stable markers seen so far).
+    NoHeadPose {
+        /// Stable feature points visible in this frame.
+        visible_stable: usize,
+    },
+    /// A buffer had the wrong length (a wiring bug, reported rather than panicking).
+    Length(LengthMismatch),
+}
+
+impl fmt::Display for SolveError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SolveError::NoHeadPose { visible_stable } => write!(
+                f,
+                "no head pose yet: {visible_stable} stable markers visible, at least 3 needed once"
+            ),
+            SolveError::Length(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for SolveError {}
+
+impl From<LengthMismatch> for SolveError {
+    fn from(e: LengthMismatch) -> Self {
+        SolveError::Length(e)
+    }
+}
+
+/// Counters the solver thread bumps (atomics: readable from the control side without a lock).
+#[derive(Debug, Default)]
+pub struct SolverCounters {
+    /// Frames solved successfully.
+    pub frames: AtomicU64,
+    /// Feature points filled by the gap policy (held or neutral), summed over frames.
+    pub held_points: AtomicU64,
+    /// Frames in which at least one feature point was held.
+    pub frames_with_gaps: AtomicU64,
+    /// Frames whose head pose was held (too few stable markers visible).
+    pub pose_held: AtomicU64,
+}
+
+/// The bridge solver. See the module documentation.
+pub struct BridgeSolver {
+    stabilizer: Stabilizer,
+    rbf: Rbf,
+    /// S0, actor order.
+    actor_neutral: Vec<Vec3>,
+    /// T0, actor order.
+    avatar_neutral: Vec<Vec3>,
+    lbs: Lbs,
+    names: Vec<String>,
+    /// Per-frame scratch, allocated once.
+    raw: Vec<Vec3>,
+    stabilized: Vec<Vec3>,
+    held: Vec<Vec3>,
+    displacements: Vec<Vec3>,
+    pose_seen: bool,
+    counters: Arc<SolverCounters>,
+}
+
+impl fmt::Debug for BridgeSolver {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("BridgeSolver")
+            .field("feature_points", &self.names.len())
+            .field("mask_vertices", &self.lbs.mask().len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl BridgeSolver {
+    /// Sets up everything (see module docs). Clustering runs one Dijkstra per feature point over
+    /// the avatar's mask: this is the slow part (tens of milliseconds).
+    pub fn new(actor: &Rig, avatar: &Rig, opts: SolverOptions) -> Result<BridgeSolver, SetupError> {
+        // Map by name: avatar index of every actor feature point.
+        let mut missing_on_avatar = Vec::new();
+        let mut to_avatar = Vec::with_capacity(actor.fp_count());
+        for fp in &actor.feature_points {
+            match avatar.fp_index(&fp.name) {
+                Some(i) => to_avatar.push(i),
+                None => missing_on_avatar.push(fp.name.clone()),
+            }
+        }
+        let missing_on_actor: Vec<String> = avatar
+            .feature_points
+            .iter()
+            .filter(|f| actor.fp_index(&f.name).is_none())
+            .map(|f| f.name.clone())
+            .collect();
+        if !missing_on_avatar.is_empty() || !missing_on_actor.is_empty() {
+            return Err(SetupError::FeaturePointNames {
+                actor: actor.file.clone(),
+                avatar: avatar.file.clone(),
+                missing_on_avatar,
+                missing_on_actor,
+            });
+        }
+        let actor_neutral = actor.fp_positions();
+        let avatar_neutral: Vec<Vec3> = to_avatar
+            .iter()
+            .map(|&i| avatar.feature_points[i].position)
+            .collect();
+        let stabilizer = Stabilizer::new(&actor_neutral, &actor.stable).map_err(|error| {
+            SetupError::Stabilize {
+                actor: actor.file.clone(),
+                error,
+            }
+        })?;
+        let rbf = Rbf::fit(&actor_neutral, &avatar_neutral, opts.rbf).map_err(|error| {
+            SetupError::Rbf {
+                actor: actor.file.clone(),
+                avatar: avatar.file.clone(),
+                error,
+            }
+        })?;
+        let fp_vertices: Vec<u32> = to_avatar
+            .iter()
+            .map(|&i| avatar.feature_points[i].vertex)
+            .collect();
+        let fp_tags: Vec<_> = to_avatar.iter().map(|&i| avatar.fp_tags[i]).collect();
+        let weights = cluster(
+            ClusterInput {
+                mesh: &avatar.mesh,
+                fp_vertices: &fp_vertices,
+                mask: &avatar.mask,
+                vertex_tags: &avatar.vertex_tags,
+                fp_tags: &fp_tags,
+            },
+            opts.cluster,
+        )
+        .map_err(|error| SetupError::Cluster {
+            avatar: avatar.file.clone(),
+            error,
+        })?;
+        let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(|error| SetupError::Lbs {
+            avatar: avatar.file.clone(),
+            error,
+        })?;
+        let n = actor_neutral.len();
+        Ok(BridgeSolver {
+            stabilizer,
+            rbf,
+            held: actor_neutral.clone(),
+            actor_neutral,
+            avatar_neutral,
+            lbs,
+            names: actor
+                .feature_points
+                .iter()
+                .map(|f| f.name.clone())
+                .collect(),
+            raw: vec![Vec3::NAN; n],
+            stabilized: vec![Vec3::ZERO; n],
+            displacements: vec![Vec3::ZERO; n],
+            pose_seen: false,
+            counters: Arc::new(SolverCounters::default()),
+        })
+    }
+
+    /// Feature-point names in the order of [`SolvedFrame::points`] (the actor rig's order).
+    pub fn fp_names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Avatar mesh vertex ids of [`SolvedFrame::vertices`], in order.
+    pub fn mask(&self) -> &[u32] {
+        self.lbs.mask()
+    }
+
+    /// Neutral positions of every avatar vertex (metres, Y-up).
+    pub fn avatar_neutral_mesh(&self) -> &[Vec3] {
+        self.lbs.neutral()
+    }
+
+    /// The actor's neutral feature points S0 (actor order).
+    pub fn actor_neutral(&self) -> &[Vec3] {
+        &self.actor_neutral
+    }
+
+    /// The avatar's neutral feature points T0 (actor order).
+    pub fn avatar_neutral(&self) -> &[Vec3] {
+        &self.avatar_neutral
+    }
+
+    /// Shared counters (gap filling, held poses).
+    pub fn counters(&self) -> Arc<SolverCounters> {
+        self.counters.clone()
+    }
+
+    /// Forgets held values and the head pose (e.g. after the marker set changed).
+    pub fn reset(&mut self) {
+        self.held.copy_from_slice(&self.actor_neutral);
+        self.pose_seen = false;
+    }
+}
+
+impl Solver for BridgeSolver {
+    type Error = SolveError;
+
+    fn layout(&self) -> SolvedLayout {
+        SolvedLayout {
+            points: self.names.len(),
+            vertices: self.lbs.mask().len(),
+        }
+    }
+
+    fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame) -> Result<(), SolveError> {
+        let n = self.raw.len();
+        self.raw.fill(Vec3::NAN);
+        for m in input.markers() {
+            let slot = usize::from(m.slot);
+            if m.valid && slot < n {
+                let p = Vec3::from_array(m.position);
+                if p.is_finite() {
+                    self.raw[slot] = p;
+                }
+            }
+        }
+        let status = self
+            .stabilizer
+            .stabilize_into(&self.raw, &mut self.stabilized)?;
+        match status {
+            PoseStatus::Fitted { .. } => self.pose_seen = true,
+            PoseStatus::Held { finite } => {
+                if !self.pose_seen {
+                    return Err(SolveError::NoHeadPose {
+                        visible_stable: finite,
+                    });
+                }
+                self.counters.pose_held.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        let mut held = 0u64;
+        for (s, h) in self.stabilized.iter_mut().zip(self.held.iter_mut()) {
+            if s.is_finite() {
+                *h = *s;
+            } else {
+                *s = *h;
+                held += 1;
+            }
+        }
+        if held > 0 {
+            self.counters.held_points.fetch_add(held, Ordering::Relaxed);
+            self.counters
+                .frames_with_gaps
+                .fetch_add(1, Ordering::Relaxed);
+        }
+        self.rbf.map_into(&self.stabilized, &mut out.points)?;
+        LengthMismatch::check("solved feature points", n, out.points.len())?;
+        for ((d, f), t) in self
+            .displacements
+            .iter_mut()
+            .zip(&out.points)
+            .zip(&self.avatar_neutral)
+        {
+            *d = *f - *t;
+        }
+        let pose = self.stabilizer.pose();
+        out.head = HeadPose {
+            valid: matches!(status, PoseStatus::Fitted { .. }),
+            rotation: pose.rotation,
+            translation: pose.translation,
+        };
+        out.solved_ns = clock::now_ns();
+        self.lbs
+            .deform_mask_into(&self.displacements, &mut out.vertices)?;
+        self.counters.frames.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+}

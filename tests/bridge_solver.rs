@@ -1,0 +1,163 @@
+//! The bridge solver on the shipped ICT rig: identity retargeting reproduces the actor, rigid head
+//! motion is removed and reported, gaps hold, and set-up errors name both rig files.
+
+use std::path::{Path, PathBuf};
+
+use facebridge::bridge::{BridgeSolver, SetupError, SolveError, SolverOptions};
+use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
+use facebridge::rig::{Blendshapes, Rig};
+use glam::{Quat, Vec3};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+fn ict() -> Rig {
+    Rig::load(&root().join("configs/rigs/ict.toml")).unwrap()
+}
+
+fn frame_of(points: &[Vec3], skip: &[usize]) -> MarkerFrame {
+    let mut f = MarkerFrame::default();
+    for (i, p) in points.iter().enumerate() {
+        f.push(Marker {
+            slot: i as u16,
+            position: p.to_array(),
+            valid: !skip.contains(&i),
+        })
+        .unwrap();
+    }
+    f
+}
+
+fn close(a: Vec3, b: Vec3, tol: f32) -> bool {
+    (a - b).length() <= tol
+}
+
+#[test]
+fn rigid_motion_of_the_neutral_face_gives_the_neutral_avatar() {
+    let rig = ict();
+    let mut solver = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let mut out = SolvedFrame::new(solver.layout());
+    let rot = Quat::from_euler(glam::EulerRot::YXZ, 0.3, -0.1, 0.05);
+    let t = Vec3::new(0.2, 1.6, -0.4);
+    let moved: Vec<Vec3> = rig.fp_positions().iter().map(|&p| rot * p + t).collect();
+    solver.solve_into(&frame_of(&moved, &[]), &mut out).unwrap();
+    assert!(out.head.valid);
+    assert!(
+        close(out.head.translation, t, 1e-5),
+        "{}",
+        out.head.translation
+    );
+    assert!(out.head.rotation.angle_between(rot) < 1e-5);
+    for (p, q) in out.points.iter().zip(rig.fp_positions()) {
+        assert!(close(*p, q, 2e-5), "{p} vs {q}");
+    }
+    let neutral = solver.avatar_neutral_mesh();
+    for (v, &id) in out.vertices.iter().zip(solver.mask()) {
+        assert!(close(*v, neutral[id as usize], 2e-5));
+    }
+    assert_eq!(out.vertices.len(), rig.mask.len());
+}
+
+#[test]
+fn an_expression_is_reproduced_and_occluded_points_hold() {
+    let rig = ict();
+    let bs = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .to_metres();
+    let mut w = vec![0.0; bs.len()];
+    w[bs.index_of("jawOpen").unwrap()] = 1.0;
+    let mut expr = vec![Vec3::ZERO; rig.fp_count()];
+    bs.sample_into(&w, &rig.fp_vertices(), &rig.mesh.positions, &mut expr)
+        .unwrap();
+    let chin = rig.fp_index("Chin").unwrap();
+    assert!(expr[chin].y < rig.feature_points[chin].position.y - 0.005);
+
+    let mut solver = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let counters = solver.counters();
+    let mut out = SolvedFrame::new(solver.layout());
+    solver.solve_into(&frame_of(&expr, &[]), &mut out).unwrap();
+    // Affine RBF of a face onto itself is the identity; the stable points barely move in a jaw
+    // opening, so the stabilised points are the expression's within a fraction of a millimetre.
+    for (p, q) in out.points.iter().zip(&expr) {
+        assert!(close(*p, *q, 5e-4), "{p} vs {q}");
+    }
+    // A feature point's own vertex follows it exactly (compact falloff: w = 1 there).
+    let j = solver
+        .mask()
+        .iter()
+        .position(|&v| v == rig.feature_points[chin].vertex)
+        .unwrap();
+    assert!(close(out.vertices[j], out.points[chin], 1e-5));
+    let opened = out.points[chin];
+
+    // Chin occluded on the next, neutral frame: it holds its last (open) value.
+    solver
+        .solve_into(&frame_of(&rig.fp_positions(), &[chin]), &mut out)
+        .unwrap();
+    assert!(close(out.points[chin], opened, 1e-6));
+    assert_eq!(
+        counters
+            .held_points
+            .load(std::sync::atomic::Ordering::Relaxed),
+        1
+    );
+}
+
+#[test]
+fn never_seen_points_start_neutral_and_no_pose_fails() {
+    let rig = ict();
+    let mut solver = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let mut out = SolvedFrame::new(solver.layout());
+    let all: Vec<usize> = (0..rig.fp_count()).collect();
+    assert_eq!(
+        solver.solve_into(&frame_of(&rig.fp_positions(), &all), &mut out),
+        Err(SolveError::NoHeadPose { visible_stable: 0 })
+    );
+    let chin = rig.fp_index("Chin").unwrap();
+    let t = Vec3::new(0.0, 1.5, 0.0);
+    let moved: Vec<Vec3> = rig.fp_positions().iter().map(|&p| p + t).collect();
+    solver
+        .solve_into(&frame_of(&moved, &[chin]), &mut out)
+        .unwrap();
+    assert!(close(
+        out.points[chin],
+        rig.feature_points[chin].position,
+        1e-5
+    ));
+    // Pose held (too few stable points) after one was fitted: solved, flagged invalid.
+    let stable = rig.stable.clone();
+    solver
+        .solve_into(&frame_of(&moved, &stable), &mut out)
+        .unwrap();
+    assert!(!out.head.valid);
+    assert!(close(out.head.translation, t, 1e-5));
+}
+
+#[test]
+fn different_feature_point_names_name_both_files() {
+    let rig = ict();
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("configs/rigs/ict.toml"))
+        .unwrap()
+        .replace(
+            "mesh = \"../../assets/ict_facekit/generic_neutral_mesh.obj\"",
+            &format!(
+                "mesh = {:?}",
+                root().join("assets/ict_facekit/generic_neutral_mesh.obj")
+            ),
+        )
+        .replace("\"Chin\"", "\"Chinny\"");
+    let other = dir.path().join("other.toml");
+    std::fs::write(&other, text).unwrap();
+    let avatar = Rig::load(&other).unwrap();
+    let e = BridgeSolver::new(&rig, &avatar, SolverOptions::default()).unwrap_err();
+    assert!(matches!(e, SetupError::FeaturePointNames { .. }));
+    let msg = e.to_string();
+    assert!(
+        msg.contains("ict.toml") && msg.contains("other.toml"),
+        "{msg}"
+    );
+    assert!(msg.contains("missing on the avatar: Chin"), "{msg}");
+    assert!(msg.contains("missing on the actor: Chinny"), "{msg}");
+}
