@@ -15,8 +15,11 @@
 //!   names for some assets), then the part after a `:` (`Face:Chin`). The model id under which the
 //!   set's markers appear in the labeled-marker list (NatNet 2.3+: `id = model << 16 | member
 //!   index + 1`) is taken from [`DecoderConfig::model_id`], else from a rigid body, skeleton or
-//!   asset with the same name as the marker set, else the marker set's 1-based position among the
-//!   marker-set descriptions (what the bundled simulator uses).
+//!   asset with the same name as the marker set (Motive streams an asset's markers under its
+//!   streaming id), else it is **learnt from the first frame** that has both lists: the model id of
+//!   a labeled marker whose position equals, bit for bit, the marker-set member at its index
+//!   (Motive fills both lists from the same solve; the bundled simulator uses model id 2 next to
+//!   a `Head` rigid body of id 1). Until it is known, labeled markers are not used.
 //! * **`NAT_FRAMEOFDATA`** (message 7) → per frame, without allocating: frame number, the source
 //!   timestamps, and one [`Marker`] per member of the face marker set, in member order, with
 //!   `slot` = actor feature-point index (or [`UNMAPPED`] and `valid = false` for a member the rig
@@ -172,8 +175,8 @@ pub struct FaceSet {
     pub name: String,
     /// Member index → actor feature-point index ([`UNMAPPED`] for unused members).
     pub slots: Vec<u16>,
-    /// Model id of its labeled markers.
-    pub model_id: u16,
+    /// Model id of its labeled markers (`None` until learnt, see module docs).
+    pub model_id: Option<u16>,
 }
 
 impl FaceSet {
@@ -289,15 +292,11 @@ impl NatNetDecoder {
                 members: slots.len(),
             });
         }
-        let model_id = self
-            .config
-            .model_id
-            .or_else(|| {
-                ids.iter()
-                    .find(|(n, _)| *n == name)
-                    .and_then(|&(_, id)| u16::try_from(id).ok())
-            })
-            .unwrap_or_else(|| u16::try_from(chosen + 1).unwrap_or(u16::MAX));
+        let model_id = self.config.model_id.or_else(|| {
+            ids.iter()
+                .find(|(n, _)| *n == name)
+                .and_then(|&(_, id)| u16::try_from(id).ok())
+        });
         let face = FaceSet {
             name,
             slots,
@@ -308,7 +307,7 @@ impl NatNetDecoder {
                 marker_set = %face.name,
                 members = face.slots.len(),
                 mapped = face.mapped(),
-                model_id = face.model_id,
+                model_id = ?face.model_id,
                 "face marker set"
             );
             self.face = Some(face);
@@ -318,22 +317,23 @@ impl NatNetDecoder {
     }
 
     fn frame(
-        &self,
+        generation: u32,
+        tick_hz: u64,
+        src: MarkerSource,
         view: &FrameView<'_>,
-        face: &FaceSet,
+        face: &mut FaceSet,
         out: &mut MarkerFrame,
     ) -> Result<(), DecodeError> {
         out.frame = view.frame_number() as u32;
-        out.model_generation = self.generation;
+        out.model_generation = generation;
         let s = view.suffix();
         out.source_time = SourceTime {
             timestamp_s: s.timestamp.unwrap_or(f64::NAN),
             mid_exposure_ticks: s.camera_mid_exposure.unwrap_or(0),
             transmit_ticks: s.transmit.unwrap_or(0),
-            tick_hz: self.tick_hz,
+            tick_hz,
         };
         let name = face.name.as_bytes();
-        let src = self.config.source;
         if src != MarkerSource::Labeled {
             if let Some(set) = view.marker_sets().find(|m| m.name == name) {
                 for (i, p) in set.markers.iter().enumerate() {
@@ -355,9 +355,20 @@ impl NatNetDecoder {
                 })?;
             }
         }
-        if src != MarkerSource::MarkerSet {
+        if src == MarkerSource::Both && face.model_id.is_none() {
+            face.model_id = view
+                .labeled_markers()
+                .find(|lm| {
+                    let i = usize::from(lm.marker_id()).wrapping_sub(1);
+                    out.markers()
+                        .get(i)
+                        .is_some_and(|m| m.position == lm.position && lm.position != [0.0; 3])
+                })
+                .map(|lm| lm.model_id());
+        }
+        if let (true, Some(model)) = (src != MarkerSource::MarkerSet, face.model_id) {
             for lm in view.labeled_markers() {
-                if lm.model_id() != face.model_id || lm.marker_id() == 0 {
+                if lm.model_id() != model || lm.marker_id() == 0 {
                     continue;
                 }
                 let i = usize::from(lm.marker_id() - 1);
@@ -429,10 +440,11 @@ impl FrameDecoder for NatNetDecoder {
                     MarkerSource::Both => Sections::MARKER_SETS | Sections::LABELED_MARKERS,
                 };
                 let view = FrameView::parse_with(packet, v, wanted).map_err(wire)?;
-                let face = self.face.as_ref().ok_or(DecodeError::NoModelDef {
+                let face = self.face.as_mut().ok_or(DecodeError::NoModelDef {
                     frame: view.frame_number(),
                 })?;
-                self.frame(&view, face, out)?;
+                let (g, hz, src) = (self.generation, self.tick_hz, self.config.source);
+                Self::frame(g, hz, src, &view, face, out)?;
                 Ok(Decoded::Frame)
             }
             _ => Ok(Decoded::Control),
@@ -519,7 +531,11 @@ mod tests {
         for i in 1..=3u32 {
             f.labeled_markers.push(LabeledMarker {
                 id: (2 << 16) | i,
-                position: [i as f32, 0.0, 0.0],
+                position: if i == 1 {
+                    [0.1, 1.6, 0.2]
+                } else {
+                    [i as f32, 0.0, 0.0]
+                },
                 size: 0.01,
                 params: Some(if occlude_third && i == 3 {
                     marker_flags::OCCLUDED
@@ -557,7 +573,7 @@ mod tests {
         let face = d.face_set().unwrap();
         assert_eq!(face.name, "Face");
         assert_eq!(face.slots, vec![chin, UNMAPPED, nose]);
-        assert_eq!(face.model_id, 2);
+        assert_eq!(face.model_id, None);
         assert_eq!(d.generation(), 1);
         // Same model definitions again: no new generation.
         d.decode(&md, &rx(md.len()), &mut out).unwrap();
@@ -578,6 +594,8 @@ mod tests {
         );
         assert!(!m[1].valid);
         assert_eq!((m[2].slot, m[2].valid), (nose, true));
+        // Model id learnt from the labeled marker that matches its marker-set member.
+        assert_eq!(d.face_set().unwrap().model_id, Some(2));
 
         // Labeled occluded flag overrides the marker-set position (Both).
         let f = frame(6, true);
@@ -592,6 +610,7 @@ mod tests {
         let cfg = DecoderConfig {
             marker_set: Some("Face".into()),
             source: MarkerSource::Labeled,
+            model_id: Some(2),
             ..DecoderConfig::default()
         };
         let mut d = NatNetDecoder::new(&rig, cfg);
@@ -603,7 +622,7 @@ mod tests {
         out.clear();
         d.decode(&f, &rx(f.len()), &mut out).unwrap();
         let m = out.markers();
-        assert_eq!(m[0].position, [1.0, 0.0, 0.0]);
+        assert_eq!(m[0].position, [0.1, 1.6, 0.2]);
         assert!(m[0].valid && !m[1].valid && !m[2].valid);
 
         let mut d = NatNetDecoder::new(

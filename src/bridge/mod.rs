@@ -1,15 +1,25 @@
 //! The live bridge end to end: NatNet packets → labeled marker frames → retargeted, deformed
 //! avatar frames → OSC and files, on the [`crate::pipeline`] threads.
 //!
+//! * [`source`]: the live NatNet [`crate::pipeline::PacketSource`] (H4's client driver; control
+//!   state re-emitted as NatNet datagrams for the decoder).
 //! * [`decoder`]: the NatNet [`crate::pipeline::FrameDecoder`] (version from server info, labels
 //!   from model definitions, markers labeled with actor feature-point indices).
 //! * [`solver`]: the [`crate::pipeline::Solver`] (gap handling, head stabilisation, RBF, LBS).
+//! * [`config`]: raw TOML / flags → validated [`BridgeConfig`].
+//! * [`run`]: [`Bridge::start`] assembles all of it with the OSC and file sinks.
 //!
 //! See `docs/bridge.md` for the architecture of one frame, the configuration reference and the
 //! deadline policy.
 
+pub mod config;
 pub mod decoder;
+pub mod run;
 pub mod solver;
+pub mod source;
 
+pub use config::{BridgeConfig, ConfigError, FileOutput, OscDestination, RawConfig};
 pub use decoder::{DecodeError, DecoderConfig, FaceSet, MarkerSource, NatNetDecoder, UNMAPPED};
+pub use run::{Bridge, BridgeCounters, StartError};
 pub use solver::{BridgeSolver, SetupError, SolveError, SolverCounters, SolverOptions};
+pub use source::{NatNetSource, SourceCounters};

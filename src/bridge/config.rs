@@ -1,0 +1,596 @@
+//! The bridge's configuration: the raw TOML / flag layer ([`RawConfig`], every field optional,
+//! `deny_unknown_fields`) and the validated [`BridgeConfig`] the rest of the code uses (ripgrep
+//! style: nothing downstream re-checks or re-parses).
+//!
+//! A raw config comes from a file ([`RawConfig::load`]), flags override it field by field
+//! ([`RawConfig`] is `Default` and the CLI writes its flags over it), and
+//! [`RawConfig::validate`] turns it into a [`BridgeConfig`] or an error naming the file, the key
+//! (`natnet.server`) and what was expected. Paths in a file are relative to the file's folder.
+//! The reference with every key and default is `docs/bridge.md` and the commented example
+//! `configs/bridge.toml`.
+
+use std::fmt;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use super::decoder::{DecoderConfig, MarkerSource};
+use super::solver::SolverOptions;
+use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
+use crate::io::osc::OscMode;
+use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
+use crate::pipeline::Deadline;
+use crate::retarget::RbfOptions;
+use crate::wire::natnet::Version;
+
+/// A configuration error: where (file and key, or flag) and what was expected.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// The config file, if the value came from one.
+    pub file: Option<PathBuf>,
+    /// The key (`natnet.server`) or, for file-level problems, empty.
+    pub key: String,
+    /// What was wrong / expected.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match (&self.file, self.key.is_empty()) {
+            (Some(p), false) => write!(f, "{}: {}: {}", p.display(), self.key, self.message),
+            (Some(p), true) => write!(f, "{}: {}", p.display(), self.message),
+            (None, false) => write!(f, "{}: {}", self.key, self.message),
+            (None, true) => f.write_str(&self.message),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// `[natnet]`: where the frames come from.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawNatNet {
+    pub server: Option<String>,
+    pub local: Option<String>,
+    pub transport: Option<String>,
+    pub group: Option<String>,
+    pub data_port: Option<u16>,
+    pub version: Option<String>,
+    pub marker_set: Option<String>,
+    pub markers: Option<String>,
+    pub model_id: Option<u16>,
+}
+
+/// `[rigs]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawRigs {
+    pub actor: Option<PathBuf>,
+    pub avatar: Option<PathBuf>,
+}
+
+/// `[solver]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawSolver {
+    pub cluster: Option<String>,
+    pub k: Option<usize>,
+    pub falloff: Option<String>,
+    pub radius_scale: Option<f32>,
+    pub rbf: Option<String>,
+    pub regularization: Option<f64>,
+}
+
+/// `[osc]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawOsc {
+    pub destinations: Option<Vec<String>>,
+    pub prefix: Option<String>,
+    pub max_datagram: Option<usize>,
+}
+
+/// `[output]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawOutput {
+    pub files: Option<Vec<String>>,
+    pub queue: Option<usize>,
+}
+
+/// A deadline as written: milliseconds, or `"auto"` / `"none"`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum RawDeadline {
+    Ms(f64),
+    Word(String),
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawRun {
+    pub deadline_ms: Option<RawDeadline>,
+    pub duration_s: Option<f64>,
+    pub stats_interval_s: Option<f64>,
+}
+
+/// The configuration as written (file, then flags on top). Every field optional.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    #[serde(default)]
+    pub natnet: RawNatNet,
+    #[serde(default)]
+    pub rigs: RawRigs,
+    #[serde(default)]
+    pub solver: RawSolver,
+    #[serde(default)]
+    pub osc: RawOsc,
+    #[serde(default)]
+    pub output: RawOutput,
+    #[serde(default)]
+    pub run: RawRun,
+    /// The file this came from (not a TOML key).
+    #[serde(skip)]
+    pub file: Option<PathBuf>,
+}
+
+/// NatNet transport.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TransportChoice {
+    /// Join `group` on `local`, frames on `data_port`.
+    Multicast { group: Ipv4Addr, data_port: u16 },
+    /// Frames sent to us; keep-alives.
+    Unicast,
+}
+
+/// Validated NatNet source settings.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NatNetSettings {
+    /// The server's command address.
+    pub server: SocketAddrV4,
+    /// Local interface address.
+    pub local: Ipv4Addr,
+    pub transport: TransportChoice,
+    /// Decoder settings (marker set, marker source, model id, fallback version).
+    pub decoder: DecoderConfig,
+}
+
+/// One OSC destination.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OscDestination {
+    pub address: SocketAddr,
+    pub mode: OscMode,
+}
+
+/// One file output.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FileOutput {
+    /// `obj:DIR`: one OBJ per frame.
+    Obj(PathBuf),
+    /// `jsonl:FILE`: one JSON line per frame.
+    Jsonl(PathBuf),
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BridgeConfig {
+    pub natnet: NatNetSettings,
+    /// Actor rig file (the performer's marker layout and neutral face).
+    pub actor: PathBuf,
+    /// Avatar rig file (the face that is driven).
+    pub avatar: PathBuf,
+    pub solver: SolverOptions,
+    pub osc: Vec<OscDestination>,
+    pub osc_prefix: String,
+    pub osc_max_datagram: usize,
+    pub files: Vec<FileOutput>,
+    /// Frames a file sink may queue before dropping (counted).
+    pub file_queue: usize,
+    pub deadline: Deadline,
+    /// Stop after this long (`None` = until Ctrl-C / SIGTERM).
+    pub duration: Option<Duration>,
+    /// Period of the statistics lines.
+    pub stats_interval: Duration,
+}
+
+/// Parses `ADDR:PORT=MODE` (the `--osc` flag and `osc.destinations` entries).
+pub fn parse_osc(s: &str) -> Result<OscDestination, String> {
+    let (addr, mode) = s.rsplit_once('=').unwrap_or((s, "mesh"));
+    let address: SocketAddr = addr
+        .parse()
+        .map_err(|_| format!("expected ADDR:PORT[=MODE] (e.g. 127.0.0.1:9000=mesh), got {s:?}"))?;
+    let mode = mode
+        .parse::<OscMode>()
+        .map_err(|e| format!("OSC mode in {s:?} must be {e}"))?;
+    Ok(OscDestination { address, mode })
+}
+
+/// Parses `obj:DIR` or `jsonl:FILE` (the `--out` flag and `output.files` entries).
+pub fn parse_output(s: &str) -> Result<FileOutput, String> {
+    match s.split_once(':') {
+        Some(("obj", p)) if !p.is_empty() => Ok(FileOutput::Obj(PathBuf::from(p))),
+        Some(("jsonl", p)) if !p.is_empty() => Ok(FileOutput::Jsonl(PathBuf::from(p))),
+        _ => Err(format!("expected obj:DIR or jsonl:FILE, got {s:?}")),
+    }
+}
+
+/// Parses a deadline: milliseconds (> 0), `auto` (one frame period) or `none`.
+pub fn parse_deadline(s: &str) -> Result<Deadline, String> {
+    match s {
+        "auto" => Ok(AUTO_DEADLINE),
+        "none" => Ok(Deadline::None),
+        _ => match s.parse::<f64>() {
+            Ok(ms) => deadline_ms(ms),
+            Err(_) => Err(format!(
+                "expected milliseconds (> 0), `auto` or `none`, got {s:?}"
+            )),
+        },
+    }
+}
+
+/// The default deadline: one measured frame period; 100 ms until two frames have arrived.
+pub const AUTO_DEADLINE: Deadline = Deadline::Auto {
+    fallback_ns: 100_000_000,
+};
+
+fn deadline_ms(ms: f64) -> Result<Deadline, String> {
+    if ms.is_finite() && ms > 0.0 && ms < 3.6e6 {
+        Ok(Deadline::Fixed((ms * 1e6) as u64))
+    } else {
+        Err(format!(
+            "expected milliseconds greater than 0 (and below an hour), got {ms}"
+        ))
+    }
+}
+
+/// The shipped rigs folder (`configs/rigs` of the source tree).
+pub fn shipped_rig(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs/rigs")
+        .join(format!("{name}.toml"))
+}
+
+impl RawConfig {
+    /// Reads and parses a TOML config file (unknown keys are errors).
+    pub fn load(path: &Path) -> Result<RawConfig, ConfigError> {
+        let err = |message: String| ConfigError {
+            file: Some(path.to_path_buf()),
+            key: String::new(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let mut raw: RawConfig =
+            toml::from_str(&text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+        let base = path.parent().unwrap_or(Path::new(""));
+        let fix = |p: &mut Option<PathBuf>| {
+            if let Some(q) = p.as_mut() {
+                if q.is_relative() {
+                    *q = base.join(&*q);
+                }
+            }
+        };
+        fix(&mut raw.rigs.actor);
+        fix(&mut raw.rigs.avatar);
+        if let Some(files) = raw.output.files.as_mut() {
+            for f in files.iter_mut() {
+                if let Some((kind, p)) = f.split_once(':') {
+                    if Path::new(p).is_relative() && !p.is_empty() {
+                        *f = format!("{kind}:{}", base.join(p).display());
+                    }
+                }
+            }
+        }
+        raw.file = Some(path.to_path_buf());
+        Ok(raw)
+    }
+
+    fn err(&self, key: &str, message: impl Into<String>) -> ConfigError {
+        ConfigError {
+            file: self.file.clone(),
+            key: key.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// Checks every value and fills in the defaults.
+    pub fn validate(&self) -> Result<BridgeConfig, ConfigError> {
+        let n = &self.natnet;
+        let server = match &n.server {
+            None => SocketAddrV4::new(Ipv4Addr::LOCALHOST, DEFAULT_COMMAND_PORT),
+            Some(s) => s
+                .parse::<SocketAddrV4>()
+                .or_else(|_| {
+                    s.parse::<Ipv4Addr>()
+                        .map(|ip| SocketAddrV4::new(ip, DEFAULT_COMMAND_PORT))
+                })
+                .map_err(|_| {
+                    self.err(
+                        "natnet.server",
+                        format!("expected an IPv4 address with optional :PORT (default port {DEFAULT_COMMAND_PORT}), got {s:?}"),
+                    )
+                })?,
+        };
+        let ip = |key: &str, v: &Option<String>, default: Ipv4Addr| match v {
+            None => Ok(default),
+            Some(s) => s
+                .parse::<Ipv4Addr>()
+                .map_err(|_| self.err(key, format!("expected an IPv4 address, got {s:?}"))),
+        };
+        let local = ip("natnet.local", &n.local, Ipv4Addr::LOCALHOST)?;
+        let group = ip("natnet.group", &n.group, DEFAULT_MULTICAST_GROUP)?;
+        if !group.is_multicast() {
+            return Err(self.err(
+                "natnet.group",
+                format!("expected a multicast address (224.0.0.0/4), got {group}"),
+            ));
+        }
+        let transport = match n.transport.as_deref() {
+            None | Some("multicast") => TransportChoice::Multicast {
+                group,
+                data_port: n.data_port.unwrap_or(DEFAULT_DATA_PORT),
+            },
+            Some("unicast") => TransportChoice::Unicast,
+            Some(other) => {
+                return Err(self.err(
+                    "natnet.transport",
+                    format!("expected `multicast` or `unicast`, got {other:?}"),
+                ))
+            }
+        };
+        let fallback_version = match &n.version {
+            None => None,
+            Some(s) => {
+                let v: Version = s.parse().map_err(|e| self.err("natnet.version", e))?;
+                if !v.is_supported() {
+                    return Err(self.err(
+                        "natnet.version",
+                        format!("NatNet {v} is not supported (2.5 to 4.x)"),
+                    ));
+                }
+                Some(v)
+            }
+        };
+        let source = match n.markers.as_deref() {
+            None => MarkerSource::default(),
+            Some(s) => MarkerSource::from_name(s).ok_or_else(|| {
+                self.err(
+                    "natnet.markers",
+                    format!("expected `markerset`, `labeled` or `both`, got {s:?}"),
+                )
+            })?,
+        };
+        let decoder = DecoderConfig {
+            marker_set: n.marker_set.clone(),
+            source,
+            model_id: n.model_id,
+            fallback_version,
+        };
+
+        let actor = self
+            .rigs
+            .actor
+            .clone()
+            .unwrap_or_else(|| shipped_rig("ict"));
+        let avatar = self
+            .rigs
+            .avatar
+            .clone()
+            .unwrap_or_else(|| shipped_rig("ict"));
+
+        let s = &self.solver;
+        let mut cluster = ClusterOptions::default();
+        if let Some(v) = &s.cluster {
+            cluster.variant = ClusterVariant::from_name(v).ok_or_else(|| {
+                self.err(
+                    "solver.cluster",
+                    format!("expected `paper`, `geodesic` or `geodesic_regions`, got {v:?}"),
+                )
+            })?;
+        }
+        if let Some(k) = s.k {
+            if k == 0 {
+                return Err(self.err("solver.k", "expected at least 1 feature point per vertex"));
+            }
+            cluster.k = k;
+        }
+        let default_scale = match cluster.falloff {
+            Falloff::Compact { radius_scale } => radius_scale,
+            Falloff::Partition => 2.0,
+        };
+        let scale = s.radius_scale.unwrap_or(default_scale);
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(self.err(
+                "solver.radius_scale",
+                format!("expected a number greater than 0, got {scale}"),
+            ));
+        }
+        cluster.falloff = match s.falloff.as_deref() {
+            None => match cluster.falloff {
+                Falloff::Compact { .. } => Falloff::Compact {
+                    radius_scale: scale,
+                },
+                p => p,
+            },
+            Some("compact") => Falloff::Compact {
+                radius_scale: scale,
+            },
+            Some("partition") => Falloff::Partition,
+            Some(other) => {
+                return Err(self.err(
+                    "solver.falloff",
+                    format!("expected `compact` or `partition`, got {other:?}"),
+                ))
+            }
+        };
+        let mut rbf = RbfOptions::default();
+        match s.rbf.as_deref() {
+            None => {}
+            Some("affine") => rbf.affine = true,
+            Some("paper") => rbf.affine = false,
+            Some(other) => {
+                return Err(self.err(
+                    "solver.rbf",
+                    format!("expected `affine` or `paper`, got {other:?}"),
+                ))
+            }
+        }
+        if let Some(l) = s.regularization {
+            if !(l.is_finite() && l >= 0.0) {
+                return Err(self.err(
+                    "solver.regularization",
+                    format!("expected a number >= 0, got {l}"),
+                ));
+            }
+            rbf.regularization = l;
+        }
+
+        let mut osc = Vec::new();
+        for (i, d) in self.osc.destinations.iter().flatten().enumerate() {
+            osc.push(parse_osc(d).map_err(|e| self.err(&format!("osc.destinations[{i}]"), e))?);
+        }
+        let osc_prefix = self
+            .osc
+            .prefix
+            .clone()
+            .unwrap_or_else(|| "/facebridge".into());
+        if !osc_prefix.starts_with('/') || osc_prefix.len() < 2 || osc_prefix.ends_with('/') {
+            return Err(self.err(
+                "osc.prefix",
+                format!("expected an OSC address like /facebridge, got {osc_prefix:?}"),
+            ));
+        }
+        let osc_max_datagram = self.osc.max_datagram.unwrap_or(1472);
+        if !(576..=65_507).contains(&osc_max_datagram) {
+            return Err(self.err(
+                "osc.max_datagram",
+                format!("expected 576 to 65507 bytes, got {osc_max_datagram}"),
+            ));
+        }
+        let mut files = Vec::new();
+        for (i, f) in self.output.files.iter().flatten().enumerate() {
+            files.push(parse_output(f).map_err(|e| self.err(&format!("output.files[{i}]"), e))?);
+        }
+        let file_queue = self.output.queue.unwrap_or(crate::io::files::DEFAULT_QUEUE);
+        if file_queue == 0 {
+            return Err(self.err("output.queue", "expected at least 1 frame"));
+        }
+
+        let r = &self.run;
+        let deadline = match &r.deadline_ms {
+            None => AUTO_DEADLINE,
+            Some(RawDeadline::Ms(ms)) => {
+                deadline_ms(*ms).map_err(|e| self.err("run.deadline_ms", e))?
+            }
+            Some(RawDeadline::Word(w)) => {
+                parse_deadline(w).map_err(|e| self.err("run.deadline_ms", e))?
+            }
+        };
+        let secs = |key: &str, v: Option<f64>| -> Result<Option<Duration>, ConfigError> {
+            match v {
+                None => Ok(None),
+                Some(s) if s.is_finite() && s > 0.0 && s < 1e9 => {
+                    Ok(Some(Duration::from_secs_f64(s)))
+                }
+                Some(s) => Err(self.err(key, format!("expected seconds greater than 0, got {s}"))),
+            }
+        };
+        let duration = secs("run.duration_s", r.duration_s)?;
+        let stats_interval =
+            secs("run.stats_interval_s", r.stats_interval_s)?.unwrap_or(Duration::from_secs(1));
+
+        Ok(BridgeConfig {
+            natnet: NatNetSettings {
+                server,
+                local,
+                transport,
+                decoder,
+            },
+            actor,
+            avatar,
+            solver: SolverOptions { rbf, cluster },
+            osc,
+            osc_prefix,
+            osc_max_datagram,
+            files,
+            file_queue,
+            deadline,
+            duration,
+            stats_interval,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<BridgeConfig, ConfigError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.toml");
+        std::fs::write(&p, text).unwrap();
+        RawConfig::load(&p)?.validate()
+    }
+
+    #[test]
+    fn defaults_and_relative_paths() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.natnet.server, "127.0.0.1:1510".parse().unwrap());
+        assert_eq!(c.deadline, AUTO_DEADLINE);
+        assert_eq!(c.solver, SolverOptions::default());
+        assert!(c.osc.is_empty());
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.toml");
+        std::fs::write(
+            &p,
+            "[rigs]\nactor = \"r/a.toml\"\n[output]\nfiles = [\"jsonl:o.jsonl\"]\n[run]\ndeadline_ms = 12.5\n",
+        )
+        .unwrap();
+        let c = RawConfig::load(&p).unwrap().validate().unwrap();
+        assert_eq!(c.actor, dir.path().join("r/a.toml"));
+        assert_eq!(c.files, vec![FileOutput::Jsonl(dir.path().join("o.jsonl"))]);
+        assert_eq!(c.deadline, Deadline::Fixed(12_500_000));
+    }
+
+    #[test]
+    fn errors_name_file_key_and_expectation() {
+        let e = load("[natnet]\nserver = \"nope\"\n").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("b.toml: natnet.server: expected an IPv4"), "{s}");
+        let e = load("[natnet]\nsrever = \"1.2.3.4\"\n").unwrap_err();
+        assert!(e.to_string().contains("srever"), "{e}");
+        let e = load("[osc]\ndestinations = [\"127.0.0.1:9000=cube\"]\n").unwrap_err();
+        assert!(
+            e.to_string().contains("osc.destinations[0]: OSC mode"),
+            "{e}"
+        );
+        let e = load("[run]\ndeadline_ms = \"soon\"\n").unwrap_err();
+        assert!(e.to_string().contains("run.deadline_ms: expected"), "{e}");
+        let e = load("[solver]\ncluster = \"fancy\"\n").unwrap_err();
+        assert!(e.to_string().contains("solver.cluster"), "{e}");
+    }
+
+    #[test]
+    fn flag_syntaxes() {
+        assert_eq!(
+            parse_osc("127.0.0.1:9000=fp").unwrap(),
+            OscDestination {
+                address: "127.0.0.1:9000".parse().unwrap(),
+                mode: OscMode::FeaturePoints
+            }
+        );
+        assert_eq!(parse_osc("[::1]:9000").unwrap().mode, OscMode::Mesh);
+        assert!(parse_osc("localhost=mesh").is_err());
+        assert_eq!(
+            parse_output("obj:out").unwrap(),
+            FileOutput::Obj("out".into())
+        );
+        assert!(parse_output("png:x").is_err());
+        assert_eq!(parse_deadline("none").unwrap(), Deadline::None);
+        assert!(parse_deadline("0").is_err());
+    }
+}

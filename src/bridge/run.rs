@@ -1,0 +1,283 @@
+//! Assembling a running bridge from a validated [`BridgeConfig`]: load the rigs, set up the
+//! solver, decoder and sinks, and spawn the [`Pipeline`] on any [`PacketSource`].
+//!
+//! [`Bridge::start`] connects to the configured NatNet server; [`Bridge::start_with`] takes any
+//! source and a function wrapping the solver (tests inject faults with it — e.g. a frame slowed
+//! past its deadline — without a second code path).
+
+use std::fmt;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+use super::config::{BridgeConfig, FileOutput, TransportChoice};
+use super::decoder::NatNetDecoder;
+use super::solver::{BridgeSolver, SetupError, SolverCounters};
+use super::source::{NatNetSource, SourceCounters};
+use crate::io::files::{FileCounters, FileSink, FileSinkError};
+use crate::io::natnet::DriverConfig;
+use crate::io::osc::{AvatarLayout, OscCounters, OscSink, OscSinkConfig};
+use crate::natnet_client::{ClientConfig, Transport};
+use crate::pipeline::{self, PacketSource, Pipeline, PipelineError, Sink, Solver, Stats};
+use crate::rig::{Rig, RigError};
+use crate::wire::osc::PackerConfig;
+
+/// Why a bridge could not start. Names the file, destination or socket involved.
+#[derive(Debug)]
+pub enum StartError {
+    /// A rig file could not be loaded.
+    Rig(RigError),
+    /// The two rigs do not fit together.
+    Setup(SetupError),
+    /// An OSC destination could not be set up.
+    Osc(String),
+    /// A file output could not be opened.
+    File(FileSinkError),
+    /// The NatNet sockets could not be opened.
+    Socket(String),
+    /// The pipeline refused to start.
+    Pipeline(PipelineError),
+}
+
+impl fmt::Display for StartError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StartError::Rig(e) => e.fmt(f),
+            StartError::Setup(e) => e.fmt(f),
+            StartError::Osc(e) => write!(f, "OSC: {e}"),
+            StartError::File(e) => write!(f, "output {e}"),
+            StartError::Socket(e) => write!(f, "NatNet: {e}"),
+            StartError::Pipeline(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for StartError {}
+
+impl StartError {
+    /// True for errors in what the user asked for (files, rigs, values) rather than the
+    /// environment at run time.
+    pub fn is_config(&self) -> bool {
+        matches!(self, StartError::Rig(_) | StartError::Setup(_))
+    }
+}
+
+/// Counters of the pieces around the pipeline.
+#[derive(Debug, Default)]
+pub struct BridgeCounters {
+    pub solver: Arc<SolverCounters>,
+    pub source: Option<Arc<SourceCounters>>,
+    pub osc: Vec<Arc<OscCounters>>,
+    pub files: Vec<Arc<FileCounters>>,
+}
+
+impl fmt::Display for BridgeCounters {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        write!(
+            f,
+            "gaps: {} held feature points in {} frames, {} held head poses",
+            g(&self.solver.held_points),
+            g(&self.solver.frames_with_gaps),
+            g(&self.solver.pose_held)
+        )?;
+        if let Some(s) = &self.source {
+            write!(
+                f,
+                "; natnet: {} connects, {} model defs, {} disconnects",
+                g(&s.server_infos),
+                g(&s.model_defs),
+                g(&s.disconnects)
+            )?;
+        }
+        for fc in &self.files {
+            write!(
+                f,
+                "; file: {} written, {} dropped (queue full), {} errors",
+                g(&fc.written),
+                g(&fc.dropped),
+                g(&fc.errors)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// What a running bridge exposes besides the pipeline.
+pub struct Bridge {
+    /// The running pipeline (stats, stopper, events).
+    pub pipeline: Pipeline,
+    /// Counters of solver, source and sinks.
+    pub counters: BridgeCounters,
+    /// Feature-point names, in the order of the solved frames' points.
+    pub fp_names: Vec<String>,
+    /// Avatar mesh vertex ids of the solved frames' vertices.
+    pub mask: Vec<u32>,
+}
+
+/// Pieces set up from the config before a source exists.
+struct Parts {
+    decoder: NatNetDecoder,
+    solver: BridgeSolver,
+    sinks: Vec<Box<dyn Sink + Send>>,
+    counters: BridgeCounters,
+    fp_names: Vec<String>,
+    mask: Vec<u32>,
+}
+
+fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
+    let actor = Rig::load(&config.actor).map_err(StartError::Rig)?;
+    let avatar = if config.avatar == config.actor {
+        actor.clone()
+    } else {
+        Rig::load(&config.avatar).map_err(StartError::Rig)?
+    };
+    let solver = BridgeSolver::new(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
+    let decoder = NatNetDecoder::new(&actor, config.natnet.decoder.clone());
+    let layout = solver.layout();
+    let fp_names = solver.fp_names().to_vec();
+    let mask = solver.mask().to_vec();
+    let mut counters = BridgeCounters {
+        solver: solver.counters(),
+        ..BridgeCounters::default()
+    };
+    let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
+    let avatar_layout = Arc::new(AvatarLayout {
+        feature_points: fp_names.clone(),
+        vertex_count: u32::try_from(avatar.mesh.positions.len()).unwrap_or(u32::MAX),
+        mask: mask.clone(),
+    });
+    for d in &config.osc {
+        let mut c = OscSinkConfig::new(d.address, d.mode);
+        c.packer = PackerConfig {
+            prefix: config.osc_prefix.clone(),
+            max_datagram: config.osc_max_datagram,
+            mode: d.mode,
+            ..PackerConfig::default()
+        };
+        let sink = OscSink::new(c, avatar_layout.clone())
+            .map_err(|e| StartError::Osc(format!("{} ({}): {e}", d.address, d.mode)))?;
+        counters.osc.push(sink.counters());
+        sinks.push(Box::new(sink));
+    }
+    for f in &config.files {
+        let sink = match f {
+            FileOutput::Obj(dir) => FileSink::obj(
+                dir,
+                solver.avatar_neutral_mesh(),
+                &mask,
+                &avatar.mesh.triangles,
+                layout,
+                config.file_queue,
+            ),
+            FileOutput::Jsonl(file) => FileSink::jsonl(file, &fp_names, layout, config.file_queue),
+        }
+        .map_err(StartError::File)?;
+        counters.files.push(sink.counters());
+        sinks.push(Box::new(sink));
+    }
+    Ok(Parts {
+        decoder,
+        solver,
+        sinks,
+        counters,
+        fp_names,
+        mask,
+    })
+}
+
+/// The pipeline settings a config implies.
+pub fn pipeline_config(config: &BridgeConfig) -> pipeline::Config {
+    pipeline::Config {
+        deadline: config.deadline,
+        stats_interval: config.stats_interval,
+        ..pipeline::Config::default()
+    }
+}
+
+/// The NatNet driver settings a config implies.
+pub fn driver_config(config: &BridgeConfig) -> DriverConfig {
+    let n = &config.natnet;
+    let transport = match n.transport {
+        TransportChoice::Multicast { group, data_port } => {
+            Transport::Multicast { group, data_port }
+        }
+        TransportChoice::Unicast => Transport::Unicast,
+    };
+    let mut client = ClientConfig::new(n.server, transport);
+    client.fallback_version = n.decoder.fallback_version;
+    DriverConfig::new(client, n.local)
+}
+
+impl Bridge {
+    /// Sets everything up and connects to the configured NatNet server.
+    pub fn start(config: &BridgeConfig) -> Result<Bridge, StartError> {
+        let p = parts(config)?;
+        let source = NatNetSource::connect(driver_config(config))
+            .map_err(|e| StartError::Socket(e.to_string()))?;
+        let source_counters = source.counters();
+        let mut b = Self::spawn(p, pipeline_config(config), source, |s| s)?;
+        b.counters.source = Some(source_counters);
+        Ok(b)
+    }
+
+    /// Sets everything up on `source`, with the solver wrapped by `wrap` and the pipeline
+    /// settings `pipeline` (see [`pipeline_config`]).
+    pub fn start_with<S, V, W>(
+        config: &BridgeConfig,
+        pipeline: pipeline::Config,
+        source: S,
+        wrap: W,
+    ) -> Result<Bridge, StartError>
+    where
+        S: PacketSource + Send + 'static,
+        V: Solver + Send + 'static,
+        W: FnOnce(BridgeSolver) -> V,
+    {
+        Self::spawn(parts(config)?, pipeline, source, wrap)
+    }
+
+    /// [`Bridge::start_with`] with a live NatNet source from the config.
+    pub fn start_natnet_with<V, W>(
+        config: &BridgeConfig,
+        pipeline: pipeline::Config,
+        wrap: W,
+    ) -> Result<Bridge, StartError>
+    where
+        V: Solver + Send + 'static,
+        W: FnOnce(BridgeSolver) -> V,
+    {
+        let p = parts(config)?;
+        let source = NatNetSource::connect(driver_config(config))
+            .map_err(|e| StartError::Socket(e.to_string()))?;
+        let source_counters = source.counters();
+        let mut b = Self::spawn(p, pipeline, source, wrap)?;
+        b.counters.source = Some(source_counters);
+        Ok(b)
+    }
+
+    fn spawn<S, V, W>(
+        p: Parts,
+        pipeline: pipeline::Config,
+        source: S,
+        wrap: W,
+    ) -> Result<Bridge, StartError>
+    where
+        S: PacketSource + Send + 'static,
+        V: Solver + Send + 'static,
+        W: FnOnce(BridgeSolver) -> V,
+    {
+        let pipeline = Pipeline::spawn(pipeline, source, p.decoder, wrap(p.solver), p.sinks)
+            .map_err(StartError::Pipeline)?;
+        Ok(Bridge {
+            pipeline,
+            counters: p.counters,
+            fp_names: p.fp_names,
+            mask: p.mask,
+        })
+    }
+
+    /// Stops every thread and returns the final statistics.
+    pub fn stop(self) -> Result<Stats, PipelineError> {
+        self.pipeline.stop()
+    }
+}
