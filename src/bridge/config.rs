@@ -575,6 +575,16 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_example_is_valid() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/bridge.toml");
+        let c = RawConfig::load(&p).unwrap().validate().unwrap();
+        assert_eq!(c.natnet.transport, TransportChoice::Unicast);
+        assert!(c.actor.ends_with("configs/rigs/ict.toml") && c.actor.exists());
+        assert_eq!(c.osc.len(), 2);
+        assert_eq!(c.solver, SolverOptions::default());
+    }
+
+    #[test]
     fn flag_syntaxes() {
         assert_eq!(
             parse_osc("127.0.0.1:9000=fp").unwrap(),

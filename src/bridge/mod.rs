@@ -8,12 +8,14 @@
 //! * [`solver`]: the [`crate::pipeline::Solver`] (gap handling, head stabilisation, RBF, LBS).
 //! * [`config`]: raw TOML / flags → validated [`BridgeConfig`].
 //! * [`run`]: [`Bridge::start`] assembles all of it with the OSC and file sinks.
+//! * [`receiver`]: a rosc-based OSC receiver that checks frames complete (demo, tests).
 //!
 //! See `docs/bridge.md` for the architecture of one frame, the configuration reference and the
 //! deadline policy.
 
 pub mod config;
 pub mod decoder;
+pub mod receiver;
 pub mod run;
 pub mod solver;
 pub mod source;

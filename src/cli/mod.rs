@@ -20,6 +20,7 @@ use clap::{Parser, Subcommand};
 
 pub mod inspect;
 pub mod record;
+pub mod run;
 pub mod score;
 
 /// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
@@ -48,6 +49,8 @@ pub enum Command {
     Score(score::ScoreArgs),
     /// Join a live NatNet server and write every packet with its receive time to a pcapng log.
     Record(record::RecordArgs),
+    /// Run the live bridge: NatNet in, retargeted and deformed avatar out over OSC and to files.
+    Run(Box<run::RunArgs>),
 }
 
 /// Options every subcommand sees.
@@ -133,5 +136,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Inspect(args) => inspect::run(args.into_config()?, globals),
         Command::Score(args) => score::run(args.into_config()?, globals),
         Command::Record(args) => record::run(args.into_config()?, globals),
+        Command::Run(args) => run::run((*args).into_config()?, globals),
     }
 }

@@ -241,13 +241,27 @@ impl Receiver {
         buf: &mut [u8],
         timeout: Duration,
     ) -> Result<Option<Received>, SocketError> {
-        // SO_RCVTIMEO of zero means "block forever"; the smallest real wait is 1 µs.
-        let timeout = timeout.max(Duration::from_micros(1));
-        if self.timeout != Some(timeout) {
-            self.socket
-                .set_read_timeout(Some(timeout))
-                .map_err(|e| SocketError::new("set receive timeout on", self.local, e))?;
-            self.timeout = Some(timeout);
+        // SO_RCVTIMEO is rounded up to the kernel's timer tick: a 1 µs timeout blocks an empty
+        // socket for a whole tick (measured 10 ms on Linux), which capped a two-socket NatNet
+        // driver at ~100 datagrams/s. Waits under a millisecond are therefore served as a
+        // non-blocking poll (cached as `Some(ZERO)`); SO_RCVTIMEO of zero would mean "forever".
+        let wanted = if timeout < Duration::from_millis(1) {
+            Duration::ZERO
+        } else {
+            timeout
+        };
+        if self.timeout != Some(wanted) {
+            let set = if wanted.is_zero() {
+                self.socket.set_nonblocking(true)
+            } else if self.timeout == Some(Duration::ZERO) {
+                self.socket
+                    .set_nonblocking(false)
+                    .and_then(|()| self.socket.set_read_timeout(Some(wanted)))
+            } else {
+                self.socket.set_read_timeout(Some(wanted))
+            };
+            set.map_err(|e| SocketError::new("set receive timeout on", self.local, e))?;
+            self.timeout = Some(wanted);
         }
         match self.socket.recv_from(buf) {
             Ok((len, from)) => {

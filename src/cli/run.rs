@@ -1,0 +1,323 @@
+//! `facebridge run`: the live bridge — NatNet in, retargeted and deformed avatar out over OSC and
+//! to files — from a config file with flags that override it.
+//!
+//! Flags are written over the file's raw values ([`RawConfig`]) and the result is validated
+//! once ([`RawConfig::validate`]); errors name the file, the key (or the flag) and what was
+//! expected, and exit with code 2. The bridge runs until `--duration`, Ctrl-C or SIGTERM, printing
+//! a statistics line about once a second (a live line on a terminal, plain lines otherwise) and
+//! the final statistics at the end. See `docs/bridge.md`.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+
+use super::{CliError, Globals};
+use crate::bridge::config::{parse_deadline, parse_osc, parse_output, RawDeadline};
+use crate::bridge::{Bridge, BridgeConfig, RawConfig};
+use crate::pipeline::{Event, Pipeline, Stats};
+
+/// Raw flags of `facebridge run`. Every flag overrides the config file's value.
+#[derive(Debug, Args, Default)]
+pub struct RunArgs {
+    /// Config file (TOML; docs/bridge.md, example configs/bridge.toml). Without it, built-in
+    /// defaults apply: server 127.0.0.1:1510, multicast, ICT actor and avatar.
+    #[arg(long, short = 'c', value_name = "FILE")]
+    pub config: Option<PathBuf>,
+
+    /// NatNet server command address, IPv4[:PORT] (port default 1510). [natnet.server]
+    #[arg(long, value_name = "ADDR")]
+    pub server: Option<String>,
+
+    /// IPv4 address of the local interface facing the rig (multicast join, command socket).
+    /// [natnet.local]
+    #[arg(long, value_name = "IP")]
+    pub local: Option<String>,
+
+    /// Receive frames by multicast (Motive's default). [natnet.transport]
+    #[arg(long, conflicts_with = "unicast")]
+    pub multicast: bool,
+
+    /// Receive frames by unicast (keep-alives are sent). [natnet.transport]
+    #[arg(long)]
+    pub unicast: bool,
+
+    /// Multicast group (default 239.255.42.99). [natnet.group]
+    #[arg(long, value_name = "IP")]
+    pub group: Option<String>,
+
+    /// Data port for multicast before the server announces its own (default 1511). [natnet.data_port]
+    #[arg(long, value_name = "PORT")]
+    pub data_port: Option<u16>,
+
+    /// NatNet version to decode with before a server info arrives (e.g. 3.0). [natnet.version]
+    #[arg(long, value_name = "X.Y")]
+    pub natnet_version: Option<String>,
+
+    /// Name of the face marker set (default: the one with the most labels the actor rig maps).
+    /// [natnet.marker_set]
+    #[arg(long, value_name = "NAME")]
+    pub marker_set: Option<String>,
+
+    /// Actor rig file: the performer's marker labels and neutral face. [rigs.actor]
+    #[arg(long, value_name = "FILE")]
+    pub actor: Option<PathBuf>,
+
+    /// Avatar rig file: the face that is driven. [rigs.avatar]
+    #[arg(long, value_name = "FILE")]
+    pub avatar: Option<PathBuf>,
+
+    /// Clustering variant: paper, geodesic or geodesic_regions. [solver.cluster]
+    #[arg(long, value_name = "VARIANT")]
+    pub cluster: Option<String>,
+
+    /// RBF form: affine (default; exact for similar faces) or paper (plain multiquadric). [solver.rbf]
+    #[arg(long, value_name = "FORM")]
+    pub rbf: Option<String>,
+
+    /// Tikhonov regularisation of the RBF (>= 0, normalised units). [solver.regularization]
+    #[arg(long, value_name = "LAMBDA")]
+    pub regularization: Option<f64>,
+
+    /// OSC destination ADDR:PORT=MODE with MODE points, mesh or fp (default mesh); repeatable.
+    /// Replaces the file's list. [osc.destinations]
+    #[arg(long, value_name = "DEST")]
+    pub osc: Vec<String>,
+
+    /// File output obj:DIR (one OBJ per frame) or jsonl:FILE (one JSON line per frame);
+    /// repeatable. Replaces the file's list. [output.files]
+    #[arg(long, value_name = "KIND:PATH")]
+    pub out: Vec<String>,
+
+    /// Frame deadline after receive time in ms, `auto` (one frame period of the incoming
+    /// stream, the default) or `none`. [run.deadline_ms]
+    #[arg(long, value_name = "MS")]
+    pub deadline_ms: Option<String>,
+
+    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM). [run.duration_s]
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+}
+
+impl RunArgs {
+    /// Loads the file, writes the flags over it, validates.
+    pub fn into_config(self) -> Result<BridgeConfig, CliError> {
+        let mut raw = match &self.config {
+            Some(p) => RawConfig::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+            None => RawConfig::default(),
+        };
+        apply_flags(&mut raw, self)?;
+        raw.validate().map_err(|e| CliError::usage(e.to_string()))
+    }
+}
+
+/// Writes the flags over `raw`; flag values that are checked here are named by their flag.
+fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
+    let n = &mut raw.natnet;
+    set(&mut n.server, a.server);
+    set(&mut n.local, a.local);
+    if a.multicast {
+        n.transport = Some("multicast".into());
+    }
+    if a.unicast {
+        n.transport = Some("unicast".into());
+    }
+    set(&mut n.group, a.group);
+    set(&mut n.data_port, a.data_port);
+    set(&mut n.version, a.natnet_version);
+    set(&mut n.marker_set, a.marker_set);
+    set(&mut raw.rigs.actor, a.actor);
+    set(&mut raw.rigs.avatar, a.avatar);
+    set(&mut raw.solver.cluster, a.cluster);
+    set(&mut raw.solver.rbf, a.rbf);
+    set(&mut raw.solver.regularization, a.regularization);
+    if !a.osc.is_empty() {
+        for d in &a.osc {
+            parse_osc(d).map_err(|e| CliError::usage(format!("--osc: {e}")))?;
+        }
+        raw.osc.destinations = Some(a.osc);
+    }
+    if !a.out.is_empty() {
+        for o in &a.out {
+            parse_output(o).map_err(|e| CliError::usage(format!("--out: {e}")))?;
+        }
+        raw.output.files = Some(a.out);
+    }
+    if let Some(d) = a.deadline_ms {
+        parse_deadline(&d).map_err(|e| CliError::usage(format!("--deadline-ms: {e}")))?;
+        raw.run.deadline_ms = Some(RawDeadline::Word(d));
+    }
+    if let Some(s) = a.duration {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(CliError::usage(format!(
+                "--duration: expected seconds greater than 0, got {s}"
+            )));
+        }
+        raw.run.duration_s = Some(s);
+    }
+    Ok(())
+}
+
+fn set<T>(slot: &mut Option<T>, v: Option<T>) {
+    if v.is_some() {
+        *slot = v;
+    }
+}
+
+/// Set once by the process-wide Ctrl-C / SIGTERM handler.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C / SIGTERM handler (once per process; `ctrlc` with `termination`).
+pub(crate) fn install_signal_handler() {
+    static ONCE: OnceLock<()> = OnceLock::new();
+    ONCE.get_or_init(|| {
+        if let Err(e) = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)) {
+            tracing::warn!("cannot install the Ctrl-C handler: {e}");
+        }
+    });
+}
+
+/// Whether Ctrl-C / SIGTERM arrived.
+pub(crate) fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
+/// One statistics line: rate since the previous line, latency, drops.
+pub(crate) fn stats_line(s: &Stats, prev_emitted: u64, dt: f64) -> String {
+    let fps = if dt > 0.0 {
+        (s.emitted - prev_emitted) as f64 / dt
+    } else {
+        0.0
+    };
+    let q = |p: f64| {
+        if s.latency.is_empty() {
+            f64::NAN
+        } else {
+            s.latency.value_at_quantile(p) as f64 / 1e6
+        }
+    };
+    format!(
+        "{fps:6.1} fps | latency p50 {:.2} ms p99 {:.2} ms | emitted {} | dropped: superseded {} late {} malformed {} failed {} | sink errors {}",
+        q(0.5),
+        q(0.99),
+        s.emitted,
+        s.superseded,
+        s.late,
+        s.malformed,
+        s.failed,
+        s.sink_errors
+    )
+}
+
+/// Logs pipeline events: the first of each kind as a warning, the rest at debug level (the
+/// pipeline already rate-limits them and counts every one).
+pub(crate) fn drain_events(p: &Pipeline, seen: &mut [bool; 5]) {
+    while let Ok(ev) = p.events().try_recv() {
+        let k = match ev {
+            Event::Malformed { .. } => 0,
+            Event::Source(_) => 1,
+            Event::SolveFailed { .. } => 2,
+            Event::SinkFailed { .. } => 3,
+            Event::SourceEnded => 4,
+        };
+        if seen[k] {
+            tracing::debug!("{ev}");
+        } else {
+            seen[k] = true;
+            tracing::warn!("{ev} (further events of this kind at debug level)");
+        }
+    }
+}
+
+/// Runs a started bridge until `duration`, a signal, `extra_stop` or the pipeline's end,
+/// showing a statistics line every `interval` (`status` adds to it); returns the final stats.
+pub(crate) fn supervise(
+    bridge: &mut Bridge,
+    duration: Option<Duration>,
+    interval: Duration,
+    quiet: bool,
+    mut status: impl FnMut() -> String,
+) -> Stats {
+    install_signal_handler();
+    let started = Instant::now();
+    let tty = std::io::stderr().is_terminal();
+    let bar = (tty && !quiet).then(|| {
+        let b = indicatif::ProgressBar::new_spinner();
+        b.enable_steady_tick(Duration::from_millis(250));
+        b
+    });
+    let mut seen = [false; 5];
+    let mut last = Instant::now();
+    let mut prev_emitted = 0;
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        drain_events(&bridge.pipeline, &mut seen);
+        if interrupted()
+            || bridge.pipeline.is_finished()
+            || duration.is_some_and(|d| started.elapsed() >= d)
+        {
+            break;
+        }
+        if last.elapsed() >= interval {
+            let dt = last.elapsed().as_secs_f64();
+            last = Instant::now();
+            let s = bridge.pipeline.stats();
+            let line = format!("{}{}", stats_line(&s, prev_emitted, dt), status());
+            prev_emitted = s.emitted;
+            match &bar {
+                Some(b) => b.set_message(line),
+                None if !quiet => eprintln!("{line}"),
+                None => {}
+            }
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let stopper = bridge.pipeline.stopper();
+    stopper.stop();
+    // Wait for the threads (bounded by the source's wait, ~50 ms).
+    while !bridge.pipeline.is_finished() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drain_events(&bridge.pipeline, &mut seen);
+    bridge.pipeline.stats()
+}
+
+/// Runs `facebridge run`.
+pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
+    install_signal_handler();
+    let mut bridge = Bridge::start(&config).map_err(|e| {
+        if e.is_config() {
+            CliError::usage(e.to_string())
+        } else {
+            CliError::runtime(e.to_string())
+        }
+    })?;
+    eprintln!(
+        "facebridge: bridging NatNet {} → {} OSC destination(s), {} file output(s); Ctrl-C stops",
+        config.natnet.server,
+        config.osc.len(),
+        config.files.len()
+    );
+    let stats = supervise(
+        &mut bridge,
+        config.duration,
+        config.stats_interval,
+        globals.verbosity < 0,
+        String::new,
+    );
+    let Bridge {
+        pipeline, counters, ..
+    } = bridge;
+    drop(stats);
+    let final_stats = pipeline
+        .stop()
+        .map_err(|e| CliError::runtime(e.to_string()))?;
+    println!("final: {final_stats}");
+    println!("final: {counters}");
+    Ok(())
+}

@@ -1,0 +1,61 @@
+//! `facebridge run` configuration errors: exit code 2 and a message naming the file or flag, the
+//! key and what was expected.
+
+use std::process::Command;
+
+fn facebridge(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn bad_config_values_name_file_key_and_expectation() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.toml");
+    std::fs::write(&p, "[natnet]\nserver = \"motive\"\n").unwrap();
+    let (code, err) = facebridge(&["run", "--config", p.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("bad.toml: natnet.server: expected an IPv4"),
+        "{err}"
+    );
+
+    std::fs::write(&p, "[natnet]\nsever = \"1.2.3.4\"\n").unwrap();
+    let (code, err) = facebridge(&["run", "--config", p.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("bad.toml") && err.contains("sever"), "{err}");
+}
+
+#[test]
+fn bad_flags_name_the_flag() {
+    let (code, err) = facebridge(&["run", "--osc", "127.0.0.1:9000=cube"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--osc: OSC mode"), "{err}");
+    let (code, err) = facebridge(&["run", "--deadline-ms", "-3"]);
+    assert_eq!(code, 2, "{err}");
+    let (code, err) = facebridge(&["run", "--out", "png:x"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--out: expected obj:DIR or jsonl:FILE"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_missing_rig_file_is_a_config_error() {
+    let (code, err) = facebridge(&[
+        "run",
+        "--avatar",
+        "/nonexistent/rig.toml",
+        "--duration",
+        "1",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("/nonexistent/rig.toml"), "{err}");
+}
