@@ -59,3 +59,60 @@ fn a_missing_rig_file_is_a_config_error() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("/nonexistent/rig.toml"), "{err}");
 }
+
+#[test]
+fn demo_runs_end_to_end_and_exits_zero() {
+    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args(["demo", "--duration", "2", "--hard"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("receiver: "), "{stdout}");
+    assert!(!stdout.contains("receiver: 0 complete"), "{stdout}");
+}
+
+#[test]
+fn run_against_the_simulator_writes_frames_and_final_stats() {
+    use facebridge::sim::natnet::{SimConfig, SimServer, Transport};
+    let sim = SimServer::spawn(SimConfig {
+        rate_hz: 120.0,
+        transport: Transport::Unicast,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let jsonl = dir.path().join("f.jsonl");
+    let server = sim.command_addr().to_string();
+    let out_arg = format!("jsonl:{}", jsonl.display());
+    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args([
+            "run",
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/bridge.toml"),
+            "--server",
+            &server,
+            "--osc",
+            "127.0.0.1:9=points",
+            "--out",
+            &out_arg,
+            "--duration",
+            "1.5",
+        ])
+        .output()
+        .unwrap();
+    sim.stop().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("final: received"), "{stdout}");
+    let lines = std::fs::read_to_string(&jsonl).unwrap().lines().count();
+    assert!(lines > 50, "{lines} lines\n{stdout}");
+}

@@ -18,6 +18,7 @@ use std::fmt;
 
 use clap::{Parser, Subcommand};
 
+pub mod demo;
 pub mod inspect;
 pub mod record;
 pub mod run;
@@ -51,6 +52,8 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Run the live bridge: NatNet in, retargeted and deformed avatar out over OSC and to files.
     Run(Box<run::RunArgs>),
+    /// Run simulator → bridge → OSC receiver on loopback and show live statistics (start here).
+    Demo(demo::DemoArgs),
 }
 
 /// Options every subcommand sees.
@@ -137,5 +140,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Score(args) => score::run(args.into_config()?, globals),
         Command::Record(args) => record::run(args.into_config()?, globals),
         Command::Run(args) => run::run((*args).into_config()?, globals),
+        Command::Demo(args) => demo::run(args.into_config()?, globals),
     }
 }

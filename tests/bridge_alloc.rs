@@ -1,0 +1,161 @@
+//! The bridge's per-frame path allocates nothing: the real NatNet decoder, the real solver on
+//! the shipped ICT rig (stabilise, RBF, LBS over 9409 mask vertices), a real OSC sink in mesh
+//! mode sending to a loopback receiver socket, and a JSON-lines file sink's emit side, over
+//! thousands of frames. A counting global allocator counts allocations made on the pipeline's
+//! three threads (marked by `Config::thread_hook`) once the warm-up is over.
+//!
+//! The source replays frames encoded by the simulator's sans-IO core (server info and model
+//! definitions first, as a NatNet server sends them), so the test needs no timing.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use facebridge::bridge::config::shipped_rig;
+use facebridge::bridge::run::pipeline_config;
+use facebridge::bridge::{Bridge, RawConfig};
+use facebridge::pipeline::{
+    clock, Deadline, PacketKind, PacketSource, Received, Role, SourceError,
+};
+use facebridge::sim::natnet::{ServerConfig, ServerCore};
+use facebridge::sim::performance::{Performance, PerformanceConfig};
+
+struct Counting;
+
+static ARMED: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static PIPELINE_THREAD: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note() {
+    if ARMED.load(Ordering::Relaxed) && PIPELINE_THREAD.try_with(Cell::get).unwrap_or(false) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
+// `System`'s guarantees hold; the counting only touches atomics and a const-initialised
+// thread-local `Cell<bool>` (no allocation, no destructor, `try_with` tolerates teardown).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same layout contract as our caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same layout contract as our caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn mark(_: Role) {
+    PIPELINE_THREAD.with(|c| c.set(true));
+}
+
+const WARMUP: u64 = 300;
+const FRAMES: u64 = 4_000;
+
+/// Server info, model definitions, then frames 0..FRAMES, paced lightly so that most frames go
+/// all the way through; arms the counter after the warm-up and disarms before the end.
+struct CoreSource {
+    core: ServerCore,
+    step: u64,
+}
+
+impl PacketSource for CoreSource {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        let step = self.step;
+        self.step += 1;
+        let (len, kind) = match step {
+            0 => {
+                let b = self.core.server_info_bytes();
+                buf[..b.len()].copy_from_slice(b);
+                (b.len(), PacketKind::Command)
+            }
+            1 => {
+                let b = self.core.model_def_bytes();
+                buf[..b.len()].copy_from_slice(b);
+                (b.len(), PacketKind::Command)
+            }
+            _ => {
+                let i = step - 2;
+                if i == WARMUP {
+                    ARMED.store(true, Ordering::SeqCst);
+                }
+                if i == FRAMES {
+                    ARMED.store(false, Ordering::SeqCst);
+                    return Err(SourceError::End);
+                }
+                // ~2 kHz: fast, but slow enough for the solver to keep up most of the time.
+                std::thread::sleep(std::time::Duration::from_micros(500));
+                self.core.prepare_frame(i, i, i);
+                let n = self
+                    .core
+                    .emit_frame(i, buf)
+                    .map_err(|_| SourceError::TooLarge { len: buf.len() })?;
+                (n, PacketKind::Data)
+            }
+        };
+        Ok(Received {
+            len,
+            recv_ns: clock::now_ns(),
+            kind,
+        })
+    }
+}
+
+#[test]
+fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
+    let perf = Performance::load_ict(PerformanceConfig {
+        head_motion: true,
+        noise_mm: 0.2,
+        occlusion: 0.02,
+        ..PerformanceConfig::default()
+    })
+    .unwrap();
+    let core = ServerCore::new(ServerConfig::default(), perf).unwrap();
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut raw = RawConfig::default();
+    raw.rigs.actor = Some(shipped_rig("ict"));
+    raw.rigs.avatar = Some(shipped_rig("ict"));
+    raw.osc.destinations = Some(vec![format!("{}=mesh", rx.local_addr().unwrap())]);
+    raw.output.files = Some(vec![format!(
+        "jsonl:{}",
+        dir.path().join("f.jsonl").display()
+    )]);
+    let cfg = raw.validate().unwrap();
+    let mut p = pipeline_config(&cfg);
+    p.thread_hook = Some(mark);
+    p.deadline = Deadline::None;
+    let bridge = Bridge::start_with(&cfg, p, CoreSource { core, step: 0 }, |s| s).unwrap();
+    let solver = bridge.counters.solver.clone();
+    let stats = bridge.pipeline.wait().unwrap();
+    assert_eq!(stats.received, FRAMES + 2, "{stats}");
+    assert_eq!(stats.received, stats.accounted(), "{stats}");
+    assert!(stats.emitted > FRAMES / 2, "{stats}");
+    assert_eq!(stats.failed, 0, "{stats}");
+    // Occlusions happened and were held (the gap path ran while armed).
+    assert!(solver.held_points.load(Ordering::Relaxed) > 0);
+    assert_eq!(
+        ALLOCS.load(Ordering::SeqCst),
+        0,
+        "allocations on the frame path: {stats}"
+    );
+    drop(rx);
+}

@@ -1,0 +1,251 @@
+//! Simulator → bridge → OSC receiver on loopback (127.0.0.1, ephemeral ports, bounded
+//! durations). Criteria are computed over what was actually sent and kept generous: these run in
+//! debug builds on two busy cores.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use facebridge::bridge::config::shipped_rig;
+use facebridge::bridge::receiver::OscReceiver;
+use facebridge::bridge::run::pipeline_config;
+use facebridge::bridge::{Bridge, BridgeConfig, BridgeSolver, RawConfig};
+use facebridge::pipeline::{Deadline, MarkerFrame, SolvedFrame, SolvedLayout, Solver, Stats};
+use facebridge::sim::natnet::{SimConfig, SimHandle, SimServer, Transport};
+use glam::Vec3;
+
+fn sim(rate: f64) -> SimHandle {
+    SimServer::spawn(SimConfig {
+        rate_hz: rate,
+        transport: Transport::Unicast,
+        ..SimConfig::default()
+    })
+    .unwrap()
+}
+
+fn config(sim: &SimHandle, osc: &[String], files: &[String]) -> BridgeConfig {
+    let mut raw = RawConfig::default();
+    raw.natnet.server = Some(sim.command_addr().to_string());
+    raw.natnet.local = Some("127.0.0.1".into());
+    raw.natnet.transport = Some("unicast".into());
+    raw.rigs.actor = Some(shipped_rig("ict"));
+    raw.rigs.avatar = Some(shipped_rig("ict"));
+    raw.osc.destinations = Some(osc.to_vec());
+    raw.output.files = Some(files.to_vec());
+    raw.output.queue = Some(256);
+    raw.validate().unwrap()
+}
+
+/// Generous fixed deadline: these tests are about delivery, not timing.
+fn relaxed(c: &BridgeConfig) -> facebridge::pipeline::Config {
+    let mut p = pipeline_config(c);
+    p.deadline = Deadline::Fixed(2_000_000_000);
+    p
+}
+
+fn run_for(bridge: Bridge, d: Duration) -> Stats {
+    let end = Instant::now() + d;
+    while Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+        assert!(!bridge.pipeline.is_finished(), "bridge stopped by itself");
+    }
+    bridge.stop().unwrap()
+}
+
+fn read_jsonl(p: &Path) -> BTreeMap<u32, serde_json::Value> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["frame"].as_u64().unwrap() as u32, v)
+        })
+        .collect()
+}
+
+fn json_vec3(v: &serde_json::Value) -> Vec3 {
+    let f = |i: usize| v[i].as_f64().unwrap() as f32;
+    Vec3::new(f(0), f(1), f(2))
+}
+
+#[test]
+fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
+    let sim = sim(240.0);
+    let rx = OscReceiver::spawn(([127, 0, 0, 1], 0).into(), "/facebridge", true, true).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let jsonl = dir.path().join("frames.jsonl");
+    let cfg = config(
+        &sim,
+        &[format!("{}=mesh", rx.local_addr())],
+        &[format!("jsonl:{}", jsonl.display())],
+    );
+    let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
+    let names = bridge.fp_names.clone();
+    let files = bridge.counters.files[0].clone();
+    let stats = run_for(bridge, Duration::from_secs(3));
+    let sent = sim.stop().unwrap().frames_sent;
+    std::thread::sleep(Duration::from_millis(200));
+    let rc = rx.counters();
+    let (frames, order) = rx.stop();
+
+    assert_eq!(stats.received, stats.accounted(), "{stats}");
+    assert!(stats.emitted > 300, "{stats}");
+    // Sim → bridge: nearly everything the simulator sent was received and decoded (the few
+    // frames before the model definitions are counted malformed; latest-wins may supersede some
+    // on a loaded machine, every one counted).
+    let frames_in = stats.received - stats.control;
+    assert!(
+        frames_in as f64 >= 0.95 * sent as f64,
+        "sim sent {sent}, bridge received {frames_in}: {stats}"
+    );
+    assert_eq!(stats.failed, 0, "{stats}");
+    // Bridge → receiver: ≥ 99% of the frames the bridge emitted arrived complete, in order.
+    let complete = rc.complete.load(Ordering::Relaxed);
+    assert!(
+        complete as f64 >= 0.99 * stats.emitted as f64,
+        "emitted {}, complete {complete}, incomplete {}",
+        stats.emitted,
+        rc.incomplete.load(Ordering::Relaxed)
+    );
+    assert_eq!(rc.out_of_order.load(Ordering::Relaxed), 0);
+    assert!(order.windows(2).all(|w| w[0] < w[1]));
+
+    // OSC values equal the file sink's for the same frames, exactly.
+    let lines = read_jsonl(&jsonl);
+    assert_eq!(lines.len() as u64, files.written.load(Ordering::Relaxed));
+    let mut compared = 0;
+    for (n, f) in &frames {
+        let Some(line) = lines.get(n) else { continue };
+        for (name, p) in names.iter().zip(&f.points) {
+            assert_eq!(json_vec3(&line["points"][name]), *p, "frame {n} {name}");
+        }
+        assert_eq!(f.vertices.len(), 9409);
+        assert!(f.vertices.iter().all(|v| v.is_finite()));
+        compared += 1;
+    }
+    assert!(compared as f64 >= 0.9 * frames.len() as f64, "{compared}");
+}
+
+#[test]
+fn obj_sink_vertices_equal_the_osc_mesh() {
+    let sim = sim(20.0);
+    let rx = OscReceiver::spawn(([127, 0, 0, 1], 0).into(), "/facebridge", true, true).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(
+        &sim,
+        &[format!("{}=mesh", rx.local_addr())],
+        &[format!("obj:{}", dir.path().join("obj").display())],
+    );
+    let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
+    let mask = bridge.mask.clone();
+    let stats = run_for(bridge, Duration::from_millis(1500));
+    sim.stop().unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let (frames, _) = rx.stop();
+    assert!(stats.emitted >= 5, "{stats}");
+    let mut compared = 0;
+    for (n, f) in frames.iter().take(4) {
+        let p = dir
+            .path()
+            .join("obj")
+            .join(facebridge::io::files::obj_file_name(*n));
+        let Ok(text) = std::fs::read_to_string(&p) else {
+            continue;
+        };
+        let mesh = facebridge::rig::Mesh::parse_obj(&text).unwrap();
+        for (&v, q) in mask.iter().zip(&f.vertices) {
+            assert_eq!(mesh.positions[v as usize], *q, "frame {n} vertex {v}");
+        }
+        compared += 1;
+    }
+    assert!(
+        compared >= 2,
+        "only {compared} OBJ files matched OSC frames"
+    );
+}
+
+/// Sleeps past the deadline on one chosen frame number; otherwise the real solver.
+struct SlowOnce {
+    inner: BridgeSolver,
+    slow_at: u32,
+    slowed: Arc<AtomicU32>,
+}
+
+impl Solver for SlowOnce {
+    type Error = <BridgeSolver as Solver>::Error;
+    fn layout(&self) -> SolvedLayout {
+        self.inner.layout()
+    }
+    fn solve_into(
+        &mut self,
+        input: &MarkerFrame,
+        out: &mut SolvedFrame,
+    ) -> Result<(), Self::Error> {
+        if self.slowed.load(Ordering::Relaxed) == 0 && input.frame >= self.slow_at {
+            self.slowed.store(input.frame, Ordering::Relaxed);
+            std::thread::sleep(Duration::from_millis(400));
+        }
+        self.inner.solve_into(input, out)
+    }
+}
+
+#[test]
+fn a_frame_slowed_past_its_deadline_is_dropped_and_counted_and_the_next_arrives() {
+    let sim = sim(60.0);
+    let rx = OscReceiver::spawn(([127, 0, 0, 1], 0).into(), "/facebridge", false, true).unwrap();
+    let cfg = config(&sim, &[format!("{}=points", rx.local_addr())], &[]);
+    let mut p = pipeline_config(&cfg);
+    p.deadline = Deadline::Fixed(150_000_000);
+    let slowed = Arc::new(AtomicU32::new(0));
+    let sl = slowed.clone();
+    let bridge = Bridge::start_natnet_with(&cfg, p, move |s| SlowOnce {
+        inner: s,
+        slow_at: 30,
+        slowed: sl,
+    })
+    .unwrap();
+    let stats = run_for(bridge, Duration::from_millis(2500));
+    sim.stop().unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let (frames, _) = rx.stop();
+    assert!(stats.late >= 1, "{stats}");
+    assert_eq!(stats.received, stats.accounted(), "{stats}");
+    // The slowed frame never reached the receiver; frames after it did.
+    let slowed = slowed.load(Ordering::Relaxed);
+    assert!(slowed > 0);
+    assert!(!frames.contains_key(&slowed));
+    let after = frames.keys().filter(|&&n| n > slowed).count();
+    assert!(after >= 20, "{after} frames after the slow one: {stats}");
+}
+
+#[test]
+fn an_absent_osc_receiver_does_not_stop_the_bridge() {
+    let sim = sim(120.0);
+    // A port that was bound and released: nobody listens there.
+    let dead = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let jsonl = dir.path().join("f.jsonl");
+    let cfg = config(
+        &sim,
+        &[format!("{dead}=mesh")],
+        &[format!("jsonl:{}", jsonl.display())],
+    );
+    let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
+    let files = bridge.counters.files[0].clone();
+    let osc = bridge.counters.osc[0].clone();
+    let stats = run_for(bridge, Duration::from_secs(2));
+    sim.stop().unwrap();
+    assert!(stats.emitted > 100, "{stats}");
+    assert!(stats.sink_errors > 0, "{stats}");
+    assert!(osc.refused.load(Ordering::Relaxed) > 0);
+    assert_eq!(
+        read_jsonl(&jsonl).len() as u64,
+        files.written.load(Ordering::Relaxed)
+    );
+    assert!(files.written.load(Ordering::Relaxed) > 100);
+}
