@@ -9,6 +9,7 @@
 //! * [`cpu`]: per-thread CPU time from `/proc`; [`load`]: `--load N` busy threads;
 //!   [`machine`]: cores, CPU model, kernel.
 //! * [`summary`], [`report`], [`plot`]: histograms → percentiles, ratios, text, JSON and SVG.
+//! * [`run`]: the whole `facebridge bench` (simulator, relay, bridge, throughput phases).
 //!
 //! User documentation and measured figures: `docs/latency.md`.
 
@@ -20,5 +21,9 @@ pub mod plot;
 pub mod receiver;
 pub mod relay;
 pub mod report;
+pub mod run;
 pub mod summary;
 pub mod wallclock;
+
+pub use report::BenchReport;
+pub use run::{run, BenchConfig, BenchError};

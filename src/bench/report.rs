@@ -142,7 +142,7 @@ pub struct PhaseReport {
 pub struct ThroughputReport {
     /// Source of the frames (`"simulator frames from memory"`).
     pub source: String,
-    /// Length, s.
+    /// Length of the measured window (set-up and the final drain excluded), s.
     pub elapsed_s: f64,
     /// Frames decoded + solved + deformed + encoded and sent, per second.
     pub frames_per_second: f64,
@@ -321,12 +321,15 @@ impl BenchReport {
             curves.push(curve(&format!("bridge {label}"), h));
         }
         for (label, h) in &self.null_relay.histograms {
-            curves.push(curve(&format!("relay {label}"), h));
+            curves.push(curve(&format!("null relay {label}"), h));
         }
         PlotData {
             title: format!(
                 "facebridge bench: {} ({} vertices, {} mode) at {} Hz, load {} — {} × {}, {}",
-                self.run.rig,
+                std::path::Path::new(&self.run.rig)
+                    .file_stem()
+                    .map_or(std::borrow::Cow::Borrowed(self.run.rig.as_str()), |s| s
+                        .to_string_lossy()),
                 self.run.vertices,
                 self.run.mode,
                 self.run.rate_hz,

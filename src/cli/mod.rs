@@ -18,6 +18,7 @@ use std::fmt;
 
 use clap::{Parser, Subcommand};
 
+pub mod bench;
 pub mod demo;
 pub mod inspect;
 pub mod record;
@@ -54,6 +55,8 @@ pub enum Command {
     Run(Box<run::RunArgs>),
     /// Run simulator → bridge → OSC receiver on loopback and show live statistics (start here).
     Demo(demo::DemoArgs),
+    /// Measure latency (per stage, against the null relay of this machine) and throughput of the bridge.
+    Bench(Box<bench::BenchArgs>),
 }
 
 /// Options every subcommand sees.
@@ -141,5 +144,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Record(args) => record::run(args.into_config()?, globals),
         Command::Run(args) => run::run((*args).into_config()?, globals),
         Command::Demo(args) => demo::run(args.into_config()?, globals),
+        Command::Bench(args) => bench::run((*args).into_config()?, globals),
     }
 }

@@ -1,0 +1,706 @@
+//! The `facebridge bench` run: simulator → (null relay | bridge) → receiver, then throughput.
+//!
+//! # Phases (one invocation, one process, one clock)
+//!
+//! 1. **Null relay** for `duration`: the bundled simulator streams NatNet at `rate` to the
+//!    multicast group on 127.0.0.1; the bridge's own NatNet source (same client driver, same
+//!    sockets) feeds the pipeline's three threads with the [`super::relay`] parts, which forward
+//!    each frame's bytes unchanged to the [`super::receiver`].
+//! 2. **Bridge** for `duration`: the same simulator, now into the real bridge (NatNet decoder,
+//!    RBF retarget, LBS deform, OSC sink in the chosen mode) to the receiver.
+//! 3. **Throughput** (unless disabled): simulator frames pre-encoded in memory are fed through
+//!    the whole bridge pipeline — decode, solve, deform, OSC encode and send — as fast as the
+//!    solver takes them (the source keeps a few frames ahead of the solver, so frames are not
+//!    thrown away by latest-wins), frames per second.
+//!
+//! The first `warmup` of each latency phase (connection, model definitions, cold caches) is
+//! excluded from every figure except the deadline-miss count, which covers the whole phase.
+//!
+//! # One clock
+//!
+//! Every stamp is on [`crate::pipeline::clock`] except the simulator's send time, which the
+//! NatNet 3.0+ transmit timestamp carries as wall-clock ns; [`super::wallclock`] maps it onto the
+//! monotonic clock with offsets read at both ends of each phase. The simulator runs in this
+//! process, so both clocks are read on the same machine.
+//!
+//! # CPU per thread
+//!
+//! The pipeline threads record their kernel thread ids through the pipeline's `thread_hook`
+//! (a plain `fn`, so the ids go through a static — which is why bench runs are serialised by a
+//! process-wide lock); the receiver and the load threads record their own; the simulator's
+//! thread is found by name. Their `/proc` CPU times are read at both ends of the measurement
+//! window, on the control thread.
+
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use super::cpu::{self, CpuSample};
+use super::load::Load;
+use super::machine::Machine;
+use super::receiver::{Receiver, ReceiverMode};
+use super::relay::relay;
+use super::report::{
+    analyze, BenchReport, BudgetCheck, PhaseReport, PipelineCounts, RunInfo, StageReport,
+    ThreadCpu, ThroughputReport, Window, STAGES,
+};
+use super::summary::Percentiles;
+use super::wallclock::{Offset, WallToMono};
+use crate::bridge::run::driver_config;
+use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig};
+use crate::pipeline::{
+    self, clock, Deadline, MarkerFrame, PacketKind, PacketSource, Pipeline, Received, Role,
+    SolvedFrame, SolvedLayout, Solver, SourceError, Stats,
+};
+use crate::sim::natnet::{ServerConfig, ServerCore, SimConfig, SimHandle, SimServer};
+use crate::wire::natnet::Version;
+use crate::wire::osc::OscMode;
+
+/// Everything `facebridge bench` can be asked for.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    /// Length of each latency phase (null relay, bridge).
+    pub duration: Duration,
+    /// Excluded from the start of each phase.
+    pub warmup: Duration,
+    /// Simulator frame rate, Hz.
+    pub rate_hz: f64,
+    /// Actor rig (the simulator's performance and the bridge's input).
+    pub actor: PathBuf,
+    /// Avatar rig.
+    pub avatar: PathBuf,
+    /// OSC mode of the measured destination.
+    pub mode: OscMode,
+    /// Busy threads beside the bridge.
+    pub load: usize,
+    /// Length of the throughput phase (`None`: skip it).
+    pub throughput: Option<Duration>,
+    /// NatNet bitstream version the simulator streams (3.0+ carries the transmit stamp).
+    pub natnet_version: Version,
+    /// The bridge's frame deadline.
+    pub deadline: Deadline,
+    /// A real NatNet server (`None`: the bundled simulator). Its send times are unknown, so
+    /// the end-to-end figures then start at the bridge's receive.
+    pub server: Option<SocketAddrV4>,
+    /// Multicast group of the real server (with `server`).
+    pub group: Ipv4Addr,
+    /// Data port of the real server (with `server`).
+    pub data_port: u16,
+    /// Local interface address for NatNet.
+    pub local: Ipv4Addr,
+    /// A real renderer to stream to as well (the measured receiver stays on loopback).
+    pub renderer: Option<SocketAddr>,
+}
+
+impl BenchConfig {
+    /// The defaults of `facebridge bench`: 10 s per phase, 1 s warm-up, 360 Hz, ICT → ICT,
+    /// mesh mode, no load, 5 s throughput, NatNet 3.0, deadline one frame period.
+    pub fn new() -> BenchConfig {
+        let ict = crate::bridge::config::shipped_rig("ict");
+        BenchConfig {
+            duration: Duration::from_secs(10),
+            warmup: Duration::from_secs(1),
+            rate_hz: 360.0,
+            actor: ict.clone(),
+            avatar: ict,
+            mode: OscMode::Mesh,
+            load: 0,
+            throughput: Some(Duration::from_secs(5)),
+            natnet_version: Version::new(3, 0),
+            deadline: Deadline::Auto {
+                fallback_ns: 100_000_000,
+            },
+            server: None,
+            group: crate::sim::natnet::DEFAULT_GROUP,
+            data_port: 1511,
+            local: Ipv4Addr::LOCALHOST,
+            renderer: None,
+        }
+    }
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        BenchConfig::new()
+    }
+}
+
+/// Why a bench could not run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BenchError {
+    /// Bad configuration (rig files, values): exit code 2.
+    Config(String),
+    /// A failure while running: exit code 1.
+    Runtime(String),
+}
+
+impl std::fmt::Display for BenchError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BenchError::Config(m) | BenchError::Runtime(m) => f.write_str(m),
+        }
+    }
+}
+
+impl std::error::Error for BenchError {}
+
+fn rt(what: &str) -> impl Fn(&dyn std::fmt::Display) -> BenchError + '_ {
+    move |e| BenchError::Runtime(format!("{what}: {e}"))
+}
+
+/// Bench runs share the statics below and the machine: one at a time per process.
+static BENCH_LOCK: Mutex<()> = Mutex::new(());
+/// Kernel thread ids of the running pipeline's reader, solver, emitter.
+static PIPELINE_TIDS: [AtomicU32; 3] = [AtomicU32::new(0), AtomicU32::new(0), AtomicU32::new(0)];
+
+fn record_tid(role: Role) {
+    let i = match role {
+        Role::Reader => 0,
+        Role::Solver => 1,
+        Role::Emitter => 2,
+    };
+    PIPELINE_TIDS[i].store(cpu::current_tid().unwrap_or(0), Ordering::Release);
+}
+
+fn pipeline_config(deadline: Deadline) -> pipeline::Config {
+    pipeline::Config {
+        deadline,
+        stats_interval: Duration::from_millis(100),
+        thread_hook: Some(record_tid),
+        ..pipeline::Config::default()
+    }
+}
+
+/// Runs the whole bench; `progress` hears one line per phase.
+pub fn run(
+    config: &BenchConfig,
+    progress: &mut dyn FnMut(&str),
+) -> Result<BenchReport, BenchError> {
+    let _guard = BENCH_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 10_000.0) {
+        return Err(BenchError::Config(format!(
+            "--rate: expected a frame rate in (0, 10000] Hz, got {}",
+            config.rate_hz
+        )));
+    }
+    if config.duration <= config.warmup {
+        return Err(BenchError::Config(format!(
+            "--duration: expected more than the {:.1} s warm-up, got {:.1} s",
+            config.warmup.as_secs_f64(),
+            config.duration.as_secs_f64()
+        )));
+    }
+    let machine = Machine::current();
+    let load = Load::start(config.load).map_err(|e| rt("start --load threads")(&e))?;
+
+    let sim = match config.server {
+        Some(_) => None,
+        None => {
+            let sim_config = SimConfig {
+                natnet_version: config.natnet_version,
+                rate_hz: config.rate_hz,
+                rig: Some(config.actor.clone()),
+                ..SimConfig::default()
+            };
+            progress("starting the bundled NatNet simulator");
+            Some(SimServer::spawn(sim_config).map_err(|e| rt("simulator")(&e))?)
+        }
+    };
+    let bridge_config = |osc: &[String]| -> Result<BridgeConfig, BenchError> {
+        let mut raw = RawConfig::default();
+        let (server, group, port) = match (&sim, config.server) {
+            (Some(s), _) => (
+                SocketAddrV4::new(Ipv4Addr::LOCALHOST, s.command_addr().port()),
+                crate::sim::natnet::DEFAULT_GROUP,
+                s.data_addr().port(),
+            ),
+            (None, Some(server)) => (server, config.group, config.data_port),
+            (None, None) => unreachable!("either the simulator or --server"),
+        };
+        raw.natnet.server = Some(server.to_string());
+        raw.natnet.local = Some(config.local.to_string());
+        raw.natnet.transport = Some("multicast".into());
+        raw.natnet.group = Some(group.to_string());
+        raw.natnet.data_port = Some(port);
+        raw.rigs.actor = Some(config.actor.clone());
+        raw.rigs.avatar = Some(config.avatar.clone());
+        raw.osc.destinations = Some(osc.to_vec());
+        let mut c = raw
+            .validate()
+            .map_err(|e| BenchError::Config(e.to_string()))?;
+        c.deadline = config.deadline;
+        Ok(c)
+    };
+
+    progress("phase 1/3: null relay");
+    let relay_config = bridge_config(&[])?;
+    let relay_phase = phase(
+        "null relay",
+        config,
+        sim.as_ref(),
+        ReceiverMode::NatNet {
+            version: config.natnet_version,
+            tick_hz: crate::sim::natnet::TICKS_PER_SECOND,
+        },
+        |rx| {
+            let source = NatNetSource::connect(driver_config(&relay_config))
+                .map_err(|e| rt("NatNet source")(&e))?;
+            let socket = std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0))
+                .map_err(|e| rt("relay socket")(&e))?;
+            let (d, s, k) = relay(64, 65_536, socket, rx).map_err(|e| rt("relay")(&e))?;
+            Pipeline::spawn(
+                pipeline_config(relay_config.deadline),
+                source,
+                d,
+                s,
+                vec![Box::new(k)],
+            )
+            .map_err(|e| rt("relay pipeline")(&e))
+        },
+    )?;
+
+    progress("phase 2/3: bridge");
+    let mode_name = mode_name(config.mode);
+    let mut layout_info = (0usize, 0usize);
+    let bridge_phase = phase(
+        "bridge",
+        config,
+        sim.as_ref(),
+        ReceiverMode::Osc {
+            prefix: "/facebridge".into(),
+            mode: mode_name.into(),
+        },
+        |rx| {
+            let mut osc = vec![format!("{rx}={mode_name}")];
+            if let Some(r) = config.renderer {
+                osc.push(format!("{r}={mode_name}"));
+            }
+            let c = bridge_config(&osc)?;
+            let b =
+                Bridge::start_natnet_with(&c, pipeline_config(c.deadline), |s| s).map_err(|e| {
+                    match e.is_config() {
+                        true => BenchError::Config(e.to_string()),
+                        false => rt("bridge")(&e),
+                    }
+                })?;
+            layout_info = (b.mask.len(), b.fp_names.len());
+            Ok(b.pipeline)
+        },
+    )?;
+
+    let throughput = match (config.throughput, &sim) {
+        (Some(d), Some(_)) => {
+            progress("phase 3/3: throughput");
+            Some(throughput_phase(config, d, &bridge_config)?)
+        }
+        _ => None,
+    };
+    if let Some(s) = sim {
+        let _ = s.stop();
+    }
+    let _ = load.stop();
+
+    Ok(assemble(
+        machine,
+        config,
+        relay_phase,
+        bridge_phase,
+        throughput,
+        layout_info,
+    ))
+}
+
+fn mode_name(mode: OscMode) -> &'static str {
+    match mode {
+        OscMode::Points => "points",
+        OscMode::Mesh => "mesh",
+        OscMode::FeaturePoints => "fp",
+    }
+}
+
+/// The threads whose CPU is reported, with their ids.
+fn threads(rx: &Receiver, sim: Option<&SimHandle>) -> Vec<(&'static str, u32)> {
+    let mut t = vec![
+        ("reader", PIPELINE_TIDS[0].load(Ordering::Acquire)),
+        ("solver", PIPELINE_TIDS[1].load(Ordering::Acquire)),
+        ("emitter", PIPELINE_TIDS[2].load(Ordering::Acquire)),
+        ("receiver", rx.tid()),
+    ];
+    if sim.is_some() {
+        if let Some(&tid) = cpu::find_threads("facebridge-sim-natnet").first() {
+            t.push(("simulator", tid));
+        }
+    }
+    t
+}
+
+fn samples(threads: &[(&'static str, u32)]) -> Vec<Option<CpuSample>> {
+    threads.iter().map(|&(_, tid)| cpu::sample(tid)).collect()
+}
+
+fn thread_report(
+    threads: &[(&'static str, u32)],
+    before: &[Option<CpuSample>],
+    after: &[Option<CpuSample>],
+    frames: u64,
+    window_ns: u64,
+) -> Vec<ThreadCpu> {
+    let per = |ns: u64| ns as f64 / 1000.0 / frames.max(1) as f64;
+    threads
+        .iter()
+        .zip(before.iter().zip(after))
+        .filter_map(|(&(name, tid), (b, a))| {
+            let d = (*a)?.since((*b)?);
+            Some(ThreadCpu {
+                thread: name.into(),
+                tid,
+                cpu_us_per_frame: per(d.run_ns),
+                cpu_percent: 100.0 * d.run_ns as f64 / window_ns.max(1) as f64,
+                runqueue_wait_us_per_frame: per(d.wait_ns),
+            })
+        })
+        .collect()
+}
+
+fn windowed(after: &Stats, before: &Stats) -> Percentiles {
+    let mut h = after.latency.clone();
+    match h.subtract(&before.latency) {
+        Ok(()) => Percentiles::of(&h),
+        Err(_) => Percentiles::of(&after.latency),
+    }
+}
+
+fn phase(
+    name: &str,
+    config: &BenchConfig,
+    sim: Option<&SimHandle>,
+    mode: ReceiverMode,
+    start: impl FnOnce(SocketAddr) -> Result<Pipeline, BenchError>,
+) -> Result<PhaseReport, BenchError> {
+    let expected = (config.rate_hz * config.duration.as_secs_f64() * 1.2) as usize + 1024;
+    let receiver = Receiver::spawn(mode, 0, expected).map_err(|e| rt("receiver")(&e))?;
+    for t in &PIPELINE_TIDS {
+        t.store(0, Ordering::Release);
+    }
+    let offset_start = Offset::measure();
+    let start_ns = clock::now_ns();
+    let mut pipeline = start(receiver.addr())?;
+    let t0 = Instant::now();
+    wait_while_running(&pipeline, config.warmup);
+    let from_ns = clock::now_ns();
+    let ids = threads(&receiver, sim);
+    let cpu0 = samples(&ids);
+    let sent0 = sim.map_or(0, SimHandle::frames_sent);
+    let stats0 = pipeline.stats();
+    wait_while_running(&pipeline, config.duration.saturating_sub(t0.elapsed()));
+    let to_ns = clock::now_ns();
+    let cpu1 = samples(&ids);
+    let sent1 = sim.map_or(0, SimHandle::frames_sent);
+    let stats1 = pipeline.stats();
+    let finished_early = pipeline.is_finished();
+    let stats = pipeline.stop().map_err(|e| rt(name)(&e))?;
+    // Let the last datagrams land before the receiver stops.
+    std::thread::sleep(Duration::from_millis(50));
+    let (records, counts) = receiver.stop();
+    let map = WallToMono::new(offset_start).with_end(Offset::measure());
+    if finished_early {
+        return Err(BenchError::Runtime(format!(
+            "{name}: the pipeline stopped before the phase ended ({stats})"
+        )));
+    }
+    let window_ns = to_ns.saturating_sub(from_ns);
+    let a = analyze(
+        &records,
+        Window {
+            start_ns,
+            from_ns,
+            to_ns,
+        },
+        sim.is_some().then_some(&map),
+    );
+    let emitted = stats1.emitted.saturating_sub(stats0.emitted);
+    let is_bridge = matches!(
+        records.first().map(|r| r.recv_ns),
+        Some(ns) if ns > 0
+    );
+    let mut histograms = Vec::new();
+    let mut stages = Vec::new();
+    if is_bridge {
+        for (i, (stage, from, to)) in STAGES.iter().enumerate() {
+            if a.stages[i].is_empty() {
+                continue;
+            }
+            stages.push(StageReport {
+                name: (*stage).into(),
+                from: (*from).into(),
+                to: (*to).into(),
+                latency: Percentiles::of(&a.stages[i]),
+                // Filled in by `assemble` once the floor is known.
+                ratio_to_floor: Percentiles::of(&a.stages[i])
+                    .ratio_to(&Percentiles::of(&super::summary::new_histogram())),
+            });
+            histograms.push(((*stage).to_owned(), a.stages[i].clone()));
+        }
+    }
+    histograms.push(("end to end".to_owned(), a.end_to_end.clone()));
+    let mut threads = thread_report(&ids, &cpu0, &cpu1, emitted, window_ns);
+    if let Some(t) = threads.iter_mut().find(|t| t.thread == "simulator") {
+        let frames = sent1.saturating_sub(sent0).max(1) as f64;
+        let scale = emitted.max(1) as f64 / frames;
+        t.cpu_us_per_frame *= scale;
+        t.runqueue_wait_us_per_frame *= scale;
+    }
+    let window_s = window_ns as f64 / 1e9;
+    let sent = sent1.saturating_sub(sent0);
+    Ok(PhaseReport {
+        name: name.into(),
+        window_s,
+        frames_sent: sent,
+        frames_received: a.frames,
+        fps: a.frames as f64 / window_s.max(1e-9),
+        drops: sent.saturating_sub(a.frames),
+        deadline_misses: stats.late,
+        end_to_end: Percentiles::of(&a.end_to_end),
+        internal: windowed(&stats1, &stats0),
+        stages,
+        pipeline: PipelineCounts::of(&stats),
+        receiver: counts,
+        threads,
+        clock_drift_ns: map.drift_ns(window_ns),
+        timeline: a.timeline,
+        histograms,
+    })
+}
+
+fn wait_while_running(p: &Pipeline, d: Duration) {
+    let end = Instant::now() + d;
+    while Instant::now() < end && !p.is_finished() {
+        std::thread::sleep(
+            Duration::from_millis(20).min(end.saturating_duration_since(Instant::now())),
+        );
+    }
+}
+
+/// Pre-encoded simulator packets served from memory: the control packets once, then the frames
+/// in a loop, never more than `ahead` frames ahead of the solver, until `duration` has passed.
+struct MemorySource {
+    control: Vec<Vec<u8>>,
+    frames: Vec<Vec<u8>>,
+    next: usize,
+    given: u64,
+    solved: Arc<AtomicU64>,
+    ahead: u64,
+    end: Option<Instant>,
+    duration: Duration,
+}
+
+impl PacketSource for MemorySource {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        let (bytes, kind) = if self.next < self.control.len() {
+            (&self.control[self.next], PacketKind::Command)
+        } else {
+            let end = *self
+                .end
+                .get_or_insert_with(|| Instant::now() + self.duration);
+            let wait_until = Instant::now() + Duration::from_millis(100);
+            while self.given >= self.solved.load(Ordering::Acquire) + self.ahead {
+                if Instant::now() >= wait_until {
+                    return Err(SourceError::Timeout);
+                }
+                std::thread::yield_now();
+            }
+            if Instant::now() >= end {
+                return Err(SourceError::End);
+            }
+            let i = (self.next - self.control.len()) % self.frames.len();
+            self.given += 1;
+            (&self.frames[i], PacketKind::Data)
+        };
+        let dst = buf
+            .get_mut(..bytes.len())
+            .ok_or(SourceError::TooLarge { len: bytes.len() })?;
+        dst.copy_from_slice(bytes);
+        self.next += 1;
+        Ok(Received {
+            len: bytes.len(),
+            recv_ns: clock::now_ns(),
+            kind,
+        })
+    }
+}
+
+/// Counts solved frames for the [`MemorySource`]'s pacing.
+struct Counted<S> {
+    inner: S,
+    solved: Arc<AtomicU64>,
+}
+
+impl<S: Solver> Solver for Counted<S> {
+    type Error = S::Error;
+    fn layout(&self) -> SolvedLayout {
+        self.inner.layout()
+    }
+    fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame) -> Result<(), S::Error> {
+        let r = self.inner.solve_into(input, out);
+        self.solved.fetch_add(1, Ordering::Release);
+        r
+    }
+}
+
+fn throughput_phase(
+    config: &BenchConfig,
+    duration: Duration,
+    bridge_config: &dyn Fn(&[String]) -> Result<BridgeConfig, BenchError>,
+) -> Result<ThroughputReport, BenchError> {
+    let sim_config = SimConfig {
+        natnet_version: config.natnet_version,
+        rate_hz: config.rate_hz,
+        rig: Some(config.actor.clone()),
+        ..SimConfig::default()
+    };
+    let performance = sim_config
+        .load_performance()
+        .map_err(|e| rt("simulator performance")(&e))?;
+    let mut core = ServerCore::new(
+        ServerConfig {
+            version: config.natnet_version,
+            ..ServerConfig::default()
+        },
+        performance,
+    )
+    .map_err(|e| rt("simulator core")(&e))?;
+    let control = vec![
+        core.server_info_bytes().to_vec(),
+        core.model_def_bytes().to_vec(),
+    ];
+    let mut buf = vec![0u8; crate::wire::natnet::MAX_PACKET_SIZE];
+    let mut frames = Vec::with_capacity(2048);
+    for i in 0..2048u64 {
+        let ticks = i * 1_000_000_000 / config.rate_hz.max(1.0) as u64;
+        core.prepare_frame(i, ticks, ticks);
+        let n = core
+            .emit_frame(ticks, &mut buf)
+            .map_err(|e| rt("simulator frame")(&e))?;
+        frames.push(buf[..n].to_vec());
+    }
+    let mode_name = mode_name(config.mode);
+    let receiver = Receiver::spawn(
+        ReceiverMode::Osc {
+            prefix: "/facebridge".into(),
+            mode: mode_name.into(),
+        },
+        0,
+        1024,
+    )
+    .map_err(|e| rt("receiver")(&e))?;
+    let c = bridge_config(&[format!("{}={mode_name}", receiver.addr())])?;
+    let solved = Arc::new(AtomicU64::new(0));
+    let source = MemorySource {
+        control,
+        frames,
+        next: 0,
+        given: 0,
+        solved: solved.clone(),
+        ahead: 4,
+        end: None,
+        duration,
+    };
+    for t in &PIPELINE_TIDS {
+        t.store(0, Ordering::Release);
+    }
+    let started = Instant::now();
+    let b = Bridge::start_with(&c, pipeline_config(Deadline::None), source, |s| Counted {
+        inner: s,
+        solved,
+    })
+    .map_err(|e| rt("bridge (throughput)")(&e))?;
+    // Sample CPU once the threads have recorded their ids, and again shortly before the source
+    // ends (afterwards the threads, and their /proc entries, are gone).
+    std::thread::sleep(Duration::from_millis(200));
+    let ids = threads(&receiver, None);
+    let cpu0 = samples(&ids);
+    let t0 = clock::now_ns();
+    let mut pipeline = b.pipeline;
+    let stats0 = pipeline.stats();
+    let last_sample = started + Duration::from_millis(200) + duration.mul_f64(0.9);
+    while Instant::now() < last_sample && !pipeline.is_finished() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let cpu1 = samples(&ids);
+    let t1 = clock::now_ns();
+    let stats1 = pipeline.stats();
+    let stats = pipeline.wait().map_err(|e| rt("throughput")(&e))?;
+    let _ = receiver.stop();
+    // Rates over the sampled window (set-up and the drain at the end excluded).
+    let window_frames = stats1.emitted.saturating_sub(stats0.emitted);
+    let window_s = (t1.saturating_sub(t0) as f64 / 1e9).max(1e-9);
+    Ok(ThroughputReport {
+        source: "simulator frames from memory".into(),
+        elapsed_s: window_s,
+        frames_per_second: window_frames as f64 / window_s,
+        packets_per_second: stats1.received.saturating_sub(stats0.received) as f64 / window_s,
+        pipeline: PipelineCounts::of(&stats),
+        threads: thread_report(&ids, &cpu0, &cpu1, window_frames, t1.saturating_sub(t0)),
+    })
+}
+
+fn assemble(
+    machine: Machine,
+    config: &BenchConfig,
+    relay: PhaseReport,
+    mut bridge: PhaseReport,
+    throughput: Option<ThroughputReport>,
+    (vertices, feature_points): (usize, usize),
+) -> BenchReport {
+    for s in &mut bridge.stages {
+        s.ratio_to_floor = s.latency.ratio_to(&relay.end_to_end);
+    }
+    let end_to_end_ratio = bridge.end_to_end.ratio_to(&relay.end_to_end);
+    let internal_ratio = bridge.internal.ratio_to(&relay.internal);
+    let throughput_fps = throughput
+        .as_ref()
+        .map_or(f64::NAN, |t| t.frames_per_second);
+    let budget = BudgetCheck {
+        p99_ratio: end_to_end_ratio.p99,
+        p99_ratio_ok: end_to_end_ratio.p99 <= 3.0,
+        deadline_misses: bridge.deadline_misses,
+        no_deadline_misses: bridge.deadline_misses == 0,
+        throughput_fps,
+        throughput_ok: throughput_fps >= 20_000.0,
+    };
+    BenchReport {
+        machine,
+        run: RunInfo {
+            rig: config.avatar.display().to_string(),
+            actor: config.actor.display().to_string(),
+            vertices,
+            feature_points,
+            rate_hz: config.rate_hz,
+            mode: mode_name(config.mode).into(),
+            duration_s: config.duration.as_secs_f64(),
+            warmup_s: config.warmup.as_secs_f64(),
+            load_threads: config.load,
+            natnet_version: format!(
+                "{}.{}",
+                config.natnet_version.major, config.natnet_version.minor
+            ),
+            source: match config.server {
+                Some(s) => format!("NatNet server {s}"),
+                None => "bundled simulator (in-process, multicast on 127.0.0.1)".into(),
+            },
+            profile: if cfg!(debug_assertions) {
+                "debug".into()
+            } else {
+                "release".into()
+            },
+        },
+        null_relay: relay,
+        bridge,
+        end_to_end_ratio,
+        internal_ratio,
+        throughput,
+        budget,
+    }
+}

@@ -1,0 +1,201 @@
+//! `facebridge bench` end to end (debug build, loopback, bounded): the library call completes,
+//! its JSON has every field with sane values, the SVG is written and well-formed, and bad
+//! flags exit with 2 before anything runs.
+
+use std::process::Command;
+use std::time::Duration;
+
+use facebridge::bench::{run, BenchConfig};
+use facebridge::wire::osc::OscMode;
+use serde_json::Value;
+
+/// Checks that every element of `svg` is closed in order (a small well-formedness check: the
+/// writer escapes text, so `<` only starts tags).
+fn assert_well_formed(svg: &str) {
+    assert!(svg.starts_with("<?xml"), "no XML declaration");
+    let mut stack: Vec<String> = Vec::new();
+    let mut rest = svg;
+    while let Some(start) = rest.find('<') {
+        let end = rest[start..].find('>').expect("unterminated tag") + start;
+        let tag = &rest[start + 1..end];
+        rest = &rest[end + 1..];
+        if tag.starts_with('?') || tag.starts_with('!') {
+            continue;
+        }
+        if let Some(name) = tag.strip_prefix('/') {
+            assert_eq!(
+                stack.pop().as_deref(),
+                Some(name.trim()),
+                "mismatched </{name}>"
+            );
+        } else if !tag.ends_with('/') {
+            let name = tag.split_whitespace().next().unwrap_or("");
+            stack.push(name.to_owned());
+        }
+    }
+    assert!(stack.is_empty(), "unclosed elements: {stack:?}");
+}
+
+fn num(v: &Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{} is not a number: {x}", path.join(".")))
+}
+
+fn assert_percentiles(v: &Value, what: &str) {
+    let get = |k: &str| {
+        v[k].as_f64()
+            .unwrap_or_else(|| panic!("{what}.{k} missing: {v}"))
+    };
+    assert!(get("count") > 0.0, "{what}: no frames");
+    let (p50, p90, p99, p999, max) = (
+        get("p50_us"),
+        get("p90_us"),
+        get("p99_us"),
+        get("p999_us"),
+        get("max_us"),
+    );
+    assert!(p50 > 0.0, "{what}: p50 {p50}");
+    assert!(
+        p50 <= p90 && p90 <= p99 && p99 <= p999 && p999 <= max,
+        "{what}: percentiles out of order: {v}"
+    );
+    // Sane on loopback, even in a debug build on a loaded machine.
+    assert!(max < 5_000_000.0, "{what}: max {max} µs");
+}
+
+#[test]
+fn bench_completes_with_every_figure() {
+    let config = BenchConfig {
+        duration: Duration::from_secs(2),
+        warmup: Duration::from_millis(500),
+        rate_hz: 120.0,
+        mode: OscMode::Mesh,
+        load: 1,
+        throughput: Some(Duration::from_secs(1)),
+        ..BenchConfig::new()
+    };
+    let mut lines = Vec::new();
+    let report = run(&config, &mut |l| lines.push(l.to_owned())).expect("bench runs");
+    assert!(lines.iter().any(|l| l.contains("null relay")));
+    let json: Value = serde_json::to_value(&report).unwrap();
+
+    assert!(num(&json, &["machine", "cores"]) >= 1.0);
+    assert!(!json["machine"]["cpu_model"].as_str().unwrap().is_empty());
+    assert!(!json["machine"]["kernel"].as_str().unwrap().is_empty());
+    assert!(json["run"]["rig"].as_str().unwrap().ends_with("ict.toml"));
+    assert_eq!(json["run"]["mode"], "mesh");
+    assert_eq!(num(&json, &["run", "rate_hz"]), 120.0);
+    assert_eq!(num(&json, &["run", "load_threads"]), 1.0);
+    assert!(num(&json, &["run", "vertices"]) > 1000.0);
+    assert_eq!(num(&json, &["run", "feature_points"]), 33.0);
+
+    for phase in ["null_relay", "bridge"] {
+        let p = &json[phase];
+        assert!(num(p, &["frames_sent"]) > 0.0, "{phase}");
+        assert!(num(p, &["frames_received"]) > 0.0, "{phase}");
+        assert!(num(p, &["fps"]) > 0.0, "{phase}");
+        assert!(
+            p["drops"].is_u64() && p["deadline_misses"].is_u64(),
+            "{phase}"
+        );
+        assert_percentiles(&p["end_to_end"], &format!("{phase}.end_to_end"));
+        assert_percentiles(&p["internal"], &format!("{phase}.internal"));
+        let roles: Vec<&str> = p["threads"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["thread"].as_str().unwrap())
+            .collect();
+        for role in ["reader", "solver", "emitter", "receiver", "simulator"] {
+            assert!(
+                roles.contains(&role),
+                "{phase}: no CPU for {role}: {roles:?}"
+            );
+        }
+        for t in p["threads"].as_array().unwrap() {
+            assert!(num(t, &["cpu_us_per_frame"]) >= 0.0);
+        }
+        // At least most of what was sent arrived complete.
+        assert!(
+            num(p, &["frames_received"]) >= 0.8 * num(p, &["frames_sent"]),
+            "{phase}: {p}"
+        );
+    }
+    let stages = json["bridge"]["stages"].as_array().unwrap();
+    let names: Vec<&str> = stages.iter().map(|s| s["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "network in",
+            "decode",
+            "solve",
+            "deform",
+            "to emitter",
+            "osc out"
+        ]
+    );
+    for s in stages {
+        let l = &s["latency"];
+        assert!(num(l, &["count"]) > 0.0);
+        let v: Vec<f64> = ["p50_us", "p90_us", "p99_us", "p999_us", "max_us"]
+            .iter()
+            .map(|k| num(l, &[k]))
+            .collect();
+        assert!(v.windows(2).all(|w| w[0] <= w[1]), "{s}");
+        assert!(num(s, &["ratio_to_floor", "p99"]) > 0.0);
+    }
+    for ratio in ["end_to_end_ratio", "internal_ratio"] {
+        for k in ["p50", "p90", "p99", "p999", "max"] {
+            assert!(num(&json, &[ratio, k]) > 0.0, "{ratio}.{k}");
+        }
+    }
+    let tp = &json["throughput"];
+    assert!(num(tp, &["frames_per_second"]) > 0.0, "{tp}");
+    assert!(num(tp, &["packets_per_second"]) >= num(tp, &["frames_per_second"]) * 0.99);
+    assert!(json["budget"]["p99_ratio_ok"].is_boolean());
+    assert!(json["budget"]["no_deadline_misses"].is_boolean());
+    assert_eq!(
+        num(&json, &["budget", "p99_ratio"]),
+        num(&json, &["end_to_end_ratio", "p99"])
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let (jp, sp) = (dir.path().join("b.json"), dir.path().join("b.svg"));
+    facebridge::cli::bench::write_outputs(&report, Some(&jp), Some(&sp)).unwrap();
+    let back: Value = serde_json::from_str(&std::fs::read_to_string(&jp).unwrap()).unwrap();
+    assert_eq!(back["run"], json["run"]);
+    let svg = std::fs::read_to_string(&sp).unwrap();
+    assert_well_formed(&svg);
+    for label in [
+        "bridge decode",
+        "bridge end to end",
+        "relay end to end",
+        "deadline",
+    ] {
+        assert!(svg.contains(label), "plot lacks {label}");
+    }
+    let text = report.text();
+    assert!(text.contains("null relay") && text.contains("budget"));
+}
+
+#[test]
+fn bad_flags_exit_2_before_running() {
+    let bin = env!("CARGO_BIN_EXE_facebridge");
+    for args in [
+        &["bench", "--rate", "0"][..],
+        &["bench", "--duration", "1", "--warmup", "2"],
+        &["bench", "--mode", "video"],
+        &["bench", "--rig", "no_such_rig"],
+        &["bench", "--natnet-version", "2.5"],
+    ] {
+        let out = Command::new(bin).args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let flag = args[1];
+        assert!(err.contains(flag), "{args:?}: {err}");
+    }
+}
