@@ -116,3 +116,30 @@ fn run_against_the_simulator_writes_frames_and_final_stats() {
     let lines = std::fs::read_to_string(&jsonl).unwrap().lines().count();
     assert!(lines > 50, "{lines} lines\n{stdout}");
 }
+
+#[test]
+fn sigterm_stops_the_demo_cleanly_with_final_statistics() {
+    let child = Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args(["demo", "--duration", "60"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let started = std::time::Instant::now();
+    let out = child.wait_with_output().unwrap();
+    assert!(started.elapsed() < std::time::Duration::from_secs(20));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("bridge: received"), "{stdout}");
+    assert!(stdout.contains("in flight 0"), "{stdout}");
+}

@@ -249,3 +249,32 @@ fn an_absent_osc_receiver_does_not_stop_the_bridge() {
     );
     assert!(files.written.load(Ordering::Relaxed) > 100);
 }
+
+#[test]
+fn multicast_on_loopback_reaches_the_receiver() {
+    // The simulator's default: multicast to 239.255.42.99 out of 127.0.0.1 with TTL 1 and loop
+    // on, so nothing leaves this machine; the bridge joins the group on 127.0.0.1.
+    let sim = SimServer::spawn(SimConfig {
+        rate_hz: 120.0,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let rx = OscReceiver::spawn(([127, 0, 0, 1], 0).into(), "/facebridge", false, false).unwrap();
+    let mut raw = RawConfig::default();
+    raw.natnet.server = Some(sim.command_addr().to_string());
+    raw.natnet.local = Some("127.0.0.1".into());
+    raw.natnet.transport = Some("multicast".into());
+    raw.natnet.data_port = Some(sim.data_addr().port());
+    raw.osc.destinations = Some(vec![format!("{}=points", rx.local_addr())]);
+    let cfg = raw.validate().unwrap();
+    let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
+    let stats = run_for(bridge, Duration::from_secs(2));
+    sim.stop().unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let complete = rx.counters().complete.load(Ordering::Relaxed);
+    assert!(stats.emitted > 100, "{stats}");
+    assert!(
+        complete as f64 >= 0.99 * stats.emitted as f64,
+        "{complete}: {stats}"
+    );
+}
