@@ -415,7 +415,7 @@ impl Performance {
         &self.fp_names
     }
 
-    /// Markers on the rig's stable feature points (forehead, temples, nose bridge: they move
+    /// Markers on the rig's stable feature points (ICT: forehead, temples, nose: they move
     /// with the skull only), ascending.
     pub fn stable_markers(&self) -> &[usize] {
         &self.stable

@@ -246,7 +246,7 @@ impl ServerCore {
             .iter()
             .map(|l| Name::from(l.as_str()))
             .collect();
-        // Stable markers (forehead, temples, nose bridge) carry the head rigid body; fall back
+        // The rig's stable markers (ICT: forehead, temples, nose) carry the head rigid body; fall back
         // to all markers if the rig marks none.
         let stable: Vec<usize> = if performance.stable_markers().is_empty() {
             (0..n).collect()
