@@ -17,6 +17,7 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use super::decoder::{DecoderConfig, MarkerSource};
+use super::serial::{SerialSettings, DEFAULT_BAUD};
 use super::solver::SolverOptions;
 use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
 use crate::io::osc::OscMode;
@@ -62,6 +63,15 @@ pub struct RawNatNet {
     pub marker_set: Option<String>,
     pub markers: Option<String>,
     pub model_id: Option<u16>,
+}
+
+/// `[serial]`: a serial marker device instead of NatNet (`docs/serial-protocol.md`).
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawSerial {
+    pub device: Option<String>,
+    pub baud: Option<u32>,
+    pub ids: Option<PathBuf>,
 }
 
 /// `[rigs]`.
@@ -125,6 +135,8 @@ pub struct RawConfig {
     #[serde(default)]
     pub natnet: RawNatNet,
     #[serde(default)]
+    pub serial: RawSerial,
+    #[serde(default)]
     pub rigs: RawRigs,
     #[serde(default)]
     pub solver: RawSolver,
@@ -180,6 +192,8 @@ pub enum FileOutput {
 #[derive(Debug, Clone, PartialEq)]
 pub struct BridgeConfig {
     pub natnet: NatNetSettings,
+    /// A serial marker device as the source instead of NatNet (`natnet` is then unused).
+    pub serial: Option<SerialSettings>,
     /// Actor rig file (the performer's marker layout and neutral face).
     pub actor: PathBuf,
     /// Avatar rig file (the face that is driven).
@@ -275,6 +289,7 @@ impl RawConfig {
             }
         };
         fix(&mut raw.rigs.actor);
+        fix(&mut raw.serial.ids);
         fix(&mut raw.rigs.avatar);
         if let Some(files) = raw.output.files.as_mut() {
             for f in files.iter_mut() {
@@ -295,6 +310,46 @@ impl RawConfig {
             key: key.to_string(),
             message: message.into(),
         }
+    }
+
+    /// `[serial]`: a device makes it the source; it cannot be combined with `[natnet]` keys in
+    /// one file (which source was meant?). Flags resolve that in the CLI: `--serial` clears the
+    /// file's `[natnet]`, a NatNet flag clears its `[serial]`.
+    fn validate_serial(&self) -> Result<Option<SerialSettings>, ConfigError> {
+        let s = &self.serial;
+        let Some(device) = &s.device else {
+            if s.baud.is_some() || s.ids.is_some() {
+                let key = if s.baud.is_some() {
+                    "serial.baud"
+                } else {
+                    "serial.ids"
+                };
+                return Err(self.err(
+                    key,
+                    "set serial.device too (the serial source is used only with a device)",
+                ));
+            }
+            return Ok(None);
+        };
+        if device.trim().is_empty() {
+            return Err(self.err("serial.device", "expected a device path, got \"\""));
+        }
+        if self.natnet != RawNatNet::default() {
+            return Err(self.err(
+                "serial.device",
+                "a serial device and [natnet] settings are two different sources: \
+                 remove one of them (or choose on the command line: --serial or --server)",
+            ));
+        }
+        let baud = s.baud.unwrap_or(DEFAULT_BAUD);
+        if baud == 0 {
+            return Err(self.err("serial.baud", "expected a line rate greater than 0"));
+        }
+        Ok(Some(SerialSettings {
+            device: device.clone(),
+            baud,
+            ids: s.ids.clone(),
+        }))
     }
 
     /// Checks every value and fills in the defaults.
@@ -370,6 +425,8 @@ impl RawConfig {
             model_id: n.model_id,
             fallback_version,
         };
+
+        let serial = self.validate_serial()?;
 
         let actor = self
             .rigs
@@ -510,6 +567,7 @@ impl RawConfig {
                 transport,
                 decoder,
             },
+            serial,
             actor,
             avatar,
             solver: SolverOptions { rbf, cluster },
@@ -582,6 +640,50 @@ mod tests {
         assert!(c.actor.ends_with("configs/rigs/ict.toml") && c.actor.exists());
         assert_eq!(c.osc.len(), 2);
         assert_eq!(c.solver, SolverOptions::default());
+    }
+
+    #[test]
+    fn serial_section() {
+        let c = load("[serial]\ndevice = \"/dev/ttyUSB0\"\n").unwrap();
+        let s = c.serial.unwrap();
+        assert_eq!(
+            (s.device.as_str(), s.baud, s.ids),
+            ("/dev/ttyUSB0", DEFAULT_BAUD, None)
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("b.toml");
+        std::fs::write(
+            &p,
+            "[serial]\ndevice = \"/dev/ttyACM0\"\nbaud = 115200\nids = \"ids.txt\"\n",
+        )
+        .unwrap();
+        let s = RawConfig::load(&p)
+            .unwrap()
+            .validate()
+            .unwrap()
+            .serial
+            .unwrap();
+        assert_eq!(s.baud, 115_200);
+        assert_eq!(s.ids, Some(dir.path().join("ids.txt")));
+        assert_eq!(RawConfig::default().validate().unwrap().serial, None);
+
+        let e = load("[serial]\ndevice = \"/dev/ttyUSB0\"\n[natnet]\nserver = \"10.0.0.1\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("b.toml: serial.device: a serial device and [natnet]"),
+            "{e}"
+        );
+        let e = load("[serial]\nbaud = 9600\n").unwrap_err().to_string();
+        assert!(e.contains("serial.baud: set serial.device"), "{e}");
+        let e = load("[serial]\ndevice = \"/dev/x\"\nbaud = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("serial.baud: expected"), "{e}");
+        let e = load("[serial]\ndevise = \"/dev/x\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("devise"), "{e}");
     }
 
     #[test]

@@ -5,6 +5,8 @@
 //!   state re-emitted as NatNet datagrams for the decoder).
 //! * [`decoder`]: the NatNet [`crate::pipeline::FrameDecoder`] (version from server info, labels
 //!   from model definitions, markers labeled with actor feature-point indices).
+//! * [`serial`]: a serial marker device as the source instead (`run --serial`), and the
+//!   [`BridgeDecoder`] enum that lets one pipeline type carry either decoder.
 //! * [`solver`]: the [`crate::pipeline::Solver`] (gap handling, head stabilisation, RBF, LBS).
 //! * [`config`]: raw TOML / flags → validated [`BridgeConfig`].
 //! * [`run`]: [`Bridge::start`] assembles all of it with the OSC and file sinks.
@@ -17,11 +19,13 @@ pub mod config;
 pub mod decoder;
 pub mod receiver;
 pub mod run;
+pub mod serial;
 pub mod solver;
 pub mod source;
 
 pub use config::{BridgeConfig, ConfigError, FileOutput, OscDestination, RawConfig};
 pub use decoder::{DecodeError, DecoderConfig, FaceSet, MarkerSource, NatNetDecoder, UNMAPPED};
 pub use run::{Bridge, BridgeCounters, StartError};
+pub use serial::{BridgeDecodeError, BridgeDecoder, SerialCounters, SerialSettings};
 pub use solver::{BridgeSolver, SetupError, SolveError, SolverCounters, SolverOptions};
 pub use source::{NatNetSource, SourceCounters};

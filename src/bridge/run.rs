@@ -11,6 +11,7 @@ use std::sync::Arc;
 
 use super::config::{BridgeConfig, FileOutput, TransportChoice};
 use super::decoder::NatNetDecoder;
+use super::serial::{self as serial_src, BridgeDecoder, SerialCounters, SerialSetupError};
 use super::solver::{BridgeSolver, SetupError, SolverCounters};
 use super::source::{NatNetSource, SourceCounters};
 use crate::io::files::{FileCounters, FileSink, FileSinkError};
@@ -36,6 +37,8 @@ pub enum StartError {
     Socket(String),
     /// The pipeline refused to start.
     Pipeline(PipelineError),
+    /// The serial id table or device (`run --serial`).
+    Serial(SerialSetupError),
 }
 
 impl fmt::Display for StartError {
@@ -47,6 +50,7 @@ impl fmt::Display for StartError {
             StartError::File(e) => write!(f, "output {e}"),
             StartError::Socket(e) => write!(f, "NatNet: {e}"),
             StartError::Pipeline(e) => e.fmt(f),
+            StartError::Serial(e) => e.fmt(f),
         }
     }
 }
@@ -57,7 +61,12 @@ impl StartError {
     /// True for errors in what the user asked for (files, rigs, values) rather than the
     /// environment at run time.
     pub fn is_config(&self) -> bool {
-        matches!(self, StartError::Rig(_) | StartError::Setup(_))
+        matches!(
+            self,
+            StartError::Rig(_)
+                | StartError::Setup(_)
+                | StartError::Serial(SerialSetupError::Ids(_))
+        )
     }
 }
 
@@ -68,6 +77,8 @@ pub struct BridgeCounters {
     pub source: Option<Arc<SourceCounters>>,
     pub osc: Vec<Arc<OscCounters>>,
     pub files: Vec<Arc<FileCounters>>,
+    /// The serial source's counters (`run --serial`).
+    pub serial: Option<SerialCounters>,
 }
 
 impl fmt::Display for BridgeCounters {
@@ -88,6 +99,9 @@ impl fmt::Display for BridgeCounters {
                 g(&s.model_defs),
                 g(&s.disconnects)
             )?;
+        }
+        if let Some(s) = &self.serial {
+            write!(f, "; {s}")?;
         }
         for fc in &self.files {
             write!(
@@ -116,7 +130,9 @@ pub struct Bridge {
 
 /// Pieces set up from the config before a source exists.
 struct Parts {
-    decoder: NatNetDecoder,
+    decoder: BridgeDecoder,
+    /// The serial decoder's unmapped-marker counter, when the source is serial.
+    serial_unmapped: Option<Arc<std::sync::atomic::AtomicU64>>,
     solver: BridgeSolver,
     sinks: Vec<Box<dyn Sink + Send>>,
     counters: BridgeCounters,
@@ -132,7 +148,17 @@ fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
         Rig::load(&config.avatar).map_err(StartError::Rig)?
     };
     let solver = BridgeSolver::new(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
-    let decoder = NatNetDecoder::new(&actor, config.natnet.decoder.clone());
+    let (decoder, serial_unmapped) = match &config.serial {
+        None => (
+            BridgeDecoder::NatNet(NatNetDecoder::new(&actor, config.natnet.decoder.clone())),
+            None,
+        ),
+        Some(s) => {
+            let d = serial_src::decoder(&actor, s).map_err(StartError::Serial)?;
+            let unmapped = d.unmapped();
+            (BridgeDecoder::Serial(d), Some(unmapped))
+        }
+    };
     let layout = solver.layout();
     let fp_names = solver.fp_names().to_vec();
     let mask = solver.mask().to_vec();
@@ -177,6 +203,7 @@ fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
     }
     Ok(Parts {
         decoder,
+        serial_unmapped,
         solver,
         sinks,
         counters,
@@ -209,8 +236,12 @@ pub fn driver_config(config: &BridgeConfig) -> DriverConfig {
 }
 
 impl Bridge {
-    /// Sets everything up and connects to the configured NatNet server.
+    /// Sets everything up and connects to the configured NatNet server, or opens the serial
+    /// device when the config has one.
     pub fn start(config: &BridgeConfig) -> Result<Bridge, StartError> {
+        if config.serial.is_some() {
+            return Self::start_serial_with(config, pipeline_config(config), |s| s);
+        }
         let p = parts(config)?;
         let source = NatNetSource::connect(driver_config(config))
             .map_err(|e| StartError::Socket(e.to_string()))?;
@@ -252,6 +283,31 @@ impl Bridge {
         let source_counters = source.counters();
         let mut b = Self::spawn(p, pipeline, source, wrap)?;
         b.counters.source = Some(source_counters);
+        Ok(b)
+    }
+
+    /// [`Bridge::start_with`] on the config's serial device (`[serial]`, `--serial`): opens it
+    /// now (a missing device is an error naming it; later losses are retried by the reader).
+    pub fn start_serial_with<V, W>(
+        config: &BridgeConfig,
+        pipeline: pipeline::Config,
+        wrap: W,
+    ) -> Result<Bridge, StartError>
+    where
+        V: Solver + Send + 'static,
+        W: FnOnce(BridgeSolver) -> V,
+    {
+        let Some(settings) = &config.serial else {
+            return Err(StartError::Serial(SerialSetupError::Ids(
+                "no serial device configured (serial.device / --serial)".into(),
+            )));
+        };
+        let mut p = parts(config)?;
+        let source = serial_src::open(settings).map_err(StartError::Serial)?;
+        let unmapped = p.serial_unmapped.take().unwrap_or_default();
+        let link = source.stats();
+        let mut b = Self::spawn(p, pipeline, source, wrap)?;
+        b.counters.serial = Some(SerialCounters { link, unmapped });
         Ok(b)
     }
 

@@ -1,5 +1,6 @@
 //! `facebridge run`: the live bridge — NatNet in, retargeted and deformed avatar out over OSC and
-//! to files — from a config file with flags that override it.
+//! to files — from a config file with flags that override it. `--serial PATH` (or `[serial]`)
+//! reads a serial marker device instead of NatNet, through the same pipeline and sinks.
 //!
 //! Flags are written over the file's raw values ([`RawConfig`]) and the result is validated
 //! once ([`RawConfig::validate`]); errors name the file, the key (or the flag) and what was
@@ -19,6 +20,18 @@ use super::{CliError, Globals};
 use crate::bridge::config::{parse_deadline, parse_osc, parse_output, RawDeadline};
 use crate::bridge::{Bridge, BridgeConfig, RawConfig};
 use crate::pipeline::{Event, Pipeline, Stats};
+
+/// The NatNet source flags, which `--serial`, `--baud` and `--serial-ids` exclude.
+const NATNET_FLAGS: [&str; 8] = [
+    "server",
+    "local",
+    "multicast",
+    "unicast",
+    "group",
+    "data_port",
+    "natnet_version",
+    "marker_set",
+];
 
 /// Raw flags of `facebridge run`. Every flag overrides the config file's value.
 #[derive(Debug, Args, Default)]
@@ -61,6 +74,20 @@ pub struct RunArgs {
     /// [natnet.marker_set]
     #[arg(long, value_name = "NAME")]
     pub marker_set: Option<String>,
+
+    /// Read markers from this serial device (serial protocol v1, docs/serial-protocol.md)
+    /// instead of NatNet; the config file's [natnet] section is then ignored. [serial.device]
+    #[arg(long, value_name = "PATH", conflicts_with_all = NATNET_FLAGS)]
+    pub serial: Option<String>,
+
+    /// Serial line rate (default 921600; pseudo-terminals ignore it). [serial.baud]
+    #[arg(long, value_name = "N", conflicts_with_all = NATNET_FLAGS)]
+    pub baud: Option<u32>,
+
+    /// Serial marker-id table: one actor marker label per line, line n = device id n (default:
+    /// id n = actor feature point n, as facebridge-sim serial streams). [serial.ids]
+    #[arg(long, value_name = "FILE", conflicts_with_all = NATNET_FLAGS)]
+    pub serial_ids: Option<PathBuf>,
 
     /// Actor rig file: the performer's marker labels and neutral face. [rigs.actor]
     #[arg(long, value_name = "FILE")]
@@ -116,6 +143,23 @@ impl RunArgs {
 
 /// Writes the flags over `raw`; flag values that are checked here are named by their flag.
 fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
+    // Choosing a source on the command line overrides the file's choice of source.
+    let natnet_flag = a.server.is_some()
+        || a.local.is_some()
+        || a.multicast
+        || a.unicast
+        || a.group.is_some()
+        || a.data_port.is_some()
+        || a.natnet_version.is_some()
+        || a.marker_set.is_some();
+    if a.serial.is_some() {
+        raw.natnet = Default::default();
+    } else if natnet_flag {
+        raw.serial = Default::default();
+    }
+    set(&mut raw.serial.device, a.serial);
+    set(&mut raw.serial.baud, a.baud);
+    set(&mut raw.serial.ids, a.serial_ids);
     let n = &mut raw.natnet;
     set(&mut n.server, a.server);
     set(&mut n.local, a.local);
@@ -297,18 +341,22 @@ pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
             CliError::runtime(e.to_string())
         }
     })?;
+    let from = match &config.serial {
+        Some(s) => format!("serial {} at {} baud", s.device, s.baud),
+        None => format!("NatNet {}", config.natnet.server),
+    };
     eprintln!(
-        "facebridge: bridging NatNet {} → {} OSC destination(s), {} file output(s); Ctrl-C stops",
-        config.natnet.server,
+        "facebridge: bridging {from} → {} OSC destination(s), {} file output(s); Ctrl-C stops",
         config.osc.len(),
         config.files.len()
     );
+    let serial = bridge.counters.serial.clone();
     let stats = supervise(
         &mut bridge,
         config.duration,
         config.stats_interval,
         globals.verbosity < 0,
-        String::new,
+        || serial.as_ref().map(|s| s.short()).unwrap_or_default(),
     );
     let Bridge {
         pipeline, counters, ..
