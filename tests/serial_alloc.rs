@@ -170,3 +170,64 @@ fn reader_and_decoder_do_not_allocate_per_frame() {
     assert_eq!(got, N);
     assert_eq!(counted, 0, "allocations on the per-frame path");
 }
+
+/// `run --serial`'s per-frame work after the read: the bridge's enum decoder (serial variant,
+/// with an id table) and the real ICT solver (stabilise, RBF, LBS) on the simulator's frames.
+#[test]
+fn bridge_decoder_and_solver_on_serial_frames_do_not_allocate() {
+    use facebridge::bridge::config::shipped_rig;
+    use facebridge::bridge::{BridgeDecoder, BridgeSolver, SolverOptions};
+    use facebridge::pipeline::{PacketKind, Received, SolvedFrame, Solver};
+    use facebridge::rig::Rig;
+    use facebridge::sim::performance::{Performance, PerformanceConfig};
+    use facebridge::sim::serial::{Faults, SerialSim};
+
+    let rig = Rig::load(&shipped_rig("ict")).unwrap();
+    let mut solver = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let perf = Performance::load_ict(PerformanceConfig {
+        head_motion: true,
+        noise_mm: 0.2,
+        occlusion: 0.05,
+        ..PerformanceConfig::default()
+    })
+    .unwrap();
+    let mut sim = SerialSim::new(perf, Faults::default()).unwrap();
+    // Identity written as a table, so the table lookup is what runs.
+    let table: Vec<Option<u16>> = (0..33).map(Some).collect();
+    let mut decoder = BridgeDecoder::Serial(SerialDecoder::with_table(&table));
+    let mut acc = Accumulator::new();
+    let mut raw = vec![0u8; MAX_FRAME_LEN];
+    let mut frame = MarkerFrame::default();
+    let mut out = SolvedFrame::new(solver.layout());
+    let (mut before, mut solved) = (0, 0u32);
+    for n in 0..2_000u32 {
+        if n == 10 {
+            before = allocs();
+            arm(true);
+        }
+        let len = match acc.feed(sim.next_bytes()) {
+            FeedResult::Frame { packet, .. } => {
+                let b = packet.as_bytes();
+                raw[..b.len()].copy_from_slice(b);
+                b.len()
+            }
+            _ => panic!("frame {n} not decoded"),
+        };
+        let rx = Received {
+            len,
+            recv_ns: 0,
+            kind: PacketKind::Data,
+        };
+        frame.clear();
+        assert_eq!(
+            decoder.decode(&raw[..len], &rx, &mut frame),
+            Ok(Decoded::Frame)
+        );
+        if solver.solve_into(&frame, &mut out).is_ok() {
+            solved += 1;
+        }
+    }
+    arm(false);
+    assert!(solved > 1_900, "{solved}");
+    assert_eq!(allocs() - before, 0, "allocations on the per-frame path");
+}

@@ -21,8 +21,8 @@
 //!
 //! # Real-time contract
 //! Per packet: the serial reader's bounded read (see [`crate::io::serial`]), then one `match` and
-//! the chosen decoder's allocation-free decode (`tests/serial_bridge.rs`,
-//! `tests/serial_alloc.rs`).
+//! the chosen decoder's allocation-free decode; `tests/serial_alloc.rs` counts allocations over
+//! the serial variant (with an id table) followed by the real ICT solver: none.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
