@@ -21,7 +21,9 @@ use crate::deform::{
     cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, ClusterWeights, Falloff,
     Lbs, LbsError,
 };
-use crate::retarget::{LengthMismatch, RbfOptions, RetargetError, RetargetOutput, Retargeter};
+use crate::retarget::{
+    Kernel, LengthMismatch, RbfOptions, RetargetError, RetargetOutput, Retargeter, StabilizeOptions,
+};
 use crate::rig::blendshapes::BlendError;
 use crate::rig::{Blendshapes, Mesh, Rig, Tags};
 
@@ -138,9 +140,10 @@ pub fn standard_expressions(shapes: &Blendshapes) -> Vec<Expression> {
 pub struct Method {
     pub cluster: ClusterOptions,
     pub rbf: RbfOptions,
-    /// Run head stabilisation on the rig's stable points. The blendshape truth has no head
-    /// motion, so this can only add error — it measures how rigid the "stable" points are.
-    pub stabilize: bool,
+    /// Run head stabilisation on the rig's stable points with this fit (`None`: off). The
+    /// blendshape truth has no head motion, so this can only add error — it measures how well
+    /// the fit tells expression motion of the stable points from head motion.
+    pub stabilize: Option<StabilizeOptions>,
 }
 
 impl Method {
@@ -151,6 +154,14 @@ impl Method {
             Falloff::Compact { radius_scale } => format!("compact ×{radius_scale}"),
         }
     }
+
+    /// Short label of the stabilisation, as in the tables.
+    pub fn stabilize_label(&self) -> String {
+        match &self.stabilize {
+            None => "no".to_string(),
+            Some(s) => s.label(),
+        }
+    }
 }
 
 /// The shipped default: [`ClusterOptions::default`] and [`RbfOptions::default`], as the live
@@ -159,12 +170,33 @@ pub fn default_method() -> Method {
     Method {
         cluster: ClusterOptions::default(),
         rbf: RbfOptions::default(),
-        stabilize: true,
+        stabilize: Some(StabilizeOptions::default()),
     }
 }
 
+/// The head-stabilisation candidates of the standard table (on the default clustering and RBF):
+/// plain least squares, reweighting from the least-squares start, and the triple search.
+pub fn stabilize_candidates() -> Vec<StabilizeOptions> {
+    let irls = |kernel, cutoff_mm: f64, iterations, triples| StabilizeOptions {
+        triples,
+        kernel,
+        cutoff: cutoff_mm * 1e-3,
+        iterations,
+    };
+    vec![
+        StabilizeOptions::LEAST_SQUARES,
+        irls(Kernel::Huber, 0.1, 10, false),
+        irls(Kernel::Huber, 0.25, 10, false),
+        irls(Kernel::Tukey, 0.5, 4, false),
+        irls(Kernel::Tukey, 1.0, 4, false),
+        irls(Kernel::Huber, 0.1, 10, true),
+        irls(Kernel::Tukey, 0.5, 4, true),
+    ]
+}
+
 /// The standard grid: every clustering variant × {partition, compact ×1, ×1.5, ×2} falloff ×
-/// affine off / on, k = 4, without stabilisation; then the default with stabilisation.
+/// affine off / on, k = 4, without stabilisation; then the default clustering and RBF with each
+/// of [`stabilize_candidates`], and last the shipped default (if not among them).
 pub fn standard_methods() -> Vec<Method> {
     let mut out = Vec::new();
     for variant in ClusterVariant::ALL {
@@ -182,12 +214,20 @@ pub fn standard_methods() -> Vec<Method> {
                         falloff,
                     },
                     rbf,
-                    stabilize: false,
+                    stabilize: None,
                 });
             }
         }
     }
-    out.push(default_method());
+    for s in stabilize_candidates() {
+        out.push(Method {
+            stabilize: Some(s),
+            ..default_method()
+        });
+    }
+    if !out.contains(&default_method()) {
+        out.push(default_method());
+    }
     out
 }
 
@@ -297,7 +337,7 @@ impl Report {
                 m.method.cluster.variant.name(),
                 m.method.falloff_label(),
                 if m.method.rbf.affine { "on" } else { "off" },
-                if m.method.stabilize { "yes" } else { "no" },
+                m.method.stabilize_label(),
                 mm(m.vertex.mean),
                 mm(m.vertex.p95),
                 rel(m.vertex.mean, self.do_nothing.mean),
@@ -332,7 +372,7 @@ impl Report {
                 m.method.cluster.variant.name(),
                 m.method.falloff_label(),
                 if m.method.rbf.affine { "on" } else { "off" },
-                if m.method.stabilize { "yes" } else { "no" }
+                m.method.stabilize_label()
             );
             for (v, b) in m
                 .per_expression_mean
@@ -489,12 +529,14 @@ pub fn score(
             lbs_cache.insert(key.clone(), lbs);
         }
         let lbs = &lbs_cache[&key];
-        let mut r = Retargeter::new(&s0, &s0, rig.stable, m.rbf).map_err(ScoreError::Retarget)?;
+        let mut r =
+            Retargeter::with_options(&s0, &s0, rig.stable, m.stabilize.unwrap_or_default(), m.rbf)
+                .map_err(ScoreError::Retarget)?;
         let mut verrs = Vec::with_capacity(expressions.len() * rig.mask.len());
         let mut ferrs = Vec::with_capacity(expressions.len() * nfp);
         let mut per_expression_mean = Vec::with_capacity(expressions.len());
         for (tm, tf) in truth_mask.iter().zip(&truth_fp) {
-            if m.stabilize {
+            if m.stabilize.is_some() {
                 r.solve_into(tf, &mut out)?;
             } else {
                 r.rbf().map_into(tf, &mut out.avatar_points)?;

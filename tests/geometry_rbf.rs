@@ -135,3 +135,40 @@ fn retargeter_removes_head_motion_and_reports_the_pose() {
     }
     assert!(b.displacements[20].length() > 1e-3);
 }
+
+/// The per-frame f32 kernel against the all-f64 reference ([`Rbf::eval`]), on a non-trivial
+/// retarget at capture-volume coordinates (head 1.6 m up), at the centres and between them.
+#[test]
+fn f32_per_frame_path_stays_within_a_micrometre_of_f64() {
+    let offset = Vec3::new(0.3, 1.6, -0.4);
+    let s: Vec<Vec3> = face_points().iter().map(|p| *p + offset).collect();
+    let t = avatar_points();
+    let probes: Vec<Vec3> = s
+        .iter()
+        .enumerate()
+        .flat_map(|(i, p)| {
+            let d = Vec3::new(0.003 * (i as f32).sin(), -0.004, 0.002 * (i as f32).cos());
+            [*p, *p + d]
+        })
+        .collect();
+    let mut worst = [0.0f64; 2];
+    for (slot, opts) in [RbfOptions::AFFINE, RbfOptions::PAPER]
+        .into_iter()
+        .enumerate()
+    {
+        let rbf = Rbf::fit(&s, &t, opts).unwrap();
+        let mut out = vec![Vec3::ZERO; probes.len()];
+        rbf.map_into(&probes, &mut out).unwrap();
+        for (p, o) in probes.iter().zip(&out) {
+            let reference = rbf.eval(p.as_dvec3());
+            worst[slot] = worst[slot].max(o.as_dvec3().distance(reference));
+        }
+    }
+    println!(
+        "max |f32 - f64|: affine {:.3e} m, paper {:.3e} m",
+        worst[0], worst[1]
+    );
+    // Output rounding to f32 alone is ~3e-8 m at these magnitudes.
+    assert!(worst[0] < 1e-6, "affine: {:e}", worst[0]);
+    assert!(worst[1] < 1e-6, "paper: {:e}", worst[1]);
+}

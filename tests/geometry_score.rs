@@ -3,12 +3,12 @@
 use std::path::Path;
 
 use facebridge::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs};
-use facebridge::retarget::RbfOptions;
+use facebridge::retarget::{HeadPose, RbfOptions, StabilizeOptions, Stabilizer};
 use facebridge::rig::{Blendshapes, Rig, Tags};
 use facebridge::score::{
-    cluster_rig, default_method, score_rig, standard_expressions, Method, ScoreRig,
+    cluster_rig, default_method, score, score_rig, standard_expressions, Method, ScoreRig,
 };
-use glam::Vec3;
+use glam::{Quat, Vec3};
 
 fn ict() -> (Rig, Blendshapes) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -19,7 +19,7 @@ fn ict() -> (Rig, Blendshapes) {
     (rig, shapes)
 }
 
-fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions, stabilize: bool) -> Method {
+fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions) -> Method {
     Method {
         cluster: ClusterOptions {
             variant,
@@ -27,7 +27,7 @@ fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions, stabilize
             falloff: Falloff::Compact { radius_scale },
         },
         rbf,
-        stabilize,
+        stabilize: None,
     }
 }
 
@@ -37,15 +37,17 @@ fn scores_stay_under_the_measured_bounds() {
     let ex = standard_expressions(&shapes);
     assert_eq!(ex.len(), 14);
     let unstabilised = Method {
-        stabilize: false,
+        stabilize: None,
         ..default_method()
     };
-    let paper = method(ClusterVariant::Paper, 1.5, RbfOptions::PAPER, false);
+    let paper = method(ClusterVariant::Paper, 1.5, RbfOptions::PAPER);
     let report = score_rig(&rig, &shapes, &ex, &[unstabilised, default_method(), paper]).unwrap();
 
     // Identity retarget: zero displacement at the neutral pose, both forms (to rounding).
+    // The paper form's weights carry the whole map, so the f32 per-frame kernel (rbf.rs) leaves
+    // ~3e-8 m; with the affine term they carry only the non-affine rest: exact to rounding.
     assert!(
-        report.neutral_displacement[0] < 1e-9,
+        report.neutral_displacement[0] < 1e-7,
         "{:?}",
         report.neutral_displacement
     );
@@ -72,11 +74,168 @@ fn scores_stay_under_the_measured_bounds() {
     let p = report.find(&paper).unwrap();
     assert!(p.feature_points.max > 5e-3, "{:?}", p.feature_points);
 
-    // Head stabilisation on the rig's stable points costs a little (their brows move the
-    // forehead): measured 0.556 of doing nothing, fp max 0.93 mm.
+    // Robust head stabilisation on the rig's 8 stable points costs a little: measured 0.515 of
+    // doing nothing (0.486 without), fp max 1.0 mm, every expression at most 0.78 — the brow
+    // shapes included, which the plain least-squares fit on the old 6 points pushed to 1.67.
     let s = report.find(&default_method()).unwrap();
-    assert!(s.vertex.mean / nothing.mean < 0.62, "{:?}", s.vertex);
+    assert!(s.vertex.mean / nothing.mean < 0.55, "{:?}", s.vertex);
     assert!(s.feature_points.max < 1.5e-3, "{:?}", s.feature_points);
+    for (e, (v, b)) in report.expressions.iter().zip(
+        s.per_expression_mean
+            .iter()
+            .zip(&report.do_nothing_per_expression),
+    ) {
+        assert!(v / b < 0.86, "{e}: {:.3} of doing nothing", v / b);
+    }
+}
+
+/// The names of the stable set the rigs shipped before the robust fit, and alternatives.
+const OLD_STABLE: [&str; 6] = [
+    "ForeheadC",
+    "ForeheadL",
+    "ForeheadR",
+    "TempleL",
+    "TempleR",
+    "NoseBridge",
+];
+
+#[test]
+fn shipped_stable_set_and_fit_beat_the_alternatives() {
+    let (rig, shapes) = ict();
+    let ex = standard_expressions(&shapes);
+    let fpv = rig.fp_vertices();
+    let idx =
+        |names: &[&str]| -> Vec<usize> { names.iter().map(|n| rig.fp_index(n).unwrap()).collect() };
+    let run = |stable: &[usize], stabilize: StabilizeOptions| {
+        let srig = ScoreRig {
+            mesh: &rig.mesh,
+            shapes: &shapes,
+            fp_vertices: &fpv,
+            stable,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        };
+        let m = Method {
+            stabilize: Some(stabilize),
+            ..default_method()
+        };
+        let r = score(&srig, &ex, &[m]).unwrap();
+        let worst = r.methods[0]
+            .per_expression_mean
+            .iter()
+            .zip(&r.do_nothing_per_expression)
+            .map(|(v, b)| v / b)
+            .fold(0.0, f64::max);
+        (r.methods[0].vertex.mean / r.do_nothing.mean, worst)
+    };
+    let robust = StabilizeOptions::default();
+    let shipped = run(&rig.stable, robust);
+    println!("shipped: {shipped:?}");
+    let alternatives = [
+        (
+            "old 6, least squares",
+            idx(&OLD_STABLE),
+            StabilizeOptions::LEAST_SQUARES,
+        ),
+        ("old 6, robust", idx(&OLD_STABLE), robust),
+        (
+            "temples + bridge",
+            idx(&["TempleL", "TempleR", "NoseBridge"]),
+            robust,
+        ),
+        (
+            "forehead C + temples + bridge",
+            idx(&["ForeheadC", "TempleL", "TempleR", "NoseBridge"]),
+            robust,
+        ),
+        (
+            "shipped 8, least squares",
+            rig.stable.clone(),
+            StabilizeOptions::LEAST_SQUARES,
+        ),
+    ];
+    for (name, set, fit) in alternatives {
+        let alt = run(&set, fit);
+        println!("{name}: {alt:?}");
+        assert!(
+            shipped.0 < alt.0,
+            "{name} beats the shipped set: {alt:?} vs {shipped:?}"
+        );
+        assert!(
+            shipped.1 < alt.1,
+            "{name} has a better worst expression: {alt:?}"
+        );
+    }
+    // Measured on the old set with least squares: mean 0.550, worst (browDown) 1.67.
+    assert!(
+        shipped.1 < 1.0,
+        "an expression is worse than doing nothing: {shipped:?}"
+    );
+}
+
+/// ICT expressions on a moving head: the recovered pose stays close to the true one even when
+/// the expression moves the forehead (brow shapes) — the case the robust fit is for.
+#[test]
+fn pose_under_brow_expressions_and_head_motion_stays_close() {
+    let (rig, shapes) = ict();
+    let ex = standard_expressions(&shapes);
+    let fpv = rig.fp_vertices();
+    let s0: Vec<Vec3> = fpv
+        .iter()
+        .map(|&v| rig.mesh.positions[v as usize])
+        .collect();
+    let mask: Vec<Vec3> = rig
+        .mask
+        .iter()
+        .map(|&v| rig.mesh.positions[v as usize])
+        .collect();
+    let mut blended = vec![Vec3::ZERO; rig.mesh.vertex_count()];
+    let head = HeadPose {
+        rotation: Quat::from_euler(glam::EulerRot::YXZ, 0.35, -0.2, 0.1),
+        translation: Vec3::new(0.12, 1.55, -0.3),
+    };
+    let mut out = vec![Vec3::ZERO; s0.len()];
+    // (rotation error in degrees, largest mask-vertex displacement from the pose error in m)
+    let mut pose_error = |opts: StabilizeOptions, name: &str| {
+        let e = ex.iter().find(|e| e.name == name).unwrap();
+        shapes
+            .blend_into(&e.weights, &rig.mesh.positions, &mut blended)
+            .unwrap();
+        let moved: Vec<Vec3> = fpv
+            .iter()
+            .map(|&v| head.apply(blended[v as usize]))
+            .collect();
+        let mut st = Stabilizer::with_options(&s0, &rig.stable, opts).unwrap();
+        st.stabilize_into(&moved, &mut out).unwrap();
+        let pose = st.pose();
+        let mask_err = mask
+            .iter()
+            .map(|v| pose.apply(*v).distance(head.apply(*v)))
+            .fold(0.0f32, f32::max);
+        (
+            pose.rotation.angle_between(head.rotation).to_degrees(),
+            mask_err,
+        )
+    };
+    // The neutral face on a moving head: exact.
+    let (rot, mask_err) = pose_error(StabilizeOptions::default(), "blink_both");
+    assert!(rot < 0.01 && mask_err < 1e-4, "{rot} deg, {mask_err} m");
+    for name in ["browDown_L", "browInnerUp_L", "surprise", "frown_pucker"] {
+        let robust = pose_error(StabilizeOptions::default(), name);
+        let ls = pose_error(StabilizeOptions::LEAST_SQUARES, name);
+        println!("{name}: robust {robust:?}, least squares {ls:?}");
+        // Bounds from the measurement (worst over all 14 expressions: 0.57 deg, 1.8 mm).
+        assert!(robust.0 < 0.7, "{name}: rotation off by {} deg", robust.0);
+        assert!(
+            robust.1 < 2.2e-3,
+            "{name}: a mask vertex off by {} m",
+            robust.1
+        );
+    }
+    let (_, brow_robust) = pose_error(StabilizeOptions::default(), "browDown_L");
+    let (_, brow_ls) = pose_error(StabilizeOptions::LEAST_SQUARES, "browDown_L");
+    assert!(brow_robust < brow_ls, "{brow_robust} vs {brow_ls}");
 }
 
 #[test]

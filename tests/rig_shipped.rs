@@ -32,7 +32,7 @@ fn ict_loads_in_metres_y_up() {
         "{tip}"
     );
     assert_eq!(rig.mask.len(), 9409);
-    assert_eq!(rig.stable.len(), 6);
+    assert_eq!(rig.stable.len(), 8);
     for (i, fp) in rig.feature_points.iter().enumerate() {
         println!(
             "{:<13} v{:<6} {:?} tags {:#x} stable {}",

@@ -177,8 +177,8 @@ fn model_definitions_name_the_face_markers() {
         assert_eq!(rb.name.to_string(), HEAD_RIGID_BODY);
         assert_eq!(rb.id, HEAD_RIGID_BODY_ID);
         if v >= Version::new(3, 0) {
-            // Stable feature points: 3 forehead, 2 temples, nose bridge.
-            assert_eq!(rb.markers.len(), 6, "{v}");
+            // Stable feature points: 3 forehead, 2 temples, nose bridge, nose tip, subnasale.
+            assert_eq!(rb.markers.len(), 8, "{v}");
         }
         if v >= Version::new(4, 0) {
             assert_eq!(

@@ -15,7 +15,9 @@ pub mod stabilize;
 use glam::Vec3;
 
 pub use rbf::{Rbf, RbfError, RbfOptions};
-pub use stabilize::{HeadPose, PoseStatus, StabilizeError, Stabilizer};
+pub use stabilize::{
+    HeadPose, Kernel, PoseStatus, StabilizeError, StabilizeOptions, Stabilizer, MAX_STABLE,
+};
 
 /// A per-frame buffer had the wrong length. Lengths are fixed at set-up, so this is a wiring bug
 /// of the caller, reported instead of panicking in the real-time thread.
@@ -138,13 +140,30 @@ impl Retargeter {
         stable: &[usize],
         opts: RbfOptions,
     ) -> Result<Retargeter, RetargetError> {
+        Retargeter::with_options(
+            actor_neutral,
+            avatar_neutral,
+            stable,
+            StabilizeOptions::default(),
+            opts,
+        )
+    }
+
+    /// As [`Retargeter::new`] with an explicit head-stabilisation fit.
+    pub fn with_options(
+        actor_neutral: &[Vec3],
+        avatar_neutral: &[Vec3],
+        stable: &[usize],
+        stabilize: StabilizeOptions,
+        opts: RbfOptions,
+    ) -> Result<Retargeter, RetargetError> {
         if actor_neutral.len() != avatar_neutral.len() {
             return Err(RetargetError::FeaturePointCount {
                 actor: actor_neutral.len(),
                 avatar: avatar_neutral.len(),
             });
         }
-        let stabilizer = Stabilizer::new(actor_neutral, stable)?;
+        let stabilizer = Stabilizer::with_options(actor_neutral, stable, stabilize)?;
         let rbf = Rbf::fit(actor_neutral, avatar_neutral, opts)?;
         Ok(Retargeter {
             stabilizer,
@@ -161,6 +180,11 @@ impl Retargeter {
     /// Always false once set up (the RBF needs at least one centre).
     pub fn is_empty(&self) -> bool {
         self.avatar_neutral.is_empty()
+    }
+
+    /// The head stabiliser.
+    pub fn stabilizer(&self) -> &Stabilizer {
+        &self.stabilizer
     }
 
     /// The fitted space transform.

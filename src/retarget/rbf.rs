@@ -20,18 +20,41 @@
 //! `sc_j` tied to the centre spacing scales with the data), but the matrix is better scaled and
 //! `λ` becomes dimensionless.
 //!
-//! # Real-time contract
-//! [`Rbf::fit`] allocates and runs once at set-up. [`Rbf::map_into`] and
-//! [`Rbf::displacements_into`] run per frame: no allocation, no lock, no system call; the
-//! centres are stored as padded structure-of-arrays so the inner loop vectorises.
+//! # Real-time contract and precision
+//! [`Rbf::fit`] allocates and runs once at set-up (in f64). [`Rbf::map_into`] and
+//! [`Rbf::displacements_into`] run per frame: no allocation, no lock, no system call. The per-frame
+//! path evaluates the multiquadric sum in f32 over blocks of [`LANES`] centres stored as
+//! structure-of-arrays (centres, `sc_j²` and weights precomputed at fit time), so the inner loop is
+//! branch-free and the compiler vectorises it (`sqrtps`); the lane sums, the normalisation and the
+//! affine part (a 3×4 matrix on `[x' 1]`) stay in f64. In normalised coordinates the centres are
+//! O(1), so f32 loses ~1e-7 of `Σ |w_j| h_j` — with the affine term the weights only carry the
+//! non-affine residual of the map, and the deviation from the f64 path ([`Rbf::eval`]) stays far
+//! below marker noise (bound asserted in `tests/geometry_rbf.rs`).
 
 use glam::{DVec3, Vec3};
 use nalgebra::DMatrix;
 
 use super::LengthMismatch;
 
-/// Lanes of the per-frame inner loop (centres are padded to a multiple of this).
-const LANES: usize = 4;
+/// Lanes of the f64 reference loop in [`Rbf::eval`] (centres padded to a multiple of this).
+const LANES_F64: usize = 4;
+
+/// Centres per block of the f32 per-frame loop: one SSE vector (the x86-64 baseline). With 8
+/// lanes LLVM's SLP vectoriser mixed packed and scalar ops (callgrind: ~190 instructions per
+/// block); 4 lanes map one statement to one packed instruction.
+pub const LANES: usize = 4;
+
+/// One block of [`LANES`] centres for the per-frame loop (padding lanes have `w = 0`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Block {
+    cx: [f32; LANES],
+    cy: [f32; LANES],
+    cz: [f32; LANES],
+    sc2: [f32; LANES],
+    wx: [f32; LANES],
+    wy: [f32; LANES],
+    wz: [f32; LANES],
+}
 
 /// Reciprocal condition estimate below which the system is rejected.
 ///
@@ -137,7 +160,7 @@ pub struct Rbf {
     /// Normalisation: x' = (x − origin) · inv_scale.
     origin: DVec3,
     inv_scale: f64,
-    // Padded structure of arrays, length a multiple of LANES. Padding lanes have w = 0.
+    // f64 reference: padded structure of arrays, length a multiple of LANES_F64 (padding w = 0).
     cx: Vec<f64>,
     cy: Vec<f64>,
     cz: Vec<f64>,
@@ -150,6 +173,10 @@ pub struct Rbf {
     ax: DVec3,
     ay: DVec3,
     az: DVec3,
+    /// f32 blocks for the per-frame path.
+    blocks: Vec<Block>,
+    /// Affine part as a 3×4 matrix on `[x' y' z' 1]` (normalised coordinates), f64.
+    affine: [[f64; 4]; 3],
     rcond: f64,
     opts: RbfOptions,
 }
@@ -294,7 +321,7 @@ impl Rbf {
             return Err(RbfError::IllConditioned { rcond, closest });
         }
 
-        let padded = n.div_ceil(LANES) * LANES;
+        let padded = n.div_ceil(LANES_F64) * LANES_F64;
         let mut rbf = Rbf {
             n,
             origin,
@@ -310,6 +337,8 @@ impl Rbf {
             ax: DVec3::ZERO,
             ay: DVec3::ZERO,
             az: DVec3::ZERO,
+            blocks: Vec::new(),
+            affine: [[0.0; 4]; 3],
             rcond,
             opts,
         };
@@ -328,6 +357,32 @@ impl Rbf {
             rbf.ax = row(1);
             rbf.ay = row(2);
             rbf.az = row(3);
+        }
+        let (a0, ax, ay, az) = (rbf.a0, rbf.ax, rbf.ay, rbf.az);
+        rbf.affine = [
+            [ax.x, ay.x, az.x, a0.x],
+            [ax.y, ay.y, az.y, a0.y],
+            [ax.z, ay.z, az.z, a0.z],
+        ];
+        let empty = Block {
+            cx: [0.0; LANES],
+            cy: [0.0; LANES],
+            cz: [0.0; LANES],
+            sc2: [1.0; LANES],
+            wx: [0.0; LANES],
+            wy: [0.0; LANES],
+            wz: [0.0; LANES],
+        };
+        rbf.blocks = vec![empty; n.div_ceil(LANES)];
+        for j in 0..n {
+            let (b, l) = (&mut rbf.blocks[j / LANES], j % LANES);
+            b.cx[l] = c[j].x as f32;
+            b.cy[l] = c[j].y as f32;
+            b.cz[l] = c[j].z as f32;
+            b.sc2[l] = (sc[j] * sc[j]) as f32;
+            b.wx[l] = x[(j, 0)] as f32;
+            b.wy[l] = x[(j, 1)] as f32;
+            b.wz[l] = x[(j, 2)] as f32;
         }
         Ok(rbf)
     }
@@ -352,26 +407,59 @@ impl Rbf {
         self.rcond
     }
 
-    /// Evaluates F at one point (f64). Non-finite input gives NaN.
+    /// Evaluates F at one point with the f32 per-frame kernel (module docs). Non-finite input
+    /// gives NaN.
+    #[inline]
+    fn eval_fast(&self, p: Vec3) -> DVec3 {
+        if !p.is_finite() {
+            return DVec3::splat(f64::NAN);
+        }
+        let q = (p.as_dvec3() - self.origin) * self.inv_scale;
+        let (qx, qy, qz) = (q.x as f32, q.y as f32, q.z as f32);
+        let mut sx = [0.0f32; LANES];
+        let mut sy = [0.0f32; LANES];
+        let mut sz = [0.0f32; LANES];
+        for b in &self.blocks {
+            for l in 0..LANES {
+                let dx = qx - b.cx[l];
+                let dy = qy - b.cy[l];
+                let dz = qz - b.cz[l];
+                let h = (dx * dx + dy * dy + dz * dz + b.sc2[l]).sqrt();
+                sx[l] += b.wx[l] * h;
+                sy[l] += b.wy[l] * h;
+                sz[l] += b.wz[l] * h;
+            }
+        }
+        let sum = |s: &[f32; LANES]| s.iter().map(|&v| f64::from(v)).sum::<f64>();
+        let a = &self.affine;
+        DVec3::new(
+            sum(&sx) + a[0][0] * q.x + a[0][1] * q.y + a[0][2] * q.z + a[0][3],
+            sum(&sy) + a[1][0] * q.x + a[1][1] * q.y + a[1][2] * q.z + a[1][3],
+            sum(&sz) + a[2][0] * q.x + a[2][1] * q.y + a[2][2] * q.z + a[2][3],
+        )
+    }
+
+    /// Evaluates F at one point, all in f64: the reference the per-frame f32 path is tested
+    /// against. Non-finite input gives NaN.
     pub fn eval(&self, p: DVec3) -> DVec3 {
         if !p.is_finite() {
             return DVec3::splat(f64::NAN);
         }
         let q = (p - self.origin) * self.inv_scale;
-        let mut sx = [0.0f64; LANES];
-        let mut sy = [0.0f64; LANES];
-        let mut sz = [0.0f64; LANES];
+        let mut sx = [0.0f64; LANES_F64];
+        let mut sy = [0.0f64; LANES_F64];
+        let mut sz = [0.0f64; LANES_F64];
         let chunks = self
             .cx
-            .chunks_exact(LANES)
-            .zip(self.cy.chunks_exact(LANES))
-            .zip(self.cz.chunks_exact(LANES))
-            .zip(self.sc2.chunks_exact(LANES))
-            .zip(self.wx.chunks_exact(LANES))
-            .zip(self.wy.chunks_exact(LANES))
-            .zip(self.wz.chunks_exact(LANES));
+            .chunks_exact(LANES_F64)
+            .zip(self.cy.chunks_exact(LANES_F64))
+            .zip(self.cz.chunks_exact(LANES_F64))
+            .zip(self.sc2.chunks_exact(LANES_F64))
+            .zip(self.wx.chunks_exact(LANES_F64))
+            .zip(self.wy.chunks_exact(LANES_F64))
+            .zip(self.wz.chunks_exact(LANES_F64));
         for ((((((cx, cy), cz), s2), wx), wy), wz) in chunks {
-            for l in 0..LANES {
+            for l in 0..LANES_F64 {
                 let dx = q.x - cx[l];
                 let dy = q.y - cy[l];
                 let dz = q.z - cz[l];
@@ -396,7 +484,7 @@ impl Rbf {
     pub fn map_into(&self, points: &[Vec3], out: &mut [Vec3]) -> Result<(), LengthMismatch> {
         LengthMismatch::check("RBF output", points.len(), out.len())?;
         for (p, o) in points.iter().zip(out.iter_mut()) {
-            *o = self.eval(p.as_dvec3()).as_vec3();
+            *o = self.eval_fast(*p).as_vec3();
         }
         Ok(())
     }
@@ -412,7 +500,7 @@ impl Rbf {
         LengthMismatch::check("RBF neutral target", points.len(), neutral_target.len())?;
         LengthMismatch::check("RBF output", points.len(), out.len())?;
         for ((p, t), o) in points.iter().zip(neutral_target).zip(out.iter_mut()) {
-            *o = (self.eval(p.as_dvec3()) - t.as_dvec3()).as_vec3();
+            *o = (self.eval_fast(*p) - t.as_dvec3()).as_vec3();
         }
         Ok(())
     }
