@@ -107,3 +107,92 @@ fn client_streams_from_a_4_1_server() {
     run(Version::new(4, 1), false);
     run(Version::new(4, 1), true);
 }
+
+/// The reconnection case with the real simulator: the client streams from it, the
+/// simulator is stopped (the client notices the silence and starts reconnecting), then started
+/// again on the same command port; the client reconnects by itself, learns the server info and model
+/// definitions again and streams the new session's frames.
+#[test]
+fn client_reconnects_after_the_simulator_is_stopped_and_started_again() {
+    let config = SimConfig {
+        natnet_version: Version::new(3, 0),
+        transport: Transport::Unicast,
+        ..SimConfig::default()
+    };
+    let sim = SimServer::spawn_with(config.clone(), performance()).unwrap();
+    let command_addr = sim.command_addr();
+    let mut client_config = ClientConfig::new(command_addr, ClientTransport::Unicast);
+    client_config.silence_timeout = Duration::from_millis(400);
+    client_config.connect_retry = Duration::from_millis(100);
+    let mut driver =
+        NatNetDriver::connect(DriverConfig::new(client_config, Ipv4Addr::LOCALHOST)).unwrap();
+
+    #[derive(Default)]
+    struct Seen {
+        frames: usize,
+        server_infos: usize,
+        model_defs: usize,
+        disconnects: usize,
+        reconnects: usize,
+    }
+    let pump = |driver: &mut NatNetDriver, seen: &mut Seen, until: &dyn Fn(&Seen) -> bool| {
+        let start = Instant::now();
+        while !until(seen) && start.elapsed() < Duration::from_secs(10) {
+            if driver.poll(Duration::from_millis(20)).unwrap().is_some() {
+                seen.frames += 1;
+            }
+            while let Some(e) = driver.poll_event() {
+                match e {
+                    Event::ServerInfo { .. } => seen.server_infos += 1,
+                    Event::ModelDef { .. } => seen.model_defs += 1,
+                    Event::Disconnected(_) => seen.disconnects += 1,
+                    Event::Reconnecting { .. } => seen.reconnects += 1,
+                    Event::Malformed { .. } => {}
+                }
+            }
+        }
+    };
+
+    let mut seen = Seen::default();
+    pump(&mut driver, &mut seen, &|s| s.frames >= 50);
+    assert!(seen.frames >= 50, "first session: {} frames", seen.frames);
+    assert_eq!((seen.server_infos, seen.disconnects), (1, 0));
+
+    sim.stop().unwrap();
+    pump(&mut driver, &mut seen, &|s| s.disconnects >= 1 && s.reconnects >= 1);
+    assert!(seen.disconnects >= 1, "the silence was not noticed");
+    assert!(seen.reconnects >= 1, "no reconnect attempt");
+
+    let restarted = SimConfig {
+        command_port: command_addr.port(),
+        ..config
+    };
+    let sim = SimServer::spawn_with(restarted, performance()).unwrap();
+    assert_eq!(sim.command_addr(), command_addr);
+    let before = seen.frames;
+    pump(&mut driver, &mut seen, &|s| {
+        s.server_infos >= 2 && s.frames >= before + 50
+    });
+    assert!(seen.server_infos >= 2, "no server info after the restart");
+    // The model definitions are the same, so the client's generation (and its ModelDef event)
+    // does not move; the restarted server answering a request proves they were re-requested.
+    assert_eq!(seen.model_defs, 1);
+    assert!(
+        seen.frames >= before + 50,
+        "second session: {} frames",
+        seen.frames - before
+    );
+    let labels = driver
+        .client()
+        .labels()
+        .marker_set(FACE_MARKER_SET)
+        .expect("Face marker set after the reconnect")
+        .to_vec();
+    assert_eq!(labels, performance().marker_labels());
+    let stats = sim.stop().unwrap();
+    assert!(stats.server.connects >= 1, "the restarted simulator saw no connect");
+    assert!(
+        stats.server.model_defs >= 1,
+        "model definitions not re-requested from the restarted simulator"
+    );
+}
