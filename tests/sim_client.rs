@@ -159,7 +159,9 @@ fn client_reconnects_after_the_simulator_is_stopped_and_started_again() {
     assert_eq!((seen.server_infos, seen.disconnects), (1, 0));
 
     sim.stop().unwrap();
-    pump(&mut driver, &mut seen, &|s| s.disconnects >= 1 && s.reconnects >= 1);
+    pump(&mut driver, &mut seen, &|s| {
+        s.disconnects >= 1 && s.reconnects >= 1
+    });
     assert!(seen.disconnects >= 1, "the silence was not noticed");
     assert!(seen.reconnects >= 1, "no reconnect attempt");
 
@@ -190,7 +192,10 @@ fn client_reconnects_after_the_simulator_is_stopped_and_started_again() {
         .to_vec();
     assert_eq!(labels, performance().marker_labels());
     let stats = sim.stop().unwrap();
-    assert!(stats.server.connects >= 1, "the restarted simulator saw no connect");
+    assert!(
+        stats.server.connects >= 1,
+        "the restarted simulator saw no connect"
+    );
     assert!(
         stats.server.model_defs >= 1,
         "model definitions not re-requested from the restarted simulator"
