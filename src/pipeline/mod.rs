@@ -34,6 +34,10 @@
 //!   predicted to finish past it (average of recent on-time solves), or whose solve actually
 //!   finished past it is dropped and counted *late*: a renderer is better served by the next,
 //!   fresher frame than by a stale one.
+//! * **Lossless replay mode** ([`Config::lossless`], replay only): back-pressure instead of
+//!   latest-wins — the reader waits for ring space, the solver and emitter take frames in order —
+//!   and [`ClockMode::Fixed`] stamps every step with the frame's receive time, so a log replayed
+//!   twice gives byte-identical sink output. Live sources never use either.
 //! * **Accounting.** `received = control + malformed + superseded + late + failed + emitted +
 //!   in_flight` at every snapshot; see [`Stats`].
 //! * **Control plane.** Errors leave the threads as `Copy` [`Event`]s over a bounded crossbeam
@@ -58,7 +62,7 @@ mod traits;
 pub use frame::{
     FrameFull, HeadPose, Marker, MarkerFrame, SolvedFrame, SolvedLayout, SourceTime, MAX_MARKERS,
 };
-pub use run::{Config, Deadline, Pipeline, PipelineError, Role, Stopper};
+pub use run::{ClockMode, Config, Deadline, Pipeline, PipelineError, Role, Stopper};
 pub use stats::{ErrorText, Event, Stats, ERROR_TEXT_LEN};
 pub use traits::{
     Decoded, FrameDecoder, PacketKind, PacketSource, Received, Sink, SinkError, Solver, SourceError,

@@ -52,6 +52,46 @@ pub enum Deadline {
     None,
 }
 
+/// Where the pipeline's own timestamps (`parsed_ns`, `solve_start_ns`, `solved_ns`,
+/// `deformed_ns`, `sent_ns`) come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClockMode {
+    /// The process clock ([`clock::now_ns`]) when each step happens: real latencies.
+    #[default]
+    Live,
+    /// A fixed clock for deterministic re-runs of a packet log: every stamp is the frame's
+    /// `recv_ns` (which a replay under a log clock takes from the log), so nothing a sink writes
+    /// depends on when or how fast the machine ran. `unix_at_zero_ns` is the Unix time of
+    /// `recv_ns` = 0 (the log's first packet), for sinks that write wall-clock times
+    /// ([`ClockMode::unix_ns`]). Latency and solve-time histograms are not recorded (they would
+    /// mix log time with the process clock). Requires [`Deadline::None`].
+    Fixed {
+        /// Unix nanoseconds of `recv_ns` 0.
+        unix_at_zero_ns: u64,
+    },
+}
+
+impl ClockMode {
+    /// The stamp of a step of a frame received at `recv_ns`.
+    pub fn stamp(self, recv_ns: u64) -> u64 {
+        match self {
+            ClockMode::Live => clock::now_ns(),
+            ClockMode::Fixed { .. } => recv_ns,
+        }
+    }
+
+    /// The Unix time (ns) of the pipeline time `ns`: the system clock now when live, the log's
+    /// start plus `ns` when fixed.
+    pub fn unix_ns(self, ns: u64) -> u64 {
+        match self {
+            ClockMode::Live => std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)),
+            ClockMode::Fixed { unix_at_zero_ns } => unix_at_zero_ns.saturating_add(ns),
+        }
+    }
+}
+
 /// Pipeline set-up parameters.
 #[derive(Debug, Clone)]
 pub struct Config {
@@ -74,6 +114,16 @@ pub struct Config {
     /// Called first thing on each pipeline thread (set priorities or affinity, or mark the thread
     /// for an allocation-counting test).
     pub thread_hook: Option<fn(Role)>,
+    /// Back-pressure instead of latest-wins, for replaying logs (`facebridge replay`): the
+    /// reader waits for ring space instead of superseding, the solver waits for a free slot and
+    /// for the emitter instead of replacing an unsent frame, and both take frames in order, so
+    /// every decoded frame reaches the sinks. Waiting is a yield, then 50 µs sleeps. Requires
+    /// [`Deadline::None`]. **Live sources never use it**: a live bridge must prefer the newest
+    /// frame to a complete history.
+    pub lossless: bool,
+    /// Where the pipeline's timestamps come from ([`ClockMode::Fixed`] for deterministic
+    /// replays).
+    pub clock: ClockMode,
 }
 
 impl Default for Config {
@@ -89,6 +139,8 @@ impl Default for Config {
             idle_park: Duration::from_millis(2),
             events_per_second: 20,
             thread_hook: None,
+            lossless: false,
+            clock: ClockMode::Live,
         }
     }
 }
@@ -207,6 +259,13 @@ impl Pipeline {
             return Err(PipelineError::Config {
                 field: "deadline",
                 expected: "greater than 0 ns",
+            });
+        }
+        let fixed = matches!(config.clock, ClockMode::Fixed { .. });
+        if (config.lossless || fixed) && config.deadline != Deadline::None {
+            return Err(PipelineError::Config {
+                field: "deadline",
+                expected: "Deadline::None in lossless or fixed-clock mode",
             });
         }
         let started = Instant::now();
@@ -437,6 +496,16 @@ fn report(events: &Sender<Event>, limit: &mut RateLimit, counters: &Counters, ev
     Counters::bump(&counters.events_suppressed);
 }
 
+/// Waits a little for a ring to drain in lossless mode: yields first, then sleeps 50 µs.
+fn back_off(spins: &mut u32) {
+    *spins = spins.saturating_add(1);
+    if *spins < 64 {
+        thread::yield_now();
+    } else {
+        thread::sleep(Duration::from_micros(50));
+    }
+}
+
 /// Exponentially weighted moving average with weight 1/8, in integer nanoseconds.
 fn ewma(avg: u64, sample: u64) -> u64 {
     if avg == 0 {
@@ -537,7 +606,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             frame.recv_ns = rx.recv_ns;
             match self.decoder.decode(&buf[..rx.len], &rx, &mut frame) {
                 Ok(Decoded::Frame) => {
-                    frame.parsed_ns = clock::now_ns();
+                    frame.parsed_ns = self.config.clock.stamp(rx.recv_ns);
                     frames += 1;
                     if frames > 1 && rx.recv_ns > last_recv_ns {
                         period_ns = ewma(period_ns, rx.recv_ns - last_recv_ns);
@@ -549,12 +618,35 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                         }
                     }
                     last_recv_ns = rx.recv_ns;
-                    if staged.take().is_some() {
-                        Counters::bump(&self.counters.superseded);
-                    }
-                    match self.in_prod.try_push(frame) {
-                        Ok(()) => self.solver.unpark(),
-                        Err(f) => staged = Some(f),
+                    if self.config.lossless {
+                        // Back-pressure: wait for the solver instead of superseding.
+                        let mut spins = 0;
+                        let mut f = frame;
+                        loop {
+                            match self.in_prod.try_push(f) {
+                                Ok(()) => {
+                                    self.solver.unpark();
+                                    break;
+                                }
+                                Err(back) if self.flags.stop.load(Ordering::Acquire) => {
+                                    staged = Some(back);
+                                    break;
+                                }
+                                Err(back) => {
+                                    f = back;
+                                    self.solver.unpark();
+                                    back_off(&mut spins);
+                                }
+                            }
+                        }
+                    } else {
+                        if staged.take().is_some() {
+                            Counters::bump(&self.counters.superseded);
+                        }
+                        match self.in_prod.try_push(frame) {
+                            Ok(()) => self.solver.unpark(),
+                            Err(f) => staged = Some(f),
+                        }
                     }
                 }
                 Ok(Decoded::Control) => Counters::bump(&self.counters.control),
@@ -621,6 +713,8 @@ impl<V: Solver> SolverCtx<V> {
         // Predicted solve time: an average over solves that finished in time, so one slow
         // outlier (which is dropped as late anyway) does not make the following frames look late.
         let mut predicted_ns = 0u64;
+        let lossless = self.config.lossless;
+        let mut spins = 0u32;
         loop {
             if pending {
                 if let Some(s) = slot.take() {
@@ -634,11 +728,29 @@ impl<V: Solver> SolverCtx<V> {
                     }
                 }
             }
-            // Latest wins: take the newest frame, count the older ones as superseded.
+            if lossless {
+                // Back-pressure: never replace an unsent frame, never take a frame without a
+                // slot to solve it into.
+                if slot.is_none() {
+                    slot = self.free_cons.try_pop();
+                }
+                if pending || slot.is_none() {
+                    self.emitter.unpark();
+                    back_off(&mut spins);
+                    continue;
+                }
+                spins = 0;
+            }
+            // Latest wins: take the newest frame, count the older ones as superseded (lossless:
+            // the oldest, in order).
             let mut newest: Option<MarkerFrame> = None;
-            while let Some(f) = self.in_cons.try_pop() {
-                if newest.replace(f).is_some() {
-                    Counters::bump(&self.counters.superseded);
+            if lossless {
+                newest = self.in_cons.try_pop();
+            } else {
+                while let Some(f) = self.in_cons.try_pop() {
+                    if newest.replace(f).is_some() {
+                        Counters::bump(&self.counters.superseded);
+                    }
                 }
             }
             let Some(input) = newest else {
@@ -676,7 +788,10 @@ impl<V: Solver> SolverCtx<V> {
             out.source_time = input.source_time;
             out.recv_ns = input.recv_ns;
             out.parsed_ns = input.parsed_ns;
-            out.solve_start_ns = start;
+            out.solve_start_ns = match self.config.clock {
+                ClockMode::Live => start,
+                ClockMode::Fixed { .. } => input.recv_ns,
+            };
             out.solved_ns = 0;
             out.deformed_ns = 0;
             out.sent_ns = 0;
@@ -686,6 +801,10 @@ impl<V: Solver> SolverCtx<V> {
             out.deformed_ns = done;
             if out.solved_ns == 0 {
                 out.solved_ns = done;
+            }
+            if let ClockMode::Fixed { .. } = self.config.clock {
+                out.solved_ns = input.recv_ns;
+                out.deformed_ns = input.recv_ns;
             }
             match result {
                 Err(e) => {
@@ -750,10 +869,14 @@ impl EmitterCtx {
         let mut last_publish = clock::now_ns();
         loop {
             let mut newest: Option<SolvedFrame> = None;
-            while let Some(f) = self.out_cons.try_pop() {
-                if let Some(old) = newest.replace(f) {
-                    Counters::bump(&self.counters.superseded);
-                    self.recycle(old);
+            if self.config.lossless {
+                newest = self.out_cons.try_pop();
+            } else {
+                while let Some(f) = self.out_cons.try_pop() {
+                    if let Some(old) = newest.replace(f) {
+                        Counters::bump(&self.counters.superseded);
+                        self.recycle(old);
+                    }
                 }
             }
             let Some(mut frame) = newest else {
@@ -763,7 +886,7 @@ impl EmitterCtx {
                 thread::park_timeout(self.config.idle_park);
                 continue;
             };
-            frame.sent_ns = clock::now_ns();
+            frame.sent_ns = self.config.clock.stamp(frame.recv_ns);
             for (i, sink) in self.sinks.iter_mut().enumerate() {
                 if let Err(error) = sink.emit(&frame) {
                     self.counters
@@ -779,14 +902,16 @@ impl EmitterCtx {
             }
             let done = clock::now_ns();
             Counters::bump(&self.counters.emitted);
-            let (latency, solve) = &mut self.hists;
-            latency.saturating_record(done.saturating_sub(frame.recv_ns).max(1));
-            solve.saturating_record(
-                frame
-                    .deformed_ns
-                    .saturating_sub(frame.solve_start_ns)
-                    .max(1),
-            );
+            if self.config.clock == ClockMode::Live {
+                let (latency, solve) = &mut self.hists;
+                latency.saturating_record(done.saturating_sub(frame.recv_ns).max(1));
+                solve.saturating_record(
+                    frame
+                        .deformed_ns
+                        .saturating_sub(frame.solve_start_ns)
+                        .max(1),
+                );
+            }
             self.recycle(frame);
             if done.saturating_sub(last_publish) >= interval_ns {
                 last_publish = done;
