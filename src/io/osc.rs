@@ -18,9 +18,9 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
-use crate::pipeline::{Sink, SinkError, SolvedFrame};
+use crate::pipeline::{ClockMode, Sink, SinkError, SolvedFrame};
 use crate::wire::osc::{Description, FrameData, FramePacker, OscError, PackerConfig, PackerError};
 
 pub use crate::wire::osc::OscMode;
@@ -34,6 +34,9 @@ pub struct OscSinkConfig {
     pub packer: PackerConfig,
     /// How often the mesh description is repeated.
     pub description_interval: Duration,
+    /// Where `sent_unix_ns` comes from: the system clock ([`ClockMode::Live`]), or the log's
+    /// start plus `sent_ns` under a replay's fixed clock, so replayed OSC is byte-identical.
+    pub clock: ClockMode,
 }
 
 impl OscSinkConfig {
@@ -46,6 +49,7 @@ impl OscSinkConfig {
                 ..PackerConfig::default()
             },
             description_interval: Duration::from_secs(2),
+            clock: ClockMode::Live,
         }
     }
 }
@@ -149,6 +153,7 @@ pub struct OscSink {
     layout: Arc<AvatarLayout>,
     interval_ns: u64,
     last_description_ns: Option<u64>,
+    clock: ClockMode,
     counters: Arc<OscCounters>,
 }
 
@@ -203,6 +208,7 @@ impl OscSink {
             layout,
             interval_ns: u64::try_from(config.description_interval.as_nanos()).unwrap_or(u64::MAX),
             last_description_ns: None,
+            clock: config.clock,
             counters: Arc::new(OscCounters::default()),
         })
     }
@@ -258,9 +264,7 @@ impl Sink for OscSink {
             self.last_description_ns = Some(frame.sent_ns);
             desc = self.send_description();
         }
-        let unix = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        let unix = self.clock.unix_ns(frame.sent_ns);
         let data = FrameData {
             frame: frame.frame,
             model_generation: frame.model_generation,
