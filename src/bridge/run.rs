@@ -140,7 +140,9 @@ struct Parts {
     mask: Vec<u32>,
 }
 
-fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
+/// `pipeline` tells the sinks about a replay's lossless / fixed-clock mode (file sinks wait
+/// instead of dropping; OSC `sent_unix_ns` from the log's clock).
+fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, StartError> {
     let actor = Rig::load(&config.actor).map_err(StartError::Rig)?;
     let avatar = if config.avatar == config.actor {
         actor.clone()
@@ -174,6 +176,7 @@ fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
     });
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);
+        c.clock = pipeline.clock;
         c.packer = PackerConfig {
             prefix: config.osc_prefix.clone(),
             max_datagram: config.osc_max_datagram,
@@ -197,7 +200,8 @@ fn parts(config: &BridgeConfig) -> Result<Parts, StartError> {
             ),
             FileOutput::Jsonl(file) => FileSink::jsonl(file, &fp_names, layout, config.file_queue),
         }
-        .map_err(StartError::File)?;
+        .map_err(StartError::File)?
+        .lossless(pipeline.lossless);
         counters.files.push(sink.counters());
         sinks.push(Box::new(sink));
     }
@@ -242,7 +246,7 @@ impl Bridge {
         if config.serial.is_some() {
             return Self::start_serial_with(config, pipeline_config(config), |s| s);
         }
-        let p = parts(config)?;
+        let p = parts(config, &pipeline_config(config))?;
         let source = NatNetSource::connect(driver_config(config))
             .map_err(|e| StartError::Socket(e.to_string()))?;
         let source_counters = source.counters();
@@ -264,7 +268,7 @@ impl Bridge {
         V: Solver + Send + 'static,
         W: FnOnce(BridgeSolver) -> V,
     {
-        Self::spawn(parts(config)?, pipeline, source, wrap)
+        Self::spawn(parts(config, &pipeline)?, pipeline, source, wrap)
     }
 
     /// [`Bridge::start_with`] with a live NatNet source from the config.
@@ -277,7 +281,7 @@ impl Bridge {
         V: Solver + Send + 'static,
         W: FnOnce(BridgeSolver) -> V,
     {
-        let p = parts(config)?;
+        let p = parts(config, &pipeline)?;
         let source = NatNetSource::connect(driver_config(config))
             .map_err(|e| StartError::Socket(e.to_string()))?;
         let source_counters = source.counters();
@@ -302,7 +306,7 @@ impl Bridge {
                 "no serial device configured (serial.device / --serial)".into(),
             )));
         };
-        let mut p = parts(config)?;
+        let mut p = parts(config, &pipeline)?;
         let source = serial_src::open(settings).map_err(StartError::Serial)?;
         let unmapped = p.serial_unmapped.take().unwrap_or_default();
         let link = source.stats();

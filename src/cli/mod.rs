@@ -22,6 +22,7 @@ pub mod bench;
 pub mod demo;
 pub mod inspect;
 pub mod record;
+pub mod replay;
 pub mod run;
 pub mod score;
 
@@ -53,6 +54,8 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Run the live bridge: NatNet in, retargeted and deformed avatar out over OSC and to files.
     Run(Box<run::RunArgs>),
+    /// Replay a packet log or capture through the bridge (same options as run; --fixed-clock for byte-identical re-runs).
+    Replay(Box<replay::ReplayArgs>),
     /// Run simulator → bridge → OSC receiver on loopback and show live statistics (start here).
     Demo(demo::DemoArgs),
     /// Measure latency (per stage, against the null relay of this machine) and throughput of the bridge.
@@ -142,7 +145,11 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Inspect(args) => inspect::run(args.into_config()?, globals),
         Command::Score(args) => score::run(args.into_config()?, globals),
         Command::Record(args) => record::run(args.into_config()?, globals),
-        Command::Run(args) => run::run((*args).into_config()?, globals),
+        Command::Run(args) => {
+            let record = args.record.clone();
+            run::run_with((*args).into_config()?, record, globals)
+        }
+        Command::Replay(args) => replay::run((*args).into_config()?, globals),
         Command::Demo(args) => demo::run(args.into_config()?, globals),
         Command::Bench(args) => bench::run((*args).into_config()?, globals),
     }

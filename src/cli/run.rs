@@ -11,14 +11,19 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use clap::Args;
 
 use super::{CliError, Globals};
+use crate::bridge::config::TransportChoice;
 use crate::bridge::config::{parse_deadline, parse_osc, parse_output, RawDeadline};
-use crate::bridge::{Bridge, BridgeConfig, RawConfig};
+use crate::bridge::run::{driver_config, pipeline_config};
+use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig, StartError};
+use crate::io::record::{
+    LogChannel, LogConfig, NatNetInterface, RecordCounters, Recorder, Recording,
+};
 use crate::pipeline::{Event, Pipeline, Stats};
 
 /// The NatNet source flags, which `--serial`, `--baud` and `--serial-ids` exclude.
@@ -127,6 +132,11 @@ pub struct RunArgs {
     /// Stop after this many seconds (default: until Ctrl-C / SIGTERM). [run.duration_s]
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+
+    /// Also record every packet the bridge receives to this pcapng log (docs/logs.md), starting
+    /// with the server info; replay it with `facebridge replay`.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -333,8 +343,65 @@ pub(crate) fn supervise(
 
 /// Runs `facebridge run`.
 pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
+    run_with(config, None, globals)
+}
+
+/// Starts the bridge on a live NatNet source wrapped in a [`Recording`] to `path`.
+fn start_recording(
+    config: &BridgeConfig,
+    path: &std::path::Path,
+) -> Result<(Bridge, Arc<RecordCounters>), StartError> {
+    let driver = driver_config(config);
+    let source = NatNetSource::connect(driver).map_err(|e| StartError::Socket(e.to_string()))?;
+    let client_port = source.driver().command_addr().port();
+    let (data_dst, description) = match config.natnet.transport {
+        TransportChoice::Multicast { group, data_port } => (
+            group,
+            format!(
+                "natnet {} multicast {group}:{data_port}",
+                config.natnet.server
+            ),
+        ),
+        TransportChoice::Unicast => (
+            config.natnet.local,
+            format!("natnet {} unicast", config.natnet.server),
+        ),
+    };
+    let mut log = LogConfig::natnet(NatNetInterface {
+        server: *config.natnet.server.ip(),
+        client: config.natnet.local,
+        client_port,
+        data_dst,
+        description,
+    });
+    log.comment = Some(format!("facebridge run from {}", config.natnet.server));
+    let recorder = Recorder::start(path, &log)
+        .map_err(|e| StartError::Socket(format!("cannot write the packet log: {e}")))?;
+    let record_counters = recorder.counters();
+    let source_counters = source.counters();
+    let recording = Recording::new(source, recorder, LogChannel::NatNet).server_info_first();
+    let mut bridge = Bridge::start_with(config, pipeline_config(config), recording, |s| s)?;
+    bridge.counters.source = Some(source_counters);
+    Ok((bridge, record_counters))
+}
+
+/// Runs `facebridge run`, recording the received packets to `record` if given.
+pub fn run_with(
+    config: BridgeConfig,
+    record: Option<PathBuf>,
+    globals: Globals,
+) -> Result<(), CliError> {
     install_signal_handler();
-    let mut bridge = Bridge::start(&config).map_err(|e| {
+    if record.is_some() && config.serial.is_some() {
+        return Err(CliError::usage(
+            "--record: recording a serial source from `run` is not supported yet (record NatNet, or use the Recording wrapper with LogChannel::Serial)",
+        ));
+    }
+    let started = match &record {
+        Some(path) => start_recording(&config, path).map(|(b, c)| (b, Some(c))),
+        None => Bridge::start(&config).map(|b| (b, None)),
+    };
+    let (mut bridge, record_counters) = started.map_err(|e| {
         if e.is_config() {
             CliError::usage(e.to_string())
         } else {
@@ -344,6 +411,11 @@ pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
     let from = match &config.serial {
         Some(s) => format!("serial {} at {} baud", s.device, s.baud),
         None => format!("NatNet {}", config.natnet.server),
+    };
+    let rc = record_counters.clone();
+    let record_status = move || match &rc {
+        Some(c) => format!(" | record_dropped {}", c.stats().dropped),
+        None => String::new(),
     };
     eprintln!(
         "facebridge: bridging {from} → {} OSC destination(s), {} file output(s); Ctrl-C stops",
@@ -356,7 +428,11 @@ pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
         config.duration,
         config.stats_interval,
         globals.verbosity < 0,
-        || serial.as_ref().map(|s| s.short()).unwrap_or_default(),
+        || {
+            let mut s = serial.as_ref().map(|s| s.short()).unwrap_or_default();
+            s.push_str(&record_status());
+            s
+        },
     );
     let Bridge {
         pipeline, counters, ..
@@ -367,5 +443,21 @@ pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
         .map_err(|e| CliError::runtime(e.to_string()))?;
     println!("final: {final_stats}");
     println!("final: {counters}");
+    if let (Some(c), Some(path)) = (record_counters, &record) {
+        let r = c.stats();
+        println!(
+            "final: record {}: {} packets written, record_dropped {}, {} before the server info not recorded",
+            path.display(),
+            r.written,
+            r.dropped,
+            r.before_start
+        );
+        if let Some(e) = c.error() {
+            return Err(CliError::runtime(format!(
+                "packet log {}: {e}",
+                path.display()
+            )));
+        }
+    }
     Ok(())
 }

@@ -108,6 +108,7 @@ pub struct FileSink {
     errors_seen: u64,
     layout: SolvedLayout,
     what: PathBuf,
+    lossless: bool,
 }
 
 impl FileSink {
@@ -178,6 +179,7 @@ impl FileSink {
             errors_seen: 0,
             layout,
             what,
+            lossless: false,
         })
     }
 
@@ -246,6 +248,33 @@ impl FileSink {
         FileSink::spawn(file.to_path_buf(), layout, queue, w)
     }
 
+    /// Lossless mode (a replay's lossless pipeline, never a live run): when no buffer is free,
+    /// `emit` waits for the writer thread (yield, then 50 µs sleeps) instead of dropping the
+    /// frame, so every frame is written. It still drops and counts if the writer thread ended.
+    pub fn lossless(mut self, on: bool) -> FileSink {
+        self.lossless = on;
+        self
+    }
+
+    fn wait_for_buffer(&mut self) -> Option<SolvedFrame> {
+        let mut spins = 0u32;
+        loop {
+            if let Some(b) = self.free.try_pop() {
+                return Some(b);
+            }
+            if !self.lossless || self.writer.as_ref().is_none_or(|w| w.is_finished()) {
+                return None;
+            }
+            self.writer_thread.unpark();
+            spins += 1;
+            if spins < 64 {
+                thread::yield_now();
+            } else {
+                thread::sleep(Duration::from_micros(50));
+            }
+        }
+    }
+
     /// The sink's counters.
     pub fn counters(&self) -> Arc<FileCounters> {
         self.shared.counters.clone()
@@ -284,7 +313,9 @@ impl Sink for FileSink {
                 failures: 1,
             });
         }
-        let queued = match self.free.try_pop() {
+        let buffer = self.wait_for_buffer();
+        let c = &self.shared.counters;
+        let queued = match buffer {
             Some(mut buf) => {
                 copy_frame(&mut buf, frame);
                 // Cannot fail: there are as many buffers as ring slots.

@@ -451,6 +451,7 @@ pub struct RecordCounters {
     written: AtomicU64,
     bytes: AtomicU64,
     write_failed: AtomicU64,
+    before_start: AtomicU64,
     finished: AtomicBool,
     first_error: Mutex<Option<String>>,
 }
@@ -470,6 +471,9 @@ pub struct RecordStats {
     pub bytes: u64,
     /// Packets lost to a write error (after the first failure nothing more is written).
     pub write_failed: u64,
+    /// Packets forwarded but deliberately not recorded because they came before the first
+    /// command-channel packet (see [`Recording::server_info_first`]).
+    pub before_start: u64,
 }
 
 impl RecordCounters {
@@ -482,6 +486,7 @@ impl RecordCounters {
             written: self.written.load(Ordering::Relaxed),
             bytes: self.bytes.load(Ordering::Relaxed),
             write_failed: self.write_failed.load(Ordering::Relaxed),
+            before_start: self.before_start.load(Ordering::Relaxed),
         }
     }
 
@@ -760,6 +765,7 @@ pub struct Recording<S> {
     inner: S,
     recorder: Recorder,
     channel: LogChannel,
+    waiting_for_command: bool,
 }
 
 impl<S: PacketSource> Recording<S> {
@@ -769,7 +775,18 @@ impl<S: PacketSource> Recording<S> {
             inner,
             recorder,
             channel,
+            waiting_for_command: false,
         }
+    }
+
+    /// Starts the log at the first command-channel packet — the server info a live NatNet
+    /// source re-emits after the handshake — so a replay knows the version from the first
+    /// packet on, as with `facebridge record`. Packets before it (frames decoded with a
+    /// configured fallback version) are still forwarded, and counted in
+    /// [`RecordStats::before_start`] rather than recorded.
+    pub fn server_info_first(mut self) -> Self {
+        self.waiting_for_command = true;
+        self
     }
 
     /// The recorder (for its counters or to inject a packet).
@@ -794,6 +811,14 @@ impl<S: PacketSource> Recording<S> {
 impl<S: PacketSource> PacketSource for Recording<S> {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
         let rx = self.inner.next_packet(buf)?;
+        if self.waiting_for_command {
+            if rx.kind != PacketKind::Command {
+                let c = &self.recorder.counters;
+                c.before_start.fetch_add(1, Ordering::Relaxed);
+                return Ok(rx);
+            }
+            self.waiting_for_command = false;
+        }
         let len = rx.len.min(buf.len());
         self.recorder
             .record(self.channel, rx.kind, rx.recv_ns, &buf[..len]);

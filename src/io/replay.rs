@@ -140,6 +140,7 @@ pub struct ReplayLog {
     stopped: Option<Stopped>,
     stats: LoadStats,
     version: Option<Version>,
+    start_unix_ns: u64,
 }
 
 impl ReplayLog {
@@ -155,6 +156,7 @@ impl ReplayLog {
             stopped: None,
             stats: LoadStats::default(),
             version: None,
+            start_unix_ns: 0,
         };
         let mut first: Option<Duration> = None;
         for event in reader {
@@ -240,6 +242,7 @@ impl ReplayLog {
                 stats: log.stats,
             });
         }
+        log.start_unix_ns = first.map_or(0, |t| u64::try_from(t.as_nanos()).unwrap_or(u64::MAX));
         // Keep times monotonic so waiting never goes backwards.
         let mut last = 0;
         for p in &mut log.packets {
@@ -277,6 +280,11 @@ impl ReplayLog {
     /// The NatNet version of the first server info in the log.
     pub fn natnet_version(&self) -> Option<Version> {
         self.version
+    }
+
+    /// Unix time (ns) of the first packet: what a fixed clock's `recv_ns` = 0 stands for.
+    pub fn start_unix_ns(&self) -> u64 {
+        self.start_unix_ns
     }
 
     /// Time of the last packet (nanoseconds since the first).

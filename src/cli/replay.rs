@@ -1,0 +1,382 @@
+//! `facebridge replay`: play a packet log (a `facebridge record` / `run --record` log, or a
+//! tcpdump / Wireshark capture of Motive traffic) through the same bridge as `facebridge run` —
+//! same rigs, solver, OSC destinations and file outputs — with the [`Replay`] source in place of
+//! the live NatNet connection.
+//!
+//! * `--speed 1|N|max`, `--loop`, `--from S`, `--to S`: see [`crate::io::replay`].
+//! * `--fixed-clock`: a deterministic re-run. The replay stamps `recv_ns` with log time, the
+//!   pipeline runs lossless (back-pressure instead of latest-wins: every decoded frame is solved
+//!   and sent, in order) with [`ClockMode::Fixed`] (every pipeline stamp is the frame's
+//!   `recv_ns`; OSC `sent_unix_ns` is the log's start plus it) and no deadline, so two replays
+//!   of one log write byte-identical OSC datagrams, JSON lines and OBJ files
+//!   (`tests/logs_determinism.rs`). Live runs never use this mode.
+//! * A log cut short or damaged replays up to the damage; the command then says where it
+//!   stopped and **exits 1** (after writing everything before it), so a script notices.
+//! * A log with no face in it (its marker sets have no member the actor rig maps, like the
+//!   bundled Motive session capture) replays to the end with every frame counted as refused by
+//!   the decoder, and the summary says so; that is not an error of the replay (exit 0).
+//!
+//! A progress bar (indicatif) shows the position in the log on a terminal; it is hidden when
+//! stderr is not a TTY, where a statistics line is printed about once a second instead.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+
+use super::run::{install_signal_handler, interrupted, stats_line, RunArgs};
+use super::{CliError, Globals};
+use crate::bridge::run::pipeline_config;
+use crate::bridge::{Bridge, BridgeConfig};
+use crate::io::replay::{
+    LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, ReplayProgress, Speed,
+};
+use crate::pipeline::{ClockMode, Deadline, Event, Stats};
+
+/// Raw flags of `facebridge replay`: the log, how to play it, and `run`'s bridge options.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The pcap/pcapng file to replay.
+    #[arg(value_name = "LOG")]
+    pub log: PathBuf,
+
+    /// Replay speed: 1 = as recorded, N = N times faster, `max` = back to back.
+    #[arg(long, value_name = "1|N|max", default_value = "1")]
+    pub speed: String,
+
+    /// Start again after the last packet, until Ctrl-C or --duration.
+    #[arg(long = "loop")]
+    pub looped: bool,
+
+    /// Start this many seconds after the log's first packet (the handshake before it is still
+    /// delivered first).
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+
+    /// Stop this many seconds after the log's first packet.
+    #[arg(long, value_name = "S")]
+    pub to: Option<f64>,
+
+    /// Deterministic re-run: log-time clock, lossless pipeline, no deadline (byte-identical
+    /// output across replays; latency figures are not measured).
+    #[arg(long)]
+    pub fixed_clock: bool,
+
+    /// UDP command port of NatNet in the log (1510 in facebridge logs and Motive captures).
+    #[arg(long, value_name = "PORT", default_value_t = crate::io::record::LOG_COMMAND_PORT)]
+    pub log_command_port: u16,
+
+    /// UDP data port of NatNet in the log.
+    #[arg(long, value_name = "PORT", default_value_t = crate::io::record::LOG_DATA_PORT)]
+    pub log_data_port: u16,
+
+    #[command(flatten)]
+    pub bridge: RunArgs,
+}
+
+/// Validated configuration of `facebridge replay`.
+#[derive(Debug, Clone)]
+pub struct ReplayConfig {
+    pub log: PathBuf,
+    pub load: LoadOptions,
+    pub replay: ReplayOptions,
+    pub bridge: BridgeConfig,
+}
+
+fn seconds(flag: &str, s: f64) -> Result<Duration, CliError> {
+    if s.is_finite() && s >= 0.0 {
+        Ok(Duration::from_secs_f64(s))
+    } else {
+        Err(CliError::usage(format!(
+            "{flag} {s}: expected seconds (>= 0) from the log's first packet"
+        )))
+    }
+}
+
+impl ReplayArgs {
+    /// Checks the flags; every error names the flag and what was expected.
+    pub fn into_config(self) -> Result<ReplayConfig, CliError> {
+        if self.bridge.record.is_some() {
+            return Err(CliError::usage(
+                "--record: only for `facebridge run` (a replay reads a log; copy the file instead)",
+            ));
+        }
+        let speed: Speed = self
+            .speed
+            .parse()
+            .map_err(|e| CliError::usage(format!("--speed: {e}")))?;
+        let from = self.from.map(|s| seconds("--from", s)).transpose()?;
+        let to = self.to.map(|s| seconds("--to", s)).transpose()?;
+        if let (Some(f), Some(t)) = (from, to) {
+            if t <= f {
+                return Err(CliError::usage(format!(
+                    "--to {}: expected a time after --from {}",
+                    t.as_secs_f64(),
+                    f.as_secs_f64()
+                )));
+            }
+        }
+        if self.log_command_port == 0
+            || self.log_data_port == 0
+            || self.log_command_port == self.log_data_port
+        {
+            return Err(CliError::usage(
+                "--log-command-port/--log-data-port: expected two different ports 1..=65535",
+            ));
+        }
+        let explicit_deadline = self.bridge.deadline_ms.clone();
+        let mut bridge = self.bridge.into_config()?;
+        if self.fixed_clock {
+            if let Some(d) = explicit_deadline.filter(|d| d != "none") {
+                return Err(CliError::usage(format!(
+                    "--deadline-ms {d}: a --fixed-clock replay has no deadline (frames are never dropped); leave it out or say `none`"
+                )));
+            }
+            bridge.deadline = Deadline::None;
+        }
+        Ok(ReplayConfig {
+            log: self.log,
+            load: LoadOptions {
+                command_port: self.log_command_port,
+                data_port: self.log_data_port,
+            },
+            replay: ReplayOptions {
+                speed,
+                looped: self.looped,
+                from,
+                to,
+                clock: if self.fixed_clock {
+                    ReplayClock::Log
+                } else {
+                    ReplayClock::Live
+                },
+                ..ReplayOptions::default()
+            },
+            bridge,
+        })
+    }
+}
+
+/// How many distinct decoder refusals a summary keeps.
+pub const MAX_REFUSALS: usize = 4;
+
+/// What a replay did.
+#[derive(Debug)]
+pub struct ReplaySummary {
+    /// Final pipeline statistics.
+    pub stats: Stats,
+    /// Packets handed to the pipeline.
+    pub packets: u64,
+    /// Completed loop passes.
+    pub passes: u64,
+    /// The decoder's distinct refusals (up to [`MAX_REFUSALS`], as reported by the pipeline's
+    /// rate-limited events; frame numbers do not make a refusal distinct).
+    pub refusals: Vec<String>,
+    /// Where loading stopped at damage: a message naming the file and the offset.
+    pub damaged: Option<String>,
+    /// Counters of the solver and sinks, formatted.
+    pub counters: String,
+}
+
+/// Replays until the log ends, `duration`, or `stop` returns true. Used by [`run`] (with Ctrl-C
+/// as `stop`) and by tests.
+pub fn replay(
+    config: &ReplayConfig,
+    quiet: bool,
+    stop: &dyn Fn() -> bool,
+) -> Result<ReplaySummary, CliError> {
+    let log = ReplayLog::load(&config.log, config.load)
+        .map_err(|e| CliError::runtime(format!("cannot replay: {e}")))?;
+    let damaged = log.stopped().map(|s| {
+        format!(
+            "{}: damaged at byte {} after {} records ({}); replayed everything before it",
+            config.log.display(),
+            s.offset,
+            s.records_read,
+            s.reason
+        )
+    });
+    if let Some(d) = &damaged {
+        tracing::warn!("{d}");
+    }
+    let log = Arc::new(log);
+    let replay = Replay::new(log.clone(), config.replay);
+    let progress = replay.progress();
+    let per_pass = replay.packets_per_pass() as u64;
+    let fixed = config.replay.clock == ReplayClock::Log;
+    let mut pipeline = pipeline_config(&config.bridge);
+    if fixed {
+        let from_ns = config
+            .replay
+            .from
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        pipeline.deadline = Deadline::None;
+        pipeline.lossless = true;
+        pipeline.clock = ClockMode::Fixed {
+            unix_at_zero_ns: log.start_unix_ns().saturating_add(from_ns),
+        };
+    }
+    let mut bridge = Bridge::start_with(&config.bridge, pipeline, replay, |s| s).map_err(|e| {
+        if e.is_config() {
+            CliError::usage(e.to_string())
+        } else {
+            CliError::runtime(e.to_string())
+        }
+    })?;
+    tracing::info!(
+        "replaying {} ({} packets per pass, NatNet {}) → {} OSC destination(s), {} file output(s)",
+        config.log.display(),
+        per_pass,
+        log.natnet_version()
+            .map_or_else(|| "version unknown".to_string(), |v| v.to_string()),
+        config.bridge.osc.len(),
+        config.bridge.files.len()
+    );
+    let (stats, refusals) = supervise(&mut bridge, config, &progress, per_pass, quiet, stop);
+    let Bridge {
+        pipeline, counters, ..
+    } = bridge;
+    drop(stats);
+    let stats = pipeline
+        .wait()
+        .map_err(|e| CliError::runtime(e.to_string()))?;
+    Ok(ReplaySummary {
+        stats,
+        packets: progress.packets.load(Ordering::Relaxed),
+        passes: progress.passes.load(Ordering::Relaxed),
+        refusals,
+        damaged,
+        counters: counters.to_string(),
+    })
+}
+
+fn supervise(
+    bridge: &mut Bridge,
+    config: &ReplayConfig,
+    progress: &ReplayProgress,
+    per_pass: u64,
+    quiet: bool,
+    stop: &dyn Fn() -> bool,
+) -> (Stats, Vec<String>) {
+    let started = Instant::now();
+    let tty = std::io::stderr().is_terminal();
+    let bar = (tty && !quiet).then(|| {
+        let b = if config.replay.looped {
+            indicatif::ProgressBar::new_spinner()
+        } else {
+            indicatif::ProgressBar::new(per_pass)
+        };
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{bar:30}] {pos}/{len} packets {elapsed} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        b.enable_steady_tick(Duration::from_millis(250));
+        b
+    });
+    let mut refusals = Vec::new();
+    let mut warned = [false; 4];
+    let mut last = Instant::now();
+    let mut prev_emitted = 0;
+    let interval = config.bridge.stats_interval;
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        drain(bridge, &mut refusals, &mut warned);
+        if let Some(b) = &bar {
+            let done = progress.packets.load(Ordering::Relaxed);
+            let passes = progress.passes.load(Ordering::Relaxed);
+            b.set_position(done.saturating_sub(passes * per_pass));
+        }
+        if stop()
+            || bridge.pipeline.is_finished()
+            || config
+                .bridge
+                .duration
+                .is_some_and(|d| started.elapsed() >= d)
+        {
+            break;
+        }
+        if last.elapsed() >= interval {
+            let dt = last.elapsed().as_secs_f64();
+            last = Instant::now();
+            let s = bridge.pipeline.stats();
+            let pos = progress.position_ns.load(Ordering::Relaxed) as f64 / 1e9;
+            let line = format!("{} | log {pos:.2} s", stats_line(&s, prev_emitted, dt));
+            prev_emitted = s.emitted;
+            match &bar {
+                Some(b) => b.set_message(line),
+                None if !quiet => eprintln!("{line}"),
+                None => {}
+            }
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    bridge.pipeline.stopper().stop();
+    while !bridge.pipeline.is_finished() {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drain(bridge, &mut refusals, &mut warned);
+    (bridge.pipeline.stats(), refusals)
+}
+
+/// Logs pipeline events (the first of each kind as a warning) and keeps the distinct decoder
+/// refusals for the summary.
+fn drain(bridge: &Bridge, refusals: &mut Vec<String>, warned: &mut [bool; 4]) {
+    let key = |s: &str| -> String { s.chars().filter(|c| !c.is_ascii_digit()).collect() };
+    while let Ok(ev) = bridge.pipeline.events().try_recv() {
+        let k = match ev {
+            Event::Malformed { .. } => {
+                let text = ev.to_string();
+                let k = key(&text);
+                if refusals.len() < MAX_REFUSALS && !refusals.iter().any(|r| key(r) == k) {
+                    refusals.push(text);
+                }
+                0
+            }
+            Event::Source(_) => 1,
+            Event::SolveFailed { .. } => 2,
+            Event::SinkFailed { .. } => 3,
+            Event::SourceEnded => continue,
+        };
+        if warned[k] {
+            tracing::debug!("{ev}");
+        } else {
+            warned[k] = true;
+            tracing::warn!("{ev} (further events of this kind at debug level)");
+        }
+    }
+}
+
+/// Runs `facebridge replay`.
+pub fn run(config: ReplayConfig, globals: Globals) -> Result<(), CliError> {
+    install_signal_handler();
+    let s = replay(&config, globals.verbosity < 0, &interrupted)?;
+    println!(
+        "replayed {} packets ({} complete loop passes) from {}",
+        s.packets,
+        s.passes,
+        config.log.display()
+    );
+    println!("final: {}", s.stats);
+    println!("final: {}", s.counters);
+    if s.stats.emitted == 0 && s.stats.malformed > 0 {
+        println!(
+            "no frame reached the outputs: the decoder refused {} packet(s) of the log:",
+            s.stats.malformed
+        );
+        for r in &s.refusals {
+            println!("  {r}");
+        }
+    }
+    match s.damaged {
+        Some(d) => Err(CliError::runtime(d)),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,320 @@
+//! `facebridge replay --fixed-clock` is deterministic: the same log replayed twice at
+//! `--speed max` gives byte-identical OSC datagrams, JSON lines and OBJ files. Also: a damaged
+//! log through `replay` (replays up to the damage, says where, exits 1), and a real Motive
+//! capture whose marker sets are not a face (a counted outcome, not a crash).
+//!
+//! Loopback only (127.0.0.1, ephemeral ports), bounded waits.
+
+use std::collections::BTreeMap;
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use facebridge::cli::replay::{replay, ReplayArgs, ReplayConfig};
+use facebridge::cli::run::RunArgs;
+use facebridge::io::record::{LogChannel, LogConfig, LogWriter, NatNetInterface};
+use facebridge::pipeline::PacketKind;
+use facebridge::sim::natnet::{ServerConfig, ServerCore, SimConfig, TICKS_PER_SECOND};
+
+const T0_NS: u64 = 1_765_000_000_000_000_000;
+const RATE: u64 = 120;
+
+/// A simulator take written with `LogWriter`: server info, model definitions, `frames` frames
+/// of the ICT face performance at 120 Hz (the simulator's sans-IO core, so the log is the same
+/// on every run).
+fn sim_take(path: &Path, frames: u64) {
+    let performance = SimConfig {
+        rate_hz: RATE as f64,
+        ..SimConfig::default()
+    }
+    .load_performance()
+    .unwrap();
+    let mut core = ServerCore::new(
+        ServerConfig {
+            multicast: false,
+            ..ServerConfig::default()
+        },
+        performance,
+    )
+    .unwrap();
+    let config = LogConfig::natnet(NatNetInterface::loopback("natnet 127.0.0.1:1510 unicast"));
+    let mut w = LogWriter::create(path, &config).unwrap();
+    let t = |ns: u64| Duration::from_nanos(T0_NS + ns);
+    w.write_packet(
+        LogChannel::NatNet,
+        PacketKind::Command,
+        t(0),
+        core.server_info_bytes(),
+        None,
+    )
+    .unwrap();
+    w.write_packet(
+        LogChannel::NatNet,
+        PacketKind::Command,
+        t(1_000_000),
+        core.model_def_bytes(),
+        None,
+    )
+    .unwrap();
+    let mut buf = vec![0u8; 65_536];
+    for i in 0..frames {
+        let ns = 2_000_000 + i * 1_000_000_000 / RATE;
+        let ticks = (T0_NS + ns) / (1_000_000_000 / TICKS_PER_SECOND);
+        core.prepare_frame(i, ticks, ticks);
+        let n = core.emit_frame(ticks, &mut buf).unwrap();
+        w.write_packet(LogChannel::NatNet, PacketKind::Data, t(ns), &buf[..n], None)
+            .unwrap();
+    }
+    w.into_inner().unwrap();
+}
+
+/// Captures raw datagrams on 127.0.0.1 until stopped.
+struct Capture {
+    addr: String,
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<Vec<Vec<u8>>>,
+}
+
+impl Capture {
+    fn start() -> Capture {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let s2 = socket2::SockRef::from(&sock);
+        let _ = s2.set_recv_buffer_size(8 << 20);
+        let addr = sock.local_addr().unwrap().to_string();
+        let stop = Arc::new(AtomicBool::new(false));
+        let st = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut got = Vec::new();
+            let mut buf = vec![0u8; 65_536];
+            let mut idle_after_stop = 0;
+            loop {
+                match sock.recv(&mut buf) {
+                    Ok(n) => got.push(buf[..n].to_vec()),
+                    Err(_) => {
+                        if st.load(Ordering::Acquire) {
+                            idle_after_stop += 1;
+                            if idle_after_stop >= 5 {
+                                break;
+                            }
+                        }
+                    }
+                }
+            }
+            got
+        });
+        Capture { addr, stop, thread }
+    }
+
+    fn stop(self) -> Vec<Vec<u8>> {
+        self.stop.store(true, Ordering::Release);
+        self.thread.join().unwrap()
+    }
+}
+
+fn args(log: &Path, extra: &[String], bridge: RunArgs) -> ReplayConfig {
+    let mut a = ReplayArgs {
+        log: log.to_path_buf(),
+        speed: "max".into(),
+        looped: false,
+        from: None,
+        to: None,
+        fixed_clock: false,
+        log_command_port: 1510,
+        log_data_port: 1511,
+        bridge,
+    };
+    for e in extra {
+        match e.as_str() {
+            "--fixed-clock" => a.fixed_clock = true,
+            other => panic!("unknown {other}"),
+        }
+    }
+    a.into_config().unwrap()
+}
+
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let e = e.unwrap();
+        out.insert(
+            e.file_name().to_string_lossy().into_owned(),
+            std::fs::read(e.path()).unwrap(),
+        );
+    }
+    out
+}
+
+struct Output {
+    osc: Vec<Vec<u8>>,
+    jsonl: Vec<u8>,
+    obj: BTreeMap<String, Vec<u8>>,
+    emitted: u64,
+}
+
+fn replay_once(log: &Path, dir: &Path, run: usize) -> Output {
+    let cap = Capture::start();
+    let jsonl = dir.join(format!("run{run}.jsonl"));
+    let obj = dir.join(format!("obj{run}"));
+    let bridge = RunArgs {
+        osc: vec![format!("{}=fp", cap.addr)],
+        out: vec![
+            format!("jsonl:{}", jsonl.display()),
+            format!("obj:{}", obj.display()),
+        ],
+        ..RunArgs::default()
+    };
+    let config = args(log, &["--fixed-clock".into()], bridge);
+    let s = replay(&config, true, &|| false).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let osc = cap.stop();
+    assert!(s.damaged.is_none());
+    assert_eq!(s.stats.superseded, 0, "{}", s.stats);
+    assert_eq!(s.stats.late, 0, "{}", s.stats);
+    assert_eq!(s.stats.sink_errors, 0, "{}", s.stats);
+    Output {
+        osc,
+        jsonl: std::fs::read(&jsonl).unwrap(),
+        obj: files(&obj),
+        emitted: s.stats.emitted,
+    }
+}
+
+#[test]
+fn fixed_clock_replays_are_byte_identical_in_osc_jsonl_and_obj() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("sim.pcapng");
+    let frames = 60;
+    sim_take(&log, frames);
+    let a = replay_once(&log, dir.path(), 1);
+    let b = replay_once(&log, dir.path(), 2);
+    // Every frame of the take reached every output (lossless pipeline).
+    assert_eq!(a.emitted, frames);
+    assert_eq!(a.obj.len() as u64, frames);
+    assert_eq!(
+        a.jsonl.iter().filter(|&&c| c == b'\n').count() as u64,
+        frames
+    );
+    assert!(a.osc.len() as u64 >= frames);
+    // … and byte for byte the same both times.
+    assert_eq!(a.emitted, b.emitted);
+    assert!(a.jsonl == b.jsonl, "JSON lines differ between replays");
+    assert_eq!(
+        a.obj.keys().collect::<Vec<_>>(),
+        b.obj.keys().collect::<Vec<_>>()
+    );
+    for (k, v) in &a.obj {
+        assert!(&b.obj[k] == v, "{k} differs between replays");
+    }
+    assert_eq!(a.osc.len(), b.osc.len());
+    for (i, (x, y)) in a.osc.iter().zip(&b.osc).enumerate() {
+        assert!(x == y, "OSC datagram {i} differs between replays");
+    }
+    // The stamps are log-derived: the first frame was received 2 ms after the first packet.
+    let first = std::str::from_utf8(&a.jsonl)
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(first).unwrap();
+    assert_eq!(v["time"]["recv_ns"].as_u64(), Some(2_000_000));
+    assert_eq!(v["time"]["sent_ns"].as_u64(), Some(2_000_000));
+}
+
+fn copy_cut(src: &Path, dst: &Path, len: usize) {
+    let bytes = std::fs::read(src).unwrap();
+    std::fs::write(dst, &bytes[..len]).unwrap();
+}
+
+#[test]
+fn a_damaged_log_replays_up_to_the_damage_and_says_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("sim.pcapng");
+    sim_take(&log, 40);
+    let full = std::fs::metadata(&log).unwrap().len() as usize;
+    let cut = dir.path().join("cut.pcapng");
+    // Cut inside the last third: the frames before the damage all come out.
+    copy_cut(&log, &cut, full * 2 / 3 + 7);
+    let jsonl = dir.path().join("cut.jsonl");
+    let bridge = RunArgs {
+        out: vec![format!("jsonl:{}", jsonl.display())],
+        ..RunArgs::default()
+    };
+    let config = args(&cut, &["--fixed-clock".into()], bridge);
+    let s = replay(&config, true, &|| false).unwrap();
+    let damaged = s.damaged.expect("damage reported");
+    assert!(damaged.contains("cut.pcapng"), "{damaged}");
+    assert!(damaged.contains("damaged at byte"), "{damaged}");
+    let loaded = facebridge::io::replay::ReplayLog::load(&cut, Default::default()).unwrap();
+    let frames_before = loaded
+        .packets()
+        .iter()
+        .filter(|p| p.kind == PacketKind::Data)
+        .count() as u64;
+    assert!(frames_before > 10 && frames_before < 40);
+    assert_eq!(s.stats.emitted, frames_before, "{}", s.stats);
+    let lines = std::fs::read_to_string(&jsonl).unwrap().lines().count() as u64;
+    assert_eq!(lines, frames_before);
+
+    // The binary exits 1 and names where it stopped, after writing the outputs.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args([
+            "replay",
+            cut.to_str().unwrap(),
+            "--speed",
+            "max",
+            "--fixed-clock",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("damaged at byte"), "{err}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("final:"), "{stdout}");
+}
+
+fn motive_capture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/natnet/motive-2.1.0-natnet-3.0-session.pcapng")
+}
+
+#[test]
+fn a_real_motive_capture_without_a_face_is_a_counted_outcome() {
+    let config = args(&motive_capture(), &[], RunArgs::default());
+    let s = replay(&config, true, &|| false).unwrap();
+    assert!(s.damaged.is_none());
+    assert!(s.packets > 0);
+    assert_eq!(s.stats.emitted, 0, "{}", s.stats);
+    assert_eq!(s.stats.received, s.stats.accounted(), "{}", s.stats);
+    assert!(s.stats.malformed > 0, "{}", s.stats);
+    // Why: the log's marker sets ("RaceQuad", "all") have no member the face rig maps.
+    assert!(
+        s.refusals.iter().any(|r| r.contains("no marker set")),
+        "{:?}",
+        s.refusals
+    );
+
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_facebridge"))
+        .args([
+            "replay",
+            motive_capture().to_str().unwrap(),
+            "--speed",
+            "max",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("no frame reached the outputs"), "{stdout}");
+    assert!(stdout.contains("no marker set"), "{stdout}");
+}
