@@ -11,6 +11,9 @@
 //! on the writer thread are counted ([`FileCounters::errors`]), logged (first one and then every
 //! 1000th) and surface as a `SinkError` on the next `emit` and on `finish`.
 //!
+//! Under a replay's lossless pipeline ([`FileSink::lossless`], never in a live run) `emit` waits
+//! for the writer instead of dropping, so a deterministic replay writes every frame.
+//!
 //! # Formats
 //! * **OBJ** (`frame_000123.obj` in the directory, numbered by the source frame number): the
 //!   whole avatar mesh in metres, Y-up (the rig loader's frame), with the mask vertices at their
