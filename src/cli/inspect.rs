@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use serde_json::{json, Value};
 
-use super::{CliError, Globals};
+use super::{natnet_version_flag, CliError, Globals};
 use crate::io::capture::{detect_format, read_raw, CaptureEvent, CaptureReader, FileFormat};
 use crate::io::natnet::{DriverConfig, NatNetDriver};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
@@ -123,20 +123,7 @@ pub struct InspectConfig {
 impl InspectArgs {
     /// Checks the flags; every error names the flag and what was expected.
     pub fn into_config(self) -> Result<InspectConfig, CliError> {
-        let version = match &self.natnet_version {
-            None => None,
-            Some(s) => {
-                let v: Version = s
-                    .parse()
-                    .map_err(|e| CliError::usage(format!("--natnet-version: {e}")))?;
-                if !v.is_supported() {
-                    return Err(CliError::usage(format!(
-                        "--natnet-version {v}: supported versions are 2.5 to 4.x"
-                    )));
-                }
-                Some(v)
-            }
-        };
+        let version = natnet_version_flag(self.natnet_version.as_deref())?;
         let ports = if self.ports.is_empty() {
             vec![DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT]
         } else {

@@ -154,3 +154,20 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench(args) => bench::run((*args).into_config()?, globals),
     }
 }
+
+/// Parses a `--natnet-version X.Y` flag: `None` when absent, a usage error naming the flag when the
+/// text is not a version or the version is outside what the decoder supports (2.5 to 4.x).
+pub(crate) fn natnet_version_flag(
+    flag: Option<&str>,
+) -> Result<Option<crate::wire::natnet::Version>, CliError> {
+    let Some(s) = flag else { return Ok(None) };
+    let v: crate::wire::natnet::Version = s
+        .parse()
+        .map_err(|e| CliError::usage(format!("--natnet-version: {e}")))?;
+    if !v.is_supported() {
+        return Err(CliError::usage(format!(
+            "--natnet-version {v}: supported versions are 2.5 to 4.x"
+        )));
+    }
+    Ok(Some(v))
+}

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 
-use super::{CliError, Globals};
+use super::{natnet_version_flag, CliError, Globals};
 use crate::io::natnet::{DriverConfig, NatNetDriver};
 use crate::io::record::{LogChannel, LogConfig, NatNetInterface, RecordStats, Recorder};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
@@ -95,20 +95,7 @@ fn seconds(flag: &str, s: f64) -> Result<Duration, CliError> {
 impl RecordArgs {
     /// Checks the flags; every error names the flag and what was expected.
     pub fn into_config(self) -> Result<RecordConfig, CliError> {
-        let version = match &self.natnet_version {
-            None => None,
-            Some(s) => {
-                let v: Version = s
-                    .parse()
-                    .map_err(|e| CliError::usage(format!("--natnet-version: {e}")))?;
-                if !v.is_supported() {
-                    return Err(CliError::usage(format!(
-                        "--natnet-version {v}: supported versions are 2.5 to 4.x"
-                    )));
-                }
-                Some(v)
-            }
-        };
+        let version = natnet_version_flag(self.natnet_version.as_deref())?;
         let local = match self.local {
             Some(l) => l,
             None if self.server.is_loopback() => Ipv4Addr::LOCALHOST,
