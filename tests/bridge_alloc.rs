@@ -7,9 +7,9 @@
 //! The source replays frames encoded by the simulator's sans-IO core (server info and model
 //! definitions first, as a NatNet server sends them), so the test needs no timing.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+mod common;
+
+use std::sync::atomic::Ordering;
 
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::run::pipeline_config;
@@ -20,51 +20,10 @@ use facebridge::pipeline::{
 use facebridge::sim::natnet::{ServerConfig, ServerCore};
 use facebridge::sim::performance::{Performance, PerformanceConfig};
 
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static PIPELINE_THREAD: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.load(Ordering::Relaxed) && PIPELINE_THREAD.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
-// `System`'s guarantees hold; the counting only touches atomics and a const-initialised
-// thread-local `Cell<bool>` (no allocation, no destructor, `try_with` tolerates teardown).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use common::alloc;
 
 fn mark(_: Role) {
-    PIPELINE_THREAD.with(|c| c.set(true));
+    alloc::opt_in();
 }
 
 const WARMUP: u64 = 300;
@@ -95,10 +54,10 @@ impl PacketSource for CoreSource {
             _ => {
                 let i = step - 2;
                 if i == WARMUP {
-                    ARMED.store(true, Ordering::SeqCst);
+                    alloc::arm();
                 }
                 if i == FRAMES {
-                    ARMED.store(false, Ordering::SeqCst);
+                    alloc::disarm();
                     return Err(SourceError::End);
                 }
                 // ~2 kHz: fast, but slow enough for the solver to keep up most of the time.
@@ -153,7 +112,7 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     // Occlusions happened and were held (the gap path ran while armed).
     assert!(solver.held_points.load(Ordering::Relaxed) > 0);
     assert_eq!(
-        ALLOCS.load(Ordering::SeqCst),
+        alloc::opted_in(),
         0,
         "allocations on the frame path: {stats}"
     );

@@ -1,46 +1,13 @@
 //! The per-frame geometry paths allocate nothing: RBF `map_into`, head stabilisation, the
 //! composite retargeter and LBS `deform_into` run many frames under a counting allocator.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
 
+use common::alloc;
 use facebridge::deform::{cluster, ClusterInput, ClusterOptions, Lbs};
 use facebridge::retarget::{Rbf, RbfOptions, RetargetOutput, Retargeter, Stabilizer};
 use facebridge::rig::Mesh;
 use glam::{Quat, Vec3};
-
-thread_local! {
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to the system allocator, which upholds the
-// GlobalAlloc contract; the only addition is a thread-local counter bump (const-initialised, so
-// touching it never allocates, and `try_with` tolerates thread teardown).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same layout the caller gave us.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: ptr was allocated by System with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCS.with(|c| c.get())
-}
 
 fn grid(n: usize) -> Mesh {
     let mut positions = Vec::new();
@@ -103,7 +70,7 @@ fn per_frame_paths_do_not_allocate() {
     let mut full = vec![Vec3::ZERO; mesh.positions.len()];
     let mut masked = vec![Vec3::ZERO; lbs.mask().len()];
 
-    let before = allocations();
+    let before = alloc::this_thread();
     for f in 0..500 {
         let t = f as f32 * 0.01;
         let pose = Quat::from_rotation_y(t.sin() * 0.3);
@@ -126,7 +93,7 @@ fn per_frame_paths_do_not_allocate() {
         lbs.deform_mask_into(&out.displacements, &mut masked)
             .unwrap();
     }
-    let during = allocations() - before;
+    let during = alloc::this_thread() - before;
     assert_eq!(during, 0, "per-frame paths allocated {during} times");
     // And the work was real: the mesh moved.
     assert!(full
@@ -134,8 +101,8 @@ fn per_frame_paths_do_not_allocate() {
         .zip(&mesh.positions)
         .any(|(a, b)| a.distance(*b) > 1e-4));
     // The counter does count (so the zero above means something).
-    let probe = allocations();
+    let probe = alloc::this_thread();
     let v: Vec<u64> = Vec::with_capacity(std::hint::black_box(16));
     drop(v);
-    assert!(allocations() > probe);
+    assert!(alloc::this_thread() > probe);
 }

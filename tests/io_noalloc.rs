@@ -2,10 +2,10 @@
 //! allocations made on the test thread while it feeds frames to the sans-IO client and while
 //! the socket driver receives frames over loopback.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
+
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -15,55 +15,7 @@ use facebridge::wire::natnet::{
     FrameRepr, Header, LabeledMarker, MessageId, Sender, ServerExt, ServerInfo, Version,
 };
 
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer; the
-// counting only touches an atomic and a const-initialised thread-local `Cell<bool>`.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System` with `layout`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: `ptr` came from `System` with `layout`; same contract as our caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Counts allocations made by `f` on this thread.
-fn count<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    let before = ALLOCS.load(Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
-    let r = f();
-    ARMED.with(|a| a.set(false));
-    (r, ALLOCS.load(Ordering::Relaxed) - before)
-}
+use common::alloc;
 
 const V: Version = Version::new(3, 0);
 
@@ -112,7 +64,7 @@ fn sans_io_client_frame_path_does_not_allocate() {
     while c.poll_transmit(t0, &mut tx).is_some() {}
     while c.poll_event().is_some() {}
     let frames: Vec<Vec<u8>> = (0..2000).map(frame).collect();
-    let (delivered, allocs) = count(|| {
+    let (delivered, allocs) = alloc::on_this_thread(|| {
         let mut delivered = 0;
         for (i, f) in frames.iter().enumerate() {
             let now = t0 + Duration::from_micros(8333 * i as u64);
@@ -177,7 +129,7 @@ fn socket_driver_frame_path_does_not_allocate() {
         while d.poll_event().is_some() {}
     }
     assert_eq!(warm, 50, "warm-up frames");
-    let (got, allocs) = count(|| {
+    let (got, allocs) = alloc::on_this_thread(|| {
         let mut got = 0u32;
         let deadline = Instant::now() + Duration::from_secs(5);
         while got < 300 && Instant::now() < deadline {

@@ -2,9 +2,8 @@
 //! `Recording` wrapper) copy into pooled buffers, and `Replay::next_packet` copies out of the
 //! preloaded log. A counting global allocator counts allocations on the test thread only.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
+mod common;
+
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -14,54 +13,7 @@ use facebridge::io::record::{
 use facebridge::io::replay::{LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, Speed};
 use facebridge::pipeline::{PacketKind, PacketSource, Received, SourceError};
 
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer; the
-// counting only touches an atomic and a const-initialised thread-local `Cell<bool>`.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System` with `layout`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: `ptr` came from `System` with `layout`; same contract as our caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn count<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    let before = ALLOCS.load(Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
-    let r = f();
-    ARMED.with(|a| a.set(false));
-    (r, ALLOCS.load(Ordering::Relaxed) - before)
-}
+use common::alloc;
 
 /// Yields the same 1 KiB data packet forever.
 struct Endless(u64);
@@ -89,7 +41,7 @@ fn recording_a_packet_does_not_allocate() {
     let counters = recorder.counters();
     let mut rec = Recording::new(Endless(0), recorder, LogChannel::NatNet);
     let mut buf = vec![0u8; 65536];
-    let ((), allocs) = count(|| {
+    let ((), allocs) = alloc::on_this_thread(|| {
         for _ in 0..2000 {
             let rx = rec.next_packet(&mut buf).unwrap();
             assert_eq!(rx.len, 1024);
@@ -149,7 +101,7 @@ fn replaying_a_packet_does_not_allocate() {
             },
         );
         let mut buf = vec![0u8; 65536];
-        let (n, allocs) = count(|| {
+        let (n, allocs) = alloc::on_this_thread(|| {
             let mut n = 0;
             while n < 300 {
                 if r.next_packet(&mut buf).is_ok() {

@@ -2,50 +2,11 @@
 //! parsing any other message, and emitting a frame into a preallocated buffer perform **no heap
 //! allocation**. A counting global allocator counts allocations made by the current thread.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
 
 use facebridge::wire::natnet::*;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-// SAFETY: every call is forwarded unchanged to `System`, which upholds the `GlobalAlloc`
-// contract; the only addition is bumping a const-initialised thread-local counter, which itself
-// never allocates.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same layout the caller gave us.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: as for `alloc`.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: `ptr`/`layout` come from `System`, forwarded unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCS.with(Cell::get);
-    f();
-    ALLOCS.with(Cell::get) - before
-}
+use common::alloc;
 
 fn captures() -> Vec<(Version, Vec<u8>)> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/natnet");
@@ -134,7 +95,9 @@ fn parsing_and_emitting_frames_does_not_allocate() {
         .iter()
         .find(|(v, b)| FrameRepr::parse(b, *v).is_ok())
         .expect("a frame capture");
-    assert!(allocations_during(|| drop(std::hint::black_box(FrameRepr::parse(frame, *v)))) > 0);
+    let ((), live) =
+        alloc::on_this_thread(|| drop(std::hint::black_box(FrameRepr::parse(frame, *v))));
+    assert!(live > 0);
     let frames: Vec<FrameRepr> = caps
         .iter()
         .filter_map(|(v, b)| FrameRepr::parse(b, *v).ok())
@@ -143,7 +106,7 @@ fn parsing_and_emitting_frames_does_not_allocate() {
     let mut out = vec![0u8; MAX_PACKET_SIZE];
     let mut sink = 0.0;
     let mut sizes = 0usize;
-    let n = allocations_during(|| {
+    let ((), n) = alloc::on_this_thread(|| {
         for (v, bytes) in &caps {
             match Packet::parse(bytes, *v).expect("every capture parses") {
                 Packet::FrameOfData(f) => sink += walk_frame(&f),

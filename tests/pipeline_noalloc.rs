@@ -2,13 +2,12 @@
 //! the pipeline's three threads (marked by `Config::thread_hook`) once the source has delivered
 //! its warm-up frames, over thousands of frames.
 
+mod common;
 mod pipeline_support;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
+use common::alloc;
 use facebridge::io::osc::{AvatarLayout, OscMode, OscSink, OscSinkConfig};
 use facebridge::pipeline::{
     clock, Config, Deadline, PacketKind, PacketSource, Pipeline, Received, Role, SolvedLayout,
@@ -16,51 +15,8 @@ use facebridge::pipeline::{
 };
 use pipeline_support::*;
 
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static PIPELINE_THREAD: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.load(Ordering::Relaxed) && PIPELINE_THREAD.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
-// `System`'s guarantees hold; the counting only touches atomics and a const-initialised
-// thread-local `Cell<bool>` (no allocation, no destructor, `try_with` tolerates teardown).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
 fn mark(_: Role) {
-    PIPELINE_THREAD.with(|c| c.set(true));
+    alloc::opt_in();
 }
 
 const WARMUP: u32 = 200;
@@ -76,10 +32,10 @@ struct BurstSource {
 impl PacketSource for BurstSource {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
         if self.next == WARMUP {
-            ARMED.store(true, Ordering::SeqCst);
+            alloc::arm();
         }
         if self.next > FRAMES {
-            ARMED.store(false, Ordering::SeqCst);
+            alloc::disarm();
             return Err(SourceError::End);
         }
         std::thread::sleep(std::time::Duration::from_micros(50));
@@ -161,7 +117,7 @@ fn per_frame_path_does_not_allocate() {
         "too few frames went through to prove anything: {s}"
     );
     assert_eq!(
-        ALLOCS.load(Ordering::SeqCst),
+        alloc::opted_in(),
         0,
         "allocations on pipeline threads after warm-up ({s})"
     );

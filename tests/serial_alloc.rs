@@ -3,68 +3,19 @@
 //! memory, and (b) a `SerialReader` reads thousands of frames from a pseudo-terminal and a
 //! `SerialDecoder` turns them into `MarkerFrame`s.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
+
 use std::io::Write;
 use std::thread;
 use std::time::{Duration, Instant};
 
+use common::alloc;
 use facebridge::io::serial::{SerialConfig, SerialDecoder, SerialReader};
 use facebridge::pipeline::{Decoded, FrameDecoder, MarkerFrame, PacketSource, SourceError};
 use facebridge::wire::serial::{
     Accumulator, FeedResult, FrameRepr, MarkerRecord, MAX_FRAME_LEN, MAX_WIRE_LEN,
 };
 use serialport::{SerialPort, TTYPort};
-
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    /// Allocations made by this thread while armed (per thread, so parallel tests don't mix).
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-    }
-}
-
-fn allocs() -> u64 {
-    ALLOCS.with(Cell::get)
-}
-
-fn arm(on: bool) {
-    ARMED.with(|a| a.set(on));
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
-// `System`'s guarantees hold; the counting only touches const-initialised thread-local `Cell`s
-// (no allocation, no destructor, `try_with` tolerates teardown).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 fn markers() -> [MarkerRecord; 33] {
     let mut m = [MarkerRecord::default(); 33];
@@ -82,8 +33,7 @@ fn emit_and_feed_do_not_allocate() {
     let mut acc = Box::new(Accumulator::new());
     let mut wire = vec![0u8; MAX_WIRE_LEN];
     let mut frames = 0u32;
-    let before = allocs();
-    arm(true);
+    let before = alloc::this_thread();
     for seq in 0..5000u32 {
         let f = FrameRepr {
             sequence: seq,
@@ -107,9 +57,8 @@ fn emit_and_feed_do_not_allocate() {
             }
         }
     }
-    arm(false);
     assert_eq!(frames, 5000);
-    assert_eq!(allocs() - before, 0);
+    assert_eq!(alloc::this_thread() - before, 0);
 }
 
 #[test]
@@ -145,8 +94,7 @@ fn reader_and_decoder_do_not_allocate_per_frame() {
     while got < N && Instant::now() < end {
         // Warm-up: the first frames may meet lazily initialised state (tracing callsites).
         if got == 10 {
-            before = allocs();
-            arm(true);
+            before = alloc::this_thread();
         }
         match reader.next_packet(&mut buf) {
             Ok(rx) => {
@@ -161,11 +109,9 @@ fn reader_and_decoder_do_not_allocate_per_frame() {
             Err(e) => panic!("{e}"),
         }
         if got == N {
-            arm(false);
-            counted = allocs() - before;
+            counted = alloc::this_thread() - before;
         }
     }
-    arm(false);
     let _master = writer.join().unwrap();
     assert_eq!(got, N);
     assert_eq!(counted, 0, "allocations on the per-frame path");
@@ -202,8 +148,7 @@ fn bridge_decoder_and_solver_on_serial_frames_do_not_allocate() {
     let (mut before, mut solved) = (0, 0u32);
     for n in 0..2_000u32 {
         if n == 10 {
-            before = allocs();
-            arm(true);
+            before = alloc::this_thread();
         }
         let len = match acc.feed(sim.next_bytes()) {
             FeedResult::Frame { packet, .. } => {
@@ -227,7 +172,10 @@ fn bridge_decoder_and_solver_on_serial_frames_do_not_allocate() {
             solved += 1;
         }
     }
-    arm(false);
     assert!(solved > 1_900, "{solved}");
-    assert_eq!(allocs() - before, 0, "allocations on the per-frame path");
+    assert_eq!(
+        alloc::this_thread() - before,
+        0,
+        "allocations on the per-frame path"
+    );
 }

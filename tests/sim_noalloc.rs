@@ -2,38 +2,13 @@
 //! must not allocate. A counting global allocator (this test binary only) proves it, for 2.x,
 //! 3.0 and 4.x bitstreams, with head motion, noise and occlusions on, in both occlusion styles.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+mod common;
 
 use facebridge::sim::natnet::{OcclusionStyle, ServerConfig, ServerCore};
 use facebridge::sim::performance::{MarkerSample, Performance, PerformanceConfig};
 use facebridge::wire::natnet::{FrameOfData, Version, MAX_PACKET_SIZE};
 
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards every call unchanged to the system allocator, which upholds the GlobalAlloc
-// contract; the only addition is an atomic counter increment, which cannot fail or allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same layout the caller gave us, passed through.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout (via `alloc` above).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded unchanged; `ptr`/`layout` satisfy System's contract as they did ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use common::alloc;
 
 #[test]
 fn sampling_and_encoding_frames_allocate_nothing() {
@@ -56,14 +31,14 @@ fn sampling_and_encoding_frames_allocate_nothing() {
             let mut samples = vec![MarkerSample::default(); perf.marker_count()];
             let mut standalone = perf.clone();
             let mut total = 0usize;
-            let before = ALLOCS.load(Ordering::Relaxed);
-            for frame in 0..500u64 {
-                core.prepare_frame(frame, frame, frame + 1);
-                total += core.emit_frame(frame + 2, &mut buf).unwrap();
-                standalone.sample_into(frame, &mut samples);
-            }
-            let after = ALLOCS.load(Ordering::Relaxed);
-            assert_eq!(after - before, 0, "{v} {style:?}: the frame path allocated");
+            let ((), allocs) = alloc::on_all_threads(|| {
+                for frame in 0..500u64 {
+                    core.prepare_frame(frame, frame, frame + 1);
+                    total += core.emit_frame(frame + 2, &mut buf).unwrap();
+                    standalone.sample_into(frame, &mut samples);
+                }
+            });
+            assert_eq!(allocs, 0, "{v} {style:?}: the frame path allocated");
             // The work was real: the last frame decodes, with markers.
             let n = core.emit_frame(0, &mut buf).unwrap();
             let f = FrameOfData::parse(&buf[..n], v).unwrap();
