@@ -1,7 +1,8 @@
 //! Draws a front view (orthographic along -Z, metres, Y up) of each shipped rig as an SVG: the
 //! outline of the face mask (its boundary edges, which also trace the cut-out eyes and mouth),
-//! the lip and lid tag regions as coloured dots, and the 33 feature points with their names.
-//! Used to check the placement by eye and for docs/rigs.md:
+//! the lip and lid tag regions as coloured dots, and the feature points with their names (stable
+//! points red, with a ★). Used to check the placement by eye and for docs/rigs.md; the pictures
+//! are checked against the rig files by `tests/docs_rig_pictures.rs`, so after changing a rig:
 //!
 //! ```text
 //! cargo run --example rig_svg -- configs/rigs docs/img
@@ -14,7 +15,8 @@ use std::process::ExitCode;
 
 use facebridge::rig::{Rig, Tags};
 
-const RIGS: [&str; 3] = ["ict", "mediapipe", "lee_perry_smith"];
+/// The shipped rigs, by file stem in `configs/rigs/` (and picture name in `docs/img/`).
+pub const RIGS: [&str; 3] = ["ict", "mediapipe", "lee_perry_smith"];
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
@@ -41,7 +43,8 @@ fn main() -> ExitCode {
     ExitCode::SUCCESS
 }
 
-fn svg(rig: &Rig) -> String {
+/// The SVG text of `rig`'s front view (deterministic: the same rig gives the same bytes).
+pub fn svg(rig: &Rig) -> String {
     let pts: Vec<(f32, f32)> = rig
         .mask
         .iter()
@@ -70,8 +73,10 @@ fn svg(rig: &Rig) -> String {
     );
     let _ = writeln!(
         o,
-        r#"<rect width="100%" height="100%" fill="white"/><text x="8" y="16" font-size="13">{} — front view, face mask outline, lip/lid tags, 33 feature points (★ stable)</text>"#,
-        rig.name
+        r#"<rect width="100%" height="100%" fill="white"/><text x="8" y="16" font-size="13">{} — front view, face mask outline, lip/lid tags, {} feature points ({} stable, ★)</text>"#,
+        rig.name,
+        rig.feature_points.len(),
+        rig.stable.len()
     );
     // Mask boundary: edges of mask triangles used by exactly one mask triangle, with seam
     // duplicates (same position) counted as one vertex so UV seams are not drawn.
@@ -94,22 +99,28 @@ fn svg(rig: &Rig) -> String {
             }
         }
     }
+    // Sorted, so that the same rig always gives the same file (a `HashMap`'s order changes from
+    // run to run, and `tests/docs_rig_pictures.rs` compares the files byte for byte).
+    let mut boundary: Vec<(u32, u32)> = edges
+        .into_iter()
+        .filter(|&(_, n)| n == 1)
+        .map(|(e, _)| e)
+        .collect();
+    boundary.sort_unstable();
     let mut path = String::new();
-    for (&(a, b), &n) in &edges {
-        if n == 1 {
-            let (pa, pb) = (
-                rig.mesh.positions[a as usize],
-                rig.mesh.positions[b as usize],
-            );
-            let _ = write!(
-                path,
-                "M{:.1} {:.1}L{:.1} {:.1}",
-                px(pa.x),
-                py(pa.y),
-                px(pb.x),
-                py(pb.y)
-            );
-        }
+    for (a, b) in boundary {
+        let (pa, pb) = (
+            rig.mesh.positions[a as usize],
+            rig.mesh.positions[b as usize],
+        );
+        let _ = write!(
+            path,
+            "M{:.1} {:.1}L{:.1} {:.1}",
+            px(pa.x),
+            py(pa.y),
+            px(pb.x),
+            py(pb.y)
+        );
     }
     let _ = writeln!(
         o,
