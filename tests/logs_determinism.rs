@@ -126,6 +126,7 @@ fn args(log: &Path, extra: &[String], bridge: RunArgs) -> ReplayConfig {
         fixed_clock: false,
         log_command_port: 1510,
         log_data_port: 1511,
+        channel: None,
         bridge,
     };
     for e in extra {

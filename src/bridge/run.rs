@@ -17,6 +17,7 @@ use super::source::{NatNetSource, SourceCounters};
 use crate::io::files::{FileCounters, FileSink, FileSinkError};
 use crate::io::natnet::DriverConfig;
 use crate::io::osc::{AvatarLayout, OscCounters, OscSink, OscSinkConfig};
+use crate::io::serial::SerialReader;
 use crate::natnet_client::{ClientConfig, Transport};
 use crate::pipeline::{self, PacketSource, Pipeline, PipelineError, Sink, Solver, Stats};
 use crate::rig::{Rig, RigError};
@@ -39,6 +40,8 @@ pub enum StartError {
     Pipeline(PipelineError),
     /// The serial id table or device (`run --serial`).
     Serial(SerialSetupError),
+    /// The packet log of `run --record` could not be created (names the file).
+    Log(String),
 }
 
 impl fmt::Display for StartError {
@@ -51,6 +54,7 @@ impl fmt::Display for StartError {
             StartError::Socket(e) => write!(f, "NatNet: {e}"),
             StartError::Pipeline(e) => e.fmt(f),
             StartError::Serial(e) => e.fmt(f),
+            StartError::Log(e) => write!(f, "packet log: {e}"),
         }
     }
 }
@@ -301,15 +305,36 @@ impl Bridge {
         V: Solver + Send + 'static,
         W: FnOnce(BridgeSolver) -> V,
     {
+        Self::start_serial_source_with(config, pipeline, Ok, wrap)
+    }
+
+    /// [`Bridge::start_serial_with`] with the opened serial reader wrapped by `wrap_source`
+    /// before the pipeline takes it — `run --serial --record` puts a
+    /// [`crate::io::record::Recording`] around it. The device is opened first, so a missing
+    /// device is reported before `wrap_source` runs (no empty log is left behind); the serial
+    /// counters in [`BridgeCounters::serial`] are the reader's, whatever the wrapper.
+    pub fn start_serial_source_with<S, F, V, W>(
+        config: &BridgeConfig,
+        pipeline: pipeline::Config,
+        wrap_source: F,
+        wrap: W,
+    ) -> Result<Bridge, StartError>
+    where
+        S: PacketSource + Send + 'static,
+        F: FnOnce(SerialReader) -> Result<S, StartError>,
+        V: Solver + Send + 'static,
+        W: FnOnce(BridgeSolver) -> V,
+    {
         let Some(settings) = &config.serial else {
             return Err(StartError::Serial(SerialSetupError::Ids(
                 "no serial device configured (serial.device / --serial)".into(),
             )));
         };
         let mut p = parts(config, &pipeline)?;
-        let source = serial_src::open(settings).map_err(StartError::Serial)?;
+        let reader = serial_src::open(settings).map_err(StartError::Serial)?;
         let unmapped = p.serial_unmapped.take().unwrap_or_default();
-        let link = source.stats();
+        let link = reader.stats();
+        let source = wrap_source(reader)?;
         let mut b = Self::spawn(p, pipeline, source, wrap)?;
         b.counters.serial = Some(SerialCounters { link, unmapped });
         Ok(b)

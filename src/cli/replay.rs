@@ -10,6 +10,10 @@
 //!   `recv_ns`; OSC `sent_unix_ns` is the log's start plus it) and no deadline, so two replays
 //!   of one log write byte-identical OSC datagrams, JSON lines and OBJ files
 //!   (`tests/logs_determinism.rs`). Live runs never use this mode.
+//! * The decoder follows the log: NatNet when its packets are UDP datagrams, the serial decoder
+//!   (with `--serial-ids` / `[serial] ids`, like `run --serial`) when they are serial frames on
+//!   a `LINKTYPE_USER0` interface. A log holding both is refused (exit 2) with a message naming
+//!   both interfaces, unless `--channel natnet|serial` picks one.
 //! * A log cut short or damaged replays up to the damage; the command then says where it
 //!   stopped and **exits 1** (after writing everything before it), so a script notices.
 //! * A log with no face in it (its marker sets have no member the actor rig maps, like the
@@ -25,16 +29,36 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 
 use super::run::{install_signal_handler, interrupted, stats_line, RunArgs};
 use super::{CliError, Globals};
 use crate::bridge::run::pipeline_config;
-use crate::bridge::{Bridge, BridgeConfig};
+use crate::bridge::serial::DEFAULT_BAUD;
+use crate::bridge::{Bridge, BridgeConfig, SerialSettings};
+use crate::io::record::LogChannel;
 use crate::io::replay::{
     LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, ReplayProgress, Speed,
 };
 use crate::pipeline::{ClockMode, Deadline, Event, Stats};
+
+/// `--channel`: which of a log's two channels to replay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ChannelArg {
+    /// The NatNet UDP packets (IP interfaces).
+    Natnet,
+    /// The serial marker frames (link type 147 interface).
+    Serial,
+}
+
+impl From<ChannelArg> for LogChannel {
+    fn from(c: ChannelArg) -> LogChannel {
+        match c {
+            ChannelArg::Natnet => LogChannel::NatNet,
+            ChannelArg::Serial => LogChannel::Serial,
+        }
+    }
+}
 
 /// Raw flags of `facebridge replay`: the log, how to play it, and `run`'s bridge options.
 #[derive(Debug, Args)]
@@ -73,6 +97,13 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "PORT", default_value_t = crate::io::record::LOG_DATA_PORT)]
     pub log_data_port: u16,
 
+    /// Which packets to replay when the log holds both NatNet (UDP) and serial (link type 147)
+    /// packets; without it such a log is refused. A log with one kind needs no flag: NatNet
+    /// packets are decoded as NatNet, serial frames with the serial decoder (--serial-ids
+    /// applies).
+    #[arg(long, value_name = "CHANNEL")]
+    pub channel: Option<ChannelArg>,
+
     #[command(flatten)]
     pub bridge: RunArgs,
 }
@@ -83,7 +114,10 @@ pub struct ReplayConfig {
     pub log: PathBuf,
     pub load: LoadOptions,
     pub replay: ReplayOptions,
+    /// The bridge; its `serial` is set from the log's channel when the replay starts.
     pub bridge: BridgeConfig,
+    /// The serial marker-id table for a serial log (`--serial-ids`, `[serial] ids`).
+    pub serial_ids: Option<PathBuf>,
 }
 
 fn seconds(flag: &str, s: f64) -> Result<Duration, CliError> {
@@ -127,8 +161,19 @@ impl ReplayArgs {
                 "--log-command-port/--log-data-port: expected two different ports 1..=65535",
             ));
         }
+        if self.bridge.serial.is_some() || self.bridge.baud.is_some() {
+            return Err(CliError::usage(
+                "--serial/--baud: a replay reads its log, not a device; the decoder follows the log's channel (pick one with --channel, give an id table with --serial-ids)",
+            ));
+        }
         let explicit_deadline = self.bridge.deadline_ms.clone();
-        let mut bridge = self.bridge.into_config()?;
+        let mut bridge_args = self.bridge;
+        // The id table belongs to the serial decoder; the config layer accepts it only next to a
+        // device, and a replay has none, so it is taken here.
+        let ids_flag = bridge_args.serial_ids.take();
+        let mut bridge = bridge_args.into_config()?;
+        let serial_ids = ids_flag.or_else(|| bridge.serial.as_ref().and_then(|s| s.ids.clone()));
+        bridge.serial = None;
         if self.fixed_clock {
             if let Some(d) = explicit_deadline.filter(|d| d != "none") {
                 return Err(CliError::usage(format!(
@@ -142,6 +187,7 @@ impl ReplayArgs {
             load: LoadOptions {
                 command_port: self.log_command_port,
                 data_port: self.log_data_port,
+                channel: self.channel.map(LogChannel::from),
             },
             replay: ReplayOptions {
                 speed,
@@ -156,8 +202,26 @@ impl ReplayArgs {
                 ..ReplayOptions::default()
             },
             bridge,
+            serial_ids,
         })
     }
+}
+
+/// The bridge config for a log on `channel`: the NatNet decoder, or the serial decoder with the
+/// id table (its "device" is the log's serial interface, for messages only — nothing is opened).
+fn bridge_for(config: &ReplayConfig, log: &ReplayLog, channel: LogChannel) -> BridgeConfig {
+    let mut bridge = config.bridge.clone();
+    bridge.serial = match channel {
+        LogChannel::NatNet => None,
+        LogChannel::Serial => Some(SerialSettings {
+            device: log
+                .serial_description()
+                .map_or_else(|| "packet log".to_string(), str::to_string),
+            baud: DEFAULT_BAUD,
+            ids: config.serial_ids.clone(),
+        }),
+    };
+    bridge
 }
 
 /// How many distinct decoder refusals a summary keeps.
@@ -179,6 +243,8 @@ pub struct ReplaySummary {
     pub damaged: Option<String>,
     /// Counters of the solver and sinks, formatted.
     pub counters: String,
+    /// The channel replayed (and so the decoder used).
+    pub channel: LogChannel,
 }
 
 /// Replays until the log ends, `duration`, or `stop` returns true. Used by [`run`] (with Ctrl-C
@@ -199,6 +265,12 @@ pub fn replay(
             s.reason
         )
     });
+    let channel = log.channel().map_err(|e| {
+        CliError::usage(format!(
+            "{e}: choose one with --channel natnet or --channel serial"
+        ))
+    })?;
+    let bridge_config = bridge_for(config, &log, channel);
     if let Some(d) = &damaged {
         tracing::warn!("{d}");
     }
@@ -219,19 +291,28 @@ pub fn replay(
             unix_at_zero_ns: log.start_unix_ns().saturating_add(from_ns),
         };
     }
-    let mut bridge = Bridge::start_with(&config.bridge, pipeline, replay, |s| s).map_err(|e| {
+    let mut bridge = Bridge::start_with(&bridge_config, pipeline, replay, |s| s).map_err(|e| {
         if e.is_config() {
             CliError::usage(e.to_string())
         } else {
             CliError::runtime(e.to_string())
         }
     })?;
+    let what = match channel {
+        LogChannel::NatNet => format!(
+            "NatNet {}",
+            log.natnet_version()
+                .map_or_else(|| "version unknown".to_string(), |v| v.to_string())
+        ),
+        LogChannel::Serial => format!(
+            "serial frames from {}",
+            log.serial_description().unwrap_or("an unnamed interface")
+        ),
+    };
     tracing::info!(
-        "replaying {} ({} packets per pass, NatNet {}) → {} OSC destination(s), {} file output(s)",
+        "replaying {} ({} packets per pass, {what}) → {} OSC destination(s), {} file output(s)",
         config.log.display(),
         per_pass,
-        log.natnet_version()
-            .map_or_else(|| "version unknown".to_string(), |v| v.to_string()),
         config.bridge.osc.len(),
         config.bridge.files.len()
     );
@@ -250,6 +331,7 @@ pub fn replay(
         refusals,
         damaged,
         counters: counters.to_string(),
+        channel,
     })
 }
 
@@ -358,8 +440,12 @@ fn drain(bridge: &Bridge, refusals: &mut Vec<String>, warned: &mut [bool; 4]) {
 pub fn run(config: ReplayConfig, globals: Globals) -> Result<(), CliError> {
     install_signal_handler();
     let s = replay(&config, globals.verbosity < 0, &interrupted)?;
+    let channel = match s.channel {
+        LogChannel::NatNet => "NatNet",
+        LogChannel::Serial => "serial",
+    };
     println!(
-        "replayed {} packets ({} complete loop passes) from {}",
+        "replayed {} {channel} packets ({} complete loop passes) from {}",
         s.packets,
         s.passes,
         config.log.display()

@@ -20,6 +20,7 @@ use super::{CliError, Globals};
 use crate::bridge::config::TransportChoice;
 use crate::bridge::config::{parse_deadline, parse_osc, parse_output, RawDeadline};
 use crate::bridge::run::{driver_config, pipeline_config};
+use crate::bridge::serial::SerialSetupError;
 use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig, StartError};
 use crate::io::record::{
     LogChannel, LogConfig, NatNetInterface, RecordCounters, Recorder, Recording,
@@ -133,8 +134,9 @@ pub struct RunArgs {
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
 
-    /// Also record every packet the bridge receives to this pcapng log (docs/logs.md), starting
-    /// with the server info; replay it with `facebridge replay`.
+    /// Also record every packet the bridge receives to this pcapng log (docs/logs.md): NatNet
+    /// starting with the server info, or with --serial every frame (link type 147, the device
+    /// and baud in the interface description); replay it with `facebridge replay`.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
 }
@@ -375,14 +377,52 @@ fn start_recording(
         description,
     });
     log.comment = Some(format!("facebridge run from {}", config.natnet.server));
-    let recorder = Recorder::start(path, &log)
-        .map_err(|e| StartError::Socket(format!("cannot write the packet log: {e}")))?;
+    let recorder = Recorder::start(path, &log).map_err(|e| StartError::Log(e.to_string()))?;
     let record_counters = recorder.counters();
     let source_counters = source.counters();
     let recording = Recording::new(source, recorder, LogChannel::NatNet).server_info_first();
     let mut bridge = Bridge::start_with(config, pipeline_config(config), recording, |s| s)?;
     bridge.counters.source = Some(source_counters);
     Ok((bridge, record_counters))
+}
+
+/// The `if_description` of a serial log's interface: `serial DEVICE BAUD` (docs/logs.md).
+pub fn serial_description(device: &str, baud: u32) -> String {
+    format!("serial {device} {baud}")
+}
+
+/// Starts the bridge on the configured serial device wrapped in a [`Recording`] to `path`:
+/// every frame the reader yields (unstuffed and CRC-checked, see [`crate::io::serial`]) is
+/// recorded under `LINKTYPE_USER0` with its receive stamp. The device is opened before the log
+/// is created, so a wrong path leaves no empty log behind.
+fn start_serial_recording(
+    config: &BridgeConfig,
+    path: &std::path::Path,
+) -> Result<(Bridge, Arc<RecordCounters>), StartError> {
+    let Some(serial) = &config.serial else {
+        return Err(StartError::Serial(SerialSetupError::Ids(
+            "no serial device configured (serial.device / --serial)".into(),
+        )));
+    };
+    let mut log = LogConfig::serial(serial_description(&serial.device, serial.baud));
+    log.comment = Some(format!(
+        "facebridge run from serial {} at {} baud",
+        serial.device, serial.baud
+    ));
+    let mut counters = None;
+    let bridge = Bridge::start_serial_source_with(
+        config,
+        pipeline_config(config),
+        |reader| {
+            let recorder =
+                Recorder::start(path, &log).map_err(|e| StartError::Log(e.to_string()))?;
+            counters = Some(recorder.counters());
+            Ok(Recording::new(reader, recorder, LogChannel::Serial))
+        },
+        |s| s,
+    )?;
+    let counters = counters.ok_or_else(|| StartError::Log("the recorder did not start".into()))?;
+    Ok((bridge, counters))
 }
 
 /// Runs `facebridge run`, recording the received packets to `record` if given.
@@ -392,12 +432,10 @@ pub fn run_with(
     globals: Globals,
 ) -> Result<(), CliError> {
     install_signal_handler();
-    if record.is_some() && config.serial.is_some() {
-        return Err(CliError::usage(
-            "--record: recording a serial source from `run` is not supported yet (record NatNet, or use the Recording wrapper with LogChannel::Serial)",
-        ));
-    }
     let started = match &record {
+        Some(path) if config.serial.is_some() => {
+            start_serial_recording(&config, path).map(|(b, c)| (b, Some(c)))
+        }
         Some(path) => start_recording(&config, path).map(|(b, c)| (b, Some(c))),
         None => Bridge::start(&config).map(|b| (b, None)),
     };
@@ -445,12 +483,16 @@ pub fn run_with(
     println!("final: {counters}");
     if let (Some(c), Some(path)) = (record_counters, &record) {
         let r = c.stats();
+        let before = if config.serial.is_some() {
+            String::new()
+        } else {
+            format!(", {} before the server info not recorded", r.before_start)
+        };
         println!(
-            "final: record {}: {} packets written, record_dropped {}, {} before the server info not recorded",
+            "final: record {}: {} packets written, record_dropped {}{before}",
             path.display(),
             r.written,
             r.dropped,
-            r.before_start
         );
         if let Some(e) = c.error() {
             return Err(CliError::runtime(format!(

@@ -72,6 +72,35 @@ pub struct LinkFrame {
     pub data: Vec<u8>,
 }
 
+/// A pcapng interface as its Interface Description Block declares it (`if_name`,
+/// `if_description`): how a replay tells a facebridge log's NatNet interface from its serial
+/// one and names them in messages.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InterfaceInfo {
+    /// Interface id (the order of the IDBs in the section).
+    pub id: u32,
+    /// Link type (228 raw IPv4, 147 `LINKTYPE_USER0`, 1 Ethernet, …).
+    pub link_type: u32,
+    /// `if_name`, if present.
+    pub name: Option<String>,
+    /// `if_description`, if present.
+    pub description: Option<String>,
+}
+
+impl std::fmt::Display for InterfaceInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "interface {}", self.id)?;
+        if let Some(n) = &self.name {
+            write!(f, " `{n}`")?;
+        }
+        write!(f, " (link type {}", self.link_type)?;
+        if let Some(d) = &self.description {
+            write!(f, ", {d}")?;
+        }
+        f.write_str(")")
+    }
+}
+
 /// What the reader yields.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CaptureEvent {
@@ -405,6 +434,38 @@ impl<R: Read> CaptureReader<R> {
     pub fn pass_link_types(mut self, link_types: &[u32]) -> Self {
         self.pass_link_types = link_types.to_vec();
         self
+    }
+
+    /// The pcapng interfaces declared so far (all of them once the file has been read to the
+    /// end; IDBs may come later than the first packet). Empty for pcap files, which have one
+    /// unnamed link type.
+    pub fn interfaces(&self) -> Vec<InterfaceInfo> {
+        let Parser::PcapNg { parser } = &self.parser else {
+            return Vec::new();
+        };
+        parser
+            .interfaces()
+            .iter()
+            .enumerate()
+            .map(|(id, idb)| {
+                let mut info = InterfaceInfo {
+                    id: u32::try_from(id).unwrap_or(u32::MAX),
+                    link_type: u32::from(idb.linktype),
+                    name: None,
+                    description: None,
+                };
+                for opt in &idb.options {
+                    match opt {
+                        InterfaceDescriptionOption::IfName(n) => info.name = Some(n.to_string()),
+                        InterfaceDescriptionOption::IfDescription(d) => {
+                            info.description = Some(d.to_string())
+                        }
+                        _ => {}
+                    }
+                }
+                info
+            })
+            .collect()
     }
 
     /// What was counted so far.

@@ -12,6 +12,15 @@
 //!   other ports;
 //! * `LINKTYPE_USER0` records (serial frames in facebridge logs) become [`PacketKind::Data`].
 //!
+//! # Channels
+//! A log's packets are NatNet (UDP, any IP link type) or serial (`LINKTYPE_USER0`), and they
+//! need different decoders. [`ReplayLog::channel`] says which one a log holds — the serial
+//! frames are whole, CRC-checked frames as the live [`crate::io::serial::SerialReader`] yielded
+//! them (one record each), so the serial decoder sees the same bytes replayed as live, with no
+//! framing state to carry across records. A log holding both is ambiguous and
+//! [`ReplayLog::channel`] says so, naming both interfaces; [`LoadOptions::channel`] keeps only
+//! one of them (the other is skipped at load and counted in [`LoadStats::other_channel`]).
+//!
 //! A truncated or damaged file loads up to the damage; [`ReplayLog::stopped`] says at which byte
 //! and after which packet, and nothing before it is lost.
 //!
@@ -40,8 +49,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use super::capture::{CaptureError, CaptureEvent, CaptureReader};
-use super::record::{LINKTYPE_USER0, LOG_COMMAND_PORT, LOG_DATA_PORT};
+use super::capture::{CaptureError, CaptureEvent, CaptureReader, InterfaceInfo};
+use super::record::{LogChannel, LINKTYPE_USER0, LOG_COMMAND_PORT, LOG_DATA_PORT};
 use crate::pipeline::clock;
 use crate::pipeline::{PacketKind, PacketSource, Received, SourceError};
 use crate::wire::natnet::{Header, MessageId, ServerInfo, Version};
@@ -53,6 +62,8 @@ pub struct LoadOptions {
     pub command_port: u16,
     /// The data port (1511).
     pub data_port: u16,
+    /// Keep only this channel's packets (`None`: keep both; see [`ReplayLog::channel`]).
+    pub channel: Option<LogChannel>,
 }
 
 impl Default for LoadOptions {
@@ -60,6 +71,7 @@ impl Default for LoadOptions {
         LoadOptions {
             command_port: LOG_COMMAND_PORT,
             data_port: LOG_DATA_PORT,
+            channel: None,
         }
     }
 }
@@ -101,6 +113,8 @@ pub struct LoadStats {
     pub incomplete: usize,
     /// Malformed IP/UDP packets.
     pub malformed: usize,
+    /// Packets of the channel [`LoadOptions::channel`] left out.
+    pub other_channel: usize,
 }
 
 /// Why a file cannot be replayed at all.
@@ -108,22 +122,78 @@ pub struct LoadStats {
 pub enum ReplayError {
     /// Opening or reading the file failed, or it is not a capture.
     Capture(CaptureError),
-    /// Nothing replayable in it.
-    Empty { path: PathBuf, stats: LoadStats },
+    /// Nothing replayable in it (on the chosen channel, if one was chosen).
+    Empty {
+        path: PathBuf,
+        stats: LoadStats,
+        channel: Option<LogChannel>,
+    },
 }
+
+/// A log holding both NatNet and serial packets, with no channel chosen
+/// ([`ReplayLog::channel`]): which decoder was meant?
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MixedChannels {
+    /// The log.
+    pub path: PathBuf,
+    /// NatNet packets in it.
+    pub natnet_packets: usize,
+    /// Serial packets in it.
+    pub serial_packets: usize,
+    /// Its NatNet (IP) interfaces.
+    pub natnet_interfaces: Vec<InterfaceInfo>,
+    /// Its serial (`LINKTYPE_USER0`) interfaces.
+    pub serial_interfaces: Vec<InterfaceInfo>,
+}
+
+impl std::fmt::Display for MixedChannels {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let list = |v: &[InterfaceInfo]| -> String {
+            if v.is_empty() {
+                "an unnamed interface".to_string()
+            } else {
+                v.iter()
+                    .map(|i| i.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        };
+        write!(
+            f,
+            "{}: the log holds NatNet packets ({} on {}) and serial packets ({} on {}); replay one channel at a time",
+            self.path.display(),
+            self.natnet_packets,
+            list(&self.natnet_interfaces),
+            self.serial_packets,
+            list(&self.serial_interfaces)
+        )
+    }
+}
+
+impl std::error::Error for MixedChannels {}
 
 impl std::fmt::Display for ReplayError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             ReplayError::Capture(e) => write!(f, "{e}"),
-            ReplayError::Empty { path, stats } => write!(
+            ReplayError::Empty {
+                path,
+                stats,
+                channel,
+            } => write!(
                 f,
-                "{}: no NatNet or serial packets to replay ({} client requests, {} on other ports, {} incomplete, {} malformed)",
+                "{}: no {} packets to replay ({} client requests, {} on other ports, {} incomplete, {} malformed, {} on the other channel)",
                 path.display(),
+                match channel {
+                    None => "NatNet or serial",
+                    Some(LogChannel::NatNet) => "NatNet",
+                    Some(LogChannel::Serial) => "serial",
+                },
                 stats.client_requests,
                 stats.other_ports,
                 stats.incomplete,
-                stats.malformed
+                stats.malformed,
+                stats.other_channel
             ),
         }
     }
@@ -141,12 +211,13 @@ pub struct ReplayLog {
     stats: LoadStats,
     version: Option<Version>,
     start_unix_ns: u64,
+    interfaces: Vec<InterfaceInfo>,
 }
 
 impl ReplayLog {
     /// Loads `path` (pcap or pcapng).
     pub fn load(path: &Path, options: LoadOptions) -> Result<ReplayLog, ReplayError> {
-        let reader = CaptureReader::open(path)
+        let mut reader = CaptureReader::open(path)
             .map_err(ReplayError::Capture)?
             .pass_link_types(&[LINKTYPE_USER0]);
         let mut log = ReplayLog {
@@ -157,9 +228,10 @@ impl ReplayLog {
             stats: LoadStats::default(),
             version: None,
             start_unix_ns: 0,
+            interfaces: Vec::new(),
         };
         let mut first: Option<Duration> = None;
-        for event in reader {
+        while let Some(event) = reader.next_event() {
             let (ts, index, kind, serial, bytes) = match event {
                 Ok(CaptureEvent::Datagram(d)) => {
                     let kind = match classify(d.src, d.dst, options) {
@@ -207,6 +279,15 @@ impl ReplayLog {
                 }
                 Err(e) => return Err(ReplayError::Capture(e)),
             };
+            let channel = if serial {
+                LogChannel::Serial
+            } else {
+                LogChannel::NatNet
+            };
+            if options.channel.is_some_and(|c| c != channel) {
+                log.stats.other_channel += 1;
+                continue;
+            }
             let t0 = *first.get_or_insert(ts);
             if log.version.is_none() && kind == PacketKind::Command && !serial {
                 if let Ok((h, _)) = Header::parse(&bytes) {
@@ -228,6 +309,7 @@ impl ReplayLog {
             });
             log.data.extend_from_slice(&bytes);
         }
+        log.interfaces = reader.interfaces();
         if log.packets.is_empty() {
             if let Some(s) = &log.stopped {
                 return Err(ReplayError::Capture(CaptureError::Damaged {
@@ -240,6 +322,7 @@ impl ReplayLog {
             return Err(ReplayError::Empty {
                 path: path.to_path_buf(),
                 stats: log.stats,
+                channel: options.channel,
             });
         }
         log.start_unix_ns = first.map_or(0, |t| u64::try_from(t.as_nanos()).unwrap_or(u64::MAX));
@@ -280,6 +363,47 @@ impl ReplayLog {
     /// The NatNet version of the first server info in the log.
     pub fn natnet_version(&self) -> Option<Version> {
         self.version
+    }
+
+    /// The pcapng interfaces of the file (empty for pcap).
+    pub fn interfaces(&self) -> &[InterfaceInfo] {
+        &self.interfaces
+    }
+
+    /// Which channel the loaded packets are on, so a replay picks the matching decoder: NatNet
+    /// when every packet is a UDP datagram, serial when every packet is a `LINKTYPE_USER0`
+    /// record, an error naming both interfaces when the log holds both (load with
+    /// [`LoadOptions::channel`] to keep one).
+    pub fn channel(&self) -> Result<LogChannel, MixedChannels> {
+        let serial_packets = self.packets.iter().filter(|p| p.serial).count();
+        let natnet_packets = self.packets.len() - serial_packets;
+        match (natnet_packets, serial_packets) {
+            (_, 0) => Ok(LogChannel::NatNet),
+            (0, _) => Ok(LogChannel::Serial),
+            _ => {
+                let (serial_interfaces, natnet_interfaces) = self
+                    .interfaces
+                    .iter()
+                    .cloned()
+                    .partition(|i| i.link_type == LINKTYPE_USER0);
+                Err(MixedChannels {
+                    path: self.path.clone(),
+                    natnet_packets,
+                    serial_packets,
+                    natnet_interfaces,
+                    serial_interfaces,
+                })
+            }
+        }
+    }
+
+    /// The `if_description` of the log's serial interface (e.g. `serial /dev/ttyUSB0 921600`),
+    /// if it has one.
+    pub fn serial_description(&self) -> Option<&str> {
+        self.interfaces
+            .iter()
+            .find(|i| i.link_type == LINKTYPE_USER0)
+            .and_then(|i| i.description.as_deref())
     }
 
     /// Unix time (ns) of the first packet: what a fixed clock's `recv_ns` = 0 stands for.
