@@ -5,7 +5,7 @@
 //! three threads (marked by `Config::thread_hook`) once the warm-up is over.
 //!
 //! The source replays frames encoded by the simulator's sans-IO core (server info and model
-//! definitions first, as a NatNet server sends them), so the test needs no timing.
+//! definitions first), so the test needs no timing.
 
 mod common;
 
@@ -14,13 +14,12 @@ use std::sync::atomic::Ordering;
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{Bridge, RawConfig};
-use facebridge::pipeline::{
-    clock, Deadline, PacketKind, PacketSource, Received, Role, SourceError,
-};
+use facebridge::pipeline::{Deadline, Role};
 use facebridge::sim::natnet::{ServerConfig, ServerCore};
 use facebridge::sim::performance::{Performance, PerformanceConfig};
 
 use common::alloc;
+use common::session::SessionSource;
 
 fn mark(_: Role) {
     alloc::opt_in();
@@ -29,52 +28,13 @@ fn mark(_: Role) {
 const WARMUP: u64 = 300;
 const FRAMES: u64 = 4_000;
 
-/// Server info, model definitions, then frames 0..FRAMES, paced lightly so that most frames go
-/// all the way through; arms the counter after the warm-up and disarms before the end.
-struct CoreSource {
-    core: ServerCore,
-    step: u64,
-}
-
-impl PacketSource for CoreSource {
-    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        let step = self.step;
-        self.step += 1;
-        let (len, kind) = match step {
-            0 => {
-                let b = self.core.server_info_bytes();
-                buf[..b.len()].copy_from_slice(b);
-                (b.len(), PacketKind::Command)
-            }
-            1 => {
-                let b = self.core.model_def_bytes();
-                buf[..b.len()].copy_from_slice(b);
-                (b.len(), PacketKind::Command)
-            }
-            _ => {
-                let i = step - 2;
-                if i == WARMUP {
-                    alloc::arm();
-                }
-                if i == FRAMES {
-                    alloc::disarm();
-                    return Err(SourceError::End);
-                }
-                // ~2 kHz: fast, but slow enough for the solver to keep up most of the time.
-                std::thread::sleep(std::time::Duration::from_micros(500));
-                self.core.prepare_frame(i, i, i);
-                let n = self
-                    .core
-                    .emit_frame(i, buf)
-                    .map_err(|_| SourceError::TooLarge { len: buf.len() })?;
-                (n, PacketKind::Data)
-            }
-        };
-        Ok(Received {
-            len,
-            recv_ns: clock::now_ns(),
-            kind,
-        })
+/// Arms the counter after the warm-up and disarms it at the end.
+fn window(frame: u64) {
+    if frame == WARMUP {
+        alloc::arm();
+    }
+    if frame == FRAMES {
+        alloc::disarm();
     }
 }
 
@@ -102,7 +62,11 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     let mut p = pipeline_config(&cfg);
     p.thread_hook = Some(mark);
     p.deadline = Deadline::None;
-    let bridge = Bridge::start_with(&cfg, p, CoreSource { core, step: 0 }, |s| s).unwrap();
+    let mut source = SessionSource::new(core, 0, FRAMES);
+    // ~2 kHz: fast, but slow enough for the solver to keep up most of the time.
+    source.pace = std::time::Duration::from_micros(500);
+    source.on_frame = window;
+    let bridge = Bridge::start_with(&cfg, p, source, |s| s).unwrap();
     let solver = bridge.counters.solver.clone();
     let stats = bridge.pipeline.wait().unwrap();
     assert_eq!(stats.received, FRAMES + 2, "{stats}");

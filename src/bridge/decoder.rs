@@ -32,9 +32,14 @@
 //!     invalid too.
 //!   - `Both` (default): marker-set positions, with a labeled marker's occluded flag overriding.
 //!
-//! Frames that arrive before a server info (version unknown) or before model definitions
-//! (labels unknown) are errors ([`DecodeError::NoVersion`], [`DecodeError::NoModelDef`]), so the
-//! pipeline counts them as malformed instead of feeding unlabeled markers to the solver.
+//! Frames that arrive before any model definitions are valid but cannot be labeled yet: they
+//! are [`Decoded::Unlabeled`], which the pipeline counts as *awaiting model definitions*. That is
+//! the normal start of every session — Motive streams frames from the moment a client subscribes
+//! (multicast: before the client even asked), and the client's `NAT_REQUEST_MODELDEF` is answered
+//! a round trip later — so they are neither malformed nor fed to the solver. Frames after model
+//! definitions that gave no face marker set are refusals ([`DecodeError::NoFaceSet`]; the model
+//! definitions' own error says why), as are frames before a server info
+//! ([`DecodeError::NoVersion`]: without the version the bytes cannot even be checked).
 
 use std::collections::HashMap;
 use std::fmt;
@@ -113,8 +118,9 @@ pub enum DecodeError {
         /// The message id.
         message: u16,
     },
-    /// A frame arrived before any model definition (its markers cannot be labeled).
-    NoModelDef {
+    /// A frame arrived after model definitions from which no face marker set could be chosen
+    /// (the error of those model definitions says why), so its markers cannot be labeled.
+    NoFaceSet {
         /// Its frame number.
         frame: i32,
     },
@@ -139,9 +145,9 @@ impl fmt::Display for DecodeError {
                 f,
                 "NatNet message {message} before any server info: version unknown"
             ),
-            DecodeError::NoModelDef { frame } => write!(
+            DecodeError::NoFaceSet { frame } => write!(
                 f,
-                "frame {frame} before any model definition: marker labels unknown"
+                "frame {frame}: the model definitions gave no face marker set, marker labels unknown"
             ),
             DecodeError::MarkerSetMissing => {
                 write!(f, "the configured face marker set is not in the model definitions")
@@ -196,6 +202,8 @@ pub struct NatNetDecoder {
     tick_hz: u64,
     generation: u32,
     face: Option<FaceSet>,
+    /// Whether any model definitions arrived (even ones no face set could be chosen from).
+    model_defs_seen: bool,
 }
 
 impl NatNetDecoder {
@@ -209,6 +217,7 @@ impl NatNetDecoder {
             tick_hz: 0,
             generation: 0,
             face: None,
+            model_defs_seen: false,
         }
     }
 
@@ -427,6 +436,7 @@ impl FrameDecoder for NatNetDecoder {
                     .version
                     .ok_or(DecodeError::NoVersion { message: raw })?;
                 let view = ModelDefView::parse(packet, v).map_err(wire)?;
+                self.model_defs_seen = true;
                 self.model_def(&view)?;
                 Ok(Decoded::Control)
             }
@@ -440,9 +450,14 @@ impl FrameDecoder for NatNetDecoder {
                     MarkerSource::Both => Sections::MARKER_SETS | Sections::LABELED_MARKERS,
                 };
                 let view = FrameView::parse_with(packet, v, wanted).map_err(wire)?;
-                let face = self.face.as_mut().ok_or(DecodeError::NoModelDef {
-                    frame: view.frame_number(),
-                })?;
+                let Some(face) = self.face.as_mut() else {
+                    if !self.model_defs_seen {
+                        return Ok(Decoded::Unlabeled);
+                    }
+                    return Err(DecodeError::NoFaceSet {
+                        frame: view.frame_number(),
+                    });
+                };
                 let (g, hz, src) = (self.generation, self.tick_hz, self.config.source);
                 Self::frame(g, hz, src, &view, face, out)?;
                 Ok(Decoded::Frame)
@@ -564,10 +579,13 @@ mod tests {
         );
         let si = server_info();
         assert_eq!(d.decode(&si, &rx(si.len()), &mut out), Ok(Decoded::Control));
-        assert_eq!(
-            d.decode(&f, &rx(f.len()), &mut out),
-            Err(DecodeError::NoModelDef { frame: 5 })
-        );
+        // Valid but not labelable yet: its own outcome, not an error.
+        assert_eq!(d.decode(&f, &rx(f.len()), &mut out), Ok(Decoded::Unlabeled));
+        // A damaged frame before the model definitions is still an error.
+        assert!(matches!(
+            d.decode(&f[..f.len() - 3], &rx(f.len() - 3), &mut out),
+            Err(DecodeError::Wire { message: 7, .. })
+        ));
         let md = model_def();
         assert_eq!(d.decode(&md, &rx(md.len()), &mut out), Ok(Decoded::Control));
         let face = d.face_set().unwrap();
@@ -638,6 +656,12 @@ mod tests {
         assert_eq!(
             d.decode(&md, &rx(md.len()), &mut out),
             Err(DecodeError::MarkerSetMissing)
+        );
+        // Model definitions came and gave no face set: frames are refused, not "awaiting".
+        let f = frame(8, false);
+        assert_eq!(
+            d.decode(&f, &rx(f.len()), &mut out),
+            Err(DecodeError::NoFaceSet { frame: 8 })
         );
     }
 

@@ -461,6 +461,12 @@ pub fn run(config: ReplayConfig, globals: Globals) -> Result<(), CliError> {
             println!("  {r}");
         }
     }
+    if s.stats.emitted == 0 && s.stats.unlabeled > 0 {
+        println!(
+            "no frame reached the outputs: {} frame(s) came before any model definitions (marker labels unknown)",
+            s.stats.unlabeled
+        );
+    }
     match s.damaged {
         Some(d) => Err(CliError::runtime(d)),
         None => Ok(()),

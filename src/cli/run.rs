@@ -255,8 +255,13 @@ pub(crate) fn stats_line(s: &Stats, prev_emitted: u64, dt: f64) -> String {
             s.latency.value_at_quantile(p) as f64 / 1e6
         }
     };
+    // NatNet frames before the first model definitions: valid, not usable yet (start of session).
+    let awaiting = match s.unlabeled {
+        0 => String::new(),
+        n => format!(" | awaiting model definitions {n}"),
+    };
     format!(
-        "{fps:6.1} fps | latency p50 {:.2} ms p99 {:.2} ms | emitted {} | dropped: superseded {} late {} malformed {} failed {} | sink errors {}",
+        "{fps:6.1} fps | latency p50 {:.2} ms p99 {:.2} ms | emitted {}{awaiting} | dropped: superseded {} late {} malformed {} failed {} | sink errors {}",
         q(0.5),
         q(0.99),
         s.emitted,

@@ -650,6 +650,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                     }
                 }
                 Ok(Decoded::Control) => Counters::bump(&self.counters.control),
+                Ok(Decoded::Unlabeled) => Counters::bump(&self.counters.unlabeled),
                 Err(e) => {
                     Counters::bump(&self.counters.malformed);
                     let error = ErrorText::of(&e);

@@ -6,10 +6,11 @@
 //!
 //! **Accounting invariant** (checked by `tests/pipeline_*.rs`): every packet the source delivered
 //! is counted exactly once as
-//! `received = control + malformed + superseded + late + failed + emitted + in_flight`,
-//! where `in_flight` is what sits in a ring or a thread at the moment of the snapshot (0 after
-//! [`super::Pipeline::stop`]). `control` (valid packets without a frame) and `failed` (solver
-//! errors) extend the issue's list so that nothing is folded into another category.
+//! `received = control + unlabeled + malformed + superseded + late + failed + emitted +
+//! in_flight`, where `in_flight` is what sits in a ring or a thread at the moment of the snapshot
+//! (0 after [`super::Pipeline::stop`]). `control` (valid packets without a frame), `unlabeled`
+//! (valid frames the decoder cannot label yet) and `failed` (solver errors) extend the issue's
+//! list so that nothing is folded into another category.
 
 use std::fmt::{self, Write as _};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -25,6 +26,7 @@ use super::traits::{SinkError, SourceError};
 pub struct Counters {
     pub(crate) received: AtomicU64,
     pub(crate) control: AtomicU64,
+    pub(crate) unlabeled: AtomicU64,
     pub(crate) malformed: AtomicU64,
     pub(crate) superseded: AtomicU64,
     pub(crate) late: AtomicU64,
@@ -51,16 +53,18 @@ impl Counters {
     ) -> Stats {
         let get = |c: &AtomicU64| c.load(Ordering::Acquire);
         let control = get(&self.control);
+        let unlabeled = get(&self.unlabeled);
         let malformed = get(&self.malformed);
         let superseded = get(&self.superseded);
         let late = get(&self.late);
         let failed = get(&self.failed);
         let emitted = get(&self.emitted);
         let received = get(&self.received);
-        let done = control + malformed + superseded + late + failed + emitted;
+        let done = control + unlabeled + malformed + superseded + late + failed + emitted;
         Stats {
             received,
             control,
+            unlabeled,
             malformed,
             superseded,
             late,
@@ -87,6 +91,9 @@ pub struct Stats {
     pub received: u64,
     /// Valid packets that carried no frame (server info, model definitions).
     pub control: u64,
+    /// Valid frames the decoder could not label yet ([`super::Decoded::Unlabeled`]: NatNet
+    /// frames before the first model definitions). Shown as "awaiting model definitions".
+    pub unlabeled: u64,
     /// Packets the decoder rejected (or that did not fit the receive buffer).
     pub malformed: u64,
     /// Frames replaced by a newer one before they were solved or sent (latest wins).
@@ -121,6 +128,7 @@ impl Stats {
     /// Sum of the final outcomes plus `in_flight`; equals `received` when the books balance.
     pub fn accounted(&self) -> u64 {
         self.control
+            + self.unlabeled
             + self.malformed
             + self.superseded
             + self.late
@@ -141,12 +149,16 @@ impl fmt::Display for Stats {
         } else {
             0.0
         };
+        write!(f, "received {} (control {}, ", self.received, self.control)?;
+        // Only NatNet sources have frames before their labels, and only at the start of a
+        // session: the bucket is shown when it is not empty.
+        if self.unlabeled > 0 {
+            write!(f, "awaiting model definitions {}, ", self.unlabeled)?;
+        }
         write!(
             f,
-            "received {} (control {}, malformed {}), superseded {}, late {}, failed {}, emitted {}, in flight {}; \
+            "malformed {}), superseded {}, late {}, failed {}, emitted {}, in flight {}; \
              source errors {}, sink errors {}; stream {:.1} Hz",
-            self.received,
-            self.control,
             self.malformed,
             self.superseded,
             self.late,
@@ -356,5 +368,25 @@ mod tests {
         ] {
             assert!(text.contains(word), "{text}");
         }
+        assert!(!text.contains("awaiting"), "{text}");
+    }
+
+    #[test]
+    fn unlabeled_frames_are_their_own_bucket() {
+        let c = Counters::default();
+        for _ in 0..3 {
+            Counters::bump(&c.received);
+            Counters::bump(&c.unlabeled);
+        }
+        Counters::bump(&c.received);
+        Counters::bump(&c.malformed);
+        let s = c.snapshot(1, new_histogram(), new_histogram());
+        assert_eq!((s.unlabeled, s.malformed, s.in_flight), (3, 1, 0));
+        assert_eq!(s.accounted(), s.received);
+        let text = s.to_string();
+        assert!(
+            text.contains("(control 0, awaiting model definitions 3, malformed 1)"),
+            "{text}"
+        );
     }
 }

@@ -102,6 +102,12 @@ pub enum Decoded {
     /// The packet was valid but carries no frame (server info, model definitions, a response);
     /// it may have changed the decoder's state (version, labels, model generation).
     Control,
+    /// The packet is a valid frame, but the decoder cannot label its markers *yet*: NatNet
+    /// frames before the first model definitions (a server streams frames from the moment a
+    /// client subscribes, while the client is still asking for the definitions). Nothing reaches
+    /// the solver; the pipeline counts it as [`super::Stats::unlabeled`] — not malformed, since
+    /// nothing is wrong with the packet.
+    Unlabeled,
 }
 
 /// Packet bytes → [`MarkerFrame`]. Stateful: it keeps what earlier packets told it (NatNet

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests; a test binary includes them with `mod common;`.
 //!
-//! Including this module installs [`alloc::Counting`] as that binary's global allocator, so only
-//! the allocation tests include it.
+//! Including this module installs [`alloc::Counting`] as that binary's global allocator (it only
+//! counts, at the cost of an atomic add per allocation, so tests that do not look at the counts
+//! are not affected).
 
 pub mod alloc;
+pub mod session;
