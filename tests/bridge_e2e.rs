@@ -93,8 +93,8 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
     assert_eq!(stats.received, stats.accounted(), "{stats}");
     assert!(stats.emitted > 300, "{stats}");
     // Sim → bridge: nearly everything the simulator sent was received and decoded (the few
-    // frames before the model definitions are counted malformed; latest-wins may supersede some
-    // on a loaded machine, every one counted).
+    // frames before the model definitions are counted as awaiting them; latest-wins may
+    // supersede some on a loaded machine, every one counted).
     let frames_in = stats.received - stats.control;
     assert!(
         frames_in as f64 >= 0.95 * sent as f64,

@@ -84,8 +84,8 @@ fn run_record_writes_server_info_first_and_the_take_replays_as_a_face() {
         String::from_utf8_lossy(&out.stderr)
     );
     let lines = std::fs::read_to_string(&jsonl).unwrap().lines().count() as u64;
-    // Frames before the model definitions cannot be labeled (counted malformed); the rest are
-    // all written (lossless replay).
+    // Frames before the model definitions cannot be labeled (counted as awaiting them); the
+    // rest are all written (lossless replay).
     assert!(
         lines > 0 && lines <= frames,
         "{lines} of {frames}\n{stdout}"
