@@ -1,12 +1,20 @@
 //! OSC encoding of one solved frame with `FramePacker` (no sockets): points mode (33 feature
 //! points) and mesh mode for 1k, 10k and 26.7k (ICT-FaceKit face mask size) vertices, at the
 //! default 1472-byte datagram and at 4000 bytes; plus the plain rosc encoder of the same mesh
-//! frame as a reference for the choice made in `src/wire/osc.rs`.
+//! frame as a reference for the choice made in `src/wire/osc.rs`; and sending one ICT mesh
+//! frame (9,409 mask vertices, 1472-byte datagrams) through the real `OscSink` to a loopback
+//! socket, with UDP GSO (`auto`) and one send per datagram (`off`), while a thread drains the
+//! receiving socket with plain reads (as a renderer does).
 
 use std::hint::black_box;
+use std::net::UdpSocket;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use facebridge::io::osc::{AvatarLayout, GsoMode, OscSink, OscSinkConfig};
+use facebridge::pipeline::{Sink, SolvedFrame, SolvedLayout};
 use facebridge::wire::osc::{FrameData, FramePacker, OscMode, PackerConfig};
 use glam::{Quat, Vec3};
 
@@ -103,5 +111,64 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// One ICT mesh frame through `OscSink::emit` to a drained loopback socket.
+fn send(c: &mut Criterion) {
+    let vertices = 9_409;
+    let layout = Arc::new(AvatarLayout {
+        feature_points: (0..33).map(|i| format!("fp{i}")).collect(),
+        vertex_count: 26_719,
+        mask: (0..vertices as u32).collect(),
+    });
+    let mut frame = SolvedFrame::new(SolvedLayout {
+        points: 33,
+        vertices,
+    });
+    for (i, v) in frame.vertices.iter_mut().enumerate() {
+        *v = Vec3::new(i as f32, 1.0, 2.0);
+    }
+    let mut g = c.benchmark_group("osc_send_frame");
+    g.measurement_time(Duration::from_secs(3))
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500));
+    for gso in [GsoMode::Auto, GsoMode::Off] {
+        let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let mut cfg = OscSinkConfig::new(rx.local_addr().unwrap(), OscMode::Mesh);
+        cfg.gso = gso;
+        cfg.description_interval = Duration::from_secs(3600);
+        let mut sink = OscSink::new(cfg, layout.clone()).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let drain = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut buf = vec![0u8; 65_536];
+                while !stop.load(Ordering::Relaxed) {
+                    let _ = rx.recv(&mut buf);
+                }
+            })
+        };
+        g.throughput(Throughput::Elements(vertices as u64));
+        g.bench_function(BenchmarkId::new("ict_mesh_1472", gso.to_string()), |b| {
+            b.iter(|| {
+                frame.sent_ns += 1;
+                let _ = sink.emit(black_box(&frame));
+            })
+        });
+        let s = sink.counters().snapshot();
+        eprintln!(
+            "gso {gso}: {} frames, {} datagrams, {} sends ({:.1} per frame), {} dropped (buffer full)",
+            s.frames,
+            s.datagrams,
+            s.sends,
+            s.sends as f64 / s.frames.max(1) as f64,
+            s.would_block
+        );
+        stop.store(true, Ordering::Relaxed);
+        drain.join().unwrap();
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, send);
 criterion_main!(benches);

@@ -12,12 +12,24 @@
 //! Records go into a vector allocated once for the expected number of frames (plus margin);
 //! frames beyond it are counted as overflow. The thread records its own thread id for the CPU
 //! accounting.
+//!
+//! # Reading with UDP GRO
+//!
+//! The bridge sends a mesh frame's runs of equal-sized datagrams with UDP GSO (`src/io/osc.rs`).
+//! By default ([`ReadMode::Gro`]) the receiver sets `UDP_GRO` on its socket (Linux 5.0+): the
+//! kernel then hands such a run over in ONE read, as the datagrams back to back plus a `UDP_GRO`
+//! control message with the segment size, and [`GroSocket`] splits it again
+//! ([`segments`]). Every datagram of one read gets that read's arrival stamp (they arrived
+//! together). Datagrams sent one by one still arrive one per read. [`ReadMode::Plain`] reads
+//! one datagram per `recv`, as a stock OSC receiver (a renderer) does; the kernel then cuts a
+//! GSO run into datagrams before queueing it. Both see the same datagrams in the same order.
 
-use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::io;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::cpu;
 use super::oscread::{for_each_message, Message};
@@ -82,6 +94,141 @@ pub struct ReceiverCounts {
     pub frames: u64,
     /// Complete frames not recorded because the record vector was full.
     pub overflow: u64,
+    /// Reads that returned data (fewer than `datagrams` when UDP GRO coalesced GSO runs).
+    pub reads: u64,
+}
+
+/// How the receiver reads its socket (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReadMode {
+    /// UDP GRO: a GSO run in one read, split here (plain reads where the kernel lacks it).
+    #[default]
+    Gro,
+    /// One datagram per read, like a stock OSC receiver.
+    Plain,
+}
+
+/// One read: `len` bytes holding datagrams of `segment` bytes each (the last may be shorter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Read {
+    /// Bytes read.
+    pub len: usize,
+    /// Segment size: `len` for a single datagram.
+    pub segment: usize,
+    /// Monotonic time taken right after the read returned.
+    pub at: Instant,
+    /// The kernel had more than the buffer held (the rest is lost); use 64 KiB buffers.
+    pub truncated: bool,
+}
+
+/// The datagrams of one read, in order.
+pub fn segments(bytes: &[u8], segment: usize) -> std::slice::Chunks<'_, u8> {
+    bytes.chunks(if segment == 0 {
+        bytes.len().max(1)
+    } else {
+        segment
+    })
+}
+
+/// A receiving UDP socket read with or without UDP GRO. Reads block up to the socket's read
+/// timeout (`UdpSocket::set_read_timeout`); nothing is allocated per read.
+#[derive(Debug)]
+pub struct GroSocket {
+    socket: UdpSocket,
+    gro: bool,
+    /// Room for the `UDP_GRO` control message (`CMSG_SPACE(sizeof(int))` = 24 bytes on 64-bit).
+    #[cfg_attr(not(target_os = "linux"), allow(dead_code))]
+    control: [u8; 64],
+}
+
+impl GroSocket {
+    /// Wraps `socket`; with [`ReadMode::Gro`] enables `UDP_GRO` if the kernel has it (see
+    /// [`GroSocket::gro`]).
+    pub fn new(socket: UdpSocket, mode: ReadMode) -> GroSocket {
+        let gro = mode == ReadMode::Gro && enable_gro(&socket).is_ok();
+        GroSocket {
+            socket,
+            gro,
+            control: [0; 64],
+        }
+    }
+
+    /// Whether reads use UDP GRO.
+    pub fn gro(&self) -> bool {
+        self.gro
+    }
+
+    /// The socket.
+    pub fn socket(&self) -> &UdpSocket {
+        &self.socket
+    }
+
+    /// Reads once into `buf`; `Ok(None)` when the read timed out (or was interrupted).
+    pub fn read(&mut self, buf: &mut [u8]) -> io::Result<Option<Read>> {
+        let r = if self.gro {
+            self.read_gro(buf)
+        } else {
+            self.socket.recv(buf).map(|len| Read {
+                len,
+                segment: len,
+                at: Instant::now(),
+                truncated: len == buf.len(),
+            })
+        };
+        match r {
+            Ok(r) => Ok(Some(r)),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    #[cfg(target_os = "linux")]
+    fn read_gro(&mut self, buf: &mut [u8]) -> io::Result<Read> {
+        use nix::sys::socket::{recvmsg, ControlMessageOwned, MsgFlags};
+        use std::os::fd::AsRawFd;
+        let fd = self.socket.as_raw_fd();
+        let mut iov = [io::IoSliceMut::new(buf)];
+        let msg = recvmsg::<()>(fd, &mut iov, Some(&mut self.control), MsgFlags::empty())?;
+        let at = Instant::now();
+        let len = msg.bytes;
+        let mut segment = len;
+        for c in msg.cmsgs()? {
+            if let ControlMessageOwned::UdpGroSegments(s) = c {
+                segment = usize::try_from(s).unwrap_or(len);
+            }
+        }
+        Ok(Read {
+            len,
+            segment,
+            at,
+            truncated: msg.flags.contains(MsgFlags::MSG_TRUNC),
+        })
+    }
+
+    #[cfg(not(target_os = "linux"))]
+    fn read_gro(&mut self, _: &mut [u8]) -> io::Result<Read> {
+        Err(io::ErrorKind::Unsupported.into())
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn enable_gro(socket: &UdpSocket) -> io::Result<()> {
+    use nix::sys::socket::{setsockopt, sockopt::UdpGroSegment};
+    setsockopt(socket, UdpGroSegment, &true).map_err(io::Error::from)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn enable_gro(_: &UdpSocket) -> io::Result<()> {
+    Err(io::ErrorKind::Unsupported.into())
 }
 
 /// A running receiver.
@@ -95,7 +242,7 @@ pub struct Receiver {
 
 impl Receiver {
     /// Binds `127.0.0.1:port` (0 = ephemeral) with a 4 MiB receive buffer and starts the thread,
-    /// with room for `capacity` frame records.
+    /// with room for `capacity` frame records; reads with UDP GRO ([`ReadMode::Gro`]).
     pub fn spawn(mode: ReceiverMode, port: u16, capacity: usize) -> std::io::Result<Receiver> {
         Self::spawn_on(mode, SocketAddrV4::new(Ipv4Addr::LOCALHOST, port), capacity)
     }
@@ -107,9 +254,23 @@ impl Receiver {
         bind: SocketAddrV4,
         capacity: usize,
     ) -> std::io::Result<Receiver> {
-        let mut socket = bind_receiver(&ReceiverConfig::unicast(bind))
+        Self::spawn_with(mode, bind, capacity, ReadMode::Gro)
+    }
+
+    /// Like [`Receiver::spawn_on`], reading as `read` says.
+    pub fn spawn_with(
+        mode: ReceiverMode,
+        bind: SocketAddrV4,
+        capacity: usize,
+        read: ReadMode,
+    ) -> std::io::Result<Receiver> {
+        let bound = bind_receiver(&ReceiverConfig::unicast(bind))
             .map_err(|e| std::io::Error::other(e.to_string()))?;
-        let addr = socket.local_addr();
+        let addr = bound.local_addr();
+        let plain = bound.socket().try_clone()?;
+        plain.set_read_timeout(Some(Duration::from_millis(20)))?;
+        drop(bound);
+        let mut socket = GroSocket::new(plain, read);
         let stop = Arc::new(AtomicBool::new(false));
         let tid = Arc::new(AtomicU32::new(0));
         let thread = {
@@ -122,10 +283,13 @@ impl Receiver {
                     let mut state = State::new(mode, capacity);
                     let mut buf = vec![0u8; 65_536];
                     while !stop.load(Ordering::Acquire) {
-                        match socket.recv_into(&mut buf, Duration::from_millis(20)) {
+                        match socket.read(&mut buf) {
                             Ok(Some(rx)) => {
                                 let at = clock::instant_ns(rx.at);
-                                state.datagram(&buf[..rx.len], at);
+                                state.counts.reads += 1;
+                                for d in segments(&buf[..rx.len], rx.segment) {
+                                    state.datagram(d, at);
+                                }
                             }
                             Ok(None) => {}
                             Err(_) => std::thread::sleep(Duration::from_millis(1)),
@@ -442,6 +606,16 @@ mod tests {
         assert_eq!(s.counts.incomplete, 1);
         assert_eq!(s.counts.malformed, 1);
         assert_eq!(s.counts.datagrams, 5);
+    }
+
+    #[test]
+    fn segments_split_a_gro_buffer() {
+        let b: Vec<u8> = (0..25).collect();
+        let parts: Vec<&[u8]> = segments(&b, 10).collect();
+        assert_eq!(parts, [&b[..10], &b[10..20], &b[20..]]);
+        assert_eq!(segments(&b, 25).count(), 1);
+        assert_eq!(segments(&b, 0).count(), 1, "no segment size: one datagram");
+        assert_eq!(segments(&[], 10).count(), 0);
     }
 
     #[test]

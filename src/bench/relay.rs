@@ -18,6 +18,14 @@
 //! number (earlier ones were superseded or late in the pipeline and are only recycled), sends
 //! it and returns every buffer to the pool. Both rings are SPSC (ringbuf), preallocated: the
 //! per-frame path allocates nothing and takes no lock, like the bridge's.
+//!
+//! # A fair floor
+//!
+//! The sink's socket is set up like the OSC sink's (`src/io/osc.rs`): connected to the
+//! receiver and non-blocking, one `send` per frame (a NatNet frame is one datagram, so there is
+//! no run for UDP GSO to batch), and the bench's receiver reads both phases the same way (UDP
+//! GRO on, which changes nothing for single datagrams). The relay therefore pays exactly one
+//! send and one read per frame: the least any bridge output can cost.
 
 use std::fmt;
 use std::net::{SocketAddr, UdpSocket};
@@ -76,17 +84,18 @@ pub struct RelaySink {
     pool: HeapProd<Slot>,
     bytes: HeapCons<Slot>,
     socket: UdpSocket,
-    dest: SocketAddr,
 }
 
 /// Builds the three relay parts with `buffers` pooled buffers of `max_packet` bytes, sending
-/// from `socket` (made non-blocking here: a sink must never block) to `dest`.
+/// from `socket` (connected to `dest` and made non-blocking here, like the OSC sink's socket:
+/// a sink must never block) to `dest`.
 pub fn relay(
     buffers: usize,
     max_packet: usize,
     socket: UdpSocket,
     dest: SocketAddr,
 ) -> std::io::Result<(RelayDecoder, RelaySolver, RelaySink)> {
+    socket.connect(dest)?;
     socket.set_nonblocking(true)?;
     let buffers = buffers.max(1);
     let (mut pool_prod, pool_cons) = HeapRb::<Slot>::new(buffers).split();
@@ -106,7 +115,6 @@ pub fn relay(
             pool: pool_prod,
             bytes: bytes_cons,
             socket,
-            dest,
         },
     ))
 }
@@ -156,7 +164,7 @@ impl Sink for RelaySink {
     fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
         while let Some((seq, len, buf)) = self.bytes.try_pop() {
             let result = if seq == frame.frame {
-                Some(self.socket.send_to(&buf[..len], self.dest))
+                Some(self.socket.send(&buf[..len]))
             } else {
                 None
             };

@@ -20,7 +20,7 @@ use super::decoder::{DecoderConfig, MarkerSource};
 use super::serial::{SerialSettings, DEFAULT_BAUD};
 use super::solver::SolverOptions;
 use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
-use crate::io::osc::OscMode;
+use crate::io::osc::{GsoMode, OscMode};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
 use crate::pipeline::Deadline;
 use crate::retarget::RbfOptions;
@@ -101,6 +101,8 @@ pub struct RawOsc {
     pub destinations: Option<Vec<String>>,
     pub prefix: Option<String>,
     pub max_datagram: Option<usize>,
+    /// `"auto"` (UDP GSO where the kernel has it) or `"off"` (one send per datagram).
+    pub gso: Option<String>,
 }
 
 /// `[output]`.
@@ -202,6 +204,8 @@ pub struct BridgeConfig {
     pub osc: Vec<OscDestination>,
     pub osc_prefix: String,
     pub osc_max_datagram: usize,
+    /// UDP GSO for the OSC destinations (`osc.gso`, `--osc-gso`).
+    pub osc_gso: GsoMode,
     pub files: Vec<FileOutput>,
     /// Frames a file sink may queue before dropping (counted).
     pub file_queue: usize,
@@ -528,6 +532,12 @@ impl RawConfig {
                 format!("expected 576 to 65507 bytes, got {osc_max_datagram}"),
             ));
         }
+        let osc_gso = match &self.osc.gso {
+            None => GsoMode::Auto,
+            Some(g) => g
+                .parse()
+                .map_err(|e: &str| self.err("osc.gso", format!("expected {e}, got {g:?}")))?,
+        };
         let mut files = Vec::new();
         for (i, f) in self.output.files.iter().flatten().enumerate() {
             files.push(parse_output(f).map_err(|e| self.err(&format!("output.files[{i}]"), e))?);
@@ -574,6 +584,7 @@ impl RawConfig {
             osc,
             osc_prefix,
             osc_max_datagram,
+            osc_gso,
             files,
             file_queue,
             deadline,
@@ -624,6 +635,12 @@ mod tests {
         let e = load("[osc]\ndestinations = [\"127.0.0.1:9000=cube\"]\n").unwrap_err();
         assert!(
             e.to_string().contains("osc.destinations[0]: OSC mode"),
+            "{e}"
+        );
+        let e = load("[osc]\ngso = \"maybe\"\n").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("osc.gso: expected `auto` or `off`, got \"maybe\""),
             "{e}"
         );
         let e = load("[run]\ndeadline_ms = \"soon\"\n").unwrap_err();

@@ -181,6 +181,7 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);
         c.clock = pipeline.clock;
+        c.gso = config.osc_gso;
         c.packer = PackerConfig {
             prefix: config.osc_prefix.clone(),
             max_datagram: config.osc_max_datagram,

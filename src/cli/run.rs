@@ -120,6 +120,11 @@ pub struct RunArgs {
     #[arg(long, value_name = "DEST")]
     pub osc: Vec<String>,
 
+    /// UDP GSO for the OSC destinations: auto (one syscall per run of equal-sized datagrams
+    /// where the kernel supports it; receivers see the same datagrams) or off. [osc.gso]
+    #[arg(long, value_name = "auto|off")]
+    pub osc_gso: Option<String>,
+
     /// File output obj:DIR (one OBJ per frame) or jsonl:FILE (one JSON line per frame);
     /// repeatable. Replaces the file's list. [output.files]
     #[arg(long, value_name = "KIND:PATH")]
@@ -195,6 +200,11 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
             parse_osc(d).map_err(|e| CliError::usage(format!("--osc: {e}")))?;
         }
         raw.osc.destinations = Some(a.osc);
+    }
+    if let Some(g) = a.osc_gso {
+        g.parse::<crate::io::osc::GsoMode>()
+            .map_err(|e| CliError::usage(format!("--osc-gso: expected {e}, got {g:?}")))?;
+        raw.osc.gso = Some(g);
     }
     if !a.out.is_empty() {
         for o in &a.out {

@@ -1,13 +1,39 @@
 //! The OSC sender: one [`OscSink`] per destination, each with its own [`OscMode`], implementing
 //! the pipeline's [`Sink`].
 //!
-//! Per frame the sink encodes with [`FramePacker`] into its one reused datagram buffer and sends
-//! each datagram on a **connected, non-blocking** UDP socket, so a failed destination costs a
-//! failed syscall and nothing more: a full socket buffer is `WouldBlock` (the datagram is
-//! dropped and counted — waiting would delay every other destination), and a destination with no
-//! listener makes Linux report the ICMP port-unreachable as `ConnectionRefused` on a later send
-//! (counted; the sink keeps sending, so a renderer started later just starts receiving). No
-//! error stops the sink. Nothing is allocated per frame (`tests/osc_udp.rs` counts).
+//! Per frame the sink encodes with [`FramePacker`] into its one reused batch buffer (datagrams
+//! back to back) and sends them on a **connected, non-blocking** UDP socket, so a failed
+//! destination costs a failed syscall and nothing more: a full socket buffer is `WouldBlock`
+//! (the datagrams are dropped and counted — waiting would delay every other destination), and a
+//! destination with no listener makes Linux report the ICMP port-unreachable as
+//! `ConnectionRefused` on a later send (counted; the sink keeps sending, so a renderer started
+//! later just starts receiving). No error stops the sink. Nothing is allocated per frame
+//! (`tests/osc_gso.rs` and `tests/pipeline_noalloc.rs` count).
+//!
+//! # UDP GSO (Linux 4.18+)
+//!
+//! A mesh frame is many datagrams (the ICT mask: ~82 of 1472 bytes), and one `send` each made
+//! the syscalls the emitter's largest cost. With [`GsoMode::Auto`] (the default) the sink
+//! hands the kernel each *run* of consecutive datagrams of equal length — plus at most one
+//! shorter last one — in ONE `sendmsg` with a `UDP_SEGMENT` control message carrying the
+//! segment size; the kernel (or the NIC) cuts it back into exactly those datagrams, so every
+//! receiver gets the same bytes in the same order as with one send per datagram. The packer
+//! makes runs long: every mesh chunk but a frame's first and last fills a datagram of
+//! [`FramePacker::full_chunk_datagram`] bytes. A run holds at most
+//! [`OscSinkConfig::gso_max_segments`] (default [`GSO_MAX_SEGMENTS`] = 64, the kernel's
+//! `UDP_MAX_SEGMENTS` until Linux 6.11 raised it to 128) datagrams and at most
+//! [`GSO_MAX_BYTES`] = 65,507 bytes (an IPv4 datagram's 65,535 minus its headers: the kernel
+//! checks the whole run against it). An ICT mesh frame goes out in 3 syscalls instead of ~82.
+//!
+//! The control message is encoded by hand into a fixed array (no `unsafe`, no allocation; see
+//! [`segment_cmsg`]) and sent with `socket2`'s `sendmsg`. At set-up the sink asks the kernel for
+//! `UDP_SEGMENT` (`getsockopt`): a kernel without it would *ignore* the control message and send
+//! one oversized datagram, so that destination never tries GSO. If the kernel refuses a GSO send
+//! (`EINVAL`, `EIO` on a device without checksum offload, `EMSGSIZE` when a segment exceeds the
+//! path MTU, `ENOPROTOOPT`/`EOPNOTSUPP`), the sink switches that destination to one send per
+//! datagram for good, resends the refused run that way so nothing is lost, counts it in
+//! [`OscCounters::gso_fallbacks`] and logs once. [`GsoMode::Off`] (`osc.gso = "off"`,
+//! `--osc-gso off`) sends one datagram per syscall from the start.
 //!
 //! The mesh description (`…/desc…`) goes out with the first frame and then every
 //! [`OscSinkConfig::description_interval`], so a renderer that joins late can map mesh chunks to
@@ -21,9 +47,52 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::pipeline::{ClockMode, Sink, SinkError, SolvedFrame};
-use crate::wire::osc::{Description, FrameData, FramePacker, OscError, PackerConfig, PackerError};
+use crate::wire::osc::{
+    Datagrams, Description, FrameData, FramePacker, OscError, PackerConfig, PackerError,
+};
 
 pub use crate::wire::osc::OscMode;
+
+#[cfg(target_os = "linux")]
+pub use gso::{segment_cmsg, SEGMENT_CMSG_SPACE};
+
+/// Most datagrams one GSO send carries by default: Linux's `UDP_MAX_SEGMENTS` from 4.18 until
+/// 6.11 (which raised it to 128), so the default works on every kernel that has GSO.
+pub const GSO_MAX_SEGMENTS: usize = 64;
+
+/// Most bytes one GSO send carries: the kernel checks a whole run against the largest IPv4 UDP
+/// payload (65,535 − 20 IP − 8 UDP header bytes) and refuses more with `EMSGSIZE`.
+pub const GSO_MAX_BYTES: usize = 65_507;
+
+/// Whether a destination may send runs of datagrams with UDP GSO (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GsoMode {
+    /// Use GSO where the kernel supports it; fall back to one send per datagram otherwise.
+    #[default]
+    Auto,
+    /// One send per datagram.
+    Off,
+}
+
+impl std::str::FromStr for GsoMode {
+    type Err = &'static str;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(GsoMode::Auto),
+            "off" => Ok(GsoMode::Off),
+            _ => Err("`auto` or `off`"),
+        }
+    }
+}
+
+impl fmt::Display for GsoMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            GsoMode::Auto => "auto",
+            GsoMode::Off => "off",
+        })
+    }
+}
 
 /// One OSC destination.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +106,12 @@ pub struct OscSinkConfig {
     /// Where `sent_unix_ns` comes from: the system clock ([`ClockMode::Live`]), or the log's
     /// start plus `sent_ns` under a replay's fixed clock, so replayed OSC is byte-identical.
     pub clock: ClockMode,
+    /// Send runs of datagrams with UDP GSO ([`GsoMode::Auto`], the default) or not.
+    pub gso: GsoMode,
+    /// Most datagrams per GSO send (default [`GSO_MAX_SEGMENTS`]). More than the kernel's
+    /// `UDP_MAX_SEGMENTS` makes the kernel refuse long runs with `EINVAL` and the sink fall back
+    /// to one send per datagram (the tests force the fallback that way).
+    pub gso_max_segments: usize,
 }
 
 impl OscSinkConfig {
@@ -50,6 +125,8 @@ impl OscSinkConfig {
             },
             description_interval: Duration::from_secs(2),
             clock: ClockMode::Live,
+            gso: GsoMode::Auto,
+            gso_max_segments: GSO_MAX_SEGMENTS,
         }
     }
 }
@@ -92,11 +169,16 @@ impl fmt::Display for OscSinkError {
 
 impl std::error::Error for OscSinkError {}
 
-/// Counters of one sink, readable from any thread.
+/// Counters of one sink, readable from any thread. Failures count datagrams (a refused GSO
+/// send of 44 datagrams counts 44), so the figures compare across [`GsoMode`]s.
 #[derive(Debug, Default)]
 pub struct OscCounters {
     /// Datagrams sent.
     pub datagrams: AtomicU64,
+    /// Send syscalls made (successful or not): one per datagram without GSO, one per run with.
+    pub sends: AtomicU64,
+    /// 1 once this destination stopped using GSO (the kernel lacks or refused it), else 0.
+    pub gso_fallbacks: AtomicU64,
     /// Bytes sent.
     pub bytes: AtomicU64,
     /// Frames encoded.
@@ -116,6 +198,10 @@ pub struct OscCounters {
 pub struct OscStats {
     /// Datagrams sent.
     pub datagrams: u64,
+    /// Send syscalls made.
+    pub sends: u64,
+    /// 1 once the destination stopped using GSO.
+    pub gso_fallbacks: u64,
     /// Bytes sent.
     pub bytes: u64,
     /// Frames encoded.
@@ -136,6 +222,8 @@ impl OscCounters {
         let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
         OscStats {
             datagrams: g(&self.datagrams),
+            sends: g(&self.sends),
+            gso_fallbacks: g(&self.gso_fallbacks),
             bytes: g(&self.bytes),
             frames: g(&self.frames),
             refused: g(&self.refused),
@@ -148,44 +236,127 @@ impl OscCounters {
 
 /// Sends solved frames to one OSC destination.
 pub struct OscSink {
-    socket: UdpSocket,
+    sender: Sender,
     packer: FramePacker,
     layout: Arc<AvatarLayout>,
     interval_ns: u64,
     last_description_ns: Option<u64>,
     clock: ClockMode,
-    counters: Arc<OscCounters>,
 }
 
-/// Sends `bytes`, counting the outcome; never blocks.
-fn send_counted(
-    socket: &UdpSocket,
-    counters: &OscCounters,
-    failed: &mut (u32, Option<io::ErrorKind>),
-    bytes: &[u8],
-) {
-    match socket.send(bytes) {
-        Ok(n) => {
-            counters.datagrams.fetch_add(1, Ordering::Relaxed);
-            counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
+/// Failed datagrams of one frame: how many, and the first error's kind.
+type Failed = (u32, Option<io::ErrorKind>);
+
+/// The socket side of a sink: sends batches of datagrams, with GSO while it works.
+struct Sender {
+    socket: UdpSocket,
+    destination: SocketAddr,
+    counters: Arc<OscCounters>,
+    /// `Some(most segments per send)` while GSO is in use.
+    gso: Option<usize>,
+}
+
+/// Where a GSO run starting at datagram `i` ends (exclusive): consecutive datagrams as long as
+/// datagram `i`, then at most one shorter one, at most `max_segments` datagrams and
+/// [`GSO_MAX_BYTES`] bytes — the kernel's rules for one `UDP_SEGMENT` send.
+pub fn gso_run_end(d: &Datagrams<'_>, i: usize, max_segments: usize) -> usize {
+    let segment = d.len_of(i);
+    let mut total = segment;
+    let mut j = i + 1;
+    while j < d.len() && j - i < max_segments {
+        let len = d.len_of(j);
+        if len > segment || total + len > GSO_MAX_BYTES {
+            break;
         }
-        Err(e) => {
-            let c = match e.kind() {
-                io::ErrorKind::ConnectionRefused => &counters.refused,
-                io::ErrorKind::WouldBlock => &counters.would_block,
-                _ => &counters.other_errors,
+        total += len;
+        j += 1;
+        if len < segment {
+            break;
+        }
+    }
+    j.min(d.len()).max(i + 1)
+}
+
+impl Sender {
+    fn count_failure(&self, kind: io::ErrorKind, datagrams: u32, failed: &mut Failed) {
+        let c = match kind {
+            io::ErrorKind::ConnectionRefused => &self.counters.refused,
+            io::ErrorKind::WouldBlock => &self.counters.would_block,
+            _ => &self.counters.other_errors,
+        };
+        c.fetch_add(u64::from(datagrams), Ordering::Relaxed);
+        failed.0 += datagrams;
+        failed.1.get_or_insert(kind);
+    }
+
+    fn count_sent(&self, datagrams: usize, bytes: usize) {
+        let c = &self.counters;
+        c.datagrams.fetch_add(datagrams as u64, Ordering::Relaxed);
+        c.bytes.fetch_add(bytes as u64, Ordering::Relaxed);
+    }
+
+    /// Sends one datagram, counting the outcome; never blocks.
+    fn send_one(&self, bytes: &[u8], failed: &mut Failed) {
+        self.counters.sends.fetch_add(1, Ordering::Relaxed);
+        match self.socket.send(bytes) {
+            Ok(n) => self.count_sent(1, n),
+            Err(e) => self.count_failure(e.kind(), 1, failed),
+        }
+    }
+
+    /// Sends a batch: runs with GSO while it is in use, else one datagram per syscall.
+    fn send_batch(&mut self, d: Datagrams<'_>, failed: &mut Failed) {
+        let mut i = 0;
+        while i < d.len() {
+            let Some(max_segments) = self.gso else {
+                (i..d.len()).for_each(|k| self.send_one(d.span(k..k + 1), failed));
+                return;
             };
-            c.fetch_add(1, Ordering::Relaxed);
-            failed.0 += 1;
-            failed.1.get_or_insert(e.kind());
+            let j = gso_run_end(&d, i, max_segments);
+            if j - i == 1 {
+                self.send_one(d.span(i..j), failed);
+            } else {
+                self.send_run(&d, i..j, failed);
+            }
+            i = j;
         }
+    }
+
+    /// One GSO send of datagrams `run` (at least two); on a refusal, falls back for good and
+    /// sends them one by one.
+    fn send_run(&mut self, d: &Datagrams<'_>, run: std::ops::Range<usize>, failed: &mut Failed) {
+        let bytes = d.span(run.clone());
+        let count = run.len() as u32;
+        let segment = u16::try_from(d.len_of(run.start)).unwrap_or(u16::MAX);
+        self.counters.sends.fetch_add(1, Ordering::Relaxed);
+        match gso::send(&self.socket, bytes, segment) {
+            Ok(n) => self.count_sent(run.len(), n),
+            Err(e) if gso::refused(&e) => {
+                self.fall_back(&e);
+                run.for_each(|k| self.send_one(d.span(k..k + 1), failed));
+            }
+            Err(e) => self.count_failure(e.kind(), count, failed),
+        }
+    }
+
+    /// Stops using GSO for good; logs once (a sink falls back at most once).
+    fn fall_back(&mut self, error: &io::Error) {
+        self.gso = None;
+        self.counters.gso_fallbacks.fetch_add(1, Ordering::Relaxed);
+        tracing::warn!(
+            destination = %self.destination,
+            %error,
+            "UDP GSO not available for this OSC destination; sending one datagram per syscall"
+        );
     }
 }
 
 impl OscSink {
     /// Validates the configuration, opens a non-blocking UDP socket on an ephemeral port of the
     /// matching address family and connects it to the destination (connecting is what makes
-    /// the kernel report a missing listener back to us).
+    /// the kernel report a missing listener back to us). With [`GsoMode::Auto`] it checks that
+    /// the kernel knows `UDP_SEGMENT`; if not, the destination sends one datagram per syscall
+    /// (counted in [`OscCounters::gso_fallbacks`], logged).
     pub fn new(config: OscSinkConfig, layout: Arc<AvatarLayout>) -> Result<OscSink, OscSinkError> {
         let names: Vec<&str> = layout.feature_points.iter().map(String::as_str).collect();
         let packer =
@@ -202,39 +373,55 @@ impl OscSink {
         let socket = UdpSocket::bind(local).map_err(sock_err)?;
         socket.connect(config.destination).map_err(sock_err)?;
         socket.set_nonblocking(true).map_err(sock_err)?;
-        Ok(OscSink {
+        let mut sender = Sender {
             socket,
+            destination: config.destination,
+            counters: Arc::new(OscCounters::default()),
+            gso: None,
+        };
+        if config.gso == GsoMode::Auto && config.gso_max_segments > 1 {
+            match gso::supported(&sender.socket) {
+                Ok(()) => sender.gso = Some(config.gso_max_segments),
+                Err(e) => sender.fall_back(&e),
+            }
+        }
+        Ok(OscSink {
+            sender,
             packer,
             layout,
             interval_ns: u64::try_from(config.description_interval.as_nanos()).unwrap_or(u64::MAX),
             last_description_ns: None,
             clock: config.clock,
-            counters: Arc::new(OscCounters::default()),
         })
     }
 
     /// The sink's counters (clone the `Arc` before moving the sink into the pipeline).
     pub fn counters(&self) -> Arc<OscCounters> {
-        self.counters.clone()
+        self.sender.counters.clone()
     }
 
     /// The local address the sink sends from.
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
-        self.socket.local_addr()
+        self.sender.socket.local_addr()
+    }
+
+    /// Whether the sink currently sends runs of datagrams with UDP GSO.
+    pub fn gso_active(&self) -> bool {
+        self.sender.gso.is_some()
     }
 
     /// Sends the mesh description now.
     pub fn send_description(&mut self) -> Result<(), SinkError> {
         let mut failed = (0u32, None);
-        let (socket, counters) = (&self.socket, &*self.counters);
+        let sender = &mut self.sender;
         let d = Description {
             vertex_count: self.layout.vertex_count,
             mask: &self.layout.mask,
         };
         let r = self
             .packer
-            .pack_description(&d, &mut |b| send_counted(socket, counters, &mut failed, b));
-        counters.descriptions.fetch_add(1, Ordering::Relaxed);
+            .pack_description_batches(&d, &mut |b| sender.send_batch(b, &mut failed));
+        sender.counters.descriptions.fetch_add(1, Ordering::Relaxed);
         finish(r, failed)
     }
 }
@@ -285,11 +472,11 @@ impl Sink for OscSink {
             vertices: &frame.vertices,
         };
         let mut failed = (0u32, None);
-        let (socket, counters) = (&self.socket, &*self.counters);
-        let r = self.packer.pack_frame(&data, &mut |b| {
-            send_counted(socket, counters, &mut failed, b)
-        });
-        counters.frames.fetch_add(1, Ordering::Relaxed);
+        let sender = &mut self.sender;
+        let r = self
+            .packer
+            .pack_frame_batches(&data, &mut |b| sender.send_batch(b, &mut failed));
+        sender.counters.frames.fetch_add(1, Ordering::Relaxed);
         let sent = finish(r, failed);
         match (desc, sent) {
             (Ok(()), s) => s,
@@ -299,5 +486,221 @@ impl Sink for OscSink {
                 failures: d.failures + s.failures,
             }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{Quat, Vec3};
+
+    /// The runs of an ICT-sized mesh frame follow the kernel's rules and cover every datagram.
+    #[test]
+    fn runs_follow_the_kernel_rules() {
+        let names: Vec<String> = (0..33).map(|i| format!("fp{i}")).collect();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        let points = vec![Vec3::ONE; 33];
+        for (vertices, max) in [
+            (9_409usize, 1472usize),
+            (20_000, 1472),
+            (3_000, 600),
+            (0, 1472),
+        ] {
+            let verts = vec![Vec3::ZERO; vertices];
+            let cfg = PackerConfig {
+                max_datagram: max,
+                ..PackerConfig::default()
+            };
+            let mut p = FramePacker::new(cfg, &names).unwrap();
+            let f = FrameData {
+                frame: 1,
+                model_generation: 0,
+                source_timestamp_s: 0.0,
+                mid_exposure_ticks: 0,
+                transmit_ticks: 0,
+                tick_hz: 0,
+                recv_ns: 0,
+                parsed_ns: 0,
+                solved_ns: 0,
+                deformed_ns: 0,
+                sent_ns: 0,
+                sent_unix_ns: 0,
+                head_valid: true,
+                rotation: Quat::IDENTITY,
+                translation: Vec3::ZERO,
+                points: &points,
+                vertices: &verts,
+            };
+            let mut runs = Vec::new();
+            let mut total = 0;
+            p.pack_frame_batches(&f, &mut |d| {
+                total += d.len();
+                let mut i = 0;
+                while i < d.len() {
+                    let j = gso_run_end(&d, i, GSO_MAX_SEGMENTS);
+                    assert!(j > i && j <= d.len());
+                    let seg = d.len_of(i);
+                    let lens: Vec<usize> = (i..j).map(|k| d.len_of(k)).collect();
+                    assert!(lens[..lens.len() - 1].iter().all(|&l| l == seg), "{lens:?}");
+                    assert!(lens[lens.len() - 1] <= seg);
+                    assert!(lens.len() <= GSO_MAX_SEGMENTS);
+                    assert!(d.span(i..j).len() <= GSO_MAX_BYTES);
+                    assert_eq!(d.span(i..j).len(), lens.iter().sum::<usize>());
+                    runs.push(j - i);
+                    i = j;
+                }
+            })
+            .unwrap();
+            assert_eq!(runs.iter().sum::<usize>(), total);
+            if vertices == 9_409 && max == 1472 {
+                assert_eq!(runs, [1, 44, 36], "ICT frame: 81 datagrams in 3 runs");
+                assert_eq!(p.full_chunk_datagram(), 1468);
+            }
+        }
+    }
+}
+
+/// UDP GSO on Linux: the `UDP_SEGMENT` control message, the send and the set-up probe.
+#[cfg(target_os = "linux")]
+mod gso {
+    use std::io::{self, IoSlice};
+    use std::mem::size_of;
+    use std::net::UdpSocket;
+
+    use nix::libc;
+    use nix::sys::socket::{getsockopt, sockopt::UdpGsoSegment};
+    use socket2::{MsgHdr, SockRef};
+
+    /// Control messages are aligned to `size_t` (glibc's and the kernel's `CMSG_ALIGN`).
+    const fn cmsg_align(n: usize) -> usize {
+        (n + size_of::<usize>() - 1) & !(size_of::<usize>() - 1)
+    }
+
+    /// `sizeof(struct cmsghdr)` on Linux: `size_t cmsg_len; int cmsg_level; int cmsg_type;`
+    /// (musl spells `cmsg_len` as a `socklen_t` plus padding: the same bytes on 64-bit
+    /// little-endian, the padding zero).
+    const HEADER: usize = size_of::<usize>() + 2 * size_of::<i32>();
+    /// `CMSG_LEN(sizeof(uint16_t))`: header plus the segment size (18 bytes on 64-bit).
+    const LEN: usize = cmsg_align(HEADER) + size_of::<u16>();
+    /// `CMSG_SPACE(sizeof(uint16_t))`: what `msg_controllen` must say (24 bytes on 64-bit).
+    pub const SEGMENT_CMSG_SPACE: usize = cmsg_align(HEADER) + cmsg_align(size_of::<u16>());
+
+    /// The `UDP_SEGMENT` control message, encoded by hand so no `unsafe` and no allocation is
+    /// needed (nix's `sendmsg` allocates its control buffer per call): native-endian
+    /// `cmsg_len = CMSG_LEN(2)` (`size_t`), `cmsg_level = SOL_UDP` (17), `cmsg_type =
+    /// UDP_SEGMENT` (103) (`int`s), then the segment size as a native-endian `u16` at
+    /// `CMSG_DATA` (offset `CMSG_ALIGN(sizeof(cmsghdr))`), zero padding to
+    /// [`SEGMENT_CMSG_SPACE`]. The kernel copies the control buffer before parsing it, so the
+    /// array's alignment does not matter.
+    pub fn segment_cmsg(segment: u16) -> [u8; SEGMENT_CMSG_SPACE] {
+        let mut c = [0u8; SEGMENT_CMSG_SPACE];
+        let w = size_of::<usize>();
+        c[..w].copy_from_slice(&LEN.to_ne_bytes());
+        c[w..w + 4].copy_from_slice(&libc::SOL_UDP.to_ne_bytes());
+        c[w + 4..w + 8].copy_from_slice(&libc::UDP_SEGMENT.to_ne_bytes());
+        let data = cmsg_align(HEADER);
+        c[data..data + 2].copy_from_slice(&segment.to_ne_bytes());
+        c
+    }
+
+    /// One `sendmsg` of `bytes` cut by the kernel into datagrams of `segment` bytes (the last
+    /// may be shorter), on a connected socket.
+    pub fn send(socket: &UdpSocket, bytes: &[u8], segment: u16) -> io::Result<usize> {
+        let control = segment_cmsg(segment);
+        let iov = [IoSlice::new(bytes)];
+        let msg = MsgHdr::new().with_buffers(&iov).with_control(&control);
+        SockRef::from(socket).sendmsg(&msg, 0)
+    }
+
+    /// Whether the kernel knows `UDP_SEGMENT` (4.18+). Older kernels answer `ENOPROTOOPT` —
+    /// and would silently ignore the control message, sending one oversized datagram.
+    pub fn supported(socket: &UdpSocket) -> io::Result<()> {
+        getsockopt(socket, UdpGsoSegment)
+            .map(|_| ())
+            .map_err(io::Error::from)
+    }
+
+    /// The errors with which the kernel refuses GSO itself rather than the send: `EINVAL`
+    /// (too many segments, `SO_NO_CHECK`, bad control message), `EIO` (device without checksum
+    /// offload, UDP-Lite, IPsec), `EMSGSIZE` (segment larger than the path MTU),
+    /// `ENOPROTOOPT` / `EOPNOTSUPP`.
+    pub fn refused(e: &io::Error) -> bool {
+        matches!(
+            e.raw_os_error(),
+            Some(libc::EINVAL | libc::EIO | libc::EMSGSIZE | libc::ENOPROTOOPT | libc::EOPNOTSUPP)
+        )
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn cmsg_layout_matches_the_c_struct() {
+            assert_eq!(HEADER, size_of::<libc::cmsghdr>());
+            assert_eq!(std::mem::offset_of!(libc::cmsghdr, cmsg_len), 0);
+            assert_eq!(
+                std::mem::offset_of!(libc::cmsghdr, cmsg_level),
+                size_of::<usize>()
+            );
+            assert_eq!(
+                std::mem::offset_of!(libc::cmsghdr, cmsg_type),
+                size_of::<usize>() + 4
+            );
+            assert_eq!((libc::SOL_UDP, libc::UDP_SEGMENT), (17, 103));
+            if size_of::<usize>() == 8 {
+                assert_eq!((LEN, SEGMENT_CMSG_SPACE), (18, 24));
+                let c = segment_cmsg(1468);
+                let mut want = [0u8; 24];
+                want[..8].copy_from_slice(&18u64.to_ne_bytes());
+                want[8..12].copy_from_slice(&17i32.to_ne_bytes());
+                want[12..16].copy_from_slice(&103i32.to_ne_bytes());
+                want[16..18].copy_from_slice(&1468u16.to_ne_bytes());
+                assert_eq!(c, want);
+            }
+        }
+
+        #[test]
+        fn the_kernel_splits_one_send_into_segments() {
+            let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+            rx.set_read_timeout(Some(std::time::Duration::from_secs(2)))
+                .unwrap();
+            let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+            tx.connect(rx.local_addr().unwrap()).unwrap();
+            supported(&tx).expect("this kernel has UDP_SEGMENT");
+            let bytes: Vec<u8> = (0..1000u32).map(|i| i as u8).collect();
+            assert_eq!(send(&tx, &bytes, 300).unwrap(), 1000);
+            let mut buf = [0u8; 2048];
+            for (k, want) in bytes.chunks(300).enumerate() {
+                let n = rx.recv(&mut buf).unwrap();
+                assert_eq!(&buf[..n], want, "segment {k}");
+            }
+            // More segments than the kernel allows (UDP_MAX_SEGMENTS is 64 or 128): refused.
+            let many = vec![0u8; 200 * 10];
+            let e = send(&tx, &many, 10).unwrap_err();
+            assert!(refused(&e), "{e:?}");
+        }
+    }
+}
+
+/// Without Linux's `UDP_SEGMENT`, every destination sends one datagram per syscall.
+#[cfg(not(target_os = "linux"))]
+mod gso {
+    use std::io;
+    use std::net::UdpSocket;
+
+    pub fn send(_: &UdpSocket, _: &[u8], _: u16) -> io::Result<usize> {
+        Err(io::ErrorKind::Unsupported.into())
+    }
+
+    pub fn supported(_: &UdpSocket) -> io::Result<()> {
+        Err(io::Error::new(
+            io::ErrorKind::Unsupported,
+            "UDP GSO is Linux-only",
+        ))
+    }
+
+    pub fn refused(_: &io::Error) -> bool {
+        true
     }
 }

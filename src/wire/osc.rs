@@ -21,6 +21,11 @@
 //! maximum datagram, greedily packing messages; a mesh is split into `…/mesh` chunks that each
 //! carry their frame number and vertex offset, followed by `…/mesh/end`. The address schema is
 //! documented (and kept stable) in `docs/osc.md`.
+//!
+//! The datagrams are written back to back into one batch buffer and handed out as
+//! [`Datagrams`] batches ([`FramePacker::pack_frame_batches`]): the OSC sink sends each run of
+//! equal-sized datagrams in one UDP GSO syscall straight from that buffer (`src/io/osc.rs`).
+//! The bytes of every datagram are the same whichever way they are sent.
 
 use std::fmt;
 
@@ -261,24 +266,109 @@ pub fn encode_message(buf: &mut [u8], addr: &str, args: &[Arg<'_>]) -> Result<us
     Ok(need)
 }
 
-/// Writes OSC bundles of at most `max` bytes into a borrowed buffer, handing each finished
-/// bundle to `out` and starting the next one when a message does not fit.
+/// Bytes of back-to-back datagrams a [`FramePacker`] collects before handing them out as one
+/// [`Datagrams`] batch. 256 KiB holds a whole ICT mesh frame (9,409 mask vertices ≈ 115 kB in
+/// 1472-byte datagrams), so the sink can cut it into the fewest UDP GSO sends.
+pub const BATCH_BYTES: usize = 256 * 1024;
+
+/// Smallest datagram a [`Bundler`] can produce: bundle header, element prefix and the smallest
+/// message (a 4-byte address and a 4-byte empty type tag string). Bounds how many datagrams fit
+/// a batch, so their end offsets can be preallocated.
+const MIN_DATAGRAM: usize = BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN + 8;
+
+/// Datagrams written back to back into one buffer, in send order: what a [`Bundler`] hands to
+/// its output. Back to back matters for UDP GSO: a run of equal-sized datagrams is one
+/// contiguous slice ([`Datagrams::span`]) the kernel can split again, without a copy.
+#[derive(Debug, Clone, Copy)]
+pub struct Datagrams<'a> {
+    bytes: &'a [u8],
+    /// End offset of each datagram in `bytes` (strictly increasing, the last is `bytes.len()`).
+    ends: &'a [usize],
+}
+
+impl<'a> Datagrams<'a> {
+    /// Number of datagrams.
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    /// `true` without datagrams.
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    fn start(&self, i: usize) -> usize {
+        if i == 0 {
+            0
+        } else {
+            self.ends[i - 1]
+        }
+    }
+
+    /// Datagram `i`.
+    pub fn get(&self, i: usize) -> Option<&'a [u8]> {
+        let end = *self.ends.get(i)?;
+        Some(&self.bytes[self.start(i)..end])
+    }
+
+    /// Length of datagram `i` (0 past the end).
+    pub fn len_of(&self, i: usize) -> usize {
+        self.ends.get(i).map_or(0, |&end| end - self.start(i))
+    }
+
+    /// Datagrams `range` as one contiguous slice (empty if the range is empty or out of bounds).
+    pub fn span(&self, range: std::ops::Range<usize>) -> &'a [u8] {
+        if range.start >= range.end || range.end > self.ends.len() {
+            return &[];
+        }
+        &self.bytes[self.start(range.start)..self.ends[range.end - 1]]
+    }
+
+    /// The datagrams in order.
+    pub fn iter(&self) -> impl Iterator<Item = &'a [u8]> + 'a {
+        let d = *self;
+        (0..d.len()).filter_map(move |i| d.get(i))
+    }
+}
+
+/// Writes OSC bundles of at most `max` bytes back to back into a borrowed buffer, starting the
+/// next bundle when a message does not fit the current one, and hands the finished bundles to
+/// `out` as a [`Datagrams`] batch whenever the buffer is full and at [`Bundler::finish`].
 pub struct Bundler<'b, 'o> {
     buf: &'b mut [u8],
+    ends: &'b mut Vec<usize>,
     max: usize,
+    /// Offset of the bundle being written.
+    start: usize,
+    /// Bytes of the bundle being written (0: none started).
     len: usize,
     timetag: u64,
-    out: &'o mut dyn FnMut(&[u8]),
+    out: &'o mut dyn FnMut(Datagrams<'_>),
     datagrams: u32,
 }
 
 impl<'b, 'o> Bundler<'b, 'o> {
-    /// A bundler over `buf`, producing bundles of at most `min(max, buf.len())` bytes.
-    pub fn new(buf: &'b mut [u8], max: usize, timetag: u64, out: &'o mut dyn FnMut(&[u8])) -> Self {
+    /// A bundler over `buf`, producing bundles of at most `min(max, buf.len())` bytes. `ends`
+    /// collects the datagrams' end offsets; it is cleared first and never grows past its
+    /// capacity (a batch is handed out instead), so reserve `buf.len() / 28 + 1` entries to
+    /// allocate nothing here.
+    pub fn new(
+        buf: &'b mut [u8],
+        ends: &'b mut Vec<usize>,
+        max: usize,
+        timetag: u64,
+        out: &'o mut dyn FnMut(Datagrams<'_>),
+    ) -> Self {
         let max = max.min(buf.len());
+        ends.clear();
+        if ends.capacity() == 0 {
+            ends.reserve(1);
+        }
         Bundler {
             buf,
+            ends,
             max,
+            start: 0,
             len: 0,
             timetag,
             out,
@@ -302,7 +392,7 @@ impl<'b, 'o> Bundler<'b, 'o> {
             .saturating_sub(BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN)
     }
 
-    /// Appends a message, flushing the current bundle first if the message does not fit it.
+    /// Appends a message, finishing the current bundle first if the message does not fit it.
     pub fn push(&mut self, addr: &str, args: &[Arg<'_>]) -> Result<(), OscError> {
         let n = message_len(addr, args);
         if n > self.capacity() {
@@ -315,29 +405,49 @@ impl<'b, 'o> Bundler<'b, 'o> {
             self.flush();
         }
         if self.len == 0 {
-            self.buf[..8].copy_from_slice(b"#bundle\0");
-            self.buf[8..16].copy_from_slice(&self.timetag.to_be_bytes());
+            if self.start + self.max > self.buf.len() || self.ends.len() == self.ends.capacity() {
+                self.hand_out();
+            }
+            let s = self.start;
+            self.buf[s..s + 8].copy_from_slice(b"#bundle\0");
+            self.buf[s + 8..s + 16].copy_from_slice(&self.timetag.to_be_bytes());
             self.len = BUNDLE_HEADER_LEN;
         }
-        let start = self.len + ELEMENT_PREFIX_LEN;
-        let written = encode_message(&mut self.buf[start..self.max], addr, args)?;
-        self.buf[self.len..start].copy_from_slice(&(written as u32).to_be_bytes());
-        self.len = start + written;
+        let at = self.start + self.len;
+        let body = at + ELEMENT_PREFIX_LEN;
+        let written = encode_message(&mut self.buf[body..self.start + self.max], addr, args)?;
+        self.buf[at..body].copy_from_slice(&(written as u32).to_be_bytes());
+        self.len += ELEMENT_PREFIX_LEN + written;
         Ok(())
     }
 
-    /// Sends the current bundle if it holds any message.
+    /// Ends the current bundle if it holds any message (the next message starts a new one).
     pub fn flush(&mut self) {
         if self.len > BUNDLE_HEADER_LEN {
-            (self.out)(&self.buf[..self.len]);
+            self.start += self.len;
+            self.ends.push(self.start);
             self.datagrams += 1;
         }
         self.len = 0;
     }
 
-    /// Flushes and returns how many datagrams were produced.
+    /// Hands the finished bundles to `out` and starts over at the buffer's beginning.
+    fn hand_out(&mut self) {
+        if !self.ends.is_empty() {
+            (self.out)(Datagrams {
+                bytes: &self.buf[..self.start],
+                ends: self.ends,
+            });
+        }
+        self.ends.clear();
+        self.start = 0;
+    }
+
+    /// Ends the current bundle, hands out the batch and returns how many datagrams were
+    /// produced in all.
     pub fn finish(mut self) -> u32 {
         self.flush();
+        self.hand_out();
         self.datagrams
     }
 }
@@ -518,13 +628,18 @@ pub struct Description<'a> {
 }
 
 /// Encodes frames and mesh descriptions into datagrams for one destination. Allocates at set-up
-/// only (addresses, one datagram buffer).
+/// only (addresses, one batch buffer of [`BATCH_BYTES`], its datagram end offsets).
+///
+/// Every `…/mesh` chunk except a frame's first and last fills a datagram on its own, so all of
+/// those datagrams have the same length ([`FramePacker::full_chunk_datagram`]); likewise the
+/// `…/desc/mask` chunks. That is what lets the OSC sink send them as one UDP GSO run.
 #[derive(Debug, Clone)]
 pub struct FramePacker {
     config: PackerConfig,
     addr: Addresses,
     fp_names: Vec<String>,
     buf: Vec<u8>,
+    ends: Vec<usize>,
 }
 
 /// Fixed part of a `…/mesh` chunk message (everything but the blob payload).
@@ -608,12 +723,14 @@ impl FramePacker {
                 min,
             });
         }
-        let buf = vec![0; config.max_datagram];
+        let buf = vec![0; BATCH_BYTES.max(config.max_datagram)];
+        let ends = Vec::with_capacity(buf.len() / MIN_DATAGRAM + 1);
         Ok(FramePacker {
             config,
             addr,
             fp_names,
             buf,
+            ends,
         })
     }
 
@@ -631,16 +748,40 @@ impl FramePacker {
             / 12
     }
 
-    /// Encodes one frame into datagrams passed to `out`; returns how many.
+    /// Length of a datagram holding one full `…/mesh` chunk and nothing else: the length of
+    /// every mesh datagram of a frame but (possibly) the first and the last.
+    pub fn full_chunk_datagram(&self) -> usize {
+        BUNDLE_HEADER_LEN
+            + ELEMENT_PREFIX_LEN
+            + mesh_chunk_fixed(&self.addr.mesh)
+            + 12 * self.max_chunk_vertices()
+    }
+
+    /// Encodes one frame into datagrams passed to `out` one by one; returns how many.
     pub fn pack_frame(
         &mut self,
         f: &FrameData<'_>,
         out: &mut dyn FnMut(&[u8]),
     ) -> Result<u32, OscError> {
+        self.pack_frame_batches(f, &mut |d| d.iter().for_each(&mut *out))
+    }
+
+    /// Encodes one frame into datagrams written back to back and passed to `out` in batches
+    /// (one batch per [`BATCH_BYTES`]); returns how many datagrams. The datagrams are exactly
+    /// those [`FramePacker::pack_frame`] produces.
+    pub fn pack_frame_batches(
+        &mut self,
+        f: &FrameData<'_>,
+        out: &mut dyn FnMut(Datagrams<'_>),
+    ) -> Result<u32, OscError> {
         let mode = self.config.mode;
         let addr = &self.addr;
+        // A clone of the packer has an empty `ends` without capacity: restore it once.
+        self.ends
+            .reserve((self.buf.len() / MIN_DATAGRAM + 1).saturating_sub(self.ends.len()));
         let mut b = Bundler::new(
             &mut self.buf,
+            &mut self.ends,
             self.config.max_datagram,
             self.config.timetag,
             out,
@@ -703,11 +844,21 @@ impl FramePacker {
     }
 
     /// Encodes the mesh description (mesh mode: vertex count, mask indices in chunks; points and
-    /// mesh modes: the feature-point names) into datagrams passed to `out`.
+    /// mesh modes: the feature-point names) into datagrams passed to `out` one by one.
     pub fn pack_description(
         &mut self,
         d: &Description<'_>,
         out: &mut dyn FnMut(&[u8]),
+    ) -> Result<u32, OscError> {
+        self.pack_description_batches(d, &mut |b| b.iter().for_each(&mut *out))
+    }
+
+    /// [`FramePacker::pack_description`] in batches of back-to-back datagrams, like
+    /// [`FramePacker::pack_frame_batches`].
+    pub fn pack_description_batches(
+        &mut self,
+        d: &Description<'_>,
+        out: &mut dyn FnMut(Datagrams<'_>),
     ) -> Result<u32, OscError> {
         let mode = self.config.mode;
         if mode == OscMode::FeaturePoints {
@@ -715,8 +866,12 @@ impl FramePacker {
         }
         let addr = &self.addr;
         let mask: &[u32] = if mode == OscMode::Mesh { d.mask } else { &[] };
+        // A clone of the packer has an empty `ends` without capacity: restore it once.
+        self.ends
+            .reserve((self.buf.len() / MIN_DATAGRAM + 1).saturating_sub(self.ends.len()));
         let mut b = Bundler::new(
             &mut self.buf,
+            &mut self.ends,
             self.config.max_datagram,
             self.config.timetag,
             out,
