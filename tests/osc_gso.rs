@@ -2,64 +2,21 @@
 //! the datagrams the packer produces (bytes and order) while the sink makes far fewer send
 //! syscalls; a kernel refusal falls back to one send per datagram without losing anything; a
 //! receiver *with* GRO gets the runs in one read each and splits them back; and the GSO path
-//! allocates nothing per frame (a counting global allocator, counting only on the sending
-//! thread).
+//! allocates nothing per frame (`tests/common/alloc.rs`, counting on the sending thread).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod common;
+
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use common::alloc;
 use facebridge::bench::receiver::{segments, GroSocket, ReadMode};
 use facebridge::io::osc::{AvatarLayout, GsoMode, OscMode, OscSink, OscSinkConfig};
 use facebridge::pipeline::{ClockMode, Sink, SolvedFrame, SolvedLayout};
 use facebridge::wire::osc::{Description, FrameData, FramePacker, PackerConfig};
 use glam::Vec3;
 use socket2::{Domain, Protocol, Socket, Type};
-
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static COUNTED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if COUNTED.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: every method forwards to `System` unchanged with the caller's layout and pointer, so
-// `System`'s guarantees hold; the counting only touches an atomic and a const-initialised
-// thread-local `Cell<bool>` (no allocation, no destructor, `try_with` tolerates teardown).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` with `layout` (all our allocations are).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged; `ptr`/`layout` come from `System` as above.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const CLOCK: ClockMode = ClockMode::Fixed {
     unix_at_zero_ns: 1_700_000_000_000_000_000,
@@ -339,13 +296,12 @@ fn the_gso_path_allocates_nothing_per_frame() {
     });
     let mut frames: Vec<SolvedFrame> = (1..=200).map(|f| solved(f, 33, vertices)).collect();
     sink.emit(&frames[0]).unwrap();
-    COUNTED.with(|c| c.set(true));
-    for f in &mut frames[1..] {
-        // Descriptions every 20 ms of frame time: 1 ms per frame here.
-        let _ = sink.emit(f);
-    }
-    COUNTED.with(|c| c.set(false));
-    let allocs = ALLOCS.load(Ordering::Relaxed);
+    let ((), allocs) = alloc::on_this_thread(|| {
+        for f in &mut frames[1..] {
+            // Descriptions every 20 ms of frame time: 1 ms per frame here.
+            let _ = sink.emit(f);
+        }
+    });
     drain.join().unwrap();
     let s = c.snapshot();
     assert_eq!(allocs, 0, "allocations on the sending thread: {s:?}");
