@@ -2,19 +2,19 @@
 //! durations). Criteria are computed over what was actually sent and kept generous: these run in
 //! debug builds on two busy cores.
 
-use std::collections::BTreeMap;
-use std::path::Path;
+mod common;
+
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::jsonl::{json_vec3, read_jsonl};
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::receiver::OscReceiver;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{Bridge, BridgeConfig, BridgeSolver, RawConfig};
 use facebridge::pipeline::{Deadline, MarkerFrame, SolvedFrame, SolvedLayout, Solver, Stats};
 use facebridge::sim::natnet::{SimConfig, SimHandle, SimServer, Transport};
-use glam::Vec3;
 
 fn sim(rate: f64) -> SimHandle {
     SimServer::spawn(SimConfig {
@@ -52,22 +52,6 @@ fn run_for(bridge: Bridge, d: Duration) -> Stats {
         assert!(!bridge.pipeline.is_finished(), "bridge stopped by itself");
     }
     bridge.stop().unwrap()
-}
-
-fn read_jsonl(p: &Path) -> BTreeMap<u32, serde_json::Value> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            (v["frame"].as_u64().unwrap() as u32, v)
-        })
-        .collect()
-}
-
-fn json_vec3(v: &serde_json::Value) -> Vec3 {
-    let f = |i: usize| v[i].as_f64().unwrap() as f32;
-    Vec3::new(f(0), f(1), f(2))
 }
 
 #[test]

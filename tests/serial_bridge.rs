@@ -4,7 +4,8 @@
 //! counted in the serial statistics, and a serial source next to NatNet settings is a clear
 //! configuration error. Everything local: a pty, temp files, bounded durations.
 
-use std::collections::BTreeMap;
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -12,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use common::jsonl::{json_vec3, read_jsonl};
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{
@@ -50,22 +52,6 @@ fn serial_config(device: &str, jsonl: &Path) -> BridgeConfig {
     raw.output.files = Some(vec![format!("jsonl:{}", jsonl.display())]);
     raw.output.queue = Some(1024);
     raw.validate().unwrap()
-}
-
-fn read_jsonl(p: &Path) -> BTreeMap<u32, serde_json::Value> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            (v["frame"].as_u64().unwrap() as u32, v)
-        })
-        .collect()
-}
-
-fn json_vec3(v: &serde_json::Value) -> Vec3 {
-    let f = |i: usize| v[i].as_f64().unwrap() as f32;
-    Vec3::new(f(0), f(1), f(2))
 }
 
 /// The NatNet path in memory for the same performance: the simulator's server core emits frame

@@ -5,4 +5,5 @@
 //! are not affected).
 
 pub mod alloc;
+pub mod jsonl;
 pub mod session;
