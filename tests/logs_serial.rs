@@ -271,6 +271,63 @@ fn run_serial_record_then_fixed_clock_replays_are_identical() {
     check_deterministic_replay(&take, dir.path(), frames);
 }
 
+#[test]
+fn record_serial_then_fixed_clock_replays_are_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("recorded.pcapng");
+    let (sim, device) = serial_sim();
+    let o = facebridge(&[
+        "record",
+        "--serial",
+        &device,
+        "--baud",
+        "921600",
+        "--duration",
+        "1.5",
+        "--out",
+        take.to_str().unwrap(),
+    ]);
+    drop(sim);
+    assert!(o.status.success(), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let frames = count_before(&err, "frames from serial");
+    assert!(err.contains("record_dropped = 0"), "{err}");
+    assert!(err.contains(" 0 frames rejected"), "{err}");
+    assert!(frames >= 45, "~1.5 s at 120 Hz: {err}");
+    check_serial_log(&take, &device, frames);
+    check_deterministic_replay(&take, dir.path(), frames);
+
+    // NatNet connection flags make no sense next to a device.
+    let o = facebridge(&[
+        "record",
+        "--serial",
+        &device,
+        "--server",
+        "10.0.0.2",
+        "--out",
+        take.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    // A missing device is reported by name, and no log is left behind.
+    let missing = dir.path().join("missing.pcapng");
+    let o = facebridge(&[
+        "record",
+        "--serial",
+        "/nonexistent/tty-facebridge",
+        "--duration",
+        "1",
+        "--out",
+        missing.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("/nonexistent/tty-facebridge"),
+        "{}",
+        text(&o)
+    );
+    assert!(!missing.exists());
+}
+
 /// Serial frame `index` of the simulator's face performance, unstuffed (as the serial reader
 /// yields and the recorder stores it).
 fn serial_frame(sim: &mut SerialSim, index: u64) -> Vec<u8> {

@@ -11,18 +11,19 @@
 //! `--json` prints one JSON object per packet; the schema is in `docs/inspect-json.md`.
 
 use std::io::Write;
-use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::net::{Ipv4Addr, SocketAddr};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
 use serde_json::{json, Value};
 
+use super::connect::NatNetConnectArgs;
 use super::{natnet_version_flag, CliError, Globals};
 use crate::io::capture::{detect_format, read_raw, CaptureEvent, CaptureReader, FileFormat};
 use crate::io::natnet::{DriverConfig, NatNetDriver};
-use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
-use crate::natnet_client::{ClientConfig, Event, Transport};
+use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT};
+use crate::natnet_client::Event;
 use crate::wire::natnet::{Description, Header, Message, MessageId, Version, NEWEST_KNOWN};
 
 /// Raw flags of `facebridge inspect`.
@@ -57,40 +58,6 @@ pub struct InspectArgs {
     #[arg(long)]
     pub listen: bool,
 
-    /// With --listen: the server's IPv4 address.
-    #[arg(
-        long,
-        value_name = "IP",
-        default_value = "127.0.0.1",
-        requires = "listen"
-    )]
-    pub server: Ipv4Addr,
-
-    /// With --listen: IPv4 address of the local interface facing the server (multicast is
-    /// joined there). Default: 127.0.0.1 when the server is on this machine, else required.
-    #[arg(long, value_name = "IP", requires = "listen")]
-    pub local: Option<Ipv4Addr>,
-
-    /// With --listen: receive frames by multicast (Motive's default).
-    #[arg(long, conflicts_with = "unicast", requires = "listen")]
-    pub multicast: bool,
-
-    /// With --listen: receive frames by unicast (keep-alives are sent every second).
-    #[arg(long, requires = "listen")]
-    pub unicast: bool,
-
-    /// With --listen: multicast group (a 3.0+ server's own announcement takes precedence).
-    #[arg(long, value_name = "IP", default_value_t = DEFAULT_MULTICAST_GROUP, requires = "listen")]
-    pub group: Ipv4Addr,
-
-    /// With --listen: the server's command port.
-    #[arg(long, value_name = "PORT", default_value_t = DEFAULT_COMMAND_PORT, requires = "listen")]
-    pub command_port: u16,
-
-    /// With --listen: the data port (a 3.0+ server's own announcement takes precedence).
-    #[arg(long, value_name = "PORT", default_value_t = DEFAULT_DATA_PORT, requires = "listen")]
-    pub data_port: u16,
-
     /// With --listen: stop after this many frames.
     #[arg(long, value_name = "N", requires = "listen")]
     pub count: Option<u64>,
@@ -98,6 +65,10 @@ pub struct InspectArgs {
     /// With --listen: stop after this many seconds.
     #[arg(long, value_name = "S", requires = "listen")]
     pub duration: Option<f64>,
+
+    /// How to join the server (shared with `facebridge record`); only with --listen.
+    #[command(flatten, next_help_heading = "Live server (with --listen)")]
+    pub connect: NatNetConnectArgs,
 }
 
 /// Where packets come from.
@@ -138,32 +109,19 @@ impl InspectArgs {
             let listen_only = [
                 ("--count", self.count.is_some()),
                 ("--duration", self.duration.is_some()),
-                ("--local", self.local.is_some()),
-                ("--unicast", self.unicast),
-                ("--multicast", self.multicast),
             ];
-            if let Some((flag, _)) = listen_only.iter().find(|(_, set)| *set) {
+            let flag = listen_only
+                .iter()
+                .find_map(|&(flag, set)| set.then_some(flag))
+                .or_else(|| self.connect.given());
+            if let Some(flag) = flag {
                 return Err(CliError::usage(format!(
                     "{flag} only applies with --listen"
                 )));
             }
         }
         let source = if self.listen {
-            let local = match self.local {
-                Some(l) => l,
-                None if self.server.is_loopback() => Ipv4Addr::LOCALHOST,
-                None => {
-                    return Err(CliError::usage(format!(
-                        "--local: required when the server ({}) is not on this machine: give the IPv4 address of the interface facing it",
-                        self.server
-                    )))
-                }
-            };
-            if self.command_port == 0 || self.data_port == 0 {
-                return Err(CliError::usage(
-                    "--command-port/--data-port: expected 1..=65535",
-                ));
-            }
+            let driver = self.connect.driver(version)?;
             let duration = match self.duration {
                 None => None,
                 Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
@@ -173,25 +131,8 @@ impl InspectArgs {
                     )))
                 }
             };
-            if !self.group.is_multicast() {
-                return Err(CliError::usage(format!(
-                    "--group {}: expected a multicast address (224.0.0.0/4)",
-                    self.group
-                )));
-            }
-            let transport = if self.unicast {
-                Transport::Unicast
-            } else {
-                Transport::Multicast {
-                    group: self.group,
-                    data_port: self.data_port,
-                }
-            };
-            let mut client =
-                ClientConfig::new(SocketAddrV4::new(self.server, self.command_port), transport);
-            client.fallback_version = version;
             InspectSource::Listen {
-                driver: DriverConfig::new(client, local),
+                driver,
                 count: self.count,
                 duration,
             }

@@ -19,6 +19,7 @@ use std::fmt;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod connect;
 pub mod demo;
 pub mod inspect;
 pub mod record;
@@ -50,7 +51,7 @@ pub enum Command {
     Inspect(inspect::InspectArgs),
     /// Score the retargeting method against blendshape ground truth (mean / p95 vertex error per variant).
     Score(score::ScoreArgs),
-    /// Join a live NatNet server and write every packet with its receive time to a pcapng log.
+    /// Join a live NatNet server (or read a serial device: --serial) and write every packet with its receive time to a pcapng log.
     Record(record::RecordArgs),
     /// Run the live bridge: NatNet in, retargeted and deformed avatar out over OSC and to files.
     Run(Box<run::RunArgs>),

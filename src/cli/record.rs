@@ -1,12 +1,20 @@
-//! `facebridge record`: join a live NatNet server and write every packet it sends, with its
-//! receive time, to a pcapng packet log (format: `docs/logs.md`, writer: [`crate::io::record`]).
+//! `facebridge record`: join a live NatNet server — or read a serial marker device
+//! (`--serial`) — and write every packet it sends, with its receive time, to a pcapng packet
+//! log (format: `docs/logs.md`, writer: [`crate::io::record`]).
 //!
-//! It connects like `inspect --listen` (same flags). The log is created once the server has
-//! answered the connect, so its section comment names the NatNet version, and its first packet
-//! is the server info (re-emitted from the client's parsed copy, marked so in a record comment);
-//! model definitions are written the same way whenever the client receives new ones, and every
-//! frame is written as received. `--duration` or Ctrl-C / SIGTERM stops, flushes and closes the
-//! file; a log cut short by a crash still replays up to where it stops.
+//! NatNet: it connects like `inspect --listen` (the same flags, one shared
+//! [`NatNetConnectArgs`]). The log is created once the server has answered the connect, so its
+//! section comment names the NatNet version, and its first packet is the server info
+//! (re-emitted from the client's parsed copy, marked so in a record comment); model definitions
+//! are written the same way whenever the client receives new ones, and every frame is written as
+//! received.
+//!
+//! Serial: the device is opened like `run --serial` ([`crate::io::serial::SerialReader`]:
+//! reconnects by itself) and every frame it yields is written on a `LINKTYPE_USER0` interface
+//! described as `serial DEVICE BAUD` — the same log `run --serial --record` writes.
+//!
+//! `--duration` or Ctrl-C / SIGTERM stops, flushes and closes the file; a log cut short by a
+//! crash still replays up to where it stops.
 
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
@@ -16,12 +24,15 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 
+use super::connect::NatNetConnectArgs;
+use super::run::serial_description;
 use super::{natnet_version_flag, CliError, Globals};
+use crate::bridge::serial::DEFAULT_BAUD;
 use crate::io::natnet::{DriverConfig, NatNetDriver};
 use crate::io::record::{LogChannel, LogConfig, NatNetInterface, RecordStats, Recorder};
-use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
-use crate::natnet_client::{ClientConfig, Event, Transport};
-use crate::pipeline::{clock, PacketKind};
+use crate::io::serial::{SerialConfig, SerialReader};
+use crate::natnet_client::{Event, Transport};
+use crate::pipeline::{clock, PacketKind, PacketSource, SourceError};
 use crate::wire::natnet::Version;
 
 /// Raw flags of `facebridge record`.
@@ -31,34 +42,15 @@ pub struct RecordArgs {
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
 
-    /// The NatNet server's IPv4 address.
-    #[arg(long, value_name = "IP", default_value = "127.0.0.1")]
-    pub server: Ipv4Addr,
+    /// Record this serial marker device (serial protocol v1, docs/serial-protocol.md) instead of
+    /// a NatNet server: every frame, with its receive time, on a link type 147 interface named
+    /// after the device and baud rate.
+    #[arg(long, value_name = "PATH", conflicts_with_all = SERIAL_CONFLICTS)]
+    pub serial: Option<String>,
 
-    /// IPv4 address of the local interface facing the server (multicast is joined there).
-    /// Default: 127.0.0.1 when the server is on this machine, else required.
-    #[arg(long, value_name = "IP")]
-    pub local: Option<Ipv4Addr>,
-
-    /// Receive frames by multicast (Motive's default).
-    #[arg(long, conflicts_with = "unicast")]
-    pub multicast: bool,
-
-    /// Receive frames by unicast (keep-alives are sent every second).
-    #[arg(long)]
-    pub unicast: bool,
-
-    /// Multicast group (a 3.0+ server's own announcement takes precedence).
-    #[arg(long, value_name = "IP", default_value_t = DEFAULT_MULTICAST_GROUP)]
-    pub group: Ipv4Addr,
-
-    /// The server's command port.
-    #[arg(long, value_name = "PORT", default_value_t = DEFAULT_COMMAND_PORT)]
-    pub command_port: u16,
-
-    /// The data port (a 3.0+ server's own announcement takes precedence).
-    #[arg(long, value_name = "PORT", default_value_t = DEFAULT_DATA_PORT)]
-    pub data_port: u16,
+    /// With --serial: the line rate (pseudo-terminals ignore it). [default: 921600]
+    #[arg(long, value_name = "N", requires = "serial")]
+    pub baud: Option<u32>,
 
     /// NatNet version (MAJOR.MINOR) to assume for a server that never answers the connect.
     #[arg(long, value_name = "X.Y")]
@@ -71,9 +63,46 @@ pub struct RecordArgs {
     /// Give up if the server has not answered the connect within this many seconds.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     pub connect_timeout: f64,
+
+    /// How to join the NatNet server (the same flags as `inspect --listen`).
+    #[command(flatten, next_help_heading = "NatNet server")]
+    pub connect: NatNetConnectArgs,
 }
 
-/// Validated configuration of `facebridge record`.
+/// The flags a serial recording cannot use (the NatNet connection and version). clap applies
+/// conflicts to flags given on the command line only, so `--connect-timeout`'s default is not
+/// one.
+const SERIAL_CONFLICTS: [&str; 9] = [
+    "server",
+    "local",
+    "multicast",
+    "unicast",
+    "group",
+    "command_port",
+    "data_port",
+    "natnet_version",
+    "connect_timeout",
+];
+
+/// What `facebridge record` records.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RecordPlan {
+    /// A live NatNet server.
+    NatNet(RecordConfig),
+    /// A serial marker device (`--serial`).
+    Serial(SerialRecordConfig),
+}
+
+/// Validated configuration of `facebridge record --serial`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SerialRecordConfig {
+    pub out: PathBuf,
+    /// The device, its baud rate and the reader's reconnect settings.
+    pub serial: SerialConfig,
+    pub duration: Option<Duration>,
+}
+
+/// Validated configuration of `facebridge record` from NatNet.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordConfig {
     pub out: PathBuf,
@@ -94,51 +123,36 @@ fn seconds(flag: &str, s: f64) -> Result<Duration, CliError> {
 
 impl RecordArgs {
     /// Checks the flags; every error names the flag and what was expected.
-    pub fn into_config(self) -> Result<RecordConfig, CliError> {
-        let version = natnet_version_flag(self.natnet_version.as_deref())?;
-        let local = match self.local {
-            Some(l) => l,
-            None if self.server.is_loopback() => Ipv4Addr::LOCALHOST,
-            None => {
-                return Err(CliError::usage(format!(
-                    "--local: required when the server ({}) is not on this machine: give the IPv4 address of the interface facing it",
-                    self.server
-                )))
-            }
-        };
-        if self.command_port == 0 || self.data_port == 0 {
-            return Err(CliError::usage(
-                "--command-port/--data-port: expected 1..=65535",
-            ));
-        }
-        if !self.group.is_multicast() {
-            return Err(CliError::usage(format!(
-                "--group {}: expected a multicast address (224.0.0.0/4)",
-                self.group
-            )));
-        }
+    pub fn into_config(self) -> Result<RecordPlan, CliError> {
         let duration = self
             .duration
             .map(|s| seconds("--duration", s))
             .transpose()?;
-        let connect_timeout = seconds("--connect-timeout", self.connect_timeout)?;
-        let transport = if self.unicast {
-            Transport::Unicast
-        } else {
-            Transport::Multicast {
-                group: self.group,
-                data_port: self.data_port,
+        if let Some(device) = self.serial {
+            if device.is_empty() {
+                return Err(CliError::usage("--serial: expected a device path"));
             }
-        };
-        let mut client =
-            ClientConfig::new(SocketAddrV4::new(self.server, self.command_port), transport);
-        client.fallback_version = version;
-        Ok(RecordConfig {
+            let baud = self.baud.unwrap_or(DEFAULT_BAUD);
+            if baud == 0 {
+                return Err(CliError::usage(
+                    "--baud: expected a line rate greater than 0",
+                ));
+            }
+            return Ok(RecordPlan::Serial(SerialRecordConfig {
+                out: self.out,
+                serial: SerialConfig::new(device, baud),
+                duration,
+            }));
+        }
+        let version = natnet_version_flag(self.natnet_version.as_deref())?;
+        let driver = self.connect.driver(version)?;
+        let connect_timeout = seconds("--connect-timeout", self.connect_timeout)?;
+        Ok(RecordPlan::NatNet(RecordConfig {
             out: self.out,
-            driver: DriverConfig::new(client, local),
+            driver,
             duration,
             connect_timeout,
-        })
+        }))
     }
 }
 
@@ -324,30 +338,147 @@ pub fn record(config: &RecordConfig, stop: &AtomicBool) -> Result<RecordSummary,
     })
 }
 
-/// Runs `facebridge record`.
-pub fn run(config: RecordConfig, globals: Globals) -> Result<(), CliError> {
+/// What a serial recording session did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SerialRecordSummary {
+    /// Frames the reader yielded (each handed to the recorder).
+    pub frames: u64,
+    /// The recorder's counts (`dropped` = `record_dropped`).
+    pub stats: RecordStats,
+    /// Frames rejected on the line (CRC, COBS, oversize, content) — not in the log.
+    pub rejected: u64,
+    /// Frames missing by sequence number.
+    pub lost: u64,
+    /// Times the device was lost and reopened.
+    pub reconnects: u64,
+}
+
+/// Records the serial device until `stop` is set or the duration passes: every frame the
+/// [`SerialReader`] yields — unstuffed and CRC-checked, exactly what `run --serial --record`
+/// logs — on the log's serial interface, with its receive stamp. Line errors and device losses
+/// are counted by the reader (which reconnects by itself) and reported in the summary.
+pub fn record_serial(
+    config: &SerialRecordConfig,
+    stop: &AtomicBool,
+) -> Result<SerialRecordSummary, CliError> {
+    let started = Instant::now();
+    let s = &config.serial;
+    // Open the device before creating the log: a wrong path leaves no empty log behind.
+    let mut reader = SerialReader::open(s.clone()).map_err(|e| CliError::runtime(e.to_string()))?;
+    let link = reader.stats();
+    let mut log = LogConfig::serial(serial_description(&s.path, s.baud));
+    log.comment = Some(format!(
+        "facebridge record from serial {} at {} baud",
+        s.path, s.baud
+    ));
+    let mut recorder = Recorder::start(&config.out, &log)
+        .map_err(|e| CliError::runtime(format!("cannot write the packet log: {e}")))?;
+    tracing::info!(
+        "recording serial {} at {} baud to {}",
+        s.path,
+        s.baud,
+        config.out.display()
+    );
+    let mut buf = vec![0u8; crate::wire::serial::MAX_FRAME_LEN];
+    let mut frames = 0u64;
+    let deadline = config.duration.map(|d| started + d);
+    let mut last_report = Instant::now();
+    let mut reported_drops = 0;
+    while !stop.load(Ordering::Relaxed) && deadline.is_none_or(|t| Instant::now() < t) {
+        match reader.next_packet(&mut buf) {
+            Ok(rx) => {
+                let n = rx.len.min(buf.len());
+                recorder.record(LogChannel::Serial, PacketKind::Data, rx.recv_ns, &buf[..n]);
+                frames += 1;
+            }
+            // Timeouts, rejected frames and device losses: the reader counts them and
+            // reconnects by itself.
+            Err(SourceError::Timeout | SourceError::TooLarge { .. }) => {}
+            Err(SourceError::Io { retry: true, .. }) => {}
+            Err(e) => return Err(CliError::runtime(format!("serial device {}: {e}", s.path))),
+        }
+        if last_report.elapsed() >= Duration::from_secs(1) {
+            let d = recorder.counters().stats().dropped;
+            if d > reported_drops {
+                tracing::warn!(record_dropped = d, "packets not recorded so far");
+                reported_drops = d;
+            }
+            last_report = Instant::now();
+        }
+    }
+    let stats = recorder.finish().map_err(|e| {
+        CliError::runtime(format!(
+            "writing the packet log {}: {e}",
+            config.out.display()
+        ))
+    })?;
+    let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    Ok(SerialRecordSummary {
+        frames,
+        stats,
+        rejected: g(&link.crc_errors)
+            + g(&link.cobs_errors)
+            + g(&link.oversize)
+            + g(&link.malformed),
+        lost: g(&link.lost_frames),
+        reconnects: g(&link.disconnects),
+    })
+}
+
+/// Installs Ctrl-C / SIGTERM as a stop flag.
+fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
         tracing::warn!("Ctrl-C handler not installed ({e}); stop with --duration");
     }
-    let summary = record(&config, &stop)?;
-    if globals.verbosity >= -1 {
-        eprintln!(
-            "recorded {} packets ({} frames, {} control) of NatNet {} to {}; record_dropped = {}",
-            summary.stats.written,
-            summary.frames,
-            summary.control,
-            summary.version,
-            config.out.display(),
-            summary.stats.dropped
-        );
-    }
-    if summary.stats.dropped > 0 {
+    stop
+}
+
+fn incomplete(dropped: u64) -> Result<(), CliError> {
+    if dropped > 0 {
         return Err(CliError::runtime(format!(
-            "{} packets were not recorded (the disk could not keep up); the log is incomplete",
-            summary.stats.dropped
+            "{dropped} packets were not recorded (the disk could not keep up); the log is incomplete"
         )));
     }
     Ok(())
+}
+
+/// Runs `facebridge record`.
+pub fn run(plan: RecordPlan, globals: Globals) -> Result<(), CliError> {
+    let stop = stop_flag();
+    match plan {
+        RecordPlan::NatNet(config) => {
+            let summary = record(&config, &stop)?;
+            if globals.verbosity >= -1 {
+                eprintln!(
+                    "recorded {} packets ({} frames, {} control) of NatNet {} to {}; record_dropped = {}",
+                    summary.stats.written,
+                    summary.frames,
+                    summary.control,
+                    summary.version,
+                    config.out.display(),
+                    summary.stats.dropped
+                );
+            }
+            incomplete(summary.stats.dropped)
+        }
+        RecordPlan::Serial(config) => {
+            let summary = record_serial(&config, &stop)?;
+            if globals.verbosity >= -1 {
+                eprintln!(
+                    "recorded {} frames from serial {} at {} baud to {}; record_dropped = {}; on the line: {} frames rejected, {} lost in gaps, {} reconnects",
+                    summary.stats.written,
+                    config.serial.path,
+                    config.serial.baud,
+                    config.out.display(),
+                    summary.stats.dropped,
+                    summary.rejected,
+                    summary.lost,
+                    summary.reconnects
+                );
+            }
+            incomplete(summary.stats.dropped)
+        }
+    }
 }
