@@ -66,6 +66,10 @@ pub struct PipelineCounts {
     pub superseded: u64,
     /// Frames dropped at the deadline: the deadline misses.
     pub late: u64,
+    /// Of `late`: already past the deadline when the solver picked them up.
+    pub late_at_pickup: u64,
+    /// Of `late`: the predicted solve would have overrun (the rest finished past it).
+    pub late_predicted: u64,
     /// Frames the solver failed on.
     pub failed: u64,
     /// Frames given to every sink.
@@ -85,6 +89,8 @@ impl PipelineCounts {
             malformed: s.malformed,
             superseded: s.superseded,
             late: s.late,
+            late_at_pickup: s.late_at_pickup,
+            late_predicted: s.late_predicted,
             failed: s.failed,
             emitted: s.emitted,
             sink_errors: s.sink_errors,
@@ -129,6 +135,11 @@ pub struct PhaseReport {
     /// How far the wall↔monotonic offset moved during the phase, ns (a large value means the wall
     /// clock was stepped and the send stamps are suspect).
     pub clock_drift_ns: f64,
+    /// The pipeline threads' scheduling (`"normal (not requested)"`, `"SCHED_FIFO 10"`, the
+    /// fallback, or per thread when they differ).
+    pub scheduling: String,
+    /// Whether all three pipeline threads ran under `SCHED_FIFO`.
+    pub realtime: bool,
     /// Per-frame end-to-end latency over time, for the plot: `(s since phase start, µs)`.
     #[serde(skip)]
     pub timeline: Vec<(f64, f64)>,
@@ -140,7 +151,7 @@ pub struct PhaseReport {
 /// The throughput phase.
 #[derive(Debug, Clone, Serialize)]
 pub struct ThroughputReport {
-    /// Source of the frames (`"simulator frames from memory"`).
+    /// Source of the frames (`"simulator frames from memory"`, or the log replayed).
     pub source: String,
     /// Length of the measured window (set-up and the final drain excluded), s.
     pub elapsed_s: f64,
@@ -150,6 +161,10 @@ pub struct ThroughputReport {
     pub packets_per_second: f64,
     /// The pipeline's accounting.
     pub pipeline: PipelineCounts,
+    /// The pipeline threads' scheduling.
+    pub scheduling: String,
+    /// Whether all three pipeline threads ran under `SCHED_FIFO`.
+    pub realtime: bool,
     /// CPU per thread.
     pub threads: Vec<ThreadCpu>,
 }
@@ -182,6 +197,10 @@ pub struct RunInfo {
     /// Build profile of this binary (`release` or `debug`): debug figures are not performance
     /// figures.
     pub profile: String,
+    /// `SCHED_FIFO` priority requested with `--realtime` (`None`: not requested).
+    pub realtime_requested: Option<u8>,
+    /// Whether the pipeline threads of every phase ran under `SCHED_FIFO`.
+    pub realtime_in_effect: bool,
 }
 
 /// The budget from the issue, checked against this run.
@@ -368,6 +387,18 @@ impl BenchReport {
             "run: {} → {} ({} vertices, {} feature points), {} mode, {} Hz, {:.1} s per phase (first {:.1} s warm-up), load {}, NatNet {}, {} build",
             r.actor, r.rig, r.vertices, r.feature_points, r.mode, r.rate_hz, r.duration_s, r.warmup_s, r.load_threads, r.natnet_version, r.profile
         );
+        let _ = writeln!(
+            s,
+            "scheduling of the pipeline threads: {}",
+            match r.realtime_requested {
+                None => "normal (--realtime not given)".to_owned(),
+                Some(p) if r.realtime_in_effect => format!("SCHED_FIFO {p} in every phase"),
+                Some(p) => format!(
+                    "SCHED_FIFO {p} requested, NOT in effect (relay: {}, bridge: {})",
+                    self.null_relay.scheduling, self.bridge.scheduling
+                ),
+            }
+        );
         let head = format!(
             "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9}   ×floor p50 / p99 / p99.9",
             "µs", "p50", "p90", "p99", "p99.9", "max"
@@ -375,7 +406,7 @@ impl BenchReport {
         for phase in [&self.null_relay, &self.bridge] {
             let _ = writeln!(
                 s,
-                "\n{}: {} frames sent, {} received complete ({:.1} fps), {} dropped, {} deadline misses; pipeline: {} superseded, {} late, {} failed, {} malformed; receiver: {} incomplete",
+                "\n{}: {} frames sent, {} received complete ({:.1} fps), {} dropped, {} deadline misses; pipeline: {} superseded, {} late ({} at pick-up, {} predicted), {} failed, {} malformed; receiver: {} incomplete",
                 phase.name,
                 phase.frames_sent,
                 phase.frames_received,
@@ -384,10 +415,13 @@ impl BenchReport {
                 phase.deadline_misses,
                 phase.pipeline.superseded,
                 phase.pipeline.late,
+                phase.pipeline.late_at_pickup,
+                phase.pipeline.late_predicted,
                 phase.pipeline.failed,
                 phase.pipeline.malformed,
                 phase.receiver.incomplete
             );
+            let _ = writeln!(s, "  scheduling: {}", phase.scheduling);
             let _ = writeln!(s, "{head}");
             let floor = &self.null_relay;
             let row = |s: &mut String, name: &str, p: &Percentiles, ratio: Option<Ratios>| {
@@ -429,8 +463,8 @@ impl BenchReport {
         if let Some(t) = &self.throughput {
             let _ = writeln!(
                 s,
-                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s",
-                t.source, t.frames_per_second, t.packets_per_second, t.elapsed_s
+                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}",
+                t.source, t.frames_per_second, t.packets_per_second, t.elapsed_s, t.scheduling
             );
             for th in &t.threads {
                 let _ = writeln!(

@@ -8,10 +8,18 @@
 //!    each frame's bytes unchanged to the [`super::receiver`].
 //! 2. **Bridge** for `duration`: the same simulator, now into the real bridge (NatNet decoder,
 //!    RBF retarget, LBS deform, OSC sink in the chosen mode) to the receiver.
-//! 3. **Throughput** (unless disabled): simulator frames pre-encoded in memory are fed through
-//!    the whole bridge pipeline — decode, solve, deform, OSC encode and send — as fast as the
-//!    solver takes them (the source keeps a few frames ahead of the solver, so frames are not
-//!    thrown away by latest-wins), frames per second.
+//! 3. **Throughput** (unless disabled): simulator frames pre-encoded in memory, or a recorded
+//!    log through the real replay source ([`crate::io::replay`], `--throughput-log`) at maximum
+//!    speed and looped, are fed through the whole bridge pipeline — decode, solve, deform, OSC
+//!    encode and send — in lossless mode (back-pressure: the source waits for the solver
+//!    instead of frames being thrown away by latest-wins), frames per second.
+//!
+//! # Real-time scheduling
+//!
+//! `--realtime[=PRIO]` ([`BenchConfig::realtime`]) is applied to the pipeline threads of every
+//! phase — the null relay's are the same reader, solver and emitter threads — so the ratio to
+//! the floor compares like with like; each phase reports what its threads got, and the first
+//! refusal is said once through `progress`.
 //!
 //! The first `warmup` of each latency phase (connection, model definitions, cold caches) is
 //! excluded from every figure except the deadline-miss count, which covers the whole phase.
@@ -33,7 +41,7 @@
 
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -50,9 +58,10 @@ use super::summary::Percentiles;
 use super::wallclock::{Offset, WallToMono};
 use crate::bridge::run::driver_config;
 use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig};
+use crate::io::replay::{LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, Speed};
 use crate::pipeline::{
-    self, clock, Deadline, MarkerFrame, PacketKind, PacketSource, Pipeline, Received, Role,
-    SolvedFrame, SolvedLayout, Solver, SourceError, Stats,
+    self, clock, Deadline, PacketKind, PacketSource, Pipeline, Realtime, RealtimeStatus, Received,
+    Role, SourceError, Stats,
 };
 use crate::sim::natnet::{ServerConfig, ServerCore, SimConfig, SimHandle, SimServer};
 use crate::wire::natnet::Version;
@@ -92,6 +101,11 @@ pub struct BenchConfig {
     pub local: Ipv4Addr,
     /// A real renderer to stream to as well (the measured receiver stays on loopback).
     pub renderer: Option<SocketAddr>,
+    /// Real-time scheduling of the pipeline threads in every phase (`--realtime`).
+    pub realtime: Option<Realtime>,
+    /// A recorded log (pcap/pcapng, e.g. from `facebridge record`) to replay as fast as
+    /// possible in the throughput phase instead of the simulator's frames from memory.
+    pub throughput_log: Option<PathBuf>,
 }
 
 impl BenchConfig {
@@ -117,6 +131,8 @@ impl BenchConfig {
             data_port: 1511,
             local: Ipv4Addr::LOCALHOST,
             renderer: None,
+            realtime: None,
+            throughput_log: None,
         }
     }
 }
@@ -164,12 +180,28 @@ fn record_tid(role: Role) {
     PIPELINE_TIDS[i].store(cpu::current_tid().unwrap_or(0), Ordering::Release);
 }
 
-fn pipeline_config(deadline: Deadline) -> pipeline::Config {
+fn pipeline_config(deadline: Deadline, realtime: Option<Realtime>) -> pipeline::Config {
     pipeline::Config {
         deadline,
         stats_interval: Duration::from_millis(100),
         thread_hook: Some(record_tid),
+        realtime,
         ..pipeline::Config::default()
+    }
+}
+
+/// Says the real-time status through `progress` the first time it is not what was asked
+/// (or, when granted, once).
+struct RealtimeNotice {
+    said: bool,
+}
+
+impl RealtimeNotice {
+    fn hear(&mut self, status: RealtimeStatus, progress: &mut dyn FnMut(&str)) {
+        if !self.said && status.requested.is_some() {
+            self.said = true;
+            progress(&status.to_string());
+        }
     }
 }
 
@@ -192,8 +224,17 @@ pub fn run(
             config.duration.as_secs_f64()
         )));
     }
+    if let Some(Err(expected)) = config.realtime.map(|r| r.validate()) {
+        return Err(BenchError::Config(format!(
+            "--realtime: expected {expected}, got {}",
+            config.realtime.map_or(0, |r| r.priority)
+        )));
+    }
+    // Load the log before anything runs: a bad file is a configuration error (exit 2).
+    let log = config.throughput_log.as_deref().map(load_log).transpose()?;
     let machine = Machine::current();
     let load = Load::start(config.load).map_err(|e| rt("start --load threads")(&e))?;
+    let mut notice = RealtimeNotice { said: false };
 
     let sim = match config.server {
         Some(_) => None,
@@ -208,31 +249,7 @@ pub fn run(
             Some(SimServer::spawn(sim_config).map_err(|e| rt("simulator")(&e))?)
         }
     };
-    let bridge_config = |osc: &[String]| -> Result<BridgeConfig, BenchError> {
-        let mut raw = RawConfig::default();
-        let (server, group, port) = match (&sim, config.server) {
-            (Some(s), _) => (
-                SocketAddrV4::new(Ipv4Addr::LOCALHOST, s.command_addr().port()),
-                crate::sim::natnet::DEFAULT_GROUP,
-                s.data_addr().port(),
-            ),
-            (None, Some(server)) => (server, config.group, config.data_port),
-            (None, None) => unreachable!("either the simulator or --server"),
-        };
-        raw.natnet.server = Some(server.to_string());
-        raw.natnet.local = Some(config.local.to_string());
-        raw.natnet.transport = Some("multicast".into());
-        raw.natnet.group = Some(group.to_string());
-        raw.natnet.data_port = Some(port);
-        raw.rigs.actor = Some(config.actor.clone());
-        raw.rigs.avatar = Some(config.avatar.clone());
-        raw.osc.destinations = Some(osc.to_vec());
-        let mut c = raw
-            .validate()
-            .map_err(|e| BenchError::Config(e.to_string()))?;
-        c.deadline = config.deadline;
-        Ok(c)
-    };
+    let bridge_config = |osc: &[String]| bridge_config(config, sim.as_ref(), osc);
 
     progress("phase 1/3: null relay");
     let relay_config = bridge_config(&[])?;
@@ -251,7 +268,7 @@ pub fn run(
                 .map_err(|e| rt("relay socket")(&e))?;
             let (d, s, k) = relay(64, 65_536, socket, rx).map_err(|e| rt("relay")(&e))?;
             Pipeline::spawn(
-                pipeline_config(relay_config.deadline),
+                pipeline_config(relay_config.deadline, config.realtime),
                 source,
                 d,
                 s,
@@ -260,6 +277,8 @@ pub fn run(
             .map_err(|e| rt("relay pipeline")(&e))
         },
     )?;
+    notice.hear(relay_phase.1, progress);
+    let relay_phase = relay_phase.0;
 
     progress("phase 2/3: bridge");
     let mode_name = mode_name(config.mode);
@@ -279,21 +298,25 @@ pub fn run(
             }
             let c = bridge_config(&osc)?;
             let b =
-                Bridge::start_natnet_with(&c, pipeline_config(c.deadline), |s| s).map_err(|e| {
-                    match e.is_config() {
+                Bridge::start_natnet_with(&c, pipeline_config(c.deadline, config.realtime), |s| s)
+                    .map_err(|e| match e.is_config() {
                         true => BenchError::Config(e.to_string()),
                         false => rt("bridge")(&e),
-                    }
-                })?;
+                    })?;
             layout_info = (b.mask.len(), b.fp_names.len());
             Ok(b.pipeline)
         },
     )?;
+    notice.hear(bridge_phase.1, progress);
+    let bridge_phase = bridge_phase.0;
 
-    let throughput = match (config.throughput, &sim) {
-        (Some(d), Some(_)) => {
+    // The simulator's frames need the simulator's rig; a log brings its own.
+    let throughput = match config.throughput {
+        Some(d) if sim.is_some() || log.is_some() => {
             progress("phase 3/3: throughput");
-            Some(throughput_phase(config, d, &bridge_config)?)
+            let c = bridge_config(&[])?;
+            let t = throughput_phase(config, d, c, log)?;
+            Some(t)
         }
         _ => None,
     };
@@ -310,6 +333,69 @@ pub fn run(
         throughput,
         layout_info,
     ))
+}
+
+/// The bridge configuration of a phase: the simulator's (or `--server`'s) NatNet, the rigs, the
+/// OSC destinations and the deadline.
+fn bridge_config(
+    config: &BenchConfig,
+    sim: Option<&SimHandle>,
+    osc: &[String],
+) -> Result<BridgeConfig, BenchError> {
+    let mut raw = RawConfig::default();
+    let (server, group, port) = match (sim, config.server) {
+        (Some(s), _) => (
+            SocketAddrV4::new(Ipv4Addr::LOCALHOST, s.command_addr().port()),
+            crate::sim::natnet::DEFAULT_GROUP,
+            s.data_addr().port(),
+        ),
+        (None, Some(server)) => (server, config.group, config.data_port),
+        // Throughput from a log alone: the NatNet settings are not used.
+        (None, None) => (
+            SocketAddrV4::new(Ipv4Addr::LOCALHOST, 1510),
+            config.group,
+            config.data_port,
+        ),
+    };
+    raw.natnet.server = Some(server.to_string());
+    raw.natnet.local = Some(config.local.to_string());
+    raw.natnet.transport = Some("multicast".into());
+    raw.natnet.group = Some(group.to_string());
+    raw.natnet.data_port = Some(port);
+    raw.rigs.actor = Some(config.actor.clone());
+    raw.rigs.avatar = Some(config.avatar.clone());
+    raw.osc.destinations = Some(osc.to_vec());
+    let mut c = raw
+        .validate()
+        .map_err(|e| BenchError::Config(e.to_string()))?;
+    c.deadline = config.deadline;
+    Ok(c)
+}
+
+/// Loads `--throughput-log`; errors name the flag and the file.
+fn load_log(path: &std::path::Path) -> Result<Arc<ReplayLog>, BenchError> {
+    let log = ReplayLog::load(path, LoadOptions::default())
+        .map_err(|e| BenchError::Config(format!("--throughput-log: {e}")))?;
+    if !log.packets().iter().any(|p| p.kind == PacketKind::Data) {
+        return Err(BenchError::Config(format!(
+            "--throughput-log: {}: expected NatNet frames, found only {} command packets",
+            path.display(),
+            log.packets().len()
+        )));
+    }
+    Ok(Arc::new(log))
+}
+
+/// Runs the throughput phase alone (what `facebridge bench` runs third): simulator frames from
+/// memory, or [`BenchConfig::throughput_log`] through the replay source, for `duration`.
+pub fn throughput(
+    config: &BenchConfig,
+    duration: Duration,
+) -> Result<ThroughputReport, BenchError> {
+    let _guard = BENCH_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let log = config.throughput_log.as_deref().map(load_log).transpose()?;
+    let c = bridge_config(config, None, &[])?;
+    throughput_phase(config, duration, c, log)
 }
 
 fn mode_name(mode: OscMode) -> &'static str {
@@ -378,7 +464,7 @@ fn phase(
     sim: Option<&SimHandle>,
     mode: ReceiverMode,
     start: impl FnOnce(SocketAddr) -> Result<Pipeline, BenchError>,
-) -> Result<PhaseReport, BenchError> {
+) -> Result<(PhaseReport, RealtimeStatus), BenchError> {
     let expected = (config.rate_hz * config.duration.as_secs_f64() * 1.2) as usize + 1024;
     let receiver = Receiver::spawn(mode, 0, expected).map_err(|e| rt("receiver")(&e))?;
     for t in &PIPELINE_TIDS {
@@ -387,6 +473,7 @@ fn phase(
     let offset_start = Offset::measure();
     let start_ns = clock::now_ns();
     let mut pipeline = start(receiver.addr())?;
+    let realtime = pipeline.realtime();
     let t0 = Instant::now();
     wait_while_running(&pipeline, config.warmup);
     let from_ns = clock::now_ns();
@@ -454,7 +541,7 @@ fn phase(
     }
     let window_s = window_ns as f64 / 1e9;
     let sent = sent1.saturating_sub(sent0);
-    Ok(PhaseReport {
+    let report = PhaseReport {
         name: name.into(),
         window_s,
         frames_sent: sent,
@@ -469,9 +556,12 @@ fn phase(
         receiver: counts,
         threads,
         clock_drift_ns: map.drift_ns(window_ns),
+        scheduling: realtime.summary(),
+        realtime: realtime.in_effect(),
         timeline: a.timeline,
         histograms,
-    })
+    };
+    Ok((report, realtime))
 }
 
 fn wait_while_running(p: &Pipeline, d: Duration) {
@@ -484,16 +574,11 @@ fn wait_while_running(p: &Pipeline, d: Duration) {
 }
 
 /// Pre-encoded simulator packets served from memory: the control packets once, then the frames
-/// in a loop, never more than `ahead` frames ahead of the solver, until `duration` has passed.
+/// in a loop (the pipeline runs lossless, so the reader waits for the solver).
 struct MemorySource {
     control: Vec<Vec<u8>>,
     frames: Vec<Vec<u8>>,
     next: usize,
-    given: u64,
-    solved: Arc<AtomicU64>,
-    ahead: u64,
-    end: Option<Instant>,
-    duration: Duration,
 }
 
 impl PacketSource for MemorySource {
@@ -501,21 +586,7 @@ impl PacketSource for MemorySource {
         let (bytes, kind) = if self.next < self.control.len() {
             (&self.control[self.next], PacketKind::Command)
         } else {
-            let end = *self
-                .end
-                .get_or_insert_with(|| Instant::now() + self.duration);
-            let wait_until = Instant::now() + Duration::from_millis(100);
-            while self.given >= self.solved.load(Ordering::Acquire) + self.ahead {
-                if Instant::now() >= wait_until {
-                    return Err(SourceError::Timeout);
-                }
-                std::thread::yield_now();
-            }
-            if Instant::now() >= end {
-                return Err(SourceError::End);
-            }
             let i = (self.next - self.control.len()) % self.frames.len();
-            self.given += 1;
             (&self.frames[i], PacketKind::Data)
         };
         let dst = buf
@@ -531,29 +602,27 @@ impl PacketSource for MemorySource {
     }
 }
 
-/// Counts solved frames for the [`MemorySource`]'s pacing.
-struct Counted<S> {
+/// Ends a source `duration` after its first packet (a looped replay never ends by itself).
+struct Timed<S> {
     inner: S,
-    solved: Arc<AtomicU64>,
-}
-
-impl<S: Solver> Solver for Counted<S> {
-    type Error = S::Error;
-    fn layout(&self) -> SolvedLayout {
-        self.inner.layout()
-    }
-    fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame) -> Result<(), S::Error> {
-        let r = self.inner.solve_into(input, out);
-        self.solved.fetch_add(1, Ordering::Release);
-        r
-    }
-}
-
-fn throughput_phase(
-    config: &BenchConfig,
     duration: Duration,
-    bridge_config: &dyn Fn(&[String]) -> Result<BridgeConfig, BenchError>,
-) -> Result<ThroughputReport, BenchError> {
+    end: Option<Instant>,
+}
+
+impl<S: PacketSource> PacketSource for Timed<S> {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        let end = *self
+            .end
+            .get_or_insert_with(|| Instant::now() + self.duration);
+        if Instant::now() >= end {
+            return Err(SourceError::End);
+        }
+        self.inner.next_packet(buf)
+    }
+}
+
+/// The simulator's control packets and 2048 pre-encoded frames.
+fn memory_source(config: &BenchConfig) -> Result<MemorySource, BenchError> {
     let sim_config = SimConfig {
         natnet_version: config.natnet_version,
         rate_hz: config.rate_hz,
@@ -585,6 +654,19 @@ fn throughput_phase(
             .map_err(|e| rt("simulator frame")(&e))?;
         frames.push(buf[..n].to_vec());
     }
+    Ok(MemorySource {
+        control,
+        frames,
+        next: 0,
+    })
+}
+
+fn throughput_phase(
+    config: &BenchConfig,
+    duration: Duration,
+    mut c: BridgeConfig,
+    log: Option<Arc<ReplayLog>>,
+) -> Result<ThroughputReport, BenchError> {
     let mode_name = mode_name(config.mode);
     let receiver = Receiver::spawn(
         ReceiverMode::Osc {
@@ -595,36 +677,74 @@ fn throughput_phase(
         1024,
     )
     .map_err(|e| rt("receiver")(&e))?;
-    let c = bridge_config(&[format!("{}={mode_name}", receiver.addr())])?;
-    let solved = Arc::new(AtomicU64::new(0));
-    let source = MemorySource {
-        control,
-        frames,
-        next: 0,
-        given: 0,
-        solved: solved.clone(),
-        ahead: 4,
-        end: None,
-        duration,
+    c.osc = vec![
+        crate::bridge::config::parse_osc(&format!("{}={mode_name}", receiver.addr()))
+            .map_err(BenchError::Runtime)?,
+    ];
+    // Lossless: back-pressure instead of latest-wins, so every frame the source hands out is
+    // decoded, solved, deformed, encoded and sent — the rate is the pipeline's, not the
+    // source's. No deadline (lossless requires none).
+    let pcfg = pipeline::Config {
+        lossless: true,
+        ..pipeline_config(Deadline::None, config.realtime)
     };
     for t in &PIPELINE_TIDS {
         t.store(0, Ordering::Release);
     }
+    let start_err = |e: crate::bridge::StartError| match e.is_config() {
+        true => BenchError::Config(format!("throughput: {e}")),
+        false => rt("bridge (throughput)")(&e),
+    };
     let started = Instant::now();
-    let b = Bridge::start_with(&c, pipeline_config(Deadline::None), source, |s| Counted {
-        inner: s,
-        solved,
-    })
-    .map_err(|e| rt("bridge (throughput)")(&e))?;
-    // Sample CPU once the threads have recorded their ids, and again shortly before the source
-    // ends (afterwards the threads, and their /proc entries, are gone).
-    std::thread::sleep(Duration::from_millis(200));
+    let (source_name, b) = match log {
+        Some(log) => {
+            let name = format!(
+                "log {} ({} packets{}, replay source at max speed, looped)",
+                log.path().display(),
+                log.packets().len(),
+                match log.stopped() {
+                    Some(st) => format!(", damaged at byte {}: replayed up to it", st.offset),
+                    None => String::new(),
+                }
+            );
+            let replay = Replay::new(
+                log,
+                ReplayOptions {
+                    speed: Speed::Max,
+                    looped: true,
+                    clock: ReplayClock::Live,
+                    ..ReplayOptions::default()
+                },
+            );
+            let source = Timed {
+                inner: replay,
+                duration,
+                end: None,
+            };
+            let b = Bridge::start_with(&c, pcfg, source, |s| s).map_err(start_err)?;
+            (name, b)
+        }
+        None => {
+            let source = Timed {
+                inner: memory_source(config)?,
+                duration,
+                end: None,
+            };
+            let b = Bridge::start_with(&c, pcfg, source, |s| s).map_err(start_err)?;
+            ("simulator frames from memory".to_owned(), b)
+        }
+    };
+    let realtime = b.pipeline.realtime();
+    // Sample CPU once the threads have recorded their ids (after a tenth of the phase), and
+    // again at nine tenths, before the source ends (afterwards the threads, and their /proc
+    // entries, are gone).
+    std::thread::sleep((duration / 10).saturating_sub(started.elapsed()));
     let ids = threads(&receiver, None);
     let cpu0 = samples(&ids);
     let t0 = clock::now_ns();
     let mut pipeline = b.pipeline;
     let stats0 = pipeline.stats();
-    let last_sample = started + Duration::from_millis(200) + duration.mul_f64(0.9);
+    let last_sample = started + duration.mul_f64(0.9);
     while Instant::now() < last_sample && !pipeline.is_finished() {
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -637,11 +757,13 @@ fn throughput_phase(
     let window_frames = stats1.emitted.saturating_sub(stats0.emitted);
     let window_s = (t1.saturating_sub(t0) as f64 / 1e9).max(1e-9);
     Ok(ThroughputReport {
-        source: "simulator frames from memory".into(),
+        source: source_name,
         elapsed_s: window_s,
         frames_per_second: window_frames as f64 / window_s,
         packets_per_second: stats1.received.saturating_sub(stats0.received) as f64 / window_s,
         pipeline: PipelineCounts::of(&stats),
+        scheduling: realtime.summary(),
+        realtime: realtime.in_effect(),
         threads: thread_report(&ids, &cpu0, &cpu1, window_frames, t1.saturating_sub(t0)),
     })
 }
@@ -695,6 +817,10 @@ fn assemble(
             } else {
                 "release".into()
             },
+            realtime_requested: config.realtime.map(|r| r.priority),
+            realtime_in_effect: relay.realtime
+                && bridge.realtime
+                && throughput.as_ref().is_none_or(|t| t.realtime),
         },
         null_relay: relay,
         bridge,

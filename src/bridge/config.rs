@@ -130,6 +130,21 @@ pub struct RawRun {
     pub stats_interval_s: Option<f64>,
 }
 
+/// `pipeline.realtime` as written: `true` / `false`, or a `SCHED_FIFO` priority.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum RawRealtime {
+    Flag(bool),
+    Priority(i64),
+}
+
+/// `[pipeline]`.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawPipeline {
+    pub realtime: Option<RawRealtime>,
+}
+
 /// The configuration as written (file, then flags on top). Every field optional.
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -148,6 +163,8 @@ pub struct RawConfig {
     pub output: RawOutput,
     #[serde(default)]
     pub run: RawRun,
+    #[serde(default)]
+    pub pipeline: RawPipeline,
     /// The file this came from (not a TOML key).
     #[serde(skip)]
     pub file: Option<PathBuf>,
@@ -214,6 +231,9 @@ pub struct BridgeConfig {
     pub duration: Option<Duration>,
     /// Period of the statistics lines.
     pub stats_interval: Duration,
+    /// `SCHED_FIFO` priority for the pipeline threads (`None`: normal scheduling);
+    /// see [`crate::pipeline::realtime`].
+    pub realtime: Option<u8>,
 }
 
 /// Parses `ADDR:PORT=MODE` (the `--osc` flag and `osc.destinations` entries).
@@ -566,6 +586,17 @@ impl RawConfig {
                 Some(s) => Err(self.err(key, format!("expected seconds greater than 0, got {s}"))),
             }
         };
+        let realtime = match self.pipeline.realtime {
+            None | Some(RawRealtime::Flag(false)) => None,
+            Some(RawRealtime::Flag(true)) => Some(crate::pipeline::realtime::DEFAULT_PRIORITY),
+            Some(RawRealtime::Priority(p)) if (1..=99).contains(&p) => Some(p as u8),
+            Some(RawRealtime::Priority(p)) => {
+                return Err(self.err(
+                    "pipeline.realtime",
+                    format!("expected true, false or a SCHED_FIFO priority from 1 to 99, got {p}"),
+                ))
+            }
+        };
         let duration = secs("run.duration_s", r.duration_s)?;
         let stats_interval =
             secs("run.stats_interval_s", r.stats_interval_s)?.unwrap_or(Duration::from_secs(1));
@@ -590,6 +621,7 @@ impl RawConfig {
             deadline,
             duration,
             stats_interval,
+            realtime,
         })
     }
 }

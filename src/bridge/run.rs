@@ -226,6 +226,7 @@ pub fn pipeline_config(config: &BridgeConfig) -> pipeline::Config {
     pipeline::Config {
         deadline: config.deadline,
         stats_interval: config.stats_interval,
+        realtime: config.realtime.map(pipeline::Realtime::fifo),
         ..pipeline::Config::default()
     }
 }

@@ -38,10 +38,21 @@ pub struct BenchArgs {
     /// Busy threads to run beside the bridge (a loaded machine).
     #[arg(long, default_value_t = 0)]
     pub load: usize,
-    /// Seconds of the throughput phase (frames from memory through the whole pipeline as
-    /// fast as it goes); 0 skips it.
+    /// Seconds of the throughput phase (frames from memory, or --throughput-log, through the
+    /// whole pipeline as fast as it goes); 0 skips it.
     #[arg(long, default_value_t = 5.0)]
     pub throughput: f64,
+    /// Run the throughput phase on this recorded log (pcap/pcapng, e.g. from `facebridge
+    /// record`) through the replay source at maximum speed, looped, instead of the simulator's
+    /// frames from memory. --actor must be the rig the log's performer wears.
+    #[arg(long, value_name = "FILE")]
+    pub throughput_log: Option<PathBuf>,
+    /// Put the pipeline's reader, solver and emitter threads under SCHED_FIFO at PRIO (1-99,
+    /// default 10) in every phase, null relay included. Needs root, CAP_SYS_NICE or
+    /// RLIMIT_RTPRIO ≥ PRIO; otherwise the report says so and the run goes on without.
+    #[arg(long, value_name = "PRIO", num_args = 0..=1, require_equals = true,
+          default_missing_value = "10")]
+    pub realtime: Option<u8>,
     /// NatNet bitstream version the simulator streams (3.0 or newer carries the transmit
     /// timestamp the end-to-end figures need).
     #[arg(long, default_value = "3.0")]
@@ -137,6 +148,21 @@ impl BenchArgs {
         let natnet_version = parse_version(&self.natnet_version)?;
         let deadline = crate::bridge::config::parse_deadline(&self.deadline_ms)
             .map_err(|e| CliError::usage(format!("--deadline-ms: {e}")))?;
+        let realtime = self.realtime.map(crate::pipeline::Realtime::fifo);
+        if let Some(Err(e)) = realtime.map(|r| r.validate()) {
+            return Err(CliError::usage(format!(
+                "--realtime: expected {e}, got {}",
+                self.realtime.unwrap_or(0)
+            )));
+        }
+        if let Some(p) = &self.throughput_log {
+            if !p.is_file() {
+                return Err(CliError::usage(format!(
+                    "--throughput-log: expected a pcap/pcapng log file, {} does not exist",
+                    p.display()
+                )));
+            }
+        }
         if self.load > 64 {
             return Err(CliError::usage(format!(
                 "--load: expected at most 64 busy threads, got {}",
@@ -160,6 +186,8 @@ impl BenchArgs {
                 data_port: self.data_port,
                 local: self.local,
                 renderer: self.osc,
+                realtime,
+                throughput_log: self.throughput_log,
             },
             json: self.json,
             plot: self.plot,

@@ -144,6 +144,13 @@ pub struct RunArgs {
     /// and baud in the interface description); replay it with `facebridge replay`.
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
+
+    /// Run the reader, solver and emitter threads under SCHED_FIFO at PRIO (1-99, default 10)
+    /// when the process may (root, CAP_SYS_NICE or RLIMIT_RTPRIO ≥ PRIO); otherwise say so
+    /// once and run on. [pipeline.realtime]
+    #[arg(long, value_name = "PRIO", num_args = 0..=1, require_equals = true,
+          default_missing_value = "10")]
+    pub realtime: Option<u8>,
 }
 
 impl RunArgs {
@@ -215,6 +222,14 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
     if let Some(d) = a.deadline_ms {
         parse_deadline(&d).map_err(|e| CliError::usage(format!("--deadline-ms: {e}")))?;
         raw.run.deadline_ms = Some(RawDeadline::Word(d));
+    }
+    if let Some(p) = a.realtime {
+        if !(1..=99).contains(&p) {
+            return Err(CliError::usage(format!(
+                "--realtime: expected a SCHED_FIFO priority from 1 to 99, got {p}"
+            )));
+        }
+        raw.pipeline.realtime = Some(crate::bridge::config::RawRealtime::Priority(i64::from(p)));
     }
     if let Some(s) = a.duration {
         if !(s.is_finite() && s > 0.0) {
@@ -475,6 +490,9 @@ pub fn run_with(
         config.osc.len(),
         config.files.len()
     );
+    if config.realtime.is_some() {
+        eprintln!("facebridge: {}", bridge.pipeline.realtime());
+    }
     let serial = bridge.counters.serial.clone();
     let stats = supervise(
         &mut bridge,

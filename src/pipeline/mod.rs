@@ -11,6 +11,10 @@
 //! with a timeout and are unparked by their producer (a futex wake only when the consumer is
 //! actually parked).
 //!
+//! With [`Config::realtime`] (`--realtime`), the three threads put themselves under
+//! `SCHED_FIFO` at start ([`realtime`]: why, the fallback when not permitted, and how it is
+//! read back); that is set-up, not per frame.
+//!
 //! # Flow
 //!
 //! ```text
@@ -55,6 +59,7 @@
 
 pub mod clock;
 mod frame;
+pub mod realtime;
 mod run;
 mod stats;
 mod traits;
@@ -62,6 +67,7 @@ mod traits;
 pub use frame::{
     FrameFull, HeadPose, Marker, MarkerFrame, SolvedFrame, SolvedLayout, SourceTime, MAX_MARKERS,
 };
+pub use realtime::{Realtime, RealtimeStatus, SchedOutcome};
 pub use run::{ClockMode, Config, Deadline, Pipeline, PipelineError, Role, Stopper};
 pub use stats::{ErrorText, Event, Stats, ERROR_TEXT_LEN};
 pub use traits::{

@@ -13,6 +13,7 @@ use ringbuf::{HeapCons, HeapProd, HeapRb};
 
 use super::clock;
 use super::frame::{MarkerFrame, SolvedFrame};
+use super::realtime::{Realtime, RealtimeStatus, SchedOutcome};
 use super::stats::{new_histogram, Counters, ErrorText, Event, RateLimit, Stats};
 use super::traits::{Decoded, FrameDecoder, PacketSource, Sink, Solver, SourceError};
 
@@ -25,6 +26,29 @@ pub enum Role {
     Solver,
     /// Runs the sinks.
     Emitter,
+}
+
+impl Role {
+    fn index(self) -> usize {
+        match self {
+            Role::Reader => 0,
+            Role::Solver => 1,
+            Role::Emitter => 2,
+        }
+    }
+}
+
+/// First thing on each pipeline thread: the requested scheduling, then the caller's hook
+/// (which so sees the final policy), then the report to [`Pipeline::spawn`] (which so returns
+/// only after every hook has run).
+fn thread_start(config: &Config, role: Role, sched: &Sender<(Role, SchedOutcome)>) {
+    let outcome = config
+        .realtime
+        .map_or(SchedOutcome::NotRequested, |r| r.apply_to_current());
+    if let Some(hook) = config.thread_hook {
+        hook(role);
+    }
+    let _ = sched.try_send((role, outcome));
 }
 
 impl fmt::Display for Role {
@@ -40,8 +64,8 @@ impl fmt::Display for Role {
 /// The per-frame deadline: how long after its receive time a frame may still be solved.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Deadline {
-    /// One frame period of the incoming stream, measured from receive times (an average over
-    /// recent inter-arrival times). Until the period is known, `fallback_ns` applies.
+    /// One frame period of the incoming stream, measured from receive times (the span of the
+    /// last 32 frames over their count). Until 8 frames have arrived, `fallback_ns` applies.
     Auto {
         /// Deadline before two frames have arrived.
         fallback_ns: u64,
@@ -124,6 +148,10 @@ pub struct Config {
     /// Where the pipeline's timestamps come from ([`ClockMode::Fixed`] for deterministic
     /// replays).
     pub clock: ClockMode,
+    /// Real-time scheduling of the reader, solver and emitter threads (`--realtime`): each
+    /// thread applies it to itself before its first frame, falling back without failing when
+    /// the process may not ([`super::realtime`]); [`Pipeline::realtime`] says what each got.
+    pub realtime: Option<Realtime>,
 }
 
 impl Default for Config {
@@ -141,6 +169,7 @@ impl Default for Config {
             thread_hook: None,
             lossless: false,
             clock: ClockMode::Live,
+            realtime: None,
         }
     }
 }
@@ -210,6 +239,7 @@ pub struct Pipeline {
     hist_return: Sender<Hists>,
     latest: Option<Hists>,
     started: Instant,
+    realtime: RealtimeStatus,
     reader: Option<JoinHandle<()>>,
     solver: Option<JoinHandle<()>>,
     emitter: Option<JoinHandle<Hists>>,
@@ -261,6 +291,12 @@ impl Pipeline {
                 expected: "greater than 0 ns",
             });
         }
+        if let Some(Err(expected)) = config.realtime.map(|r| r.validate()) {
+            return Err(PipelineError::Config {
+                field: "realtime",
+                expected,
+            });
+        }
         let fixed = matches!(config.clock, ClockMode::Fixed { .. });
         if (config.lossless || fixed) && config.deadline != Deadline::None {
             return Err(PipelineError::Config {
@@ -269,6 +305,7 @@ impl Pipeline {
             });
         }
         let started = Instant::now();
+        let config_realtime = config.realtime;
         let _ = clock::epoch();
         let counters = Arc::new(Counters::default());
         counters.deadline_ns.store(
@@ -286,6 +323,8 @@ impl Pipeline {
             solver_done: AtomicBool::new(false),
         });
         let (event_tx, events) = bounded(256);
+        // Each thread reports the scheduling it got once, at start.
+        let (sched_tx, sched_rx) = bounded::<(Role, SchedOutcome)>(3);
 
         let (in_prod, in_cons) = HeapRb::<MarkerFrame>::new(config.input_ring).split();
         let (out_prod, out_cons) = HeapRb::<SolvedFrame>::new(config.output_ring).split();
@@ -319,6 +358,7 @@ impl Pipeline {
                 hist_tx,
                 hist_blank,
                 hists: (new_histogram(), new_histogram()),
+                sched: sched_tx.clone(),
                 config: config.clone(),
             };
             thread::Builder::new()
@@ -337,6 +377,7 @@ impl Pipeline {
                 free_cons,
                 solver,
                 emitter: emitter.thread().clone(),
+                sched: sched_tx.clone(),
                 config: config.clone(),
             };
             let spawned = thread::Builder::new()
@@ -363,6 +404,7 @@ impl Pipeline {
                 source,
                 decoder,
                 solver: solver_handle.thread().clone(),
+                sched: sched_tx,
                 config,
             };
             let spawned = thread::Builder::new()
@@ -381,6 +423,16 @@ impl Pipeline {
             }
         };
 
+        // Set-up, not per frame: wait for the three threads to say what scheduling they got,
+        // so the caller can print it once before the first statistics line.
+        let mut realtime = RealtimeStatus::not_requested();
+        realtime.requested = config_realtime.map(|r| r.priority);
+        for _ in 0..3 {
+            match sched_rx.recv_timeout(Duration::from_secs(2)) {
+                Ok((role, outcome)) => realtime.threads[role.index()] = outcome,
+                Err(_) => break,
+            }
+        }
         Ok(Pipeline {
             stop,
             counters,
@@ -389,10 +441,17 @@ impl Pipeline {
             hist_return,
             latest: None,
             started,
+            realtime,
             reader: Some(reader),
             solver: Some(solver_handle),
             emitter: Some(emitter),
         })
+    }
+
+    /// The scheduling each pipeline thread got ([`Config::realtime`]); its `Display` is the
+    /// line to print once.
+    pub fn realtime(&self) -> RealtimeStatus {
+        self.realtime
     }
 
     /// A handle that stops the pipeline; give it to a signal handler.
@@ -496,13 +555,69 @@ fn report(events: &Sender<Event>, limit: &mut RateLimit, counters: &Counters, ev
     Counters::bump(&counters.events_suppressed);
 }
 
-/// Waits a little for a ring to drain in lossless mode: yields first, then sleeps 50 µs.
+/// Waits a little for the other side of a ring (lossless mode, and the hand-over at shutdown):
+/// a few rounds of busy-wait hints first (the other thread is usually mid-frame on the other
+/// core and done within microseconds), then 50 µs sleeps.
+///
+/// Never `yield_now`: under EEVDF (Linux ≥ 6.6) `sched_yield` moves the caller's virtual
+/// deadline a whole slice later on every call, so a yielding loop keeps the CPU busy *and* puts
+/// the thread behind everything else for many slices once it has work again; under
+/// `SCHED_FIFO` (`--realtime`) a yield only lets threads of the same priority run, so the loop
+/// would starve every time-shared thread on its core (the OSC receiver, the simulator). A sleep
+/// gives the core away for real.
 fn back_off(spins: &mut u32) {
     *spins = spins.saturating_add(1);
-    if *spins < 64 {
-        thread::yield_now();
+    if *spins < 16 {
+        for _ in 0..64 {
+            std::hint::spin_loop();
+        }
     } else {
         thread::sleep(Duration::from_micros(50));
+    }
+}
+
+/// Frames in the window of [`PeriodWindow`].
+const PERIOD_WINDOW: usize = 32;
+
+/// Frames before [`PeriodWindow`] gives an estimate (until then the fallback deadline holds):
+/// one early gap — the first packets after the multicast join, a scheduling hiccup — must not
+/// become the deadline.
+const PERIOD_MIN_FRAMES: usize = 8;
+
+/// The stream's frame period from the receive times of the last [`PERIOD_WINDOW`] frames:
+/// `(newest − oldest) / frames between them`.
+///
+/// Not an average of inter-arrival times (the estimate before): when the reader is not
+/// scheduled for a few milliseconds, the packets queued meanwhile are read back to back, and
+/// an exponential average (weight 1/8) of one long gap and then near-zero gaps first stretched
+/// the estimate and then cut it — and with it [`Deadline::Auto`] — by a quarter after an
+/// eight-period stall (`(1 + 7/8)·(7/8)⁷ ≈ 0.74`), for the frames right after the stall,
+/// exactly when the solver is behind too. The span of a window is unaffected by how arrivals bunch inside it
+/// (a burst's last packet still arrives about when it is due), so the estimate stays within a
+/// few per cent of the true period. Fixed array: no allocation on the reader's path.
+#[derive(Debug, Default)]
+struct PeriodWindow {
+    times: [u64; PERIOD_WINDOW],
+    /// Frames pushed since the last reset.
+    count: usize,
+}
+
+impl PeriodWindow {
+    /// Adds a receive time; the period once [`PERIOD_MIN_FRAMES`] frames are known. A time that goes backwards
+    /// (a replay loop under the log clock) restarts the window.
+    fn push(&mut self, recv_ns: u64) -> Option<u64> {
+        if self.count > 0 && recv_ns < self.times[(self.count - 1) % PERIOD_WINDOW] {
+            self.count = 0;
+        }
+        self.times[self.count % PERIOD_WINDOW] = recv_ns;
+        self.count += 1;
+        if self.count < PERIOD_MIN_FRAMES {
+            return None;
+        }
+        let span = (self.count - 1).min(PERIOD_WINDOW - 1);
+        let oldest = self.times[(self.count - 1 - span) % PERIOD_WINDOW];
+        let period = (recv_ns - oldest) / span as u64;
+        (period > 0).then_some(period)
     }
 }
 
@@ -525,23 +640,20 @@ struct ReaderCtx<S, D> {
     source: S,
     decoder: D,
     solver: Thread,
+    sched: Sender<(Role, SchedOutcome)>,
     config: Config,
 }
 
 impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
     fn run(mut self) {
-        if let Some(hook) = self.config.thread_hook {
-            hook(Role::Reader);
-        }
+        thread_start(&self.config, Role::Reader, &self.sched);
         let mut buf = std::mem::take(&mut self.buf);
         let mut frame = MarkerFrame::default();
         // A frame the ring had no room for. The reader never blocks on a full ring: the newest
         // frame waits here and a newer one replaces it (the replaced one counts as superseded),
         // so what the solver gets next is always the newest frame the reader has.
         let mut staged: Option<MarkerFrame> = None;
-        let mut last_recv_ns = 0u64;
-        let mut period_ns = 0u64;
-        let mut frames = 0u64;
+        let mut period = PeriodWindow::default();
         loop {
             if let Some(f) = staged.take() {
                 match self.in_prod.try_push(f) {
@@ -607,9 +719,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             match self.decoder.decode(&buf[..rx.len], &rx, &mut frame) {
                 Ok(Decoded::Frame) => {
                     frame.parsed_ns = self.config.clock.stamp(rx.recv_ns);
-                    frames += 1;
-                    if frames > 1 && rx.recv_ns > last_recv_ns {
-                        period_ns = ewma(period_ns, rx.recv_ns - last_recv_ns);
+                    if let Some(period_ns) = period.push(rx.recv_ns) {
                         self.counters.period_ns.store(period_ns, Ordering::Relaxed);
                         if let Deadline::Auto { .. } = self.config.deadline {
                             self.counters
@@ -617,7 +727,6 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                                 .store(period_ns, Ordering::Relaxed);
                         }
                     }
-                    last_recv_ns = rx.recv_ns;
                     if self.config.lossless {
                         // Back-pressure: wait for the solver instead of superseding.
                         let mut spins = 0;
@@ -667,13 +776,14 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             }
         }
         // Hand over the last staged frame: the solver keeps running until `reader_done`.
+        let mut spins = 0u32;
         while let Some(f) = staged.take() {
             match self.in_prod.try_push(f) {
                 Ok(()) => self.solver.unpark(),
                 Err(f) => {
                     staged = Some(f);
                     self.solver.unpark();
-                    thread::yield_now();
+                    back_off(&mut spins);
                 }
             }
         }
@@ -692,6 +802,7 @@ struct SolverCtx<V> {
     free_cons: HeapCons<SolvedFrame>,
     solver: V,
     emitter: Thread,
+    sched: Sender<(Role, SchedOutcome)>,
     config: Config,
 }
 
@@ -705,9 +816,7 @@ impl<V: Solver> SolverCtx<V> {
     }
 
     fn run(mut self) {
-        if let Some(hook) = self.config.thread_hook {
-            hook(Role::Solver);
-        }
+        thread_start(&self.config, Role::Solver, &self.sched);
         let mut slot: Option<SolvedFrame> = self.free_cons.try_pop();
         // `pending`: `slot` holds a solved frame the forward ring had no room for yet.
         let mut pending = false;
@@ -759,7 +868,8 @@ impl<V: Solver> SolverCtx<V> {
                     if !pending {
                         break;
                     }
-                    thread::yield_now();
+                    self.emitter.unpark();
+                    back_off(&mut spins);
                 } else {
                     thread::park_timeout(self.config.idle_park);
                 }
@@ -776,6 +886,12 @@ impl<V: Solver> SolverCtx<V> {
             let start = clock::now_ns();
             let deadline = input.recv_ns.saturating_add(self.deadline_ns());
             if start >= deadline || start.saturating_add(predicted_ns) > deadline {
+                // The cause first, then the total (a snapshot reads the total last).
+                Counters::bump(if start >= deadline {
+                    &self.counters.late_at_pickup
+                } else {
+                    &self.counters.late_predicted
+                });
                 Counters::bump(&self.counters.late);
                 continue;
             }
@@ -831,7 +947,16 @@ impl<V: Solver> SolverCtx<V> {
                 }
                 Ok(()) if done > deadline => Counters::bump(&self.counters.late),
                 Ok(()) => {
-                    predicted_ns = ewma(predicted_ns, done - start);
+                    // A solve that was preempted but still finished in time says nothing about
+                    // the next one: clamp each sample to twice the prediction, so one 2 ms
+                    // preemption cannot make the next frames look late (a real change of cost
+                    // still doubles the prediction within ~6 frames).
+                    let took = done - start;
+                    let sample = match predicted_ns {
+                        0 => took,
+                        p => took.min(p.saturating_mul(2)),
+                    };
+                    predicted_ns = ewma(predicted_ns, sample);
                     pending = true;
                 }
             }
@@ -852,6 +977,7 @@ struct EmitterCtx {
     hist_tx: Sender<Hists>,
     hist_blank: Receiver<Hists>,
     hists: Hists,
+    sched: Sender<(Role, SchedOutcome)>,
     config: Config,
 }
 
@@ -863,9 +989,7 @@ impl EmitterCtx {
     }
 
     fn run(mut self) -> Hists {
-        if let Some(hook) = self.config.thread_hook {
-            hook(Role::Emitter);
-        }
+        thread_start(&self.config, Role::Emitter, &self.sched);
         let interval_ns = u64::try_from(self.config.stats_interval.as_nanos()).unwrap_or(u64::MAX);
         let mut last_publish = clock::now_ns();
         loop {
@@ -938,5 +1062,45 @@ impl EmitterCtx {
             }
         }
         self.hists
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn period_window_ignores_bunched_arrivals() {
+        let period = 2_777_778u64;
+        let mut w = PeriodWindow::default();
+        let mut t = 1_000;
+        assert_eq!(w.push(t), None);
+        for i in 1..100 {
+            t += period;
+            match w.push(t) {
+                None => assert!(i + 1 < PERIOD_MIN_FRAMES, "no estimate after {i} gaps"),
+                Some(p) => assert!(p.abs_diff(period) <= 1, "{p}"),
+            }
+        }
+        // The reader is not scheduled for eight periods, then reads the queued packets back to
+        // back: the window's estimate stays close; the old average of gaps fell by a quarter.
+        let mut avg = period;
+        let stalled = t + 8 * period;
+        let mut worst = period;
+        for i in 0..8u64 {
+            let at = stalled + i * 5_000;
+            let gap = at - t;
+            t = at;
+            avg = ewma(avg, gap);
+            worst = worst.min(w.push(at).unwrap());
+        }
+        assert!(worst > period * 9 / 10, "window {worst}");
+        assert!(avg < period * 8 / 10, "ewma {avg}");
+        // Time going backwards (a replay loop) restarts the window.
+        assert_eq!(w.push(10), None);
+        for i in 1..PERIOD_MIN_FRAMES as u64 {
+            let got = w.push(10 + i * period);
+            assert_eq!(got.is_some(), i + 1 >= PERIOD_MIN_FRAMES as u64, "{i}");
+        }
     }
 }

@@ -30,6 +30,8 @@ pub struct Counters {
     pub(crate) malformed: AtomicU64,
     pub(crate) superseded: AtomicU64,
     pub(crate) late: AtomicU64,
+    pub(crate) late_at_pickup: AtomicU64,
+    pub(crate) late_predicted: AtomicU64,
     pub(crate) failed: AtomicU64,
     pub(crate) emitted: AtomicU64,
     pub(crate) source_errors: AtomicU64,
@@ -68,6 +70,8 @@ impl Counters {
             malformed,
             superseded,
             late,
+            late_at_pickup: get(&self.late_at_pickup),
+            late_predicted: get(&self.late_predicted),
             failed,
             emitted,
             in_flight: received.saturating_sub(done),
@@ -100,6 +104,12 @@ pub struct Stats {
     pub superseded: u64,
     /// Frames dropped because their solve would finish, or did finish, past the deadline.
     pub late: u64,
+    /// Of `late`: already past the deadline when the solver picked the frame up (the solver
+    /// was not running in time: a wake-up or preemption delay, or a slow previous frame).
+    pub late_at_pickup: u64,
+    /// Of `late`: picked up in time but the predicted solve time would overrun the deadline.
+    /// The rest of `late` (`late − late_at_pickup − late_predicted`) finished past it.
+    pub late_predicted: u64,
     /// Frames the solver returned an error for.
     pub failed: u64,
     /// Frames handed to every sink.
