@@ -92,6 +92,8 @@ fn bench_completes_with_every_figure() {
     assert_eq!(num(&json, &["run", "load_threads"]), 1.0);
     assert!(num(&json, &["run", "vertices"]) > 1000.0);
     assert_eq!(num(&json, &["run", "feature_points"]), 33.0);
+    assert!(json["run"]["realtime_requested"].is_null());
+    assert_eq!(json["run"]["realtime_in_effect"], false);
 
     for phase in ["null_relay", "bridge"] {
         let p = &json[phase];
@@ -103,6 +105,8 @@ fn bench_completes_with_every_figure() {
             "{phase}"
         );
         assert_percentiles(&p["end_to_end"], &format!("{phase}.end_to_end"));
+        assert_eq!(p["scheduling"], "normal (not requested)", "{phase}");
+        assert_eq!(p["realtime"], false, "{phase}");
         assert_percentiles(&p["internal"], &format!("{phase}.internal"));
         let roles: Vec<&str> = p["threads"]
             .as_array()

@@ -197,3 +197,46 @@ fn out_of_range_priority_is_rejected_naming_the_field() {
         );
     }
 }
+
+#[test]
+fn config_key_and_run_flag_set_the_priority() {
+    use facebridge::bridge::RawConfig;
+    use facebridge::cli::run::RunArgs;
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("", None),
+        ("[pipeline]\nrealtime = false\n", None),
+        ("[pipeline]\nrealtime = true\n", Some(10)),
+        ("[pipeline]\nrealtime = 42\n", Some(42)),
+    ];
+    for (i, (text, want)) in cases.into_iter().enumerate() {
+        let path = dir.path().join(format!("c{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let c = RawConfig::load(&path).unwrap().validate().unwrap();
+        assert_eq!(c.realtime, want, "{text}");
+        let p = facebridge::bridge::run::pipeline_config(&c);
+        assert_eq!(p.realtime.map(|r| r.priority), want, "{text}");
+    }
+    for bad in ["[pipeline]\nrealtime = 0\n", "[pipeline]\nrealtime = 120\n"] {
+        let path = dir.path().join("bad.toml");
+        std::fs::write(&path, bad).unwrap();
+        let e = RawConfig::load(&path).unwrap().validate().unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("pipeline.realtime"), "{text}");
+        assert!(text.contains("bad.toml"), "{text}");
+    }
+    // The flag overrides the file.
+    let path = dir.path().join("c1.toml");
+    let args = RunArgs {
+        config: Some(path),
+        realtime: Some(30),
+        ..RunArgs::default()
+    };
+    assert_eq!(args.into_config().unwrap().realtime, Some(30));
+    let args = RunArgs {
+        realtime: Some(0),
+        ..RunArgs::default()
+    };
+    let e = args.into_config().unwrap_err();
+    assert!(e.to_string().contains("--realtime"), "{e}");
+}
