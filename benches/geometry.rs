@@ -1,13 +1,20 @@
 //! Geometry core benchmarks: RBF fit and `map_into` (33 / 100 / 300 feature points), LBS
-//! `deform_into` (1k … 1M vertices, synthetic weights, k = 4) and a Kabsch head stabilisation.
+//! `deform_into` / `deform_mask_into` (1k … 1M vertices of a synthetic grid face clustered by
+//! `cluster` with the default options, k = 4; in wall time as `lbs/…` and in thread CPU time as
+//! `lbs_cpu/…`) and a Kabsch head stabilisation.
 //!
 //! The per-frame budget at 360 Hz is 2.78 ms for the whole solve; these measure the pieces.
 
-use std::time::Duration;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use facebridge::deform::{ClusterWeights, Lbs};
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+use criterion::{
+    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+};
+use facebridge::deform::{cluster, ClusterInput, ClusterOptions, Lbs};
 use facebridge::retarget::{Rbf, RbfOptions, Stabilizer};
+use facebridge::rig::Mesh;
 use glam::{Quat, Vec3};
 
 /// `n` points spread over a face-sized half ellipsoid, deterministic.
@@ -64,47 +71,192 @@ fn rbf(c: &mut Criterion) {
     g.finish();
 }
 
-fn lbs(c: &mut Criterion) {
-    let mut g = c.benchmark_group("lbs");
+/// A synthetic face of exactly `n` vertices (the LBS and clustering benches): a grid of rows of
+/// `w ≈ √(1.6 n)` vertices (the last row partial), 16 × 10 cm, bulged like a half ellipsoid
+/// 5 cm deep, triangulated; the mask is the inscribed ellipse (≈ 78.5 % of the vertices, a face
+/// on a head) and the 33 feature points lie on a golden spiral over it, snapped to vertices.
+/// Every size therefore gets real [`cluster`] output with the same density of markers.
+fn grid_face(n: usize) -> (Mesh, Vec<u32>, Vec<u32>) {
+    let w = ((n as f64 * 1.6).sqrt().round() as usize).max(2);
+    let rows = n.div_ceil(w).max(2);
+    let xy = |i: usize| {
+        let (c, r) = (i % w, i / w);
+        (
+            (c as f32 / (w - 1) as f32 - 0.5) * 0.16,
+            (r as f32 / (rows - 1) as f32 - 0.5) * 0.10,
+        )
+    };
+    let positions: Vec<Vec3> = (0..n)
+        .map(|i| {
+            let (x, y) = xy(i);
+            let h = 1.0 - (x / 0.09).powi(2) - (y / 0.06).powi(2);
+            Vec3::new(x, y, 0.05 * h.max(0.0).sqrt())
+        })
+        .collect();
+    let mut triangles = Vec::with_capacity(2 * n);
+    for r in 0..rows - 1 {
+        for c in 0..w - 1 {
+            let a = (r * w + c) as u32;
+            let (b, cc, d) = (a + 1, a + w as u32, a + w as u32 + 1);
+            if (d as usize) < n {
+                triangles.push([a, b, d]);
+                triangles.push([a, d, cc]);
+            } else if (cc as usize) < n {
+                triangles.push([a, b, cc]);
+            }
+        }
+    }
+    let inside = |i: usize| {
+        let (x, y) = xy(i);
+        (x / 0.08).powi(2) + (y / 0.05).powi(2) < 1.0
+    };
+    let mask: Vec<u32> = (0..n).filter(|&i| inside(i)).map(|i| i as u32).collect();
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    let fp: Vec<u32> = (0..33)
+        .map(|i| {
+            let rho = 0.9 * ((i as f32 + 0.5) / 33.0).sqrt();
+            let (x, y) = (
+                0.08 * rho * (golden * i as f32).cos(),
+                0.05 * rho * (golden * i as f32).sin(),
+            );
+            let c = ((x / 0.16 + 0.5) * (w - 1) as f32).round() as usize;
+            let r = ((y / 0.10 + 0.5) * (rows - 1) as f32).round() as usize;
+            (r * w + c) as u32
+        })
+        .collect();
+    (
+        Mesh {
+            positions,
+            triangles,
+        },
+        mask,
+        fp,
+    )
+}
+
+/// CPU time of the benchmark thread (`/proc/thread-self/schedstat`: ns on CPU), so the LBS
+/// figures can be quoted without the shared machine's run-queue waits, which inflate wall time
+/// by up to 3× here (docs/latency.md). The kernel updates the figure at every context switch and
+/// scheduler tick (4 ms on this machine), so the group uses flat sampling with ~200 ms samples;
+/// the read's own cost (a few µs per sample) is negligible against that.
+struct ThreadCpu(WallTime);
+
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .expect("/proc/thread-self/schedstat (Linux) gives the thread's CPU ns")
+}
+
+impl Measurement for ThreadCpu {
+    type Intermediate = u64;
+    type Value = Duration;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, i: u64) -> Duration {
+        Duration::from_nanos(thread_cpu_ns().saturating_sub(i))
+    }
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.0.formatter()
+    }
+}
+
+/// One LBS size: the clustered grid face, its deformer and a frame of displacements.
+struct LbsSetup {
+    n: usize,
+    lbs: Lbs,
+    d: Vec<Vec3>,
+}
+
+/// The LBS sizes, clustered once for both the wall-time and the CPU-time group.
+fn lbs_setups() -> &'static [LbsSetup] {
+    static SETUPS: OnceLock<Vec<LbsSetup>> = OnceLock::new();
+    SETUPS.get_or_init(|| {
+        [1_000usize, 10_000, 26_719, 100_000, 1_000_000]
+            .into_iter()
+            .map(|n| {
+                let (mesh, mask, fp) = grid_face(n);
+                let input = ClusterInput {
+                    mesh: &mesh,
+                    fp_vertices: &fp,
+                    mask: &mask,
+                    vertex_tags: &[],
+                    fp_tags: &[],
+                };
+                let t = Instant::now();
+                let w = cluster(input, ClusterOptions::default()).expect("grid face clusters");
+                eprintln!(
+                    "lbs/{n}: {} mask vertices, {} feature points, cluster (default options) {:.3} s",
+                    mask.len(),
+                    fp.len(),
+                    t.elapsed().as_secs_f64()
+                );
+                // A smile-sized displacement per feature point.
+                let d = (0..fp.len())
+                    .map(|i| Vec3::new(0.001 * (i % 5) as f32, -0.002, 0.0005 * (i % 3) as f32))
+                    .collect();
+                LbsSetup {
+                    n,
+                    lbs: Lbs::new(&mesh.positions, &w).expect("grid face deformer"),
+                    d,
+                }
+            })
+            .collect()
+    })
+}
+
+fn lbs_group<M: Measurement>(c: &mut Criterion<M>, name: &str, cpu: bool) {
+    let mut g = c.benchmark_group(name);
     g.measurement_time(Duration::from_secs(2))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
-    let fp = 33usize;
-    let k = 4usize;
-    let d: Vec<Vec3> = (0..fp)
-        .map(|i| Vec3::new(0.001 * i as f32, -0.002, 0.0005))
-        .collect();
-    for n in [1_000usize, 10_000, 26_719, 100_000, 1_000_000] {
-        let neutral: Vec<Vec3> = (0..n)
-            .map(|i| Vec3::new((i % 1000) as f32 * 1e-4, (i / 1000) as f32 * 1e-4, 0.0))
-            .collect();
-        // Three quarters of the mesh in the mask (a face on a head), scattered indices.
-        let mask: Vec<u32> = (0..n as u32).filter(|v| v % 4 != 3).collect();
-        let indices: Vec<u32> = (0..mask.len() * k)
-            .map(|i| ((i * 2654435761usize) >> 7) as u32 % fp as u32)
-            .collect();
-        let weights: Vec<f32> = (0..mask.len() * k)
-            .map(|i| 0.25 - 0.05 * (i % 2) as f32)
-            .collect();
-        let w = ClusterWeights::from_parts(n, fp, k, mask, indices, weights).unwrap();
-        let lbs = Lbs::new(&neutral, &w).unwrap();
+    if cpu {
+        // The CPU clock advances in scheduler ticks (4 ms here): equal samples of ~200 ms each
+        // keep that granularity below a few percent per sample, and unbiased on the mean.
+        g.sampling_mode(SamplingMode::Flat).sample_size(10);
+    }
+    for s in lbs_setups() {
+        let n = s.n;
         let mut full = vec![Vec3::ZERO; n];
-        let mut masked = vec![Vec3::ZERO; lbs.mask().len()];
+        let mut masked = vec![Vec3::ZERO; s.lbs.mask().len()];
         g.throughput(Throughput::Elements(n as u64));
         g.bench_with_input(BenchmarkId::new("deform_into", n), &n, |b, _| {
             b.iter(|| {
-                lbs.deform_into(std::hint::black_box(&d), &mut full)
+                s.lbs
+                    .deform_into(std::hint::black_box(&s.d), &mut full)
                     .unwrap()
             })
         });
         g.bench_with_input(BenchmarkId::new("deform_mask_into", n), &n, |b, _| {
             b.iter(|| {
-                lbs.deform_mask_into(std::hint::black_box(&d), &mut masked)
+                s.lbs
+                    .deform_mask_into(std::hint::black_box(&s.d), &mut masked)
                     .unwrap()
             })
         });
     }
     g.finish();
+}
+
+/// LBS over the synthetic grid face (real cluster output, default options) at every size;
+/// criterion wall time, throughput in mesh vertices.
+fn lbs(c: &mut Criterion) {
+    lbs_group(c, "lbs", false);
+}
+
+/// The same benchmarks in thread CPU time ([`ThreadCpu`]).
+fn lbs_cpu(c: &mut Criterion<ThreadCpu>) {
+    lbs_group(c, "lbs_cpu", true);
 }
 
 fn stabilize(c: &mut Criterion) {
@@ -131,4 +283,9 @@ fn stabilize(c: &mut Criterion) {
 }
 
 criterion_group!(benches, rbf, lbs, stabilize);
-criterion_main!(benches);
+criterion_group! {
+    name = cpu_benches;
+    config = Criterion::default().with_measurement(ThreadCpu(WallTime));
+    targets = lbs_cpu
+}
+criterion_main!(benches, cpu_benches);

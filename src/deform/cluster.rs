@@ -37,7 +37,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 
 use crate::rig::{Mesh, Tags};
 
@@ -365,9 +365,31 @@ struct Cand {
 }
 
 /// Clusters the mask vertices around the feature points (see module docs).
+///
+/// Cost: with a compact falloff each feature point only visits the vertices inside its
+/// support (a bounded Dijkstra, or a uniform grid for Euclidean distance), so a 1M-vertex mesh
+/// sets up in seconds; with the partition falloff every feature point reaches every mask vertex
+/// (`O(fp × mask)` distances, or `fp` full Dijkstras), still linear in the vertex count.
 pub fn cluster(
     input: ClusterInput<'_>,
     opts: ClusterOptions,
+) -> Result<ClusterWeights, ClusterError> {
+    cluster_with(input, opts, Search::Bounded)
+}
+
+/// Whether a compact support bounds each feature point's search (the unbounded search is the
+/// reference the bounded one is tested against).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Search {
+    Bounded,
+    #[cfg_attr(not(test), allow(dead_code))]
+    Unbounded,
+}
+
+fn cluster_with(
+    input: ClusterInput<'_>,
+    opts: ClusterOptions,
+    search: Search,
 ) -> Result<ClusterWeights, ClusterError> {
     let mesh = input.mesh;
     let nv = mesh.positions.len();
@@ -453,7 +475,24 @@ pub fn cluster(
         None
     };
 
-    // Distances from each feature point over the mask, then its nearest-neighbour spacing.
+    // Each feature point's nearest-neighbour spacing first, because it bounds the search below:
+    // the Euclidean distance to the nearest other feature point, whatever the metric (see module
+    // docs: it measures marker density, and an upper lid's radius must stay as small as its
+    // distance to the lower lid even though regions forbid that influence).
+    let mut spacing: Vec<f64> = (0..nfp)
+        .map(|fp| {
+            let src = mesh.positions[input.fp_vertices[fp] as usize].as_dvec3();
+            input
+                .fp_vertices
+                .iter()
+                .enumerate()
+                .filter(|&(o, _)| o != fp)
+                .map(|(_, &v)| mesh.positions[v as usize].as_dvec3().distance(src))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+
+    // Distances from each feature point over the mask, ranked into each vertex's row.
     let slots = opts.k + 1;
     let mut best: Vec<Cand> = vec![
         Cand {
@@ -464,51 +503,69 @@ pub fn cluster(
         nm * slots
     ];
     let mut dist = vec![f64::INFINITY; nm];
+    // The vertices whose `dist` the current feature point set (all others are infinite).
+    let mut reached: Vec<u32> = Vec::new();
     let mut radii = vec![0f32; nfp];
-    let mut spacing = vec![f64::INFINITY; nfp];
     let mut heap = BinaryHeap::new();
+    let compact = matches!(opts.falloff, Falloff::Compact { .. });
+    let grid =
+        (search == Search::Bounded && compact && adjacency.is_none()).then(|| Grid::new(&mask_pos));
     for fp in 0..nfp {
         let src = mesh.positions[input.fp_vertices[fp] as usize];
         let blocked = |v: usize| regions && ftag(fp).conflicts(vtag(v));
-        match &adjacency {
-            None => {
+        // A compact support ends at R: no vertex at `d / R ≥ 1` can get a weight from this feature
+        // point (`compact_weights` skips it, and it can only displace other such candidates
+        // from a row), so with a finite spacing the search stops there. The weights are
+        // identical to the unbounded search's (`tests::bounded_search_is_exact`).
+        let limit = match opts.falloff {
+            Falloff::Compact { radius_scale }
+                if search == Search::Bounded && spacing[fp].is_finite() =>
+            {
+                Some(spacing[fp] * radius_scale as f64)
+            }
+            _ => None,
+        };
+        for &i in &reached {
+            dist[i as usize] = f64::INFINITY;
+        }
+        reached.clear();
+        match (&adjacency, &grid, limit) {
+            (None, Some(grid), Some(r)) => {
+                let s = src.as_dvec3();
+                grid.ball(s, r, |i| {
+                    let d = mask_pos[i as usize].as_dvec3().distance(s);
+                    if d / r < 1.0 {
+                        dist[i as usize] = d;
+                        reached.push(i);
+                    }
+                });
+            }
+            (None, _, _) => {
                 for (i, p) in mask_pos.iter().enumerate() {
                     dist[i] = p.as_dvec3().distance(src.as_dvec3());
+                    reached.push(i as u32);
                 }
             }
-            Some(g) => {
+            (Some(g), _, _) => {
                 let start = local[input.fp_vertices[fp] as usize];
-                g.dijkstra(start, &mut dist, &mut heap, |l| {
+                g.dijkstra(start, limit, &mut dist, &mut reached, &mut heap, |l| {
                     blocked(input.mask[l as usize] as usize)
                 });
             }
         }
         if regions {
-            for (i, d) in dist.iter_mut().enumerate() {
-                if blocked(input.mask[i] as usize) {
-                    *d = f64::INFINITY;
+            for &i in &reached {
+                if blocked(input.mask[i as usize] as usize) {
+                    dist[i as usize] = f64::INFINITY;
                 }
             }
         }
-        // Spacing: Euclidean distance to the nearest other feature point, whatever the metric
-        // (see module docs: it measures marker density, and an upper lid's radius must stay as
-        // small as its distance to the lower lid even though regions forbid that influence).
-        spacing[fp] = input
-            .fp_vertices
-            .iter()
-            .enumerate()
-            .filter(|&(o, _)| o != fp)
-            .map(|(_, &v)| {
-                mesh.positions[v as usize]
-                    .as_dvec3()
-                    .distance(src.as_dvec3())
-            })
-            .fold(f64::INFINITY, f64::min);
         if !spacing[fp].is_finite() {
-            // A lone feature point: the farthest mask vertex it reaches.
-            spacing[fp] = dist
+            // A lone feature point (the search was unbounded): the farthest mask vertex it
+            // reaches.
+            spacing[fp] = reached
                 .iter()
-                .copied()
+                .map(|&i| dist[i as usize])
                 .filter(|d| d.is_finite())
                 .fold(0.0, f64::max)
                 .max(f64::MIN_POSITIVE);
@@ -521,7 +578,9 @@ pub fn cluster(
                 r
             }
         };
-        for (i, &d) in dist.iter().enumerate() {
+        for &i in &reached {
+            let i = i as usize;
+            let d = dist[i];
             if !d.is_finite() {
                 continue;
             }
@@ -674,17 +733,23 @@ impl MaskGraph {
         Ok(MaskGraph { start, to, len })
     }
 
-    /// Single-source shortest paths; `blocked` vertices are never entered.
+    /// Single-source shortest paths; `blocked` vertices are never entered, and with a `limit`
+    /// no path is followed to `d / limit ≥ 1` (so every vertex below the limit gets exactly the
+    /// distance of the unbounded search: its shortest path only passes nearer vertices). `dist`
+    /// must be all infinite on entry (the caller resets the previous search's `reached`); every
+    /// vertex given a finite distance is appended to `reached`.
     fn dijkstra(
         &self,
         source: u32,
+        limit: Option<f64>,
         dist: &mut [f64],
+        reached: &mut Vec<u32>,
         heap: &mut BinaryHeap<Reverse<(u64, u32)>>,
         blocked: impl Fn(u32) -> bool,
     ) {
-        dist.iter_mut().for_each(|d| *d = f64::INFINITY);
         heap.clear();
         dist[source as usize] = 0.0;
+        reached.push(source);
         // Non-negative f64 order like their bit patterns.
         heap.push(Reverse((0f64.to_bits(), source)));
         while let Some(Reverse((bits, v))) = heap.pop() {
@@ -698,11 +763,192 @@ impl MaskGraph {
             );
             for (&u, &l) in self.to[s..e].iter().zip(&self.len[s..e]) {
                 let nd = d + l;
+                if limit.is_some_and(|r| !(nd / r < 1.0)) {
+                    continue;
+                }
                 if nd < dist[u as usize] && !blocked(u) {
+                    if dist[u as usize] == f64::INFINITY {
+                        reached.push(u);
+                    }
                     dist[u as usize] = nd;
                     heap.push(Reverse((nd.to_bits(), u)));
                 }
             }
         }
+    }
+}
+
+/// A uniform grid over the mask positions (compressed rows of vertex ids per cell), for the
+/// Euclidean ball queries of the compact falloff.
+struct Grid {
+    origin: DVec3,
+    cell: f64,
+    dims: [usize; 3],
+    start: Vec<u32>,
+    ids: Vec<u32>,
+}
+
+impl Grid {
+    fn new(pos: &[Vec3]) -> Grid {
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for p in pos {
+            lo = lo.min(p.as_dvec3());
+            hi = hi.max(p.as_dvec3());
+        }
+        if pos.is_empty() {
+            (lo, hi) = (DVec3::ZERO, DVec3::ZERO);
+        }
+        // About one cell per vertex along the longest side's cube root: a few vertices per
+        // occupied cell on a surface, at most 1024 cells per axis.
+        let extent = (hi - lo).max_element();
+        let per_axis = (pos.len() as f64).cbrt().clamp(1.0, 1024.0);
+        let cell = (extent / per_axis).max(f64::MIN_POSITIVE);
+        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize + 1).min(1024));
+        let grid = |p: DVec3| -> usize {
+            let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
+            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        };
+        let cells = dims[0] * dims[1] * dims[2];
+        let mut start = vec![0u32; cells + 1];
+        let of: Vec<usize> = pos.iter().map(|p| grid(p.as_dvec3())).collect();
+        for &c in &of {
+            start[c + 1] += 1;
+        }
+        for c in 0..cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut ids = vec![0u32; pos.len()];
+        for (i, &c) in of.iter().enumerate() {
+            ids[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        Grid {
+            origin: lo,
+            cell,
+            dims,
+            start,
+            ids,
+        }
+    }
+
+    /// Calls `f` for every vertex that may lie within `r` of `c` (a superset: the cells the
+    /// ball's box touches, widened by one cell against rounding).
+    fn ball(&self, c: DVec3, r: f64, mut f: impl FnMut(u32)) {
+        let range = |a: usize| {
+            let at = |x: f64| ((x - self.origin[a]) / self.cell).floor();
+            let lo = (at(c[a] - r) - 1.0).max(0.0) as usize;
+            let hi = (at(c[a] + r) + 1.0).max(0.0) as usize;
+            lo..=hi.min(self.dims[a] - 1)
+        };
+        for z in range(2) {
+            for y in range(1) {
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                let xs = range(0);
+                if xs.is_empty() {
+                    continue;
+                }
+                let (s, e) = (
+                    self.start[row + xs.start()] as usize,
+                    self.start[row + xs.end() + 1] as usize,
+                );
+                self.ids[s..e].iter().for_each(|&i| f(i));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::Rig;
+
+    /// The bounded searches (grid ball queries, Dijkstra stopped at the support radius) must give
+    /// bit-identical weights to visiting every mask vertex from every feature point.
+    #[test]
+    fn bounded_search_is_exact() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ClusterInput {
+            mesh: &rig.mesh,
+            fp_vertices: &fpv,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        };
+        for variant in ClusterVariant::ALL {
+            for falloff in [
+                Falloff::Compact { radius_scale: 1.0 },
+                Falloff::Compact { radius_scale: 2.0 },
+                Falloff::Compact { radius_scale: 5.0 },
+                Falloff::Partition,
+            ] {
+                for k in [1, 4] {
+                    let opts = ClusterOptions {
+                        variant,
+                        k,
+                        falloff,
+                    };
+                    let a = cluster_with(input, opts, Search::Bounded).unwrap();
+                    let b = cluster_with(input, opts, Search::Unbounded).unwrap();
+                    assert!(a == b, "{opts:?}");
+                    assert!(a.weights().iter().any(|&w| w > 0.0 && w < 1.0));
+                }
+            }
+        }
+        // A lone feature point has no spacing: its search is unbounded either way.
+        let one = ClusterInput {
+            fp_vertices: &fpv[..1],
+            fp_tags: &rig.fp_tags[..1],
+            ..input
+        };
+        for variant in ClusterVariant::ALL {
+            let opts = ClusterOptions {
+                variant,
+                k: 1,
+                falloff: Falloff::Compact { radius_scale: 2.0 },
+            };
+            let a = cluster_with(one, opts, Search::Bounded).unwrap();
+            assert_eq!(a, cluster_with(one, opts, Search::Unbounded).unwrap());
+            assert!(a.weights().iter().filter(|&&w| w > 0.0).count() > 1000);
+        }
+    }
+
+    #[test]
+    fn grid_ball_covers_the_ball() {
+        let pos: Vec<Vec3> = (0..2000)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                Vec3::new(
+                    t.sin() * 0.1,
+                    (t * 1.3).cos() * 0.05,
+                    (i % 7) as f32 * 0.001,
+                )
+            })
+            .collect();
+        let grid = Grid::new(&pos);
+        for (c, r) in [
+            (DVec3::ZERO, 0.02),
+            (DVec3::new(0.1, 0.05, 0.0), 0.03),
+            (DVec3::new(-0.3, 0.0, 0.0), 0.25),
+            (DVec3::new(5.0, 5.0, 5.0), 0.1),
+            (DVec3::ZERO, 10.0),
+        ] {
+            let mut got = vec![false; pos.len()];
+            grid.ball(c, r, |i| {
+                assert!(!got[i as usize], "vertex {i} visited twice");
+                got[i as usize] = true;
+            });
+            for (i, p) in pos.iter().enumerate() {
+                if p.as_dvec3().distance(c) < r {
+                    assert!(got[i], "vertex {i} inside the ball was not visited");
+                }
+            }
+        }
+        // Empty and single-point grids.
+        Grid::new(&[]).ball(DVec3::ZERO, 1.0, |_| panic!("empty grid"));
+        let mut n = 0;
+        Grid::new(&[Vec3::ONE]).ball(DVec3::ONE, 0.5, |_| n += 1);
+        assert_eq!(n, 1);
     }
 }

@@ -6,16 +6,48 @@
 //!
 //! # Real-time contract
 //! [`Lbs::deform_into`] and [`Lbs::deform_mask_into`] run per frame: no allocation, no lock, no
-//! system call. The data is laid out for streaming: mask neutral positions, feature-point indices
-//! and weights are three contiguous arrays walked in step (`k` slots per vertex, unused slots
-//! weight 0, so the loop has no branches); the displacements (a few hundred bytes) stay in L1.
+//! system call.
+//!
+//! # Memory layout (why it is linear in the vertex count)
+//! Past ~100k vertices the per-frame working set leaves L2 and the loop runs at the speed the
+//! memory streams, so the bytes per vertex are the cost. Each mask vertex is three contiguous
+//! streams walked in step, nothing else:
+//!
+//! * its neutral position, `3 × f32` = 12 B;
+//! * `k` feature-point indices as `u8` when there are at most 256 feature points (k B), else as
+//!   `u16` (2k B, up to 65,536);
+//! * `k` weights quantised to `u16` in units of [`WEIGHT_ONE`]⁻¹ = 2⁻¹⁵ (2k B).
+//!
+//! With k = 4 and `u8` indices that is **24 B read and 12 B written per mask vertex** (it was
+//! 44 B read with `u32` indices and `f32` weights). Unused slots carry weight 0, so the loop
+//! has no branches. The displacements are the only gathered data: with `u8` indices they are
+//! copied per frame into a 256-entry table of 16-byte lanes on the stack (4 kB, L1), indexed
+//! without bounds checks; with `u16` indices they are read in place (`fp_count × 12 B`). [`Lbs::deform_into`] writes the whole mesh as maximal runs of
+//! consecutive vertex ids: runs outside the mask are one `copy_from_slice` of the neutral mesh,
+//! runs inside are blended in place, so its output is written once, in order, with no scatter.
+//!
+//! # Weight quantisation
+//! Each vertex's weights `w_j ∈ [0, 1]` become integers `q_j ∈ [0, 32768]` by largest-remainder
+//! rounding: `q_j = ⌊32768 w_j⌋`, then the slots with the largest fractional parts get `+1` until
+//! `Σ q_j = round(32768 Σ w_j)`. So a partition of unity stays *exactly* one (a rigid translation
+//! of every feature point translates the vertex exactly), a zero weight stays zero (compact
+//! supports end exactly where they did) and a weight of 1 stays exactly 1 (a feature point's own
+//! vertex follows it bit for bit, as `32768 · d · 2⁻¹⁵` is exact in f32). Every weight moves by
+//! less than 2⁻¹⁵ ≈ 3.1e-5, so a vertex moves by less than `k · 2⁻¹⁵ · max‖d‖` from the f32
+//! blend: at k = 4 and a 2 cm displacement, 2.4 µm.
+//!
 //! A non-finite displacement (an occluded marker the pipeline did not fill) moves the vertices it
 //! influences to NaN — visible, never a panic; the pipeline is expected to hold or fill gaps.
 
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 use super::cluster::ClusterWeights;
 use crate::retarget::LengthMismatch;
+
+/// The quantised weight that stands for 1.0 (2¹⁵, so the scale back is an exact power of two).
+pub const WEIGHT_ONE: u16 = 1 << 15;
+
+const WEIGHT_SCALE: f32 = 1.0 / WEIGHT_ONE as f32;
 
 /// Why a deformer could not be built.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,6 +56,8 @@ pub enum LbsError {
     VertexCount { weights: usize, mesh: usize },
     /// A neutral position is not finite.
     NonFinite { vertex: usize },
+    /// More feature points than a `u16` index can name.
+    TooManyFeaturePoints { count: usize },
 }
 
 impl std::fmt::Display for LbsError {
@@ -36,26 +70,64 @@ impl std::fmt::Display for LbsError {
             LbsError::NonFinite { vertex } => {
                 write!(f, "LBS neutral vertex {vertex} is not finite")
             }
+            LbsError::TooManyFeaturePoints { count } => write!(
+                f,
+                "LBS supports at most 65536 feature points, the weights name {count}"
+            ),
         }
     }
 }
 
 impl std::error::Error for LbsError {}
 
-/// A set-up LBS deformer: neutral mesh plus sparse weights.
+/// A run of consecutive mesh vertex ids that are all in the mask.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Run {
+    /// First mesh vertex id of the run.
+    vertex: u32,
+    /// Its position in the mask arrays.
+    at: u32,
+    len: u32,
+}
+
+/// Feature-point indices: one byte when there are at most 256 feature points (every shipped rig
+/// has 33), else two.
+#[derive(Debug, Clone)]
+enum Indices {
+    Small(Vec<u8>),
+    Wide(Vec<u16>),
+}
+
+/// A set-up LBS deformer: neutral mesh plus sparse, quantised weights.
 #[derive(Debug, Clone)]
 pub struct Lbs {
     neutral: Vec<Vec3>,
     mask: Vec<u32>,
+    runs: Vec<Run>,
     mask_neutral: Vec<Vec3>,
     k: usize,
-    indices: Vec<u32>,
-    weights: Vec<f32>,
+    indices: Indices,
+    weights: Vec<u16>,
     fp_count: usize,
 }
 
+/// The displacements of a frame for the `u8`-index path: padded to 16-byte SIMD lanes, scaled
+/// by 2⁻¹⁵ (exact: a power of two) and on the stack (4 kB, in L1), so the per-vertex gathers are
+/// single aligned loads with no bounds check (a `u8` cannot leave a 256-entry table) and a
+/// weight of [`WEIGHT_ONE`] reproduces the displacement bit for bit.
+type Table = [Vec3A; 256];
+
+fn table(d: &[Vec3]) -> Table {
+    let mut t = [Vec3A::ZERO; 256];
+    for (t, &d) in t.iter_mut().zip(d) {
+        *t = Vec3A::from(d) * WEIGHT_SCALE;
+    }
+    t
+}
+
 impl Lbs {
-    /// Builds the deformer from the neutral positions of every mesh vertex and the weights.
+    /// Builds the deformer from the neutral positions of every mesh vertex and the weights
+    /// (quantised here, see the module docs).
     pub fn new(neutral: &[Vec3], weights: &ClusterWeights) -> Result<Lbs, LbsError> {
         if neutral.len() != weights.vertex_count() {
             return Err(LbsError::VertexCount {
@@ -63,20 +135,47 @@ impl Lbs {
                 mesh: neutral.len(),
             });
         }
+        if weights.fp_count() > u16::MAX as usize + 1 {
+            return Err(LbsError::TooManyFeaturePoints {
+                count: weights.fp_count(),
+            });
+        }
         if let Some(vertex) = neutral.iter().position(|p| !p.is_finite()) {
             return Err(LbsError::NonFinite { vertex });
         }
+        let k = weights.k();
+        let mask = weights.mask();
+        let mut runs: Vec<Run> = Vec::new();
+        for (at, &v) in mask.iter().enumerate() {
+            match runs.last_mut() {
+                Some(r) if r.vertex + r.len == v => r.len += 1,
+                _ => runs.push(Run {
+                    vertex: v,
+                    at: at as u32,
+                    len: 1,
+                }),
+            }
+        }
+        let mut q = Vec::with_capacity(weights.weights().len());
+        let mut row = vec![0u16; k];
+        for w in weights.weights().chunks_exact(k) {
+            quantise(w, &mut row);
+            q.extend_from_slice(&row);
+        }
+        // Every index is < fp_count (ClusterWeights checks it), and fp_count fits the width.
+        let indices = if weights.fp_count() <= 256 {
+            Indices::Small(weights.indices().iter().map(|&i| i as u8).collect())
+        } else {
+            Indices::Wide(weights.indices().iter().map(|&i| i as u16).collect())
+        };
         Ok(Lbs {
             neutral: neutral.to_vec(),
-            mask: weights.mask().to_vec(),
-            mask_neutral: weights
-                .mask()
-                .iter()
-                .map(|&v| neutral[v as usize])
-                .collect(),
-            k: weights.k(),
-            indices: weights.indices().to_vec(),
-            weights: weights.weights().to_vec(),
+            mask: mask.to_vec(),
+            runs,
+            mask_neutral: mask.iter().map(|&v| neutral[v as usize]).collect(),
+            k,
+            indices,
+            weights: q,
             fp_count: weights.fp_count(),
         })
     }
@@ -96,9 +195,32 @@ impl Lbs {
         self.fp_count
     }
 
+    /// Slots per mask vertex.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
     /// The neutral positions of every vertex.
     pub fn neutral(&self) -> &[Vec3] {
         &self.neutral
+    }
+
+    /// The quantised weights, `k` per mask vertex in mask order; divide by [`WEIGHT_ONE`].
+    pub fn quantised_weights(&self) -> &[u16] {
+        &self.weights
+    }
+
+    /// Bytes the per-frame loop reads and writes per mask vertex (the figure that bounds it
+    /// once the mesh leaves the caches): `(read, written)`.
+    pub fn bytes_per_mask_vertex(&self) -> (usize, usize) {
+        let index = match self.indices {
+            Indices::Small(_) => 1,
+            Indices::Wide(_) => 2,
+        };
+        (
+            std::mem::size_of::<Vec3>() + self.k * (index + std::mem::size_of::<u16>()),
+            std::mem::size_of::<Vec3>(),
+        )
     }
 
     /// Deforms the whole mesh: `out` holds every vertex, non-mask ones at their neutral position.
@@ -109,16 +231,14 @@ impl Lbs {
     ) -> Result<(), LengthMismatch> {
         LengthMismatch::check("LBS displacements", self.fp_count, displacements.len())?;
         LengthMismatch::check("LBS output mesh", self.neutral.len(), out.len())?;
-        out.copy_from_slice(&self.neutral);
-        let k = self.k;
-        for (((&v, &p0), idx), w) in self
-            .mask
-            .iter()
-            .zip(&self.mask_neutral)
-            .zip(self.indices.chunks_exact(k))
-            .zip(self.weights.chunks_exact(k))
-        {
-            out[v as usize] = blend(p0, idx, w, displacements);
+        match &self.indices {
+            Indices::Small(idx) => {
+                let t = table(displacements);
+                self.runs_into(out, |at, o| self.blend_small(idx, &t, at, o));
+            }
+            Indices::Wide(idx) => {
+                self.runs_into(out, |at, o| self.blend_wide(idx, displacements, at, o));
+            }
         }
         Ok(())
     }
@@ -131,49 +251,121 @@ impl Lbs {
     ) -> Result<(), LengthMismatch> {
         LengthMismatch::check("LBS displacements", self.fp_count, displacements.len())?;
         LengthMismatch::check("LBS output mask", self.mask.len(), out.len())?;
-        let k = self.k;
-        match k {
-            // The common k gets a fixed-size loop the compiler unrolls.
-            4 => {
-                for (((o, &p0), idx), w) in out
-                    .iter_mut()
-                    .zip(&self.mask_neutral)
-                    .zip(self.indices.chunks_exact(4))
-                    .zip(self.weights.chunks_exact(4))
-                {
-                    *o = blend4(p0, idx, w, displacements);
-                }
-            }
-            _ => {
-                for (((o, &p0), idx), w) in out
-                    .iter_mut()
-                    .zip(&self.mask_neutral)
-                    .zip(self.indices.chunks_exact(k))
-                    .zip(self.weights.chunks_exact(k))
-                {
-                    *o = blend(p0, idx, w, displacements);
-                }
-            }
+        match &self.indices {
+            Indices::Small(idx) => self.blend_small(idx, &table(displacements), 0, out),
+            Indices::Wide(idx) => self.blend_wide(idx, displacements, 0, out),
         }
         Ok(())
     }
-}
 
-/// Eq. 5 for one vertex. Indices were validated against `fp_count` at set-up, and `d` has that
-/// length (checked per call), so the lookups cannot fail; `get` keeps it panic-free regardless.
-#[inline(always)]
-fn blend(p0: Vec3, idx: &[u32], w: &[f32], d: &[Vec3]) -> Vec3 {
-    let mut p = p0;
-    for (&i, &w) in idx.iter().zip(w) {
-        p += d.get(i as usize).copied().unwrap_or(Vec3::ZERO) * w;
+    /// Writes the whole mesh in vertex order: neutral copies between the mask runs, `blend` for
+    /// each run (given its position in the mask arrays and its output span).
+    #[inline]
+    fn runs_into(&self, out: &mut [Vec3], mut blend: impl FnMut(usize, &mut [Vec3])) {
+        let mut next = 0usize;
+        for r in &self.runs {
+            let (v, at, len) = (r.vertex as usize, r.at as usize, r.len as usize);
+            out[next..v].copy_from_slice(&self.neutral[next..v]);
+            blend(at, &mut out[v..v + len]);
+            next = v + len;
+        }
+        out[next..].copy_from_slice(&self.neutral[next..]);
     }
-    p
+
+    /// Eq. 5 for the mask vertices `at .. at + out.len()`, `u8` indices into the scaled table.
+    #[inline]
+    fn blend_small(&self, idx: &[u8], t: &Table, at: usize, out: &mut [Vec3]) {
+        let k = self.k;
+        let n = out.len();
+        let p0 = &self.mask_neutral[at..at + n];
+        let idx = &idx[at * k..(at + n) * k];
+        let w = &self.weights[at * k..(at + n) * k];
+        match k {
+            // The common k gets a fixed-size body the compiler unrolls.
+            4 => {
+                for (((o, &p0), i), w) in out
+                    .iter_mut()
+                    .zip(p0)
+                    .zip(idx.chunks_exact(4))
+                    .zip(w.chunks_exact(4))
+                {
+                    let g = |j: usize| t[i[j] as usize] * w[j] as f32;
+                    *o = Vec3::from(Vec3A::from(p0) + ((g(0) + g(1)) + (g(2) + g(3))));
+                }
+            }
+            _ => {
+                for (((o, &p0), i), w) in out
+                    .iter_mut()
+                    .zip(p0)
+                    .zip(idx.chunks_exact(k))
+                    .zip(w.chunks_exact(k))
+                {
+                    let mut s = Vec3A::ZERO;
+                    for (&i, &w) in i.iter().zip(w) {
+                        s += t[i as usize] * w as f32;
+                    }
+                    *o = Vec3::from(Vec3A::from(p0) + s);
+                }
+            }
+        }
+    }
+
+    /// Eq. 5 for the mask vertices `at .. at + out.len()`, `u16` indices (more than 256
+    /// feature points), gathered from the displacements directly.
+    #[inline]
+    fn blend_wide(&self, idx: &[u16], d: &[Vec3], at: usize, out: &mut [Vec3]) {
+        let k = self.k;
+        let n = out.len();
+        let p0 = &self.mask_neutral[at..at + n];
+        let idx = &idx[at * k..(at + n) * k];
+        let w = &self.weights[at * k..(at + n) * k];
+        for (((o, &p0), i), w) in out
+            .iter_mut()
+            .zip(p0)
+            .zip(idx.chunks_exact(k))
+            .zip(w.chunks_exact(k))
+        {
+            let mut s = Vec3::ZERO;
+            for (&i, &w) in i.iter().zip(w) {
+                // Indices were validated against fp_count at set-up and `d` has that length
+                // (checked per call), so this cannot miss; `get` keeps it panic-free regardless.
+                s += d.get(i as usize).copied().unwrap_or(Vec3::ZERO) * w as f32;
+            }
+            *o = p0 + s * WEIGHT_SCALE;
+        }
+    }
 }
 
-#[inline(always)]
-fn blend4(p0: Vec3, idx: &[u32], w: &[f32], d: &[Vec3]) -> Vec3 {
-    let g = |j: usize| d.get(idx[j] as usize).copied().unwrap_or(Vec3::ZERO) * w[j];
-    p0 + (g(0) + g(1)) + (g(2) + g(3))
+/// Largest-remainder quantisation of one vertex's weights to units of 2⁻¹⁵ (module docs):
+/// `Σ out = round(2¹⁵ Σ w)`, zeros stay zero, every `|out_j − 2¹⁵ w_j| < 1`.
+fn quantise(w: &[f32], out: &mut [u16]) {
+    let one = WEIGHT_ONE as f64;
+    let mut floor_sum = 0u32;
+    let mut total = 0f64;
+    for (o, &x) in out.iter_mut().zip(w) {
+        // Weights are in [0, 1] (ClusterWeights guarantees it), so this fits in u16.
+        let s = x as f64 * one;
+        *o = s.floor() as u16;
+        floor_sum += *o as u32;
+        total += s;
+    }
+    // round(Σ) ≥ Σ⌊⌋ and, as every fractional part is < 1, exceeds it by at most the number of
+    // slots with a fractional part; capped at 2¹⁵ for weights that sum a rounding above 1.
+    let target = (total.round() as u32).min(WEIGHT_ONE as u32);
+    for _ in floor_sum..target {
+        let mut best: Option<(usize, f64)> = None;
+        for (j, (&o, &x)) in out.iter().zip(w).enumerate() {
+            let frac = x as f64 * one - o as f64;
+            // Only slots still below their exact value (fraction in (0, 1)) may be raised.
+            if frac > 0.0 && best.is_none_or(|(_, b)| frac > b) {
+                best = Some((j, frac));
+            }
+        }
+        match best {
+            Some((j, _)) => out[j] += 1,
+            None => break,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -246,6 +438,192 @@ mod tests {
         assert!(ClusterWeights::from_parts(3, 1, 1, vec![0], vec![0], vec![1.5]).is_err());
         assert!(
             ClusterWeights::from_parts(3, 1, 1, vec![2, 1], vec![0, 0], vec![1.0, 1.0]).is_err()
+        );
+    }
+    /// A deterministic generator for the property-style tests below.
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn quantised_weights_sum_exactly_and_stay_within_one_unit() {
+        let mut rng = Lcg(7);
+        let mut q = [0u16; 4];
+        for row in 0..20_000 {
+            // Alternate partitions of unity, compact rows (Σ < 1) and rows with zeros.
+            let mut w = [0f32; 4];
+            for x in &mut w {
+                *x = if rng.next() < 0.2 {
+                    0.0
+                } else {
+                    rng.next() as f32
+                };
+            }
+            let s: f32 = w.iter().sum();
+            if row % 2 == 0 && s > 0.0 {
+                w.iter_mut().for_each(|x| *x /= s);
+            } else if s > 1.0 {
+                w.iter_mut().for_each(|x| *x /= s * 1.5);
+            }
+            quantise(&w, &mut q);
+            let exact: f64 = w.iter().map(|&x| x as f64 * WEIGHT_ONE as f64).sum();
+            let total: u32 = q.iter().map(|&x| x as u32).sum();
+            assert_eq!(
+                total,
+                (exact.round() as u32).min(WEIGHT_ONE as u32),
+                "{w:?}"
+            );
+            if row % 2 == 0 && s > 0.0 {
+                assert_eq!(total, WEIGHT_ONE as u32, "partition of unity {w:?}");
+            }
+            for (&qj, &wj) in q.iter().zip(&w) {
+                assert!((qj as f64 - wj as f64 * WEIGHT_ONE as f64).abs() < 1.0);
+                if wj == 0.0 {
+                    assert_eq!(qj, 0, "a zero weight stays zero");
+                }
+            }
+        }
+        quantise(&[1.0, 0.0, 0.0, 0.0], &mut q);
+        assert_eq!(q, [WEIGHT_ONE, 0, 0, 0]);
+    }
+
+    #[test]
+    fn quantised_blend_is_within_the_documented_bound() {
+        // u8 indices (k = 4 fast path and generic k) and u16 indices.
+        for (fp, k) in [(40, 4), (40, 3), (300, 4), (300, 6)] {
+            quantised_blend_bound(fp, k);
+        }
+    }
+
+    fn quantised_blend_bound(fp: usize, k: usize) {
+        let mut rng = Lcg(11);
+        let n = 2_000usize;
+        let neutral: Vec<Vec3> = (0..n)
+            .map(|_| Vec3::new(rng.next() as f32, rng.next() as f32, rng.next() as f32) * 0.2)
+            .collect();
+        let mask: Vec<u32> = (0..n as u32).filter(|v| v % 7 != 3).collect();
+        let idx: Vec<u32> = (0..mask.len() * k)
+            .map(|_| (rng.next() * fp as f64) as u32)
+            .collect();
+        let mut wts = Vec::new();
+        for _ in 0..mask.len() {
+            let row: Vec<f32> = (0..k).map(|_| rng.next() as f32).collect();
+            let s: f32 = row.iter().sum();
+            wts.extend(row.iter().map(|x| x / s));
+        }
+        let w = ClusterWeights::from_parts(n, fp, k, mask, idx, wts).unwrap();
+        let lbs = Lbs::new(&neutral, &w).unwrap();
+        let d: Vec<Vec3> = (0..fp)
+            .map(|_| {
+                (Vec3::new(rng.next() as f32, rng.next() as f32, rng.next() as f32) - 0.5) * 0.04
+            })
+            .collect();
+        let dmax = d.iter().map(|v| v.length()).fold(0.0, f32::max) as f64;
+        let mut out = vec![Vec3::ZERO; lbs.mask().len()];
+        lbs.deform_mask_into(&d, &mut out).unwrap();
+        // k · 2⁻¹⁵ · max‖d‖ plus f32 rounding of a ~0.2 m position.
+        let bound = k as f64 / WEIGHT_ONE as f64 * dmax + 1e-6;
+        let mut worst = 0f64;
+        for (j, &v) in lbs.mask().iter().enumerate() {
+            let (ids, ws) = w.of_vertex(v).unwrap();
+            let mut p = neutral[v as usize].as_dvec3();
+            for (&i, &x) in ids.iter().zip(ws) {
+                p += d[i as usize].as_dvec3() * x as f64;
+            }
+            worst = worst.max((out[j].as_dvec3() - p).length());
+        }
+        assert!(
+            worst < bound,
+            "fp {fp} k {k}: worst {worst} m, bound {bound} m"
+        );
+        let mut full = vec![Vec3::ZERO; n];
+        lbs.deform_into(&d, &mut full).unwrap();
+        for (j, &v) in lbs.mask().iter().enumerate() {
+            assert_eq!(full[v as usize], out[j]);
+        }
+        assert!(
+            worst > 0.0,
+            "quantisation should be visible at f64 precision"
+        );
+    }
+
+    #[test]
+    fn full_mesh_runs_match_the_mask_output() {
+        let n = 40;
+        let neutral: Vec<Vec3> = (0..n).map(|i| Vec3::new(i as f32, 0.5, -1.0)).collect();
+        // Runs at the start, the end, single vertices and gaps of one and several.
+        let mask: Vec<u32> = vec![0, 1, 2, 4, 9, 10, 11, 12, 14, 20, 37, 38, 39];
+        let k = 2;
+        let idx: Vec<u32> = (0..mask.len() * k).map(|i| (i % 3) as u32).collect();
+        let wts: Vec<f32> = (0..mask.len() * k)
+            .map(|i| if i % 2 == 0 { 0.5 } else { 0.25 })
+            .collect();
+        let w = ClusterWeights::from_parts(n, 3, k, mask.clone(), idx, wts).unwrap();
+        let lbs = Lbs::new(&neutral, &w).unwrap();
+        let d = [Vec3::X, Vec3::Y * 2.0, Vec3::Z * 4.0];
+        let mut full = vec![Vec3::NAN; n];
+        let mut m = vec![Vec3::NAN; mask.len()];
+        lbs.deform_into(&d, &mut full).unwrap();
+        lbs.deform_mask_into(&d, &mut m).unwrap();
+        for v in 0..n {
+            match mask.iter().position(|&x| x as usize == v) {
+                Some(j) => assert_eq!(full[v], m[j]),
+                None => assert_eq!(full[v], neutral[v]),
+            }
+        }
+        assert_ne!(m[0], neutral[0]);
+        // An empty mask copies the neutral mesh.
+        let empty = ClusterWeights::from_parts(n, 3, k, vec![], vec![], vec![]).unwrap();
+        let lbs = Lbs::new(&neutral, &empty).unwrap();
+        lbs.deform_into(&d, &mut full).unwrap();
+        assert_eq!(full, neutral);
+    }
+
+    #[test]
+    fn full_weight_follows_the_feature_point_exactly() {
+        let neutral = [Vec3::new(0.0123, -0.0456, 0.0789), Vec3::ZERO];
+        let w = ClusterWeights::from_parts(
+            2,
+            2,
+            4,
+            vec![0],
+            vec![1, 0, 0, 0],
+            vec![1.0, 0.0, 0.0, 0.0],
+        )
+        .unwrap();
+        let lbs = Lbs::new(&neutral, &w).unwrap();
+        let d = [Vec3::splat(9.0), Vec3::new(0.00317, -0.0211, 0.0005)];
+        let mut out = [Vec3::ZERO];
+        lbs.deform_mask_into(&d, &mut out).unwrap();
+        assert_eq!(out[0], neutral[0] + d[1]);
+    }
+
+    #[test]
+    fn too_many_feature_points_are_rejected() {
+        let w = ClusterWeights::from_parts(1, 70_000, 1, vec![0], vec![69_999], vec![1.0]).unwrap();
+        assert_eq!(
+            Lbs::new(&[Vec3::ZERO], &w).unwrap_err(),
+            LbsError::TooManyFeaturePoints { count: 70_000 }
+        );
+        let w = ClusterWeights::from_parts(1, 65_536, 1, vec![0], vec![65_535], vec![1.0]).unwrap();
+        let lbs = Lbs::new(&[Vec3::ZERO], &w).unwrap();
+        let mut d = vec![Vec3::ZERO; 65_536];
+        d[65_535] = Vec3::ONE;
+        let mut out = [Vec3::ZERO];
+        lbs.deform_mask_into(&d, &mut out).unwrap();
+        assert_eq!(out[0], Vec3::ONE);
+        assert_eq!(lbs.bytes_per_mask_vertex(), (16, 12));
+        let w = ClusterWeights::from_parts(1, 33, 4, vec![0], vec![0; 4], vec![0.25; 4]).unwrap();
+        assert_eq!(
+            Lbs::new(&[Vec3::ZERO], &w).unwrap().bytes_per_mask_vertex(),
+            (24, 12)
         );
     }
 }

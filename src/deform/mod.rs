@@ -13,4 +13,4 @@ pub use cluster::{
     cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, ClusterWeights, Falloff,
     WeightsError,
 };
-pub use lbs::{Lbs, LbsError};
+pub use lbs::{Lbs, LbsError, WEIGHT_ONE};
