@@ -892,7 +892,7 @@ mod tests {
                     let a = cluster_with(input, opts, Search::Bounded).unwrap();
                     let b = cluster_with(input, opts, Search::Unbounded).unwrap();
                     assert!(a == b, "{opts:?}");
-                    assert!(a.weights().iter().any(|&w| w > 0.0 && w < 1.0));
+                    assert!(a.weights().iter().filter(|&&w| w > 0.0).count() > 1000);
                 }
             }
         }
