@@ -763,7 +763,7 @@ impl MaskGraph {
             );
             for (&u, &l) in self.to[s..e].iter().zip(&self.len[s..e]) {
                 let nd = d + l;
-                if limit.is_some_and(|r| !(nd / r < 1.0)) {
+                if limit.is_some_and(|r| nd / r >= 1.0) {
                     continue;
                 }
                 if nd < dist[u as usize] && !blocked(u) {
