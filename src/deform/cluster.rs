@@ -32,7 +32,11 @@
 //! fixed `k` per mask vertex in contiguous index / weight arrays (unused slots: index 0, weight
 //! 0) so the LBS hot loop has no branches.
 //!
-//! Set-up only: clustering allocates and runs one Dijkstra per feature point.
+//! Set-up only: clustering allocates and runs one search per feature point. With the compact
+//! falloff each search stops at the feature point's support radius (a Dijkstra that follows no
+//! path beyond it, or a uniform-grid ball query for Euclidean distance) — bit-identical weights,
+//! and a 1M-vertex face sets up in seconds instead of visiting every vertex from every feature
+//! point; the partition falloff needs every vertex's nearest `k + 1`, so it still visits all.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
