@@ -62,7 +62,9 @@ impl Drop for Load {
 fn spin(stop: &AtomicBool, seed: u64) -> u64 {
     let mut x = seed | 1;
     let mut rounds = 0u64;
-    while !stop.load(Ordering::Relaxed) {
+    // At least one round, even when the stop came before the thread was first scheduled (a
+    // loaded machine can take longer than a short run to start it).
+    loop {
         for _ in 0..256 {
             // xorshift: a dependency chain the compiler cannot fold away.
             x ^= x << 13;
@@ -71,8 +73,10 @@ fn spin(stop: &AtomicBool, seed: u64) -> u64 {
         }
         std::hint::black_box(x);
         rounds += 1;
+        if stop.load(Ordering::Relaxed) {
+            return rounds;
+        }
     }
-    rounds
 }
 
 #[cfg(test)]

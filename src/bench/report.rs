@@ -60,6 +60,8 @@ pub struct PipelineCounts {
     pub received: u64,
     /// Control packets.
     pub control: u64,
+    /// Valid frames that arrived before the model definitions (not labelled, not solved).
+    pub unlabeled: u64,
     /// Rejected packets.
     pub malformed: u64,
     /// Frames replaced by a newer one.
@@ -86,6 +88,7 @@ impl PipelineCounts {
         PipelineCounts {
             received: s.received,
             control: s.control,
+            unlabeled: s.unlabeled,
             malformed: s.malformed,
             superseded: s.superseded,
             late: s.late,
