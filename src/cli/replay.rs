@@ -270,6 +270,15 @@ pub fn replay(
             "{e}: choose one with --channel natnet or --channel serial"
         ))
     })?;
+    if channel == LogChannel::NatNet {
+        if let Some(ids) = &config.serial_ids {
+            tracing::warn!(
+                "{}: a NatNet log; the serial id table {} is not used",
+                config.log.display(),
+                ids.display()
+            );
+        }
+    }
     let bridge_config = bridge_for(config, &log, channel);
     if let Some(d) = &damaged {
         tracing::warn!("{d}");

@@ -24,6 +24,13 @@
 //! are logged (`tracing`), published in [`SerialStats::state`] and, if asked for, sent as
 //! [`SerialEvent`]s over a bounded channel with `try_send` (never blocks).
 //!
+//! Bytes still in the tty's input buffer when the device hangs up are not read: serialport
+//! reports `POLLHUP` before reading, and draining them first would not help either, because the
+//! kernel's hang-up (`tty_vhangup`) flushes the line discipline — on Linux a `read` of a pty
+//! slave whose master has closed returns 0 at once even with bytes written just before the close
+//! (checked on 6.18). Frames cut off by a hang-up are lost whatever the reader does; the loss
+//! shows as the counted disconnect (the sequence history restarts with the reconnect).
+//!
 //! # Real-time contract
 //!
 //! While connected, `next_packet` makes one `read` (poll + read, bounded by `read_timeout`) into a
