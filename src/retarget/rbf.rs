@@ -22,14 +22,23 @@
 //!
 //! # Real-time contract and precision
 //! [`Rbf::fit`] allocates and runs once at set-up (in f64). [`Rbf::map_into`] and
-//! [`Rbf::displacements_into`] run per frame: no allocation, no lock, no system call. The per-frame
-//! path evaluates the multiquadric sum in f32 over blocks of [`LANES`] centres stored as
-//! structure-of-arrays (centres, `sc_j²` and weights precomputed at fit time), so the inner loop is
-//! branch-free and the compiler vectorises it (`sqrtps`); the lane sums, the normalisation and the
-//! affine part (a 3×4 matrix on `[x' 1]`) stay in f64. In normalised coordinates the centres are
-//! O(1), so f32 loses ~1e-7 of `Σ |w_j| h_j` — with the affine term the weights only carry the
-//! non-affine residual of the map, and the deviation from the f64 path ([`Rbf::eval`]) stays far
-//! below marker noise (bound asserted in `tests/geometry_rbf.rs`).
+//! [`Rbf::displacements_into`] run per frame: no allocation, no lock, no system call.
+//!
+//! The per-frame path evaluates the multiquadric sum in f32 on **tiles of [`LANES`] points**: the
+//! points of a tile sit in the lanes of one SSE vector and every centre is applied to all of them
+//! at once, its coordinates, `sc_j²` and weights stored pre-splatted across the lanes (16-byte
+//! aligned structure of arrays built at fit time). The inner loop is then 16 packed operations per
+//! centre and tile (`subps`/`mulps`/`addps`/`sqrtps`, one `sqrtps` for four points) with no
+//! shuffles and no horizontal sum: each lane accumulates its own point's sum. This is the x86-64
+//! baseline (SSE2); no `target-cpu` flag is needed. Square roots vectorise without fast-math
+//! because IEEE `sqrt` is exactly rounded in both forms; the sums are not reassociated, so the
+//! result is identical to a scalar loop over the centres in order.
+//!
+//! The normalisation of the input point and the affine part (a 3×4 matrix on `[x' 1]`) stay in
+//! f64. In normalised coordinates the centres are O(1), so f32 loses ~1e-7 of `Σ |w_j| h_j` —
+//! with the affine term the weights only carry the non-affine residual of the map, and the
+//! deviation from the f64 path ([`Rbf::eval`]) stays far below marker noise (bound asserted in
+//! `tests/geometry_rbf.rs`).
 
 use glam::{DVec3, Vec3};
 use nalgebra::DMatrix;
@@ -39,21 +48,67 @@ use super::LengthMismatch;
 /// Lanes of the f64 reference loop in [`Rbf::eval`] (centres padded to a multiple of this).
 const LANES_F64: usize = 4;
 
-/// Centres per block of the f32 per-frame loop: one SSE vector (the x86-64 baseline). With 8
-/// lanes LLVM's SLP vectoriser mixed packed and scalar ops (callgrind: ~190 instructions per
-/// block); 4 lanes map one statement to one packed instruction.
+/// Points per tile of the f32 per-frame kernel: one SSE vector (the x86-64 baseline). Wider
+/// tiles would need more than the 16 vector registers for the tile's coordinates and its three
+/// accumulators, and would waste more lanes on the last, partly filled tile (33 points = 8 full
+/// tiles and one with a single point).
 pub const LANES: usize = 4;
 
-/// One block of [`LANES`] centres for the per-frame loop (padding lanes have `w = 0`).
+/// One f32 value per point of a tile, aligned so that SSE arithmetic can take it straight from
+/// memory.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Block {
-    cx: [f32; LANES],
-    cy: [f32; LANES],
-    cz: [f32; LANES],
-    sc2: [f32; LANES],
-    wx: [f32; LANES],
-    wy: [f32; LANES],
-    wz: [f32; LANES],
+#[repr(C, align(16))]
+struct F4([f32; LANES]);
+
+impl F4 {
+    const ZERO: F4 = F4([0.0; LANES]);
+
+    fn splat(v: f32) -> F4 {
+        F4([v; LANES])
+    }
+}
+
+/// One centre for the per-frame kernel, every value repeated in all lanes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C)]
+struct Centre {
+    cx: F4,
+    cy: F4,
+    cz: F4,
+    sc2: F4,
+    wx: F4,
+    wy: F4,
+    wz: F4,
+}
+
+/// The multiquadric sums `Σ_j w_j sqrt(‖q − c_j‖² + sc_j²)` for the [`LANES`] points of one tile
+/// (`q[axis].0[lane]`, normalised coordinates), written to `acc[axis].0[lane]`.
+///
+/// Kept out of line on purpose: its only inputs and outputs are aligned 4-lane arrays, so the
+/// SLP vectoriser sees four isomorphic lanes from the loads to the stores and emits one packed
+/// instruction per statement. (Inlined into a caller that converts the lanes to f64 one by one,
+/// LLVM split the lanes into 2-wide halves and shuffled between them — ~85 instructions per
+/// centre block in the previous kernel.)
+#[inline(never)]
+fn multiquadric_tile(centres: &[Centre], q: &[F4; 3], acc: &mut [F4; 3]) {
+    let (qx, qy, qz) = (q[0].0, q[1].0, q[2].0);
+    let mut sx = [0.0f32; LANES];
+    let mut sy = [0.0f32; LANES];
+    let mut sz = [0.0f32; LANES];
+    for c in centres {
+        for l in 0..LANES {
+            let dx = qx[l] - c.cx.0[l];
+            let dy = qy[l] - c.cy.0[l];
+            let dz = qz[l] - c.cz.0[l];
+            let h = (dx * dx + dy * dy + dz * dz + c.sc2.0[l]).sqrt();
+            sx[l] += c.wx.0[l] * h;
+            sy[l] += c.wy.0[l] * h;
+            sz[l] += c.wz.0[l] * h;
+        }
+    }
+    acc[0].0 = sx;
+    acc[1].0 = sy;
+    acc[2].0 = sz;
 }
 
 /// Reciprocal condition estimate below which the system is rejected.
@@ -173,8 +228,8 @@ pub struct Rbf {
     ax: DVec3,
     ay: DVec3,
     az: DVec3,
-    /// f32 blocks for the per-frame path.
-    blocks: Vec<Block>,
+    /// Centres, pre-splatted, for the f32 per-frame kernel (no padding: the tiles run over points).
+    centres: Vec<Centre>,
     /// Affine part as a 3×4 matrix on `[x' y' z' 1]` (normalised coordinates), f64.
     affine: [[f64; 4]; 3],
     rcond: f64,
@@ -337,7 +392,7 @@ impl Rbf {
             ax: DVec3::ZERO,
             ay: DVec3::ZERO,
             az: DVec3::ZERO,
-            blocks: Vec::new(),
+            centres: Vec::with_capacity(n),
             affine: [[0.0; 4]; 3],
             rcond,
             opts,
@@ -364,25 +419,16 @@ impl Rbf {
             [ax.y, ay.y, az.y, a0.y],
             [ax.z, ay.z, az.z, a0.z],
         ];
-        let empty = Block {
-            cx: [0.0; LANES],
-            cy: [0.0; LANES],
-            cz: [0.0; LANES],
-            sc2: [1.0; LANES],
-            wx: [0.0; LANES],
-            wy: [0.0; LANES],
-            wz: [0.0; LANES],
-        };
-        rbf.blocks = vec![empty; n.div_ceil(LANES)];
         for j in 0..n {
-            let (b, l) = (&mut rbf.blocks[j / LANES], j % LANES);
-            b.cx[l] = c[j].x as f32;
-            b.cy[l] = c[j].y as f32;
-            b.cz[l] = c[j].z as f32;
-            b.sc2[l] = (sc[j] * sc[j]) as f32;
-            b.wx[l] = x[(j, 0)] as f32;
-            b.wy[l] = x[(j, 1)] as f32;
-            b.wz[l] = x[(j, 2)] as f32;
+            rbf.centres.push(Centre {
+                cx: F4::splat(c[j].x as f32),
+                cy: F4::splat(c[j].y as f32),
+                cz: F4::splat(c[j].z as f32),
+                sc2: F4::splat((sc[j] * sc[j]) as f32),
+                wx: F4::splat(x[(j, 0)] as f32),
+                wy: F4::splat(x[(j, 1)] as f32),
+                wz: F4::splat(x[(j, 2)] as f32),
+            });
         }
         Ok(rbf)
     }
@@ -407,36 +453,51 @@ impl Rbf {
         self.rcond
     }
 
-    /// Evaluates F at one point with the f32 per-frame kernel (module docs). Non-finite input
-    /// gives NaN.
+    /// Evaluates F at every point with the f32 per-frame kernel (module docs), tile by tile, and
+    /// hands each result to `emit(index, F(point))`. Non-finite points give NaN (their lane is
+    /// evaluated at the origin and discarded).
     #[inline]
-    fn eval_fast(&self, p: Vec3) -> DVec3 {
-        if !p.is_finite() {
-            return DVec3::splat(f64::NAN);
-        }
-        let q = (p.as_dvec3() - self.origin) * self.inv_scale;
-        let (qx, qy, qz) = (q.x as f32, q.y as f32, q.z as f32);
-        let mut sx = [0.0f32; LANES];
-        let mut sy = [0.0f32; LANES];
-        let mut sz = [0.0f32; LANES];
-        for b in &self.blocks {
-            for l in 0..LANES {
-                let dx = qx - b.cx[l];
-                let dy = qy - b.cy[l];
-                let dz = qz - b.cz[l];
-                let h = (dx * dx + dy * dy + dz * dz + b.sc2[l]).sqrt();
-                sx[l] += b.wx[l] * h;
-                sy[l] += b.wy[l] * h;
-                sz[l] += b.wz[l] * h;
+    fn eval_tiles(&self, points: &[Vec3], mut emit: impl FnMut(usize, DVec3)) {
+        let a = &self.affine;
+        for (t, chunk) in points.chunks(LANES).enumerate() {
+            let mut q = [F4::ZERO; 3];
+            let mut qd = [DVec3::NAN; LANES];
+            for (l, p) in chunk.iter().enumerate() {
+                if p.is_finite() {
+                    let d = (p.as_dvec3() - self.origin) * self.inv_scale;
+                    qd[l] = d;
+                    q[0].0[l] = d.x as f32;
+                    q[1].0[l] = d.y as f32;
+                    q[2].0[l] = d.z as f32;
+                }
+            }
+            let mut acc = [F4::ZERO; 3];
+            multiquadric_tile(&self.centres, &q, &mut acc);
+            for (l, d) in qd.iter().take(chunk.len()).enumerate() {
+                let v = if d.is_nan() {
+                    DVec3::splat(f64::NAN)
+                } else {
+                    DVec3::new(
+                        f64::from(acc[0].0[l])
+                            + a[0][0] * d.x
+                            + a[0][1] * d.y
+                            + a[0][2] * d.z
+                            + a[0][3],
+                        f64::from(acc[1].0[l])
+                            + a[1][0] * d.x
+                            + a[1][1] * d.y
+                            + a[1][2] * d.z
+                            + a[1][3],
+                        f64::from(acc[2].0[l])
+                            + a[2][0] * d.x
+                            + a[2][1] * d.y
+                            + a[2][2] * d.z
+                            + a[2][3],
+                    )
+                };
+                emit(t * LANES + l, v);
             }
         }
-        let sum = |s: &[f32; LANES]| s.iter().map(|&v| f64::from(v)).sum::<f64>();
-        let a = &self.affine;
-        DVec3::new(
-            sum(&sx) + a[0][0] * q.x + a[0][1] * q.y + a[0][2] * q.z + a[0][3],
-            sum(&sy) + a[1][0] * q.x + a[1][1] * q.y + a[1][2] * q.z + a[1][3],
-            sum(&sz) + a[2][0] * q.x + a[2][1] * q.y + a[2][2] * q.z + a[2][3],
-        )
     }
 
     /// Evaluates F at one point, all in f64: the reference the per-frame f32 path is tested
@@ -483,9 +544,7 @@ impl Rbf {
     /// coordinate, so the gap stays visible downstream; it never panics. No allocation.
     pub fn map_into(&self, points: &[Vec3], out: &mut [Vec3]) -> Result<(), LengthMismatch> {
         LengthMismatch::check("RBF output", points.len(), out.len())?;
-        for (p, o) in points.iter().zip(out.iter_mut()) {
-            *o = self.eval_fast(*p).as_vec3();
-        }
+        self.eval_tiles(points, |i, v| out[i] = v.as_vec3());
         Ok(())
     }
 
@@ -499,9 +558,9 @@ impl Rbf {
     ) -> Result<(), LengthMismatch> {
         LengthMismatch::check("RBF neutral target", points.len(), neutral_target.len())?;
         LengthMismatch::check("RBF output", points.len(), out.len())?;
-        for ((p, t), o) in points.iter().zip(neutral_target).zip(out.iter_mut()) {
-            *o = (self.eval_fast(*p) - t.as_dvec3()).as_vec3();
-        }
+        self.eval_tiles(points, |i, v| {
+            out[i] = (v - neutral_target[i].as_dvec3()).as_vec3()
+        });
         Ok(())
     }
 }
