@@ -4,6 +4,9 @@
 //! `lbs_cpu/…`) and a Kabsch head stabilisation.
 //!
 //! The per-frame budget at 360 Hz is 2.78 ms for the whole solve; these measure the pieces.
+//!
+//! The per-frame RBF and stabiliser cases also run in thread CPU time (`rbf_cpu/…`,
+//! `stabilize_cpu/…`), which a shared, loaded machine does not inflate.
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -44,7 +47,17 @@ fn avatar(points: &[Vec3]) -> Vec<Vec3> {
 }
 
 fn rbf(c: &mut Criterion) {
-    let mut g = c.benchmark_group("rbf");
+    rbf_group(c, "rbf", true);
+}
+
+/// `map_into` in thread CPU time ([`ThreadCpu`]).
+fn rbf_cpu(c: &mut Criterion<ThreadCpu>) {
+    rbf_group(c, "rbf_cpu", false);
+}
+
+/// `fit` (set-up, wall time only) and `map_into` for 33 / 100 / 300 points, both forms.
+fn rbf_group<M: Measurement>(c: &mut Criterion<M>, name: &str, fit: bool) {
+    let mut g = c.benchmark_group(name);
     g.measurement_time(Duration::from_secs(2))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
@@ -52,9 +65,11 @@ fn rbf(c: &mut Criterion) {
         let s = face_points(n);
         let t = avatar(&s);
         for (name, opts) in [("paper", RbfOptions::PAPER), ("affine", RbfOptions::AFFINE)] {
-            g.bench_with_input(BenchmarkId::new(format!("fit_{name}"), n), &n, |b, _| {
-                b.iter(|| Rbf::fit(&s, &t, opts).unwrap())
-            });
+            if fit {
+                g.bench_with_input(BenchmarkId::new(format!("fit_{name}"), n), &n, |b, _| {
+                    b.iter(|| Rbf::fit(&s, &t, opts).unwrap())
+                });
+            }
             let f = Rbf::fit(&s, &t, opts).unwrap();
             let frame: Vec<Vec3> = s
                 .iter()
@@ -142,6 +157,10 @@ fn grid_face(n: usize) -> (Mesh, Vec<u32>, Vec<u32>) {
 struct ThreadCpu(WallTime);
 
 fn thread_cpu_ns() -> u64 {
+    // sched_yield accounts the running time up to now (yield_task_fair → update_curr), so the
+    // figure is exact at the read instead of up to one tick old (the RBF/stabiliser groups use
+    // criterion's default linear sampling, whose first samples are only a few ms long).
+    std::thread::yield_now();
     std::fs::read_to_string("/proc/thread-self/schedstat")
         .ok()
         .and_then(|s| s.split_whitespace().next()?.parse().ok())
@@ -260,7 +279,20 @@ fn lbs_cpu(c: &mut Criterion<ThreadCpu>) {
 }
 
 fn stabilize(c: &mut Criterion) {
-    let mut g = c.benchmark_group("stabilize");
+    stabilize_group(c, "stabilize");
+}
+
+/// The stabiliser cases in thread CPU time ([`ThreadCpu`]).
+fn stabilize_cpu(c: &mut Criterion<ThreadCpu>) {
+    stabilize_group(c, "stabilize_cpu");
+}
+
+/// The shipped robust fit (Huber, up to 10 reweightings) on 8 stable points of 33: a pure rigid
+/// motion (`kabsch_33fp_8stable`: residuals 0, so the reweighting converges at once) and an
+/// expression that moves three of the stable points by 0.4–1.6 mm (`robust_33fp_8stable_expr`,
+/// like a brow-down on ICT: the reweighting runs to its limit).
+fn stabilize_group<M: Measurement>(c: &mut Criterion<M>, name: &str) {
+    let mut g = c.benchmark_group(name);
     g.measurement_time(Duration::from_secs(2))
         .warm_up_time(Duration::from_millis(500))
         .sample_size(20);
@@ -272,10 +304,24 @@ fn stabilize(c: &mut Criterion) {
         .iter()
         .map(|p| pose * *p + Vec3::new(0.1, 1.6, 0.0))
         .collect();
+    let mut expr = s0.clone();
+    expr[1] += Vec3::new(0.0, -0.0016, 0.0002);
+    expr[4] += Vec3::new(0.0004, -0.0008, 0.0);
+    expr[6] += Vec3::new(0.0, 0.0, 0.0005);
+    let expr_frame: Vec<Vec3> = expr
+        .iter()
+        .map(|p| pose * *p + Vec3::new(0.1, 1.6, 0.0))
+        .collect();
     let mut out = vec![Vec3::ZERO; s0.len()];
     g.bench_function("kabsch_33fp_8stable", |b| {
         b.iter(|| {
             st.stabilize_into(std::hint::black_box(&frame), &mut out)
+                .unwrap()
+        })
+    });
+    g.bench_function("robust_33fp_8stable_expr", |b| {
+        b.iter(|| {
+            st.stabilize_into(std::hint::black_box(&expr_frame), &mut out)
                 .unwrap()
         })
     });
@@ -286,6 +332,6 @@ criterion_group!(benches, rbf, lbs, stabilize);
 criterion_group! {
     name = cpu_benches;
     config = Criterion::default().with_measurement(ThreadCpu(WallTime));
-    targets = lbs_cpu
+    targets = lbs_cpu, rbf_cpu, stabilize_cpu
 }
 criterion_main!(benches, cpu_benches);

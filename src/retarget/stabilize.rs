@@ -144,6 +144,11 @@ const COLLINEAR: f64 = 1e-9;
 /// its rotation about the long axis would amplify marker noise (~ thickness 10 % of the length).
 const THIN_TRIPLE: f64 = 1e-2;
 
+/// Reweighting stops early once an iteration moves no fitted stable point by more than this
+/// (metres). 1 nm: stabilised points are f32 near 0.1 m (ulp ≈ 7 nm) and the IRLS steps shrink
+/// geometrically, so what is left of the remaining iterations is below output rounding.
+const CONVERGED: f64 = 1e-9;
+
 /// Most stable points a [`Stabilizer`] takes (the per-frame arrays are fixed-size).
 pub const MAX_STABLE: usize = 16;
 
@@ -393,12 +398,20 @@ impl Stabilizer {
                 if effective < 3 {
                     break;
                 }
-                match kabsch(p, q, &w[..m], COLLINEAR) {
-                    Some((r2, t2)) => {
-                        r = r2;
-                        t = t2;
-                    }
-                    None => break,
+                let Some((r2, t2)) = kabsch(p, q, &w[..m], COLLINEAR) else {
+                    break;
+                };
+                // Converged: the step moved no stable point by more than CONVERGED. Stopping
+                // here changes the pose by far less than f32 resolves in the output.
+                let (dr, dt) = (r2 - r, t2 - t);
+                let step2 = q
+                    .iter()
+                    .map(|&qk| (dr * qk + dt).length_squared())
+                    .fold(0.0f64, f64::max);
+                r = r2;
+                t = t2;
+                if step2 < CONVERGED * CONVERGED {
+                    break;
                 }
             }
         }
@@ -442,7 +455,11 @@ fn best_triple(p: &[DVec3], q: &[DVec3], c: f64) -> Option<(DMat3, DVec3)> {
 }
 
 /// Weighted Kabsch fit `p ≈ R q + t` (module docs); `None` when the weighted points are
-/// collinear (second singular value below `min_ratio` of the first) or the SVD fails.
+/// collinear (second singular value of `H` below `min_ratio` of the first) or nothing is finite.
+///
+/// Same optimum as the SVD form `R = V diag(1, 1, sign det(V Uᵀ)) Uᵀ`, computed in closed form
+/// (see [`optimal_rotation`]): this runs 11 times per frame in the shipped robust fit, and
+/// nalgebra's iterative 3×3 SVD cost ~2 µs each.
 fn kabsch(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3, DVec3)> {
     let mut sw = 0.0;
     let mut pbar = DVec3::ZERO;
@@ -457,47 +474,189 @@ fn kabsch(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3,
     }
     pbar /= sw;
     qbar /= sw;
-    let mut h = Matrix3::<f64>::zeros();
+    // H[a][b] = Σ w (q − q̄)_a (p − p̄)_b, and the weighted squared spreads of both sets.
+    let mut h = [[0.0f64; 3]; 3];
+    let mut spread = 0.0;
     for ((&pi, &qi), &wi) in p.iter().zip(q).zip(w) {
-        let a = (qi - qbar) * wi;
-        let b = pi - pbar;
-        let qv = nalgebra::Vector3::new(a.x, a.y, a.z);
-        let pv = nalgebra::Vector3::new(b.x, b.y, b.z);
-        h += qv * pv.transpose();
+        let a = (qi - qbar).to_array();
+        let b = (pi - pbar).to_array();
+        spread += wi * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+        spread += wi * (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]);
+        for (row, &ak) in h.iter_mut().zip(&a) {
+            let wa = wi * ak;
+            row[0] += wa * b[0];
+            row[1] += wa * b[1];
+            row[2] += wa * b[2];
+        }
     }
-    let svd = h.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return None;
-    };
-    let s = svd.singular_values;
-    // Rank check: the middle singular value (sorted on the stack) decides collinearity.
-    let mut sorted = [s[0], s[1], s[2]];
-    sorted.sort_by(|a, b| b.total_cmp(a));
-    if sorted[0].is_nan() || sorted[0] <= 0.0 || sorted[1] / sorted[0] < min_ratio {
+    let (s1, s2) = top_singular_values(&h);
+    if s1.is_nan() || s1 <= 0.0 || s2 / s1 < min_ratio {
         return None;
     }
-    let v = v_t.transpose();
-    let d = (v * u.transpose()).determinant().signum();
-    // Flip the axis of the smallest singular value (the reflection fix).
-    let smallest = (0..3).min_by(|&a, &b| s[a].total_cmp(&s[b])).unwrap_or(2);
-    let mut fix = Matrix3::<f64>::identity();
-    fix[(smallest, smallest)] = d;
-    let r = v * fix * u.transpose();
-    let r = DMat3::from_cols_array(&[
-        r[(0, 0)],
-        r[(1, 0)],
-        r[(2, 0)],
-        r[(0, 1)],
-        r[(1, 1)],
-        r[(2, 1)],
-        r[(0, 2)],
-        r[(1, 2)],
-        r[(2, 2)],
-    ]);
+    let r = DMat3::from_quat(optimal_rotation(&h, 0.5 * spread)?);
     if !r.is_finite() {
         return None;
     }
     Some((r, pbar - r * qbar))
+}
+
+/// The two largest singular values `σ₁ ≥ σ₂` of a 3×3 matrix, from its invariants.
+///
+/// `σ²` are the roots of `x³ − f x² + g x − d² = 0` with `f = ‖H‖²_F = Σσ²`,
+/// `g = ‖cof H‖²_F = σ₁²σ₂² + σ₁²σ₃² + σ₂²σ₃²` and `d = det H = ±σ₁σ₂σ₃`. `σ₁²` is found by Newton
+/// from above (`f ≥ σ₁²`, the cubic is convex and increasing right of its largest root, so the
+/// iterates decrease monotonically onto it). Then `σ₂² + σ₃² = (g − d²/σ₁²)/σ₁²` and
+/// `σ₂²σ₃² = d²/σ₁²` — taken from the 2×2 minors rather than as `f − σ₁²`, so a nearly collinear
+/// set (σ₂ ≪ σ₁) keeps its small σ₂ to full relative precision, as the SVD did.
+fn top_singular_values(h: &[[f64; 3]; 3]) -> (f64, f64) {
+    let cof =
+        |r0: usize, r1: usize, c0: usize, c1: usize| h[r0][c0] * h[r1][c1] - h[r0][c1] * h[r1][c0];
+    let c = [
+        cof(1, 2, 1, 2),
+        cof(1, 2, 0, 2),
+        cof(1, 2, 0, 1),
+        cof(0, 2, 1, 2),
+        cof(0, 2, 0, 2),
+        cof(0, 2, 0, 1),
+        cof(0, 1, 1, 2),
+        cof(0, 1, 0, 2),
+        cof(0, 1, 0, 1),
+    ];
+    let f: f64 = h.iter().flatten().map(|v| v * v).sum();
+    let g: f64 = c.iter().map(|v| v * v).sum();
+    let d = h[0][0] * c[0] - h[0][1] * c[1] + h[0][2] * c[2];
+    let d2 = d * d;
+    if !(f > 0.0) || !f.is_finite() {
+        return (f.sqrt(), 0.0);
+    }
+    let mut x = f;
+    for _ in 0..64 {
+        let v = ((x - f) * x + g) * x - d2;
+        let dv = (3.0 * x - 2.0 * f) * x + g;
+        if !(dv > 0.0) {
+            break;
+        }
+        let step = v / dv;
+        x -= step;
+        if !(step.abs() > 1e-15 * x) {
+            break;
+        }
+    }
+    let s1sq = x;
+    if !(s1sq > 0.0) {
+        return (0.0, 0.0);
+    }
+    let prod = d2 / s1sq;
+    let sum = ((g - prod) / s1sq).max(0.0);
+    let s2sq = 0.5 * (sum + (sum * sum - 4.0 * prod).max(0.0).sqrt());
+    (s1sq.sqrt(), s2sq.sqrt())
+}
+
+/// The rotation `R` maximising `Σ w (p − p̄)ᵀ R (q − q̄)` for `h = Σ w (q − q̄)(p − p̄)ᵀ`, as a unit
+/// quaternion: the eigenvector of the largest eigenvalue of Horn's symmetric 4×4 matrix `N(H)`
+/// (Horn 1987, "Closed-form solution of absolute orientation using unit quaternions", §4). This is
+/// the same proper rotation the SVD form gives, reflection fix included.
+///
+/// The eigenvalue is the largest root of `det(N − λI) = λ⁴ + c₂λ² + c₁λ + c₀` (N is traceless),
+/// `c₂ = −2‖H‖²_F`, `c₁ = −8 det H`, `c₀ = det N` (Horn §4.B), found by Newton from
+/// `e0 = (Σw‖q − q̄‖² + Σw‖p − p̄‖²)/2`, an upper bound of it (Theobald 2005, "Rapid calculation of
+/// RMSDs using a quaternion-based characteristic polynomial"; the QCP method). The eigenvector is
+/// the largest column of the adjugate of `N − λI` (rank 3 at a simple eigenvalue: every non-zero
+/// column is a multiple of it; Liu, Agrafiotis & Theobald 2010). `None` when nothing is finite.
+fn optimal_rotation(h: &[[f64; 3]; 3], e0: f64) -> Option<DQuat> {
+    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = *h;
+    let n = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let f: f64 = h.iter().flatten().map(|v| v * v).sum();
+    let det_h = sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx)
+        + sxz * (syx * szy - syy * szx);
+    let c2 = -2.0 * f;
+    let c1 = -8.0 * det_h;
+    let c0 = det4(&n);
+    let mut lambda = e0;
+    for _ in 0..64 {
+        let l2 = lambda * lambda;
+        let v = (l2 + c2) * l2 + c1 * lambda + c0;
+        let dv = (4.0 * l2 + 2.0 * c2) * lambda + c1;
+        if !(dv > 0.0) {
+            break;
+        }
+        let step = v / dv;
+        lambda -= step;
+        if !(step.abs() > 1e-14 * lambda.abs()) {
+            break;
+        }
+    }
+    let mut a = n;
+    for (k, row) in a.iter_mut().enumerate() {
+        row[k] -= lambda;
+    }
+    // Columns of adj(A) (A symmetric, so columns = rows of cofactors); keep the largest.
+    let mut best = [0.0f64; 4];
+    let mut best_norm = 0.0f64;
+    for j in 0..4 {
+        let mut v = [0.0f64; 4];
+        for (i, vi) in v.iter_mut().enumerate() {
+            let m = minor3(&a, j, i);
+            *vi = if (i + j) % 2 == 0 { m } else { -m };
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>();
+        if norm > best_norm {
+            best_norm = norm;
+            best = v;
+        }
+    }
+    if !(best_norm > 0.0) || !best_norm.is_finite() {
+        return None;
+    }
+    let s = 1.0 / best_norm.sqrt();
+    Some(DQuat::from_xyzw(
+        best[1] * s,
+        best[2] * s,
+        best[3] * s,
+        best[0] * s,
+    ))
+}
+
+/// Determinant of a 4×4 matrix by Laplace expansion over the 2×2 minors of its first two rows.
+fn det4(a: &[[f64; 4]; 4]) -> f64 {
+    let s0 = a[0][0] * a[1][1] - a[1][0] * a[0][1];
+    let s1 = a[0][0] * a[1][2] - a[1][0] * a[0][2];
+    let s2 = a[0][0] * a[1][3] - a[1][0] * a[0][3];
+    let s3 = a[0][1] * a[1][2] - a[1][1] * a[0][2];
+    let s4 = a[0][1] * a[1][3] - a[1][1] * a[0][3];
+    let s5 = a[0][2] * a[1][3] - a[1][2] * a[0][3];
+    let c5 = a[2][2] * a[3][3] - a[3][2] * a[2][3];
+    let c4 = a[2][1] * a[3][3] - a[3][1] * a[2][3];
+    let c3 = a[2][1] * a[3][2] - a[3][1] * a[2][2];
+    let c2 = a[2][0] * a[3][3] - a[3][0] * a[2][3];
+    let c1 = a[2][0] * a[3][2] - a[3][0] * a[2][2];
+    let c0 = a[2][0] * a[3][1] - a[3][0] * a[2][1];
+    s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+}
+
+/// The 3×3 minor of `a` without row `r` and column `c`.
+fn minor3(a: &[[f64; 4]; 4], r: usize, c: usize) -> f64 {
+    let rows = match r {
+        0 => [1, 2, 3],
+        1 => [0, 2, 3],
+        2 => [0, 1, 3],
+        _ => [0, 1, 2],
+    };
+    let cols = match c {
+        0 => [1, 2, 3],
+        1 => [0, 2, 3],
+        2 => [0, 1, 3],
+        _ => [0, 1, 2],
+    };
+    let m = |i: usize, j: usize| a[rows[i]][cols[j]];
+    m(0, 0) * (m(1, 1) * m(2, 2) - m(1, 2) * m(2, 1))
+        - m(0, 1) * (m(1, 0) * m(2, 2) - m(1, 2) * m(2, 0))
+        + m(0, 2) * (m(1, 0) * m(2, 1) - m(1, 1) * m(2, 0))
 }
 
 #[cfg(test)]
@@ -674,5 +833,159 @@ mod tests {
         let mut st = Stabilizer::new(&n, &[0, 1, 2]).unwrap();
         let mut out = vec![Vec3::ZERO; 3];
         assert!(st.stabilize_into(&n, &mut out).is_err());
+    }
+
+    /// The SVD form of the weighted Kabsch fit the closed form replaced (nalgebra's 3×3 SVD):
+    /// the reference for [`kabsch`].
+    fn kabsch_svd(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3, DVec3)> {
+        let mut sw = 0.0;
+        let mut pbar = DVec3::ZERO;
+        let mut qbar = DVec3::ZERO;
+        for ((&pi, &qi), &wi) in p.iter().zip(q).zip(w) {
+            sw += wi;
+            pbar += pi * wi;
+            qbar += qi * wi;
+        }
+        if sw.is_nan() || sw <= 0.0 {
+            return None;
+        }
+        pbar /= sw;
+        qbar /= sw;
+        let mut h = nalgebra::Matrix3::<f64>::zeros();
+        for ((&pi, &qi), &wi) in p.iter().zip(q).zip(w) {
+            let a = (qi - qbar) * wi;
+            let b = pi - pbar;
+            let qv = nalgebra::Vector3::new(a.x, a.y, a.z);
+            let pv = nalgebra::Vector3::new(b.x, b.y, b.z);
+            h += qv * pv.transpose();
+        }
+        let svd = h.svd(true, true);
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return None;
+        };
+        let s = svd.singular_values;
+        // Rank check: the middle singular value (sorted on the stack) decides collinearity.
+        let mut sorted = [s[0], s[1], s[2]];
+        sorted.sort_by(|a, b| b.total_cmp(a));
+        if sorted[0].is_nan() || sorted[0] <= 0.0 || sorted[1] / sorted[0] < min_ratio {
+            return None;
+        }
+        let v = v_t.transpose();
+        let d = (v * u.transpose()).determinant().signum();
+        // Flip the axis of the smallest singular value (the reflection fix).
+        let smallest = (0..3).min_by(|&a, &b| s[a].total_cmp(&s[b])).unwrap_or(2);
+        let mut fix = nalgebra::Matrix3::<f64>::identity();
+        fix[(smallest, smallest)] = d;
+        let r = v * fix * u.transpose();
+        let r = DMat3::from_cols_array(&[
+            r[(0, 0)],
+            r[(1, 0)],
+            r[(2, 0)],
+            r[(0, 1)],
+            r[(1, 1)],
+            r[(2, 1)],
+            r[(0, 2)],
+            r[(1, 2)],
+            r[(2, 2)],
+        ]);
+        if !r.is_finite() {
+            return None;
+        }
+        Some((r, pbar - r * qbar))
+    }
+
+    /// A small deterministic generator (xorshift), so the comparison covers many configurations
+    /// without a dependency.
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        }
+        fn vec(&mut self) -> DVec3 {
+            DVec3::new(self.next(), self.next(), self.next())
+        }
+    }
+
+    #[test]
+    fn closed_form_matches_the_svd_fit() {
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut worst_r = 0.0f64;
+        let mut worst_t = 0.0f64;
+        for case in 0..2000 {
+            let m = 3 + case % 9;
+            let q: Vec<DVec3> = (0..m)
+                .map(|_| rng.vec() * DVec3::new(0.08, 0.1, 0.05))
+                .collect();
+            let axis = rng.vec().normalize();
+            let rot = DQuat::from_axis_angle(axis, rng.next() * std::f64::consts::PI);
+            let tr = rng.vec() + DVec3::new(0.0, 1.6, 0.0);
+            // Noise from none to far beyond marker noise (a few cases are nowhere near rigid,
+            // some near a reflection), and weights as IRLS produces them.
+            let noise = [0.0, 1e-4, 1e-3, 3e-2][case % 4];
+            let p: Vec<DVec3> = q
+                .iter()
+                .map(|&x| rot * x + tr + rng.vec() * noise)
+                .collect();
+            let w: Vec<f64> = (0..m)
+                .map(|k| {
+                    if case % 3 == 0 {
+                        1.0
+                    } else {
+                        0.05 + 0.95 * rng.next().abs()
+                    }
+                })
+                .collect();
+            for min_ratio in [COLLINEAR, THIN_TRIPLE] {
+                let a = kabsch(&p, &q, &w, min_ratio);
+                let b = kabsch_svd(&p, &q, &w, min_ratio);
+                match (a, b) {
+                    (Some((ra, ta)), Some((rb, tb))) => {
+                        let dr = (ra - rb)
+                            .to_cols_array()
+                            .iter()
+                            .fold(0.0f64, |x, v| x.max(v.abs()));
+                        worst_r = worst_r.max(dr);
+                        worst_t = worst_t.max(ta.distance(tb));
+                        assert!((ra.determinant() - 1.0).abs() < 1e-12, "case {case}: det");
+                    }
+                    (None, None) => {}
+                    other => panic!("case {case}: closed form and SVD disagree on rank: {other:?}"),
+                }
+            }
+        }
+        println!("closed form vs SVD: rotation {worst_r:e}, translation {worst_t:e} m");
+        assert!(worst_r < 1e-9, "rotation entries differ by {worst_r:e}");
+        assert!(worst_t < 1e-9, "translations differ by {worst_t:e} m");
+    }
+
+    #[test]
+    fn closed_form_rejects_what_the_svd_fit_rejects() {
+        let line: Vec<DVec3> = (0..5)
+            .map(|i| DVec3::new(0.02 * i as f64, 0.0, 0.0))
+            .collect();
+        let moved: Vec<DVec3> = line
+            .iter()
+            .map(|&x| x + DVec3::new(0.1, 1.6, 0.0))
+            .collect();
+        let ones = [1.0; 5];
+        assert!(kabsch(&moved, &line, &ones, COLLINEAR).is_none());
+        assert!(kabsch_svd(&moved, &line, &ones, COLLINEAR).is_none());
+        // A thin triple: accepted as non-collinear, rejected as a start.
+        let thin = [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(0.1, 0.0, 0.0),
+            DVec3::new(0.05, 1e-4, 0.0),
+        ];
+        let ones = [1.0; 3];
+        assert!(kabsch(&thin, &thin, &ones, COLLINEAR).is_some());
+        assert!(kabsch(&thin, &thin, &ones, THIN_TRIPLE).is_none());
+        assert!(kabsch_svd(&thin, &thin, &ones, THIN_TRIPLE).is_none());
+        // Nothing finite, no weight.
+        assert!(kabsch(&thin, &thin, &[0.0; 3], COLLINEAR).is_none());
+        let nan = [DVec3::NAN; 3];
+        assert!(kabsch(&nan, &thin, &ones, COLLINEAR).is_none());
     }
 }
