@@ -28,8 +28,9 @@
 //!    `Σ min(r_i², c²)` over all stable points, `r_i = ‖R q_i + t − p_i‖` — is the start. A
 //!    triple of points the expression left alone fits the rigid motion exactly and wins.
 //! 2. **Iteratively reweighted Kabsch** (Tukey biweight `w = (1 − (r/c)²)²` for `r < c`, else 0;
-//!    or Huber `w = min(1, c/r)`) for a fixed number of iterations, so every point the expression
-//!    left alone (within `c`) counts and the moved ones drop out.
+//!    or Huber `w = min(1, c/r)`) for up to a fixed number of iterations (stopping early once a
+//!    step moves no fitted stable point by more than 1 nm), so every point the expression left
+//!    alone (within `c`) counts and the moved ones drop out.
 //!
 //! A rigid motion alone (stable points unmoved relative to each other) gives every point residual
 //! 0, so it is removed exactly, as by the plain fit. The cut-off `c` is in metres: it must exceed
@@ -42,9 +43,10 @@
 //!
 //! # Real-time contract
 //! [`Stabilizer::stabilize_into`] allocates nothing: the stable points are copied into fixed-size
-//! stack arrays (at most [`MAX_STABLE`]), the 3×3 SVD is nalgebra's fixed-size (stack-only)
-//! decomposition, and the sums run in f64. The triple search costs `C(n, 3)` 3×3 SVDs (20 for the
-//! six stable points of the shipped rigs).
+//! stack arrays (at most [`MAX_STABLE`]) and the sums run in f64. Each weighted fit is closed-form
+//! (Horn's quaternion, its eigenvalue by Newton on the characteristic polynomial as in Theobald's
+//! QCP; see `kabsch`), not an iterative SVD, so one fit costs a few hundred flops on the stack.
+//! The triple search costs `C(n, 3)` fits (20 for the six stable points of the shipped rigs).
 
 use glam::{DMat3, DQuat, DVec3, Quat, Vec3};
 use nalgebra::Matrix3;
@@ -943,6 +945,19 @@ mod tests {
                 let b = kabsch_svd(&p, &q, &w, min_ratio);
                 match (a, b) {
                     (Some((ra, ta)), Some((rb, tb))) => {
+                        // The closed form is the exact optimum: never a worse fit than the SVD's.
+                        let cost = |r: DMat3, t: DVec3| -> f64 {
+                            p.iter()
+                                .zip(&q)
+                                .zip(&w)
+                                .map(|((&pi, &qi), &wi)| wi * (r * qi + t - pi).length_squared())
+                                .sum()
+                        };
+                        let (ca, cb) = (cost(ra, ta), cost(rb, tb));
+                        assert!(
+                            ca <= cb * (1.0 + 1e-9) + 1e-24,
+                            "case {case}: {ca:e} > {cb:e}"
+                        );
                         let dr = (ra - rb)
                             .to_cols_array()
                             .iter()
