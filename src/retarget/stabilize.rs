@@ -528,24 +528,24 @@ fn top_singular_values(h: &[[f64; 3]; 3]) -> (f64, f64) {
     let g: f64 = c.iter().map(|v| v * v).sum();
     let d = h[0][0] * c[0] - h[0][1] * c[1] + h[0][2] * c[2];
     let d2 = d * d;
-    if !(f > 0.0) || !f.is_finite() {
+    if f.is_nan() || f <= 0.0 || f.is_infinite() {
         return (f.sqrt(), 0.0);
     }
     let mut x = f;
     for _ in 0..64 {
         let v = ((x - f) * x + g) * x - d2;
         let dv = (3.0 * x - 2.0 * f) * x + g;
-        if !(dv > 0.0) {
+        if dv.is_nan() || dv <= 0.0 {
             break;
         }
         let step = v / dv;
         x -= step;
-        if !(step.abs() > 1e-15 * x) {
+        if step.is_nan() || step.abs() <= 1e-15 * x {
             break;
         }
     }
     let s1sq = x;
-    if !(s1sq > 0.0) {
+    if s1sq.is_nan() || s1sq <= 0.0 {
         return (0.0, 0.0);
     }
     let prod = d2 / s1sq;
@@ -584,12 +584,12 @@ fn optimal_rotation(h: &[[f64; 3]; 3], e0: f64) -> Option<DQuat> {
         let l2 = lambda * lambda;
         let v = (l2 + c2) * l2 + c1 * lambda + c0;
         let dv = (4.0 * l2 + 2.0 * c2) * lambda + c1;
-        if !(dv > 0.0) {
+        if dv.is_nan() || dv <= 0.0 {
             break;
         }
         let step = v / dv;
         lambda -= step;
-        if !(step.abs() > 1e-14 * lambda.abs()) {
+        if step.is_nan() || step.abs() <= 1e-14 * lambda.abs() {
             break;
         }
     }
@@ -612,7 +612,7 @@ fn optimal_rotation(h: &[[f64; 3]; 3], e0: f64) -> Option<DQuat> {
             best = v;
         }
     }
-    if !(best_norm > 0.0) || !best_norm.is_finite() {
+    if best_norm.is_nan() || best_norm <= 0.0 || best_norm.is_infinite() {
         return None;
     }
     let s = 1.0 / best_norm.sqrt();
@@ -932,7 +932,7 @@ mod tests {
                 .map(|&x| rot * x + tr + rng.vec() * noise)
                 .collect();
             let w: Vec<f64> = (0..m)
-                .map(|k| {
+                .map(|_| {
                     if case % 3 == 0 {
                         1.0
                     } else {
