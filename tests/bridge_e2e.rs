@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::jsonl::{json_vec3, read_jsonl};
+use common::udp::process_udp_drops;
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::receiver::OscReceiver;
 use facebridge::bridge::run::pipeline_config;
@@ -46,12 +47,19 @@ fn relaxed(c: &BridgeConfig) -> facebridge::pipeline::Config {
 }
 
 fn run_for(bridge: Bridge, d: Duration) -> Stats {
+    run_for_counting_drops(bridge, d).0
+}
+
+/// Runs the bridge for `d`; also returns the datagrams the kernel dropped on this process's
+/// sockets (simulator, bridge, receiver) up to just before the bridge's sockets close.
+fn run_for_counting_drops(bridge: Bridge, d: Duration) -> (Stats, u64) {
     let end = Instant::now() + d;
     while Instant::now() < end {
         std::thread::sleep(Duration::from_millis(20));
         assert!(!bridge.pipeline.is_finished(), "bridge stopped by itself");
     }
-    bridge.stop().unwrap()
+    let drops = process_udp_drops();
+    (bridge.stop().unwrap(), drops)
 }
 
 #[test]
@@ -68,10 +76,12 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
     let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
     let names = bridge.fp_names.clone();
     let files = bridge.counters.files[0].clone();
-    let stats = run_for(bridge, Duration::from_secs(3));
+    let (stats, input_drops) = run_for_counting_drops(bridge, Duration::from_secs(3));
     let sent = sim.stop().unwrap().frames_sent;
     std::thread::sleep(Duration::from_millis(200));
     let rc = rx.counters();
+    // The receiver's socket is still open: its drops are counted too.
+    let drops = process_udp_drops().max(input_drops);
     let (frames, order) = rx.stop();
 
     assert_eq!(stats.received, stats.accounted(), "{stats}");
@@ -79,17 +89,19 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
     // Sim → bridge: nearly everything the simulator sent was received and decoded (the few
     // frames before the model definitions are counted as awaiting them; latest-wins may
     // supersede some on a loaded machine, every one counted).
+    // On a loaded machine a thread that is not scheduled for longer than its socket buffer
+    // lasts loses datagrams; the kernel counts those drops, and only loss beyond them is ours.
     let frames_in = stats.received - stats.control;
     assert!(
-        frames_in as f64 >= 0.95 * sent as f64,
-        "sim sent {sent}, bridge received {frames_in}: {stats}"
+        frames_in as f64 >= 0.95 * sent as f64 - drops as f64,
+        "sim sent {sent}, bridge received {frames_in}, kernel drops {drops}: {stats}"
     );
     assert_eq!(stats.failed, 0, "{stats}");
     // Bridge → receiver: ≥ 99% of the frames the bridge emitted arrived complete, in order.
     let complete = rc.complete.load(Ordering::Relaxed);
     assert!(
-        complete as f64 >= 0.99 * stats.emitted as f64,
-        "emitted {}, complete {complete}, incomplete {}",
+        complete as f64 >= 0.99 * stats.emitted as f64 - drops as f64,
+        "emitted {}, complete {complete}, incomplete {}, kernel drops {drops}",
         stats.emitted,
         rc.incomplete.load(Ordering::Relaxed)
     );

@@ -7,3 +7,4 @@
 pub mod alloc;
 pub mod jsonl;
 pub mod session;
+pub mod udp;
