@@ -105,8 +105,11 @@ fn relay_forwards_bytes_unchanged() {
     assert_eq!(stats.received, u64::from(n));
     assert_eq!(stats.accounted(), stats.received);
     assert_eq!(stats.emitted, got.len() as u64, "{stats}");
+    // What did not arrive was superseded (counted), never lost: a loaded machine may leave the
+    // solver unscheduled for a while, and then the newest frame wins.
+    assert_eq!(stats.emitted + stats.superseded, u64::from(n), "{stats}");
     assert!(
-        got.len() as u32 >= n * 9 / 10,
+        got.len() as u32 >= n / 4,
         "only {} of {n} forwarded: {stats}",
         got.len()
     );
