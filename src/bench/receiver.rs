@@ -177,16 +177,7 @@ impl GroSocket {
         };
         match r {
             Ok(r) => Ok(Some(r)),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(None)
-            }
+            Err(e) if crate::io::udp::no_datagram_yet(&e) => Ok(None),
             Err(e) => Err(e),
         }
     }

@@ -72,17 +72,18 @@ pub struct RecordArgs {
 /// The flags a serial recording cannot use (the NatNet connection and version). clap applies
 /// conflicts to flags given on the command line only, so `--connect-timeout`'s default is not
 /// one.
-const SERIAL_CONFLICTS: [&str; 9] = [
-    "server",
-    "local",
-    "multicast",
-    "unicast",
-    "group",
-    "command_port",
-    "data_port",
-    "natnet_version",
-    "connect_timeout",
-];
+const SERIAL_CONFLICTS: [&str; 9] = {
+    let ids = NatNetConnectArgs::IDS;
+    let mut all = [""; 9];
+    let mut i = 0;
+    while i < ids.len() {
+        all[i] = ids[i];
+        i += 1;
+    }
+    all[7] = "natnet_version";
+    all[8] = "connect_timeout";
+    all
+};
 
 /// What `facebridge record` records.
 #[derive(Debug, Clone, PartialEq)]
@@ -182,6 +183,40 @@ fn describe(driver: &DriverConfig, data_port: u16, group: Option<Ipv4Addr>) -> S
         }
         _ => format!("natnet {server} unicast data port {data_port}"),
     }
+}
+
+/// Warns once a second while packets could not be recorded (the recorder's queue was full).
+struct DropReport {
+    last: Instant,
+    reported: u64,
+}
+
+impl DropReport {
+    fn new() -> Self {
+        DropReport {
+            last: Instant::now(),
+            reported: 0,
+        }
+    }
+
+    fn tick(&mut self, recorder: &Recorder) {
+        if self.last.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        let dropped = recorder.counters().stats().dropped;
+        if dropped > self.reported {
+            tracing::warn!(record_dropped = dropped, "packets not recorded so far");
+            self.reported = dropped;
+        }
+        self.last = Instant::now();
+    }
+}
+
+/// Flushes and closes the log; an error names the file.
+fn finish_log(recorder: Recorder, out: &std::path::Path) -> Result<RecordStats, CliError> {
+    recorder
+        .finish()
+        .map_err(|e| CliError::runtime(format!("writing the packet log {}: {e}", out.display())))
 }
 
 /// Records until `stop` is set or the duration passes. Used by [`run`] (with Ctrl-C setting
@@ -285,8 +320,7 @@ pub fn record(config: &RecordConfig, stop: &AtomicBool) -> Result<RecordSummary,
     );
     // 2. Record until stopped.
     let mut frames = 0u64;
-    let mut last_report = Instant::now();
-    let mut reported_drops = 0;
+    let mut drops = DropReport::new();
     while !stop.load(Ordering::Relaxed) && !past(deadline) {
         let got = driver
             .poll(Duration::from_millis(50))
@@ -315,21 +349,9 @@ pub fn record(config: &RecordConfig, stop: &AtomicBool) -> Result<RecordSummary,
                 other => tracing::info!("NatNet: {other:?}"),
             }
         }
-        if last_report.elapsed() >= Duration::from_secs(1) {
-            let s = recorder.counters().stats();
-            if s.dropped > reported_drops {
-                tracing::warn!(record_dropped = s.dropped, "packets not recorded so far");
-                reported_drops = s.dropped;
-            }
-            last_report = Instant::now();
-        }
+        drops.tick(&recorder);
     }
-    let stats = recorder.finish().map_err(|e| {
-        CliError::runtime(format!(
-            "writing the packet log {}: {e}",
-            config.out.display()
-        ))
-    })?;
+    let stats = finish_log(recorder, &config.out)?;
     Ok(RecordSummary {
         frames,
         control,
@@ -382,8 +404,7 @@ pub fn record_serial(
     let mut buf = vec![0u8; crate::wire::serial::MAX_FRAME_LEN];
     let mut frames = 0u64;
     let deadline = config.duration.map(|d| started + d);
-    let mut last_report = Instant::now();
-    let mut reported_drops = 0;
+    let mut drops = DropReport::new();
     while !stop.load(Ordering::Relaxed) && deadline.is_none_or(|t| Instant::now() < t) {
         match reader.next_packet(&mut buf) {
             Ok(rx) => {
@@ -397,21 +418,9 @@ pub fn record_serial(
             Err(SourceError::Io { retry: true, .. }) => {}
             Err(e) => return Err(CliError::runtime(format!("serial device {}: {e}", s.path))),
         }
-        if last_report.elapsed() >= Duration::from_secs(1) {
-            let d = recorder.counters().stats().dropped;
-            if d > reported_drops {
-                tracing::warn!(record_dropped = d, "packets not recorded so far");
-                reported_drops = d;
-            }
-            last_report = Instant::now();
-        }
+        drops.tick(&recorder);
     }
-    let stats = recorder.finish().map_err(|e| {
-        CliError::runtime(format!(
-            "writing the packet log {}: {e}",
-            config.out.display()
-        ))
-    })?;
+    let stats = finish_log(recorder, &config.out)?;
     let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
     Ok(SerialRecordSummary {
         frames,

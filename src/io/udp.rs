@@ -158,6 +158,16 @@ pub struct Receiver {
     timeout: Option<Duration>,
 }
 
+/// A receive that ended without a datagram but without a fault: the read timeout passed, the
+/// socket is non-blocking and empty, or a signal interrupted the call. Callers return "nothing
+/// yet" and poll again.
+pub fn no_datagram_yet(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
 /// Opens a receiving socket as configured.
 pub fn bind_receiver(config: &ReceiverConfig) -> Result<Receiver, SocketError> {
     let bind = config.bind;
@@ -273,16 +283,7 @@ impl Receiver {
                     truncated: len == buf.len(),
                 }))
             }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(None)
-            }
+            Err(e) if no_datagram_yet(&e) => Ok(None),
             Err(e) => Err(SocketError::new("receive on", self.local, e)),
         }
     }

@@ -456,13 +456,9 @@ fn best_triple(p: &[DVec3], q: &[DVec3], c: f64) -> Option<(DMat3, DVec3)> {
     best.map(|(_, r, t)| (r, t))
 }
 
-/// Weighted Kabsch fit `p ≈ R q + t` (module docs); `None` when the weighted points are
-/// collinear (second singular value of `H` below `min_ratio` of the first) or nothing is finite.
-///
-/// Same optimum as the SVD form `R = V diag(1, 1, sign det(V Uᵀ)) Uᵀ`, computed in closed form
-/// (see [`optimal_rotation`]): this runs 11 times per frame in the shipped robust fit, and
-/// nalgebra's iterative 3×3 SVD cost ~2 µs each.
-fn kabsch(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3, DVec3)> {
+/// The weighted centroids `(p̄, q̄)` of both point sets; `None` when the weights sum to zero or
+/// NaN (nothing to fit).
+fn weighted_centroids(p: &[DVec3], q: &[DVec3], w: &[f64]) -> Option<(DVec3, DVec3)> {
     let mut sw = 0.0;
     let mut pbar = DVec3::ZERO;
     let mut qbar = DVec3::ZERO;
@@ -474,8 +470,17 @@ fn kabsch(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3,
     if sw.is_nan() || sw <= 0.0 {
         return None;
     }
-    pbar /= sw;
-    qbar /= sw;
+    Some((pbar / sw, qbar / sw))
+}
+
+/// Weighted Kabsch fit `p ≈ R q + t` (module docs); `None` when the weighted points are
+/// collinear (second singular value of `H` below `min_ratio` of the first) or nothing is finite.
+///
+/// Same optimum as the SVD form `R = V diag(1, 1, sign det(V Uᵀ)) Uᵀ`, computed in closed form
+/// (see [`optimal_rotation`]): this runs 11 times per frame in the shipped robust fit, and
+/// nalgebra's iterative 3×3 SVD cost ~2 µs each.
+fn kabsch(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3, DVec3)> {
+    let (pbar, qbar) = weighted_centroids(p, q, w)?;
     // H[a][b] = Σ w (q − q̄)_a (p − p̄)_b, and the weighted squared spreads of both sets.
     let mut h = [[0.0f64; 3]; 3];
     let mut spread = 0.0;
@@ -840,19 +845,7 @@ mod tests {
     /// The SVD form of the weighted Kabsch fit the closed form replaced (nalgebra's 3×3 SVD):
     /// the reference for [`kabsch`].
     fn kabsch_svd(p: &[DVec3], q: &[DVec3], w: &[f64], min_ratio: f64) -> Option<(DMat3, DVec3)> {
-        let mut sw = 0.0;
-        let mut pbar = DVec3::ZERO;
-        let mut qbar = DVec3::ZERO;
-        for ((&pi, &qi), &wi) in p.iter().zip(q).zip(w) {
-            sw += wi;
-            pbar += pi * wi;
-            qbar += qi * wi;
-        }
-        if sw.is_nan() || sw <= 0.0 {
-            return None;
-        }
-        pbar /= sw;
-        qbar /= sw;
+        let (pbar, qbar) = weighted_centroids(p, q, w)?;
         let mut h = nalgebra::Matrix3::<f64>::zeros();
         for ((&pi, &qi), &wi) in p.iter().zip(q).zip(w) {
             let a = (qi - qbar) * wi;
