@@ -2,56 +2,16 @@
 //! replay source at maximum speed (a small simulator take written in the test), with
 //! `--realtime` reported, and the flags' errors exit 2 before anything runs.
 
-use std::path::Path;
+mod common;
+
 use std::process::Command;
 use std::time::Duration;
 
 use facebridge::bench::run::{throughput, BenchConfig};
-use facebridge::io::record::{LogChannel, LogConfig, LogWriter, NatNetInterface};
-use facebridge::pipeline::{PacketKind, Realtime};
-use facebridge::sim::natnet::{ServerConfig, ServerCore, SimConfig, TICKS_PER_SECOND};
+use facebridge::pipeline::Realtime;
 use facebridge::wire::osc::OscMode;
 
-const T0_NS: u64 = 1_765_000_000_000_000_000;
-const RATE: u64 = 120;
-
-/// Server info, model definitions and `frames` frames of the ICT performance at 120 Hz.
-fn sim_take(path: &Path, frames: u64) {
-    let performance = SimConfig {
-        rate_hz: RATE as f64,
-        ..SimConfig::default()
-    }
-    .load_performance()
-    .unwrap();
-    let mut core = ServerCore::new(ServerConfig::default(), performance).unwrap();
-    let config = LogConfig::natnet(NatNetInterface::loopback("natnet 127.0.0.1:1510 multicast"));
-    let mut w = LogWriter::create(path, &config).unwrap();
-    let t = |ns: u64| Duration::from_nanos(T0_NS + ns);
-    let (info, defs) = (
-        core.server_info_bytes().to_vec(),
-        core.model_def_bytes().to_vec(),
-    );
-    w.write_packet(LogChannel::NatNet, PacketKind::Command, t(0), &info, None)
-        .unwrap();
-    w.write_packet(
-        LogChannel::NatNet,
-        PacketKind::Command,
-        t(1_000),
-        &defs,
-        None,
-    )
-    .unwrap();
-    let mut buf = vec![0u8; 65_536];
-    for i in 0..frames {
-        let ns = 2_000_000 + i * 1_000_000_000 / RATE;
-        let ticks = (T0_NS + ns) / (1_000_000_000 / TICKS_PER_SECOND);
-        core.prepare_frame(i, ticks, ticks);
-        let n = core.emit_frame(ticks, &mut buf).unwrap();
-        w.write_packet(LogChannel::NatNet, PacketKind::Data, t(ns), &buf[..n], None)
-            .unwrap();
-    }
-    w.into_inner().unwrap();
-}
+use common::sim_log::sim_take;
 
 #[test]
 fn throughput_phase_replays_a_log_at_max_speed() {

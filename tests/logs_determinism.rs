@@ -5,6 +5,8 @@
 //!
 //! Loopback only (127.0.0.1, ephemeral ports), bounded waits.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -15,61 +17,9 @@ use std::time::Duration;
 
 use facebridge::cli::replay::{replay, ReplayArgs, ReplayConfig};
 use facebridge::cli::run::RunArgs;
-use facebridge::io::record::{LogChannel, LogConfig, LogWriter, NatNetInterface};
 use facebridge::pipeline::PacketKind;
-use facebridge::sim::natnet::{ServerConfig, ServerCore, SimConfig, TICKS_PER_SECOND};
 
-const T0_NS: u64 = 1_765_000_000_000_000_000;
-const RATE: u64 = 120;
-
-/// A simulator take written with `LogWriter`: server info, model definitions, `frames` frames
-/// of the ICT face performance at 120 Hz (the simulator's sans-IO core, so the log is the same
-/// on every run).
-fn sim_take(path: &Path, frames: u64) {
-    let performance = SimConfig {
-        rate_hz: RATE as f64,
-        ..SimConfig::default()
-    }
-    .load_performance()
-    .unwrap();
-    let mut core = ServerCore::new(
-        ServerConfig {
-            multicast: false,
-            ..ServerConfig::default()
-        },
-        performance,
-    )
-    .unwrap();
-    let config = LogConfig::natnet(NatNetInterface::loopback("natnet 127.0.0.1:1510 unicast"));
-    let mut w = LogWriter::create(path, &config).unwrap();
-    let t = |ns: u64| Duration::from_nanos(T0_NS + ns);
-    w.write_packet(
-        LogChannel::NatNet,
-        PacketKind::Command,
-        t(0),
-        core.server_info_bytes(),
-        None,
-    )
-    .unwrap();
-    w.write_packet(
-        LogChannel::NatNet,
-        PacketKind::Command,
-        t(1_000_000),
-        core.model_def_bytes(),
-        None,
-    )
-    .unwrap();
-    let mut buf = vec![0u8; 65_536];
-    for i in 0..frames {
-        let ns = 2_000_000 + i * 1_000_000_000 / RATE;
-        let ticks = (T0_NS + ns) / (1_000_000_000 / TICKS_PER_SECOND);
-        core.prepare_frame(i, ticks, ticks);
-        let n = core.emit_frame(ticks, &mut buf).unwrap();
-        w.write_packet(LogChannel::NatNet, PacketKind::Data, t(ns), &buf[..n], None)
-            .unwrap();
-    }
-    w.into_inner().unwrap();
-}
+use common::sim_log::sim_take;
 
 /// Captures raw datagrams on 127.0.0.1 until stopped.
 struct Capture {

@@ -7,4 +7,5 @@
 pub mod alloc;
 pub mod jsonl;
 pub mod session;
+pub mod sim_log;
 pub mod udp;
