@@ -8,63 +8,15 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 use facebridge::cli::replay::{replay, ReplayArgs, ReplayConfig};
 use facebridge::cli::run::RunArgs;
 use facebridge::pipeline::PacketKind;
 
+use common::capture::Capture;
 use common::sim_log::sim_take;
-
-/// Captures raw datagrams on 127.0.0.1 until stopped.
-struct Capture {
-    addr: String,
-    stop: Arc<AtomicBool>,
-    thread: JoinHandle<Vec<Vec<u8>>>,
-}
-
-impl Capture {
-    fn start() -> Capture {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(20)))
-            .unwrap();
-        let s2 = socket2::SockRef::from(&sock);
-        let _ = s2.set_recv_buffer_size(8 << 20);
-        let addr = sock.local_addr().unwrap().to_string();
-        let stop = Arc::new(AtomicBool::new(false));
-        let st = stop.clone();
-        let thread = std::thread::spawn(move || {
-            let mut got = Vec::new();
-            let mut buf = vec![0u8; 65_536];
-            let mut idle_after_stop = 0;
-            loop {
-                match sock.recv(&mut buf) {
-                    Ok(n) => got.push(buf[..n].to_vec()),
-                    Err(_) => {
-                        if st.load(Ordering::Acquire) {
-                            idle_after_stop += 1;
-                            if idle_after_stop >= 5 {
-                                break;
-                            }
-                        }
-                    }
-                }
-            }
-            got
-        });
-        Capture { addr, stop, thread }
-    }
-
-    fn stop(self) -> Vec<Vec<u8>> {
-        self.stop.store(true, Ordering::Release);
-        self.thread.join().unwrap()
-    }
-}
 
 fn args(log: &Path, extra: &[String], bridge: RunArgs) -> ReplayConfig {
     let mut a = ReplayArgs {

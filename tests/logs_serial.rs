@@ -7,14 +7,11 @@
 //!
 //! Pseudo-terminals, temp files, OSC to an ephemeral port on 127.0.0.1; bounded durations.
 
+mod common;
+
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
-use std::net::UdpSocket;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::thread::JoinHandle;
+use std::process::{Command, Output};
 use std::time::Duration;
 
 use facebridge::io::capture::CaptureReader;
@@ -25,44 +22,12 @@ use facebridge::sim::natnet::{ServerConfig, ServerCore, SimConfig};
 use facebridge::sim::serial::{Faults, SerialSim};
 use facebridge::wire::serial::{FrameRepr, MarkerRecord};
 
-/// Kills the simulator child if the test fails before it ends.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use common::capture::Capture;
+use common::serial_sim::{spawn_serial_sim, SimChild};
 
 /// `facebridge-sim serial` on a new pty for at most 30 s; returns the child and the pty path.
-fn serial_sim() -> (Child, String) {
-    let mut sim = Child(
-        Command::new(env!("CARGO_BIN_EXE_facebridge-sim"))
-            .args([
-                "serial",
-                "--rate",
-                "120",
-                "--seed",
-                "7",
-                "--head-motion",
-                "--noise-mm",
-                "0.2",
-                "--duration",
-                "30",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let mut path = String::new();
-    BufReader::new(sim.0.stdout.take().unwrap())
-        .read_line(&mut path)
-        .unwrap();
-    let path = path.trim().to_string();
-    assert!(path.starts_with("/dev/"), "{path:?}");
-    (sim, path)
+fn serial_sim() -> (SimChild, String) {
+    spawn_serial_sim(&["--head-motion", "--noise-mm", "0.2"])
 }
 
 fn facebridge(args: &[&str]) -> Output {
@@ -123,49 +88,6 @@ fn check_serial_log(log: &Path, device: &str, frames: u64) -> ReplayLog {
         .iter()
         .all(|p| p.serial && p.kind == PacketKind::Data));
     loaded
-}
-
-/// Captures raw datagrams on 127.0.0.1 until stopped.
-struct Capture {
-    addr: String,
-    stop: Arc<AtomicBool>,
-    thread: JoinHandle<Vec<Vec<u8>>>,
-}
-
-impl Capture {
-    fn start() -> Capture {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(20)))
-            .unwrap();
-        let _ = socket2::SockRef::from(&sock).set_recv_buffer_size(8 << 20);
-        let addr = sock.local_addr().unwrap().to_string();
-        let stop = Arc::new(AtomicBool::new(false));
-        let st = stop.clone();
-        let thread = std::thread::spawn(move || {
-            let mut got = Vec::new();
-            let mut buf = vec![0u8; 65_536];
-            let mut idle_after_stop = 0;
-            loop {
-                match sock.recv(&mut buf) {
-                    Ok(n) => got.push(buf[..n].to_vec()),
-                    Err(_) if st.load(Ordering::Acquire) => {
-                        idle_after_stop += 1;
-                        if idle_after_stop >= 5 {
-                            break;
-                        }
-                    }
-                    Err(_) => {}
-                }
-            }
-            got
-        });
-        Capture { addr, stop, thread }
-    }
-
-    fn stop(self) -> Vec<Vec<u8>> {
-        self.stop.store(true, Ordering::Release);
-        self.thread.join().unwrap()
-    }
 }
 
 struct Replayed {

@@ -6,14 +6,14 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use common::jsonl::{json_vec3, read_jsonl};
+use common::serial_sim::spawn_serial_sim;
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{
@@ -211,16 +211,6 @@ fn count_before(text: &str, what: &str) -> u64 {
         .unwrap_or_else(|| panic!("number before {what:?} in {text}"))
 }
 
-/// Kills the simulator child if the test fails before it ends.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn binaries_sim_serial_into_run_serial_with_faults_counted() {
     let dir = tempfile::tempdir().unwrap();
@@ -229,32 +219,8 @@ fn binaries_sim_serial_into_run_serial_with_faults_counted() {
     let labels = performance().marker_labels().join("\n");
     std::fs::write(&ids, format!("# facebridge-sim serial order\n{labels}\n")).unwrap();
     let jsonl = dir.path().join("run.jsonl");
-    let mut sim = Child(
-        Command::new(env!("CARGO_BIN_EXE_facebridge-sim"))
-            .args([
-                "serial",
-                "--rate",
-                "120",
-                "--seed",
-                "7",
-                "--garbage",
-                "0.1",
-                "--drop",
-                "0.0002",
-                "--duration",
-                "30",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let mut path = String::new();
-    BufReader::new(sim.0.stdout.take().unwrap())
-        .read_line(&mut path)
-        .unwrap();
-    let path = path.trim();
-    assert!(path.starts_with("/dev/"), "{path:?}");
+    let (sim, path) = spawn_serial_sim(&["--garbage", "0.1", "--drop", "0.0002"]);
+    let path = path.as_str();
     let (code, out, err) = facebridge(&[
         "run",
         "--serial",

@@ -5,7 +5,9 @@
 //! are not affected).
 
 pub mod alloc;
+pub mod capture;
 pub mod jsonl;
+pub mod serial_sim;
 pub mod session;
 pub mod sim_log;
 pub mod udp;
