@@ -8,40 +8,19 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use facebridge::bridge::{BridgeSolver, DecoderConfig, NatNetDecoder, SolverOptions};
+use facebridge::io::osc::frame_data;
 use facebridge::pipeline::{
     clock, FrameDecoder, MarkerFrame, PacketKind, Received, SolvedFrame, Solver,
 };
 use facebridge::rig::Rig;
 use facebridge::sim::natnet::{ServerConfig, SimConfig};
-use facebridge::wire::osc::{FrameData, FramePacker, OscMode, PackerConfig};
+use facebridge::wire::osc::{FramePacker, OscMode, PackerConfig};
 
 fn rx(len: usize, kind: PacketKind) -> Received {
     Received {
         len,
         recv_ns: clock::now_ns(),
         kind,
-    }
-}
-
-fn frame_data(f: &SolvedFrame) -> FrameData<'_> {
-    FrameData {
-        frame: f.frame,
-        model_generation: f.model_generation,
-        source_timestamp_s: f.source_time.timestamp_s,
-        mid_exposure_ticks: f.source_time.mid_exposure_ticks,
-        transmit_ticks: f.source_time.transmit_ticks,
-        tick_hz: f.source_time.tick_hz,
-        recv_ns: f.recv_ns,
-        parsed_ns: f.parsed_ns,
-        solved_ns: f.solved_ns,
-        deformed_ns: f.deformed_ns,
-        sent_ns: f.sent_ns,
-        sent_unix_ns: 0,
-        head_valid: f.head.valid,
-        rotation: f.head.rotation,
-        translation: f.head.translation,
-        points: &f.points,
-        vertices: &f.vertices,
     }
 }
 
@@ -98,13 +77,13 @@ fn bench(c: &mut Criterion) {
     });
     let mut bytes = 0usize;
     g.bench_function("encode/osc_mesh_1472", |b| {
-        b.iter(|| packer.pack_frame(&frame_data(&solved), &mut |d| bytes += d.len()))
+        b.iter(|| packer.pack_frame(&frame_data(&solved, 0), &mut |d| bytes += d.len()))
     });
     g.bench_function("decode+solve+encode/ict_mesh", |b| {
         b.iter(|| {
             let _ = decoder.decode(std::hint::black_box(&packet), &r, &mut mf);
             let _ = solver.solve_into(&mf, &mut solved);
-            packer.pack_frame(&frame_data(&solved), &mut |d| bytes += d.len())
+            packer.pack_frame(&frame_data(&solved, 0), &mut |d| bytes += d.len())
         })
     });
     g.finish();

@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use common::alloc;
 use facebridge::bench::receiver::{segments, GroSocket, ReadMode};
-use facebridge::io::osc::{AvatarLayout, GsoMode, OscMode, OscSink, OscSinkConfig};
+use facebridge::io::osc::{frame_data, AvatarLayout, GsoMode, OscMode, OscSink, OscSinkConfig};
 use facebridge::pipeline::{ClockMode, Sink, SolvedFrame, SolvedLayout};
-use facebridge::wire::osc::{Description, FrameData, FramePacker, PackerConfig};
+use facebridge::wire::osc::{Description, FramePacker, PackerConfig};
 use glam::Vec3;
 use socket2::{Domain, Protocol, Socket, Type};
 
@@ -73,25 +73,7 @@ fn expected(cfg: &PackerConfig, layout: &AvatarLayout, frame: &SolvedFrame) -> V
     packer
         .pack_description(&d, &mut |b| out.push(b.to_vec()))
         .unwrap();
-    let data = FrameData {
-        frame: frame.frame,
-        model_generation: frame.model_generation,
-        source_timestamp_s: frame.source_time.timestamp_s,
-        mid_exposure_ticks: frame.source_time.mid_exposure_ticks,
-        transmit_ticks: frame.source_time.transmit_ticks,
-        tick_hz: frame.source_time.tick_hz,
-        recv_ns: frame.recv_ns,
-        parsed_ns: frame.parsed_ns,
-        solved_ns: frame.solved_ns,
-        deformed_ns: frame.deformed_ns,
-        sent_ns: frame.sent_ns,
-        sent_unix_ns: CLOCK.unix_ns(frame.sent_ns),
-        head_valid: frame.head.valid,
-        rotation: frame.head.rotation,
-        translation: frame.head.translation,
-        points: &frame.points,
-        vertices: &frame.vertices,
-    };
+    let data = frame_data(frame, CLOCK.unix_ns(frame.sent_ns));
     packer
         .pack_frame(&data, &mut |b| out.push(b.to_vec()))
         .unwrap();

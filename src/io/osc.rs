@@ -351,6 +351,30 @@ impl Sender {
     }
 }
 
+/// The OSC encoder's view of a solved frame (`sent_unix_ns`: the wall-clock send time, from
+/// [`ClockMode::unix_ns`] — live or a replay's fixed clock).
+pub fn frame_data(frame: &SolvedFrame, sent_unix_ns: u64) -> FrameData<'_> {
+    FrameData {
+        frame: frame.frame,
+        model_generation: frame.model_generation,
+        source_timestamp_s: frame.source_time.timestamp_s,
+        mid_exposure_ticks: frame.source_time.mid_exposure_ticks,
+        transmit_ticks: frame.source_time.transmit_ticks,
+        tick_hz: frame.source_time.tick_hz,
+        recv_ns: frame.recv_ns,
+        parsed_ns: frame.parsed_ns,
+        solved_ns: frame.solved_ns,
+        deformed_ns: frame.deformed_ns,
+        sent_ns: frame.sent_ns,
+        sent_unix_ns,
+        head_valid: frame.head.valid,
+        rotation: frame.head.rotation,
+        translation: frame.head.translation,
+        points: &frame.points,
+        vertices: &frame.vertices,
+    }
+}
+
 impl OscSink {
     /// Validates the configuration, opens a non-blocking UDP socket on an ephemeral port of the
     /// matching address family and connects it to the destination (connecting is what makes
@@ -452,25 +476,7 @@ impl Sink for OscSink {
             desc = self.send_description();
         }
         let unix = self.clock.unix_ns(frame.sent_ns);
-        let data = FrameData {
-            frame: frame.frame,
-            model_generation: frame.model_generation,
-            source_timestamp_s: frame.source_time.timestamp_s,
-            mid_exposure_ticks: frame.source_time.mid_exposure_ticks,
-            transmit_ticks: frame.source_time.transmit_ticks,
-            tick_hz: frame.source_time.tick_hz,
-            recv_ns: frame.recv_ns,
-            parsed_ns: frame.parsed_ns,
-            solved_ns: frame.solved_ns,
-            deformed_ns: frame.deformed_ns,
-            sent_ns: frame.sent_ns,
-            sent_unix_ns: unix,
-            head_valid: frame.head.valid,
-            rotation: frame.head.rotation,
-            translation: frame.head.translation,
-            points: &frame.points,
-            vertices: &frame.vertices,
-        };
+        let data = frame_data(frame, unix);
         let mut failed = (0u32, None);
         let sender = &mut self.sender;
         let r = self
