@@ -24,6 +24,7 @@ use facebridge::wire::serial::{FrameRepr, MarkerRecord};
 
 use common::capture::Capture;
 use common::serial_sim::{spawn_serial_sim, SimChild};
+use common::text::count_before;
 
 /// `facebridge-sim serial` on a new pty for at most 30 s; returns the child and the pty path.
 fn serial_sim() -> (SimChild, String) {
@@ -44,19 +45,6 @@ fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     )
-}
-
-/// The number before `what` in `text` (`"5 packets written"` → 5).
-fn count_before(text: &str, what: &str) -> u64 {
-    let i = text
-        .find(what)
-        .unwrap_or_else(|| panic!("{what:?} in {text}"));
-    text[..i]
-        .trim_end()
-        .rsplit(' ')
-        .next()
-        .and_then(|w| w.parse().ok())
-        .unwrap_or_else(|| panic!("number before {what:?} in {text}"))
 }
 
 /// The log has exactly one interface, the serial one, described as `serial DEVICE BAUD`, and

@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use common::jsonl::{json_vec3, read_jsonl};
 use common::serial_sim::spawn_serial_sim;
+use common::text::count_before;
 use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{
@@ -196,19 +197,6 @@ fn facebridge(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
-}
-
-/// The number before `what` in `text` (`"5 CRC errors"` → 5).
-fn count_before(text: &str, what: &str) -> u64 {
-    let i = text
-        .find(what)
-        .unwrap_or_else(|| panic!("{what:?} in {text}"));
-    text[..i]
-        .trim_end()
-        .rsplit(' ')
-        .next()
-        .and_then(|w| w.parse().ok())
-        .unwrap_or_else(|| panic!("number before {what:?} in {text}"))
 }
 
 #[test]

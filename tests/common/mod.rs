@@ -10,4 +10,5 @@ pub mod jsonl;
 pub mod serial_sim;
 pub mod session;
 pub mod sim_log;
+pub mod text;
 pub mod udp;
