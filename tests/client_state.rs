@@ -5,7 +5,7 @@ use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
 use std::time::{Duration, Instant};
 
 use facebridge::natnet_client::{
-    Client, ClientConfig, Datagram, DisconnectReason, Event, Transport,
+    Client, ClientConfig, Datagram, DisconnectReason, Event, Ignored, Transport,
 };
 use facebridge::wire::natnet::{
     frame_flags, Description, FrameRepr, Header, MarkerSetDesc, MessageId, ModelDefRepr, Name,
@@ -185,14 +185,14 @@ fn frames_before_any_version_are_dropped_and_counted() {
     let mut c = Client::new(ClientConfig::new(server(), multicast()), t0);
     assert!(matches!(
         c.handle_datagram(t0, from_data(), &frame(v3(), 1, 0)),
-        Datagram::Ignored
+        Datagram::Ignored(Ignored::NoVersion)
     ));
     assert_eq!(c.stats().frames_without_version, 1);
     // From some other host: ignored, counted.
     let other = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::new(127, 0, 0, 2), 1511));
     assert!(matches!(
         c.handle_datagram(t0, other, &server_info(v3(), true)),
-        Datagram::Ignored
+        Datagram::Ignored(Ignored::Foreign)
     ));
     assert_eq!(c.stats().foreign, 1);
     assert!(!c.is_connected());
@@ -355,7 +355,7 @@ fn malformed_datagrams_are_reported_not_fatal() {
     bad.truncate(bad.len() - 3);
     assert!(matches!(
         c.handle_datagram(t0, from_data(), &bad),
-        Datagram::Ignored
+        Datagram::Ignored(Ignored::Malformed { id: 7, .. })
     ));
     assert!(matches!(events(&mut c)[0], Event::Malformed { id: 7, .. }));
     assert!(matches!(

@@ -11,26 +11,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use facebridge::cli::replay::{replay, ReplayArgs, ReplayConfig};
+use facebridge::cli::replay::{replay, ReplayConfig};
 use facebridge::cli::run::RunArgs;
 use facebridge::pipeline::PacketKind;
 
 use common::capture::Capture;
-use common::sim_log::sim_take;
+use common::sim_log::{replay_max, sim_take};
 
 fn args(log: &Path, extra: &[String], bridge: RunArgs) -> ReplayConfig {
-    let mut a = ReplayArgs {
-        log: log.to_path_buf(),
-        speed: "max".into(),
-        looped: false,
-        from: None,
-        to: None,
-        fixed_clock: false,
-        log_command_port: 1510,
-        log_data_port: 1511,
-        channel: None,
-        bridge,
-    };
+    let mut a = replay_max(log, bridge);
     for e in extra {
         match e.as_str() {
             "--fixed-clock" => a.fixed_clock = true,

@@ -71,7 +71,11 @@ fn collect(reader: &mut SerialReader, n: usize, limit: Duration) -> Vec<Vec<u8>>
     while got.len() < n && Instant::now() < end {
         match reader.next_packet(&mut buf) {
             Ok(rx) => got.push(buf[..rx.len].to_vec()),
-            Err(SourceError::Timeout | SourceError::Io { retry: true, .. }) => {}
+            Err(
+                SourceError::Timeout
+                | SourceError::Rejected(_)
+                | SourceError::Io { retry: true, .. },
+            ) => {}
             Err(e) => panic!("unexpected source error {e}"),
         }
     }

@@ -205,8 +205,9 @@ fn binary_streams_to_a_pty_the_reader_opens() {
                 }
             }
             Err(SourceError::Timeout) => {}
-            // Garbage bursts are reported as retryable errors; the simulator exiting is a loss.
-            Err(SourceError::Io { retry: true, .. }) => {
+            // Garbage bursts are rejected frames (counted malformed by a pipeline); the
+            // simulator exiting is a loss.
+            Err(SourceError::Rejected(_) | SourceError::Io { retry: true, .. }) => {
                 if child.try_wait().unwrap().is_some() && got.last() == Some(&399) {
                     break;
                 }

@@ -53,17 +53,48 @@ pub struct ThreadCpu {
     pub runqueue_wait_us_per_frame: f64,
 }
 
-/// The pipeline's accounting for a phase (see `pipeline::Stats`).
+/// The *malformed* bucket by reason (`pipeline::MalformedReason`).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct MalformedCounts {
+    /// Cut short.
+    pub truncated: u64,
+    /// Did not fit the receive buffer.
+    pub too_large: u64,
+    /// Inconsistent lengths, counts, tags or checksums.
+    pub corrupt: u64,
+    /// A message or version the decoder does not handle.
+    pub unsupported: u64,
+    /// Well-formed but unusable (no version yet, no face marker set).
+    pub unusable: u64,
+    /// Unclassified.
+    pub other: u64,
+}
+
+/// The pipeline's accounting for a phase (see `pipeline::Counts`): every packet received is in
+/// exactly one of `control`, `unlabeled`, `foreign`, `malformed`, `duplicate`, `stale`,
+/// `superseded`, `late`, `failed`, `emitted`, `in_flight`.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct PipelineCounts {
-    /// Packets delivered by the source.
+    /// Packets delivered by the source (those it refused itself included).
     pub received: u64,
     /// Control packets.
     pub control: u64,
     /// Valid frames that arrived before the model definitions (not labelled, not solved).
     pub unlabeled: u64,
+    /// Packets from another sender than the server.
+    pub foreign: u64,
     /// Rejected packets.
     pub malformed: u64,
+    /// `malformed` by reason.
+    pub malformed_by: MalformedCounts,
+    /// Frames whose number was already taken in their stream epoch.
+    pub duplicate: u64,
+    /// Frames older than the newest taken in their stream epoch.
+    pub stale: u64,
+    /// Frames still in a ring or thread at the snapshot.
+    pub in_flight: u64,
+    /// Stream restarts (new epochs) detected.
+    pub epochs: u64,
     /// Frames replaced by a newer one.
     pub superseded: u64,
     /// Frames dropped at the deadline: the deadline misses.
@@ -84,12 +115,27 @@ pub struct PipelineCounts {
 
 impl PipelineCounts {
     /// From a pipeline snapshot.
-    pub fn of(s: &crate::pipeline::Stats) -> PipelineCounts {
+    pub fn of(s: &crate::pipeline::Counts) -> PipelineCounts {
+        use crate::pipeline::MalformedReason as R;
+        let m = |r: R| s.malformed_of(r);
         PipelineCounts {
             received: s.received,
             control: s.control,
             unlabeled: s.unlabeled,
+            foreign: s.foreign,
             malformed: s.malformed,
+            malformed_by: MalformedCounts {
+                truncated: m(R::Truncated),
+                too_large: m(R::TooLarge),
+                corrupt: m(R::Corrupt),
+                unsupported: m(R::Unsupported),
+                unusable: m(R::Unusable),
+                other: m(R::Other),
+            },
+            duplicate: s.duplicate,
+            stale: s.stale,
+            in_flight: s.in_flight,
+            epochs: s.epochs,
             superseded: s.superseded,
             late: s.late,
             late_at_pickup: s.late_at_pickup,

@@ -600,6 +600,12 @@ impl PacketSource for MemorySource {
             kind,
         })
     }
+
+    /// Each pass over the frames starts their numbers again: a new epoch.
+    fn epoch(&self) -> u64 {
+        let done = self.next.saturating_sub(self.control.len() + 1);
+        (done / self.frames.len().max(1)) as u64
+    }
 }
 
 /// Ends a source `duration` after its first packet (a looped replay never ends by itself).
@@ -618,6 +624,10 @@ impl<S: PacketSource> PacketSource for Timed<S> {
             return Err(SourceError::End);
         }
         self.inner.next_packet(buf)
+    }
+
+    fn epoch(&self) -> u64 {
+        self.inner.epoch()
     }
 }
 

@@ -45,7 +45,8 @@ use std::collections::HashMap;
 use std::fmt;
 
 use crate::pipeline::{
-    Decoded, FrameDecoder, FrameFull, Marker, MarkerFrame, Received, SourceTime, MAX_MARKERS,
+    Decoded, FrameDecoder, FrameFull, MalformedReason, Marker, MarkerFrame, Received, SourceTime,
+    MAX_MARKERS,
 };
 use crate::rig::Rig;
 use crate::wire::natnet::{
@@ -463,6 +464,17 @@ impl FrameDecoder for NatNetDecoder {
                 Ok(Decoded::Frame)
             }
             _ => Ok(Decoded::Control),
+        }
+    }
+
+    fn reason(&self, error: &DecodeError) -> MalformedReason {
+        match error {
+            DecodeError::Wire { error, .. } => super::source::malformed_reason(error),
+            DecodeError::NoVersion { .. }
+            | DecodeError::NoFaceSet { .. }
+            | DecodeError::MarkerSetMissing
+            | DecodeError::NoMappedMarkerSet
+            | DecodeError::TooManyMarkers { .. } => MalformedReason::Unusable,
         }
     }
 }

@@ -34,7 +34,7 @@ use crate::io::serial::{
     read_id_table, SerialConfig, SerialDecodeError, SerialDecoder, SerialOpenError, SerialReader,
     SerialStats,
 };
-use crate::pipeline::{Decoded, FrameDecoder, MarkerFrame, Received};
+use crate::pipeline::{Decoded, FrameDecoder, MalformedReason, MarkerFrame, Received};
 use crate::rig::Rig;
 
 /// Default line rate of `--serial` (the serial simulator's default; pseudo-terminals ignore it).
@@ -98,6 +98,14 @@ impl FrameDecoder for BridgeDecoder {
             BridgeDecoder::Serial(d) => {
                 d.decode(packet, rx, out).map_err(BridgeDecodeError::Serial)
             }
+        }
+    }
+
+    fn reason(&self, error: &BridgeDecodeError) -> MalformedReason {
+        match (self, error) {
+            (BridgeDecoder::NatNet(d), BridgeDecodeError::NatNet(e)) => d.reason(e),
+            (BridgeDecoder::Serial(d), BridgeDecodeError::Serial(e)) => d.reason(e),
+            _ => MalformedReason::Other,
         }
     }
 }

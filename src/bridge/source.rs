@@ -2,28 +2,39 @@
 //! pipeline's source trait.
 //!
 //! The driver does the conversation itself — connect, server info, model-definition requests,
-//! unicast keep-alives, silence timeout, reconnection — and consumes the control datagrams it
-//! needs. So that the [`super::NatNetDecoder`] stays a plain byte-stream decoder (the same on a
-//! live stream, a replayed capture and the simulator), this source hands it the control state
-//! the driver learnt as **re-emitted NatNet datagrams** of [`PacketKind::Command`]: a
-//! `NAT_SERVERINFO` after every server-info event and a `NAT_MODELDEF` after every new model
-//! generation, written with the wire codec's `emit` into the pipeline's buffer (control traffic:
-//! rare, may allocate). Frames are copied verbatim into the buffer with their receive stamp
-//! (`Instant` right after `recv`, converted to the pipeline clock).
+//! unicast keep-alives, silence timeout, reconnection. **Every datagram it receives becomes
+//! exactly one result of [`PacketSource::next_packet`]**, so the pipeline's buckets add up to
+//! what arrived on the sockets:
+//!
+//! * a frame the client validated → copied into the pipeline's buffer as [`PacketKind::Data`];
+//! * control traffic the client consumed (server info, model definitions, responses) → the same
+//!   datagram, copied as [`PacketKind::Command`], so the [`super::NatNetDecoder`] stays a plain
+//!   byte-stream decoder that learns version and labels from the stream itself, as on a
+//!   replayed capture or the simulator;
+//! * a datagram the client ignored → [`SourceError::Rejected`]: *foreign* (another sender),
+//!   *awaiting model definitions* (a frame before any version), or *malformed* with the codec's
+//!   error and its [`MalformedReason`] ([`malformed_reason`]).
+//!
+//! [`PacketSource::epoch`] is the client's reconnect count: a restarted server (frame numbers
+//! from scratch, a changed server info, silence) starts a new frame order in the pipeline.
 //!
 //! # Real-time contract
 //! Per frame: one bounded receive inside the driver (no allocation, see
 //! [`crate::io::natnet`]), one `memcpy` into the pipeline's buffer. The wait is at most
-//! [`NatNetSource::WAIT`], so the reader sees its stop flag at least that often.
+//! [`NatNetSource::WAIT`], so the reader sees its stop flag at least that often. Events are
+//! drained per packet (control traffic only: rare, may allocate in logging).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::io::natnet::{DriverConfig, NatNetDriver};
+use crate::io::natnet::{DriverConfig, NatNetDriver, Polled};
 use crate::io::udp::SocketError;
-use crate::natnet_client::Event;
-use crate::pipeline::{clock, PacketKind, PacketSource, Received, SourceError};
+use crate::natnet_client::{Event, Ignored};
+use crate::pipeline::{
+    clock, ErrorText, MalformedReason, PacketKind, PacketSource, Received, Rejected, SourceError,
+};
+use crate::wire::natnet::{Error as WireError, Section};
 
 /// Connection events counted by the source (readable from the control side).
 #[derive(Debug, Default)]
@@ -34,15 +45,38 @@ pub struct SourceCounters {
     pub model_defs: AtomicU64,
     /// Connections lost (silence, restart).
     pub disconnects: AtomicU64,
-    /// Datagrams the client could not decode (not seen by the pipeline's decoder).
+    /// Datagrams the client could not decode (also counted *malformed* by the pipeline).
     pub client_malformed: AtomicU64,
+}
+
+/// The *malformed* breakdown of a NatNet codec error (shared by the client's refusals and the
+/// decoder's).
+pub fn malformed_reason(error: &WireError) -> MalformedReason {
+    match *error {
+        // Shorter than its header's length: a datagram cut short on the way.
+        WireError::Truncated { .. } => MalformedReason::Truncated,
+        WireError::BadLength {
+            section: Section::Header,
+            expected,
+            actual,
+        } if actual < expected => MalformedReason::Truncated,
+        WireError::UnknownMessage(_)
+        | WireError::UnexpectedMessage { .. }
+        | WireError::UnsupportedVersion(_)
+        | WireError::UnknownDescription { .. } => MalformedReason::Unsupported,
+        WireError::BadLength { .. }
+        | WireError::BadCount { .. }
+        | WireError::BadEndTag { .. }
+        | WireError::TrailingBytes { .. }
+        | WireError::SectionSizeMismatch { .. }
+        | WireError::Unterminated { .. } => MalformedReason::Corrupt,
+        WireError::BufferTooSmall { .. } | WireError::TooLong { .. } => MalformedReason::Other,
+    }
 }
 
 /// The live NatNet source. See the module documentation.
 pub struct NatNetSource {
     driver: NatNetDriver,
-    server_info_due: bool,
-    model_def_due: bool,
     counters: Arc<SourceCounters>,
 }
 
@@ -54,8 +88,6 @@ impl NatNetSource {
     pub fn connect(config: DriverConfig) -> Result<NatNetSource, SocketError> {
         Ok(NatNetSource {
             driver: NatNetDriver::connect(config)?,
-            server_info_due: false,
-            model_def_due: false,
             counters: Arc::new(SourceCounters::default()),
         })
     }
@@ -76,12 +108,10 @@ impl NatNetSource {
                 Event::ServerInfo { version, .. } => {
                     tracing::info!(%version, "NatNet server connected");
                     self.counters.server_infos.fetch_add(1, Ordering::Relaxed);
-                    self.server_info_due = true;
                 }
                 Event::ModelDef { generation } => {
                     tracing::info!(generation, "NatNet model definitions");
                     self.counters.model_defs.fetch_add(1, Ordering::Relaxed);
-                    self.model_def_due = true;
                 }
                 Event::Disconnected(reason) => {
                     tracing::warn!(?reason, "NatNet server lost; reconnecting");
@@ -99,64 +129,54 @@ impl NatNetSource {
             }
         }
     }
-
-    /// Re-emits pending control state into `buf` (server info first: the model definitions
-    /// need its version).
-    fn control(&mut self, buf: &mut [u8]) -> Option<Result<Received, SourceError>> {
-        let client = self.driver.client();
-        let written = if self.server_info_due {
-            self.server_info_due = false;
-            client.server_info().map(|i| i.emit(buf))
-        } else if self.model_def_due {
-            self.model_def_due = false;
-            client.model_defs().map(|d| d.emit(buf))
-        } else {
-            return None;
-        };
-        match written? {
-            Ok(len) => Some(Ok(Received {
-                len,
-                recv_ns: clock::now_ns(),
-                kind: PacketKind::Command,
-            })),
-            Err(e) => {
-                tracing::error!("re-emitting NatNet control state: {e}");
-                Some(Err(SourceError::TooLarge { len: buf.len() }))
-            }
-        }
-    }
 }
 
 impl PacketSource for NatNetSource {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        self.drain_events();
-        if let Some(r) = self.control(buf) {
-            return r;
-        }
-        let got = match self.driver.poll(Self::WAIT) {
-            Ok(Some(frame)) => {
-                let n = frame.bytes.len();
-                match buf.get_mut(..n) {
-                    Some(dst) => {
-                        dst.copy_from_slice(frame.bytes);
-                        Ok(Received {
-                            len: n,
-                            recv_ns: clock::instant_ns(frame.at),
-                            kind: PacketKind::Data,
-                        })
-                    }
-                    None => Err(SourceError::TooLarge { len: n }),
-                }
+        let (bytes, at, kind) = match self.driver.poll_datagram(Self::WAIT) {
+            Ok(Polled::Frame(frame)) => (frame.bytes, frame.at, PacketKind::Data),
+            Ok(Polled::Control { bytes, at }) => (bytes, at, PacketKind::Command),
+            Ok(Polled::Ignored { why, .. }) => {
+                let rejected = match why {
+                    Ignored::Foreign => Rejected::Foreign,
+                    Ignored::NoVersion => Rejected::Unlabeled,
+                    Ignored::Malformed { id, error } => Rejected::Malformed {
+                        reason: malformed_reason(&error),
+                        error: ErrorText::of(&format_args!("NatNet message {id}: {error}")),
+                    },
+                };
+                self.drain_events();
+                return Err(SourceError::Rejected(rejected));
             }
-            Ok(None) => Err(SourceError::Timeout),
-            Err(e) => Err(SourceError::Io {
-                kind: e.source.kind(),
-                retry: e.retry_may_help(),
-            }),
+            Ok(Polled::Nothing) => {
+                self.drain_events();
+                return Err(SourceError::Timeout);
+            }
+            Err(e) => {
+                self.drain_events();
+                return Err(SourceError::Io {
+                    kind: e.source.kind(),
+                    retry: e.retry_may_help(),
+                });
+            }
         };
-        // A server info or model definition handled inside this poll goes out before the next
-        // frame.
+        let n = bytes.len();
+        let got = match buf.get_mut(..n) {
+            Some(dst) => {
+                dst.copy_from_slice(bytes);
+                Ok(Received {
+                    len: n,
+                    recv_ns: clock::instant_ns(at),
+                    kind,
+                })
+            }
+            None => Err(SourceError::TooLarge { len: n }),
+        };
         self.drain_events();
         got
+    }
+
+    fn epoch(&self) -> u64 {
+        self.driver.client().stats().reconnects
     }
 }

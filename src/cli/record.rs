@@ -414,7 +414,8 @@ pub fn record_serial(
             }
             // Timeouts, rejected frames and device losses: the reader counts them and
             // reconnects by itself.
-            Err(SourceError::Timeout | SourceError::TooLarge { .. }) => {}
+            Err(SourceError::Timeout | SourceError::TooLarge { .. } | SourceError::Rejected(_)) => {
+            }
             Err(SourceError::Io { retry: true, .. }) => {}
             Err(e) => return Err(CliError::runtime(format!("serial device {}: {e}", s.path))),
         }

@@ -10,6 +10,14 @@
 //!   `recv_ns`; OSC `sent_unix_ns` is the log's start plus it) and no deadline, so two replays
 //!   of one log write byte-identical OSC datagrams, JSON lines and OBJ files
 //!   (`tests/logs_determinism.rs`). Live runs never use this mode.
+//! * `--speed max` (without `--fixed-clock`): the log's own clock advances only as fast as the
+//!   bridge takes its frames, so by the log's clock no frame is ever late and none is overtaken
+//!   by a newer one: the pipeline runs lossless with no deadline (the process clock still stamps
+//!   every step, so latencies are measured) and every decoded frame is solved and sent
+//!   (`tests/logs_replay_speed.rs`). An explicit `--deadline-ms` keeps the live policy instead
+//!   (latest wins, that deadline from receive times). At `--speed N` packets arrive at the log's
+//!   spacing divided by N, so the `auto` deadline — one measured frame period — is the log's
+//!   period divided by N.
 //! * The decoder follows the log: NatNet when its packets are UDP datagrams, the serial decoder
 //!   (with `--serial-ids` / `[serial] ids`, like `run --serial`) when they are serial frames on
 //!   a `LINKTYPE_USER0` interface. A log holding both is refused (exit 2) with a message naming
@@ -67,7 +75,9 @@ pub struct ReplayArgs {
     #[arg(value_name = "LOG")]
     pub log: PathBuf,
 
-    /// Replay speed: 1 = as recorded, N = N times faster, `max` = back to back.
+    /// Replay speed: 1 = as recorded, N = N times faster, `max` = back to back at the bridge's
+    /// own pace, every frame solved and sent (with --deadline-ms: latest wins and that deadline
+    /// instead).
     #[arg(long, value_name = "1|N|max", default_value = "1")]
     pub speed: String,
 
@@ -118,6 +128,9 @@ pub struct ReplayConfig {
     pub bridge: BridgeConfig,
     /// The serial marker-id table for a serial log (`--serial-ids`, `[serial] ids`).
     pub serial_ids: Option<PathBuf>,
+    /// Back-pressure instead of latest-wins, no deadline (`--fixed-clock`, and `--speed max`
+    /// without `--deadline-ms`): every decoded frame is solved and sent.
+    pub lossless: bool,
 }
 
 fn seconds(flag: &str, s: f64) -> Result<Duration, CliError> {
@@ -175,11 +188,17 @@ impl ReplayArgs {
         let serial_ids = ids_flag.or_else(|| bridge.serial.as_ref().and_then(|s| s.ids.clone()));
         bridge.serial = None;
         if self.fixed_clock {
-            if let Some(d) = explicit_deadline.filter(|d| d != "none") {
+            if let Some(d) = explicit_deadline.as_deref().filter(|d| *d != "none") {
                 return Err(CliError::usage(format!(
                     "--deadline-ms {d}: a --fixed-clock replay has no deadline (frames are never dropped); leave it out or say `none`"
                 )));
             }
+            bridge.deadline = Deadline::None;
+        }
+        // At --speed max the log's clock is the bridge's pace: nothing is late by it.
+        let lossless =
+            self.fixed_clock || (matches!(speed, Speed::Max) && explicit_deadline.is_none());
+        if lossless {
             bridge.deadline = Deadline::None;
         }
         Ok(ReplayConfig {
@@ -203,6 +222,7 @@ impl ReplayArgs {
             },
             bridge,
             serial_ids,
+            lossless,
         })
     }
 }
@@ -289,13 +309,15 @@ pub fn replay(
     let per_pass = replay.packets_per_pass() as u64;
     let fixed = config.replay.clock == ReplayClock::Log;
     let mut pipeline = pipeline_config(&config.bridge);
+    if config.lossless || fixed {
+        pipeline.deadline = Deadline::None;
+        pipeline.lossless = true;
+    }
     if fixed {
         let from_ns = config
             .replay
             .from
             .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-        pipeline.deadline = Deadline::None;
-        pipeline.lossless = true;
         pipeline.clock = ClockMode::Fixed {
             unix_at_zero_ns: log.start_unix_ns().saturating_add(from_ns),
         };

@@ -280,20 +280,26 @@ pub(crate) fn stats_line(s: &Stats, prev_emitted: u64, dt: f64) -> String {
             s.latency.value_at_quantile(p) as f64 / 1e6
         }
     };
-    // NatNet frames before the first model definitions: valid, not usable yet (start of session).
-    let awaiting = match s.unlabeled {
-        0 => String::new(),
-        n => format!(" | awaiting model definitions {n}"),
-    };
+    // Every packet in exactly one bucket (they sum to `received`); the ones that are only
+    // ever non-zero for some sources are shown when they are.
+    let mut buckets = Vec::new();
+    for (name, n) in s.buckets() {
+        let always = matches!(
+            name,
+            "emitted" | "superseded" | "late" | "duplicate" | "stale" | "failed"
+        );
+        if name == "malformed" {
+            buckets.push(s.malformed_text());
+        } else if always || n > 0 {
+            buckets.push(format!("{} {n}", name.replace('_', " ")));
+        }
+    }
     format!(
-        "{fps:6.1} fps | latency p50 {:.2} ms p99 {:.2} ms | emitted {}{awaiting} | dropped: superseded {} late {} malformed {} failed {} | sink errors {}",
+        "{fps:6.1} fps | latency p50 {:.2} ms p99 {:.2} ms | received {}: {} | sink errors {}",
         q(0.5),
         q(0.99),
-        s.emitted,
-        s.superseded,
-        s.late,
-        s.malformed,
-        s.failed,
+        s.received,
+        buckets.join(", "),
         s.sink_errors
     )
 }

@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 use super::udp::{
     bind_receiver, Receiver, ReceiverConfig, SocketError, DEFAULT_RECV_BUFFER, MAX_DATAGRAM,
 };
-use crate::natnet_client::{Client, ClientConfig, Datagram, Event, Transport};
+use crate::natnet_client::{Client, ClientConfig, Datagram, Event, Ignored, Transport};
 use crate::wire::natnet::FrameView;
 
 /// The longest the driver waits on one socket while another may have traffic.
@@ -63,6 +63,31 @@ pub struct ReceivedFrame<'a> {
     pub from: SocketAddr,
     /// The raw datagram (for recording).
     pub bytes: &'a [u8],
+}
+
+/// What one [`NatNetDriver::poll_datagram`] brought: every datagram received is exactly one of
+/// the first three.
+#[derive(Debug, Clone, Copy)]
+pub enum Polled<'a> {
+    /// A validated frame.
+    Frame(ReceivedFrame<'a>),
+    /// Control traffic the client consumed (server info, model definitions, a response); the
+    /// datagram itself, for a decoder that follows the stream too.
+    Control {
+        /// The raw datagram.
+        bytes: &'a [u8],
+        /// Receive time.
+        at: Instant,
+    },
+    /// A datagram the client ignored, and why.
+    Ignored {
+        /// Why.
+        why: Ignored,
+        /// Receive time.
+        at: Instant,
+    },
+    /// Nothing arrived within the wait.
+    Nothing,
 }
 
 /// Owns the sockets and the client.
@@ -180,6 +205,14 @@ impl NatNetDriver {
     /// Returns a frame if one arrived; control traffic is handled inside (see
     /// [`NatNetDriver::poll_event`]).
     pub fn poll(&mut self, max_wait: Duration) -> Result<Option<ReceivedFrame<'_>>, SocketError> {
+        match self.poll_datagram(max_wait)? {
+            Polled::Frame(f) => Ok(Some(f)),
+            _ => Ok(None),
+        }
+    }
+
+    /// [`NatNetDriver::poll`], saying what became of a datagram that was not a frame.
+    pub fn poll_datagram(&mut self, max_wait: Duration) -> Result<Polled<'_>, SocketError> {
         let start = Instant::now();
         self.client.handle_timeout(start);
         self.flush(start)?;
@@ -221,7 +254,7 @@ impl NatNetDriver {
             let now = Instant::now();
             self.client.handle_timeout(now);
             self.flush(now)?;
-            return Ok(None);
+            return Ok(Polled::Nothing);
         };
         if r.truncated {
             tracing::warn!(from = %r.from, "datagram filled the {}-byte buffer and may be truncated", self.rx.len());
@@ -230,14 +263,14 @@ impl NatNetDriver {
         match self.client.handle_datagram(r.at, r.from, bytes) {
             Datagram::Frame(frame) => {
                 self.primary_is_data = on_data;
-                Ok(Some(ReceivedFrame {
+                Ok(Polled::Frame(ReceivedFrame {
                     frame,
                     at: r.at,
                     from: r.from,
                     bytes,
                 }))
             }
-            Datagram::Control | Datagram::Ignored => {
+            other => {
                 // Answer promptly (the model-definition request right after the server info);
                 // a changed data endpoint is followed at the start of the next poll.
                 let now = Instant::now();
@@ -246,7 +279,13 @@ impl NatNetDriver {
                         tracing::warn!("sending to NatNet server {dest}: {e}");
                     }
                 }
-                Ok(None)
+                Ok(match other {
+                    Datagram::Ignored(why) => Polled::Ignored { why, at: r.at },
+                    _ => Polled::Control {
+                        bytes: &self.rx[..r.len],
+                        at: r.at,
+                    },
+                })
             }
         }
     }

@@ -37,7 +37,8 @@
 //!
 //! The mesh description (`…/desc…`) goes out with the first frame and then every
 //! [`OscSinkConfig::description_interval`], so a renderer that joins late can map mesh chunks to
-//! vertex indices.
+//! vertex indices. The statistics message (`…/stats`, [`stats_values`]) goes out whenever the
+//! pipeline hands the sink its counters ([`Sink::stats`]).
 
 use std::fmt;
 use std::io;
@@ -46,7 +47,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::pipeline::{ClockMode, Sink, SinkError, SolvedFrame};
+use crate::pipeline::{ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame};
 use crate::wire::osc::{
     Datagrams, Description, FrameData, FramePacker, OscError, PackerConfig, PackerError,
 };
@@ -351,6 +352,31 @@ impl Sender {
     }
 }
 
+/// Values of the `…/stats` message (docs/osc.md), in order: `received`, the buckets of
+/// [`Counts::buckets`] (emitted, superseded, late, duplicate, stale, malformed, foreign,
+/// awaiting model definitions, control, failed, in flight; they sum to `received`), the
+/// malformed reasons of [`Counts::malformed_reasons`] (truncated, too large, corrupt,
+/// unsupported, unusable, other), then the stream restarts (epochs).
+pub const STATS_VALUES: usize = 1 + crate::pipeline::BUCKETS + MalformedReason::ALL.len() + 1;
+
+/// The `…/stats` values of `c` (see [`STATS_VALUES`]).
+pub fn stats_values(c: &Counts) -> [i64; STATS_VALUES] {
+    let v = |n: u64| i64::try_from(n).unwrap_or(i64::MAX);
+    let mut out = [0i64; STATS_VALUES];
+    out[0] = v(c.received);
+    let reasons = c.malformed_reasons();
+    let rest = c
+        .buckets()
+        .into_iter()
+        .chain(reasons)
+        .map(|(_, n)| v(n))
+        .chain([v(c.epochs)]);
+    for (o, x) in out[1..].iter_mut().zip(rest) {
+        *o = x;
+    }
+    out
+}
+
 /// The OSC encoder's view of a solved frame (`sent_unix_ns`: the wall-clock send time, from
 /// [`ClockMode::unix_ns`] — live or a replay's fixed clock).
 pub fn frame_data(frame: &SolvedFrame, sent_unix_ns: u64) -> FrameData<'_> {
@@ -465,6 +491,16 @@ fn finish(r: Result<u32, OscError>, failed: (u32, Option<io::ErrorKind>)) -> Res
 }
 
 impl Sink for OscSink {
+    fn stats(&mut self, counts: &Counts) -> Result<(), SinkError> {
+        let values = stats_values(counts);
+        let mut failed = (0u32, None);
+        let sender = &mut self.sender;
+        let r = self
+            .packer
+            .pack_stats(&values, &mut |b| sender.send_batch(b, &mut failed));
+        finish(r, failed)
+    }
+
     fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
         let due = match self.last_description_ns {
             None => true,

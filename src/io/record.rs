@@ -824,6 +824,10 @@ impl<S: PacketSource> PacketSource for Recording<S> {
             .record(self.channel, rx.kind, rx.recv_ns, &buf[..len]);
         Ok(rx)
     }
+
+    fn epoch(&self) -> u64 {
+        self.inner.epoch()
+    }
 }
 
 #[cfg(test)]

@@ -644,6 +644,11 @@ impl PacketSource for Replay {
             kind: p.kind,
         })
     }
+
+    /// Each loop pass starts the log's frame numbers again: a new epoch.
+    fn epoch(&self) -> u64 {
+        self.pass
+    }
 }
 
 fn scaled(ns: u64, speed: Speed) -> Duration {

@@ -9,9 +9,9 @@
 //! around the source logs, so a replayed log needs no COBS decoder and [`SerialDecoder`] sees the
 //! same bytes live and replayed; it checks them again, because a log on disk can be damaged.
 //! Rejected bytes never vanish: each rejected frame is counted in [`SerialStats`] and returned as
-//! an error ([`SourceError::TooLarge`] for an oversize run, [`SourceError::Io`] with
-//! `InvalidData` and `retry: true` for CRC, COBS and content errors), so the pipeline counts and
-//! reports it at its rate limit.
+//! [`SourceError::Rejected`] (malformed, with the error and its [`MalformedReason`]: an oversize
+//! run is *too large*, a CRC, COBS or content error *corrupt*), so the pipeline counts it in its
+//! *malformed* bucket and reports it at its rate limit.
 //!
 //! # Reconnection
 //!
@@ -49,8 +49,8 @@ use crossbeam_channel::Sender;
 use serialport::TTYPort;
 
 use crate::pipeline::{
-    clock, Decoded, FrameDecoder, FrameFull, Marker, MarkerFrame, PacketKind, PacketSource,
-    Received, SourceError,
+    clock, Decoded, ErrorText, FrameDecoder, FrameFull, MalformedReason, Marker, MarkerFrame,
+    PacketKind, PacketSource, Received, Rejected, SourceError,
 };
 use crate::wire::serial::{Accumulator, Counters, FeedResult, Packet, SerialError};
 
@@ -220,6 +220,8 @@ pub struct SerialReader {
     attempts: u32,
     stats: Arc<SerialStats>,
     events: Option<Sender<SerialEvent>>,
+    /// Device losses so far ([`PacketSource::epoch`]).
+    epoch: u64,
 }
 
 impl std::fmt::Debug for SerialReader {
@@ -283,6 +285,7 @@ impl SerialReader {
             attempts: 0,
             stats,
             events: None,
+            epoch: 0,
         }
     }
 
@@ -326,6 +329,7 @@ impl SerialReader {
 
     fn lost(&mut self, kind: ErrorKind) -> SourceError {
         self.port = None;
+        self.epoch += 1;
         self.start = 0;
         self.end = 0;
         self.stats.set_state(LinkState::Reconnecting);
@@ -399,13 +403,10 @@ impl PacketSource for SerialReader {
                     }
                     FeedResult::Error { error, remaining } => {
                         self.start = self.end - remaining.len();
-                        Some(Err(match error {
-                            SerialError::Oversize { len } => SourceError::TooLarge { len },
-                            _ => SourceError::Io {
-                                kind: ErrorKind::InvalidData,
-                                retry: true,
-                            },
-                        }))
+                        Some(Err(SourceError::Rejected(Rejected::Malformed {
+                            reason: serial_reason(&error),
+                            error: ErrorText::of(&format_args!("serial frame: {error}")),
+                        })))
                     }
                 };
                 self.stats.store(&self.acc.counters());
@@ -432,6 +433,11 @@ impl PacketSource for SerialReader {
             }
         }
     }
+
+    /// Device losses so far: a re-opened device's sequence numbers start a new epoch.
+    fn epoch(&self) -> u64 {
+        self.epoch
+    }
 }
 
 /// Why a serial packet could not become a [`MarkerFrame`].
@@ -453,6 +459,21 @@ impl std::fmt::Display for SerialDecodeError {
 }
 
 impl std::error::Error for SerialDecodeError {}
+
+/// The *malformed* breakdown of a serial framing or content error.
+pub fn serial_reason(error: &SerialError) -> MalformedReason {
+    match error {
+        SerialError::Truncated { .. } => MalformedReason::Truncated,
+        SerialError::Oversize { .. } => MalformedReason::TooLarge,
+        SerialError::UnsupportedVersion { .. } => MalformedReason::Unsupported,
+        SerialError::CrcMismatch { .. }
+        | SerialError::ReservedBits { .. }
+        | SerialError::TooManyMarkers { .. }
+        | SerialError::BadLength { .. }
+        | SerialError::Cobs { .. } => MalformedReason::Corrupt,
+        SerialError::BufferTooSmall { .. } => MalformedReason::Other,
+    }
+}
 
 /// No slot for this marker id.
 const UNMAPPED: u16 = u16::MAX;
@@ -583,6 +604,13 @@ impl FrameDecoder for SerialDecoder {
             .map_err(SerialDecodeError::Full)?;
         }
         Ok(Decoded::Frame)
+    }
+
+    fn reason(&self, error: &SerialDecodeError) -> MalformedReason {
+        match error {
+            SerialDecodeError::Wire(e) => serial_reason(e),
+            SerialDecodeError::Full(_) => MalformedReason::Unusable,
+        }
     }
 }
 

@@ -129,10 +129,29 @@ pub enum Event {
 pub enum Datagram<'a> {
     /// A validated frame of data, borrowed from the datagram.
     Frame(FrameView<'a>),
-    /// Control traffic, consumed (see the events).
+    /// Control traffic (server info, model definitions, responses), consumed (see the events);
+    /// the datagram is still the caller's to pass on.
     Control,
-    /// Not for us (other source, unknown id, undecodable, frame before any version): counted.
-    Ignored,
+    /// Not for us or not usable (other source, unknown id, undecodable, frame before any
+    /// version): counted, and why is returned so the caller can count it too.
+    Ignored(Ignored),
+}
+
+/// Why [`Client::handle_datagram`] ignored a datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ignored {
+    /// From an address other than the server's ([`ClientStats::foreign`]).
+    Foreign,
+    /// A frame before any version was known ([`ClientStats::frames_without_version`]).
+    NoVersion,
+    /// Not decodable ([`ClientStats::malformed`]): the message id from the header and the
+    /// codec's error.
+    Malformed {
+        /// The header's message id (`u16::MAX` when the datagram is too short for one).
+        id: u16,
+        /// What the codec found.
+        error: WireError,
+    },
 }
 
 /// Counters.
@@ -423,11 +442,18 @@ impl Client {
     ) -> Datagram<'a> {
         if from.ip() != IpAddr::V4(*self.config.server.ip()) {
             self.stats.foreign += 1;
-            return Datagram::Ignored;
+            return Datagram::Ignored(Ignored::Foreign);
         }
         let Some(raw_id) = Header::peek_id(bytes) else {
             self.stats.malformed += 1;
-            return Datagram::Ignored;
+            return Datagram::Ignored(Ignored::Malformed {
+                id: u16::MAX,
+                error: WireError::Truncated {
+                    section: crate::wire::natnet::Section::Header,
+                    at: 0,
+                    need: 4,
+                },
+            });
         };
         self.last_heard = Some(now);
         match MessageId::from_u16(raw_id) {
@@ -452,7 +478,7 @@ impl Client {
             Ok(_) => Datagram::Control,
             Err(error) => {
                 self.malformed(raw_id, error);
-                Datagram::Ignored
+                Datagram::Ignored(Ignored::Malformed { id: raw_id, error })
             }
         }
     }
@@ -465,13 +491,13 @@ impl Client {
     fn frame<'a>(&mut self, now: Instant, raw_id: u16, bytes: &'a [u8]) -> Datagram<'a> {
         let Some(version) = self.version else {
             self.stats.frames_without_version += 1;
-            return Datagram::Ignored;
+            return Datagram::Ignored(Ignored::NoVersion);
         };
         let frame = match FrameOfData::parse(bytes, version) {
             Ok(f) => f,
             Err(error) => {
                 self.malformed(raw_id, error);
-                return Datagram::Ignored;
+                return Datagram::Ignored(Ignored::Malformed { id: raw_id, error });
             }
         };
         let number = frame.frame_number();

@@ -69,7 +69,8 @@ pub use frame::{
 };
 pub use realtime::{Realtime, RealtimeStatus, SchedOutcome};
 pub use run::{ClockMode, Config, Deadline, Pipeline, PipelineError, Role, Stopper};
-pub use stats::{ErrorText, Event, Stats, ERROR_TEXT_LEN};
+pub use stats::{Counts, ErrorText, Event, MalformedReason, Stats, BUCKETS, ERROR_TEXT_LEN};
 pub use traits::{
-    Decoded, FrameDecoder, PacketKind, PacketSource, Received, Sink, SinkError, Solver, SourceError,
+    Decoded, FrameDecoder, PacketKind, PacketSource, Received, Rejected, Sink, SinkError, Solver,
+    SourceError,
 };

@@ -14,8 +14,10 @@ use ringbuf::{HeapCons, HeapProd, HeapRb};
 use super::clock;
 use super::frame::{MarkerFrame, SolvedFrame};
 use super::realtime::{Realtime, RealtimeStatus, SchedOutcome};
-use super::stats::{new_histogram, Counters, ErrorText, Event, RateLimit, Stats};
-use super::traits::{Decoded, FrameDecoder, PacketSource, Sink, Solver, SourceError};
+use super::stats::{new_histogram, Counters, ErrorText, Event, MalformedReason, RateLimit, Stats};
+use super::traits::{
+    Decoded, FrameDecoder, PacketSource, Rejected, Sink, SinkError, Solver, SourceError,
+};
 
 /// Which pipeline thread a [`Config::thread_hook`] is called on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -152,6 +154,10 @@ pub struct Config {
     /// thread applies it to itself before its first frame, falling back without failing when
     /// the process may not ([`super::realtime`]); [`Pipeline::realtime`] says what each got.
     pub realtime: Option<Realtime>,
+    /// A frame number more than this many frames below the newest one taken starts a new stream
+    /// epoch (a server that restarted numbering from scratch) instead of counting as stale;
+    /// smaller steps back are reordering. The NatNet client's rule, with its default (120).
+    pub restart_jump: u32,
 }
 
 impl Default for Config {
@@ -170,6 +176,7 @@ impl Default for Config {
             lossless: false,
             clock: ClockMode::Live,
             realtime: None,
+            restart_jump: 120,
         }
     }
 }
@@ -360,6 +367,7 @@ impl Pipeline {
                 hists: (new_histogram(), new_histogram()),
                 sched: sched_tx.clone(),
                 config: config.clone(),
+                started_ns: clock::now_ns(),
             };
             thread::Builder::new()
                 .name("facebridge-emitter".into())
@@ -555,6 +563,26 @@ fn report(events: &Sender<Event>, limit: &mut RateLimit, counters: &Counters, ev
     Counters::bump(&counters.events_suppressed);
 }
 
+/// Counts a failed sink call (one per failed send) and reports it.
+fn sink_failed(
+    events: &Sender<Event>,
+    limit: &mut RateLimit,
+    counters: &Counters,
+    sink: usize,
+    frame: u32,
+    error: SinkError,
+) {
+    counters
+        .sink_errors
+        .fetch_add(u64::from(error.failures.max(1)), Ordering::Release);
+    report(
+        events,
+        limit,
+        counters,
+        Event::SinkFailed { sink, frame, error },
+    );
+}
+
 /// Waits a little for the other side of a ring (lossless mode, and the hand-over at shutdown):
 /// a few rounds of busy-wait hints first (the other thread is usually mid-frame on the other
 /// core and done within microseconds), then 50 µs sleeps.
@@ -630,6 +658,103 @@ fn ewma(avg: u64, sample: u64) -> u64 {
     }
 }
 
+/// What [`OrderGate::check`] decided for a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Order {
+    /// Newer than every frame taken in its epoch: it goes on.
+    Newer,
+    /// The first frame of a new epoch (the source said so, or the number jumped far back): it
+    /// goes on, and the epoch is counted.
+    NewEpoch,
+    /// Its number was already taken in this epoch.
+    Duplicate,
+    /// Older than the newest frame taken in this epoch (and not a duplicate of one taken).
+    Stale,
+}
+
+/// Frame order per stream epoch, decided on the reader thread before a frame enters the ring:
+/// a frame goes on only if its number is newer than every number taken so far in its epoch, so
+/// the ring, the solver's latest-wins pick and every sink only ever see frame numbers that
+/// increase within an epoch (a reordered N−1 after N is stale; it never supersedes N).
+///
+/// Numbers compare in serial-number arithmetic (RFC 1982: the wrapping difference as `i32`), so
+/// NatNet's `i32` and serial `u32` counters may wrap. A 64-bit window of the numbers taken tells
+/// a duplicate from a stale frame. An epoch ends when the source says so
+/// ([`PacketSource::epoch`]) or when a number is more than [`Config::restart_jump`] below the
+/// newest; a straggler of the previous epoch that arrives after the jump is stale. A handful of
+/// integer operations, no allocation.
+#[derive(Debug, Default)]
+struct OrderGate {
+    source_epoch: u64,
+    /// The newest number taken in this epoch (`None`: no frame yet).
+    last: Option<u32>,
+    /// Bit `i`: number `last − i` was taken.
+    taken: u64,
+    /// The previous epoch's newest number (for its stragglers).
+    previous: Option<u32>,
+    restart_jump: u32,
+}
+
+impl OrderGate {
+    fn new(restart_jump: u32) -> Self {
+        OrderGate {
+            restart_jump,
+            ..OrderGate::default()
+        }
+    }
+
+    fn start(&mut self, frame: u32) {
+        self.previous = self.last;
+        self.last = Some(frame);
+        self.taken = 1;
+    }
+
+    fn check(&mut self, source_epoch: u64, frame: u32) -> Order {
+        if source_epoch != self.source_epoch {
+            self.source_epoch = source_epoch;
+            let had_frames = self.last.is_some();
+            self.start(frame);
+            return if had_frames {
+                Order::NewEpoch
+            } else {
+                Order::Newer
+            };
+        }
+        let Some(last) = self.last else {
+            self.start(frame);
+            return Order::Newer;
+        };
+        let step = frame.wrapping_sub(last) as i32;
+        if step > 0 {
+            let straggler = self.previous.is_some_and(|p| {
+                u32::try_from(step).is_ok_and(|s| s > self.restart_jump)
+                    && (0..=i64::from(self.restart_jump))
+                        .contains(&i64::from(p.wrapping_sub(frame) as i32))
+            });
+            if straggler {
+                return Order::Stale;
+            }
+            let step = step.unsigned_abs();
+            self.taken = if step >= 64 {
+                1
+            } else {
+                (self.taken << step) | 1
+            };
+            self.last = Some(frame);
+            return Order::Newer;
+        }
+        let back = step.unsigned_abs();
+        if back > self.restart_jump {
+            self.start(frame);
+            Order::NewEpoch
+        } else if back < 64 && (self.taken >> back) & 1 == 1 {
+            Order::Duplicate
+        } else {
+            Order::Stale
+        }
+    }
+}
+
 struct ReaderCtx<S, D> {
     flags: Arc<Flags>,
     counters: Arc<Counters>,
@@ -654,6 +779,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
         // so what the solver gets next is always the newest frame the reader has.
         let mut staged: Option<MarkerFrame> = None;
         let mut period = PeriodWindow::default();
+        let mut order = OrderGate::new(self.config.restart_jump);
         loop {
             if let Some(f) = staged.take() {
                 match self.in_prod.try_push(f) {
@@ -676,9 +802,23 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                     );
                     break;
                 }
+                Err(SourceError::Rejected(why)) => {
+                    Counters::bump(&self.counters.received);
+                    match why {
+                        Rejected::Foreign => Counters::bump(&self.counters.foreign),
+                        Rejected::Unlabeled => Counters::bump(&self.counters.unlabeled),
+                        Rejected::Malformed { reason, error } => {
+                            self.counters.bump_malformed(reason);
+                            let packet = self.counters.received.load(Ordering::Relaxed);
+                            let ev = Event::Malformed { packet, error };
+                            report(&self.events, &mut self.limit, &self.counters, ev);
+                        }
+                    }
+                    continue;
+                }
                 Err(e @ SourceError::TooLarge { .. }) => {
                     Counters::bump(&self.counters.received);
-                    Counters::bump(&self.counters.malformed);
+                    self.counters.bump_malformed(MalformedReason::TooLarge);
                     report(
                         &self.events,
                         &mut self.limit,
@@ -704,7 +844,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             Counters::bump(&self.counters.received);
             let packet_no = self.counters.received.load(Ordering::Relaxed);
             if rx.len > buf.len() {
-                Counters::bump(&self.counters.malformed);
+                self.counters.bump_malformed(MalformedReason::TooLarge);
                 let e = SourceError::TooLarge { len: rx.len };
                 report(
                     &self.events,
@@ -718,6 +858,18 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             frame.recv_ns = rx.recv_ns;
             match self.decoder.decode(&buf[..rx.len], &rx, &mut frame) {
                 Ok(Decoded::Frame) => {
+                    match order.check(self.source.epoch(), frame.frame) {
+                        Order::Newer => {}
+                        Order::NewEpoch => Counters::bump(&self.counters.epochs),
+                        Order::Duplicate => {
+                            Counters::bump(&self.counters.duplicate);
+                            continue;
+                        }
+                        Order::Stale => {
+                            Counters::bump(&self.counters.stale);
+                            continue;
+                        }
+                    }
                     frame.parsed_ns = self.config.clock.stamp(rx.recv_ns);
                     if let Some(period_ns) = period.push(rx.recv_ns) {
                         self.counters.period_ns.store(period_ns, Ordering::Relaxed);
@@ -761,7 +913,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                 Ok(Decoded::Control) => Counters::bump(&self.counters.control),
                 Ok(Decoded::Unlabeled) => Counters::bump(&self.counters.unlabeled),
                 Err(e) => {
-                    Counters::bump(&self.counters.malformed);
+                    self.counters.bump_malformed(self.decoder.reason(&e));
                     let error = ErrorText::of(&e);
                     report(
                         &self.events,
@@ -979,6 +1131,8 @@ struct EmitterCtx {
     hists: Hists,
     sched: Sender<(Role, SchedOutcome)>,
     config: Config,
+    /// [`clock::now_ns`] at spawn, for [`super::Counts::elapsed_ns`].
+    started_ns: u64,
 }
 
 impl EmitterCtx {
@@ -986,6 +1140,39 @@ impl EmitterCtx {
         // The return ring holds every slot, so this cannot fail; a failure would only shrink the
         // pool (the solver then counts frames it has no slot for).
         let _ = self.free_prod.try_push(f);
+    }
+
+    /// Hands the counters to every sink ([`Sink::stats`]).
+    fn send_stats(&mut self) {
+        let counts = self
+            .counters
+            .counts(clock::now_ns().saturating_sub(self.started_ns));
+        for (i, sink) in self.sinks.iter_mut().enumerate() {
+            if let Err(error) = sink.stats(&counts) {
+                sink_failed(&self.events, &mut self.limit, &self.counters, i, 0, error);
+            }
+        }
+    }
+
+    /// Every stats interval: the histogram copy for the control side and, on the live clock,
+    /// the counters for the sinks (a fixed-clock replay sends them once, at the end, so its
+    /// output does not depend on timing).
+    fn publish(&mut self, now: u64, last: &mut u64, interval_ns: u64) {
+        if now.saturating_sub(*last) < interval_ns {
+            return;
+        }
+        *last = now;
+        if let Ok((mut l, mut s)) = self.hist_blank.try_recv() {
+            l.reset();
+            s.reset();
+            // Equal bounds: `add` sums counts element-wise, no resize, cannot fail.
+            let _ = l.add(&self.hists.0);
+            let _ = s.add(&self.hists.1);
+            let _ = self.hist_tx.try_send((l, s));
+        }
+        if self.config.clock == ClockMode::Live {
+            self.send_stats();
+        }
     }
 
     fn run(mut self) -> Hists {
@@ -1009,20 +1196,14 @@ impl EmitterCtx {
                     break;
                 }
                 thread::park_timeout(self.config.idle_park);
+                self.publish(clock::now_ns(), &mut last_publish, interval_ns);
                 continue;
             };
             frame.sent_ns = self.config.clock.stamp(frame.recv_ns);
             for (i, sink) in self.sinks.iter_mut().enumerate() {
                 if let Err(error) = sink.emit(&frame) {
-                    self.counters
-                        .sink_errors
-                        .fetch_add(u64::from(error.failures.max(1)), Ordering::Release);
-                    let ev = Event::SinkFailed {
-                        sink: i,
-                        frame: frame.frame,
-                        error,
-                    };
-                    report(&self.events, &mut self.limit, &self.counters, ev);
+                    let (events, limit) = (&self.events, &mut self.limit);
+                    sink_failed(events, limit, &self.counters, i, frame.frame, error);
                 }
             }
             let done = clock::now_ns();
@@ -1038,18 +1219,10 @@ impl EmitterCtx {
                 );
             }
             self.recycle(frame);
-            if done.saturating_sub(last_publish) >= interval_ns {
-                last_publish = done;
-                if let Ok((mut l, mut s)) = self.hist_blank.try_recv() {
-                    l.reset();
-                    s.reset();
-                    // Equal bounds: `add` sums counts element-wise, no resize, cannot fail.
-                    let _ = l.add(&self.hists.0);
-                    let _ = s.add(&self.hists.1);
-                    let _ = self.hist_tx.try_send((l, s));
-                }
-            }
+            self.publish(done, &mut last_publish, interval_ns);
         }
+        // The final counters: every packet settled (the reader and solver are done).
+        self.send_stats();
         for (i, sink) in self.sinks.iter_mut().enumerate() {
             if let Err(error) = sink.finish() {
                 Counters::bump(&self.counters.sink_errors);

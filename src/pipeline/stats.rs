@@ -4,13 +4,14 @@
 //! asks for a [`Stats`] snapshot; the latency histograms belong to the emitter thread, which
 //! copies them into recycled histograms at a low rate (no allocation) for the control side.
 //!
-//! **Accounting invariant** (checked by `tests/pipeline_*.rs`): every packet the source delivered
-//! is counted exactly once as
-//! `received = control + unlabeled + malformed + superseded + late + failed + emitted +
-//! in_flight`, where `in_flight` is what sits in a ring or a thread at the moment of the snapshot
-//! (0 after [`super::Pipeline::stop`]). `control` (valid packets without a frame), `unlabeled`
-//! (valid frames the decoder cannot label yet) and `failed` (solver errors) extend the issue's
-//! list so that nothing is folded into another category.
+//! **Accounting invariant** (checked by `tests/pipeline_*.rs`): every packet the source received
+//! — including the ones the source itself refused, [`super::SourceError::Rejected`] — is counted
+//! exactly once, in one of the buckets of [`Stats::buckets`]:
+//! `received = control + unlabeled + foreign + malformed + duplicate + stale + superseded + late
+//! + failed + emitted + in_flight`, where `in_flight` is what sits in a ring or a thread at the
+//! moment of the snapshot (0 after [`super::Pipeline::stop`]). `malformed` is further split by
+//! [`MalformedReason`]. The periodic statistics line, the final summary, `bench`'s JSON and the
+//! OSC statistics message all print these same buckets.
 
 use std::fmt::{self, Write as _};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -18,6 +19,53 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use hdrhistogram::Histogram;
 
 use super::traits::{SinkError, SourceError};
+
+/// Why a packet was counted *malformed*: the breakdown of [`Stats::malformed`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MalformedReason {
+    /// The packet ended before its contents did (a datagram cut short on the way).
+    Truncated,
+    /// The packet did not fit the receive buffer (cut by the kernel or the source).
+    TooLarge,
+    /// Inconsistent lengths, counts, tags, checksums or framing (garbage, damage, the wrong
+    /// protocol version).
+    Corrupt,
+    /// A message, description or protocol version the decoder does not handle.
+    Unsupported,
+    /// Well-formed but unusable: before any server info (version unknown), model definitions
+    /// without a face marker set, more markers than a frame holds.
+    Unusable,
+    /// Anything a decoder does not classify.
+    Other,
+}
+
+impl MalformedReason {
+    /// Every reason, in the order they are printed.
+    pub const ALL: [MalformedReason; 6] = [
+        MalformedReason::Truncated,
+        MalformedReason::TooLarge,
+        MalformedReason::Corrupt,
+        MalformedReason::Unsupported,
+        MalformedReason::Unusable,
+        MalformedReason::Other,
+    ];
+
+    /// The name used in statistics lines, JSON and the OSC statistics message.
+    pub fn name(self) -> &'static str {
+        match self {
+            MalformedReason::Truncated => "truncated",
+            MalformedReason::TooLarge => "too_large",
+            MalformedReason::Corrupt => "corrupt",
+            MalformedReason::Unsupported => "unsupported",
+            MalformedReason::Unusable => "unusable",
+            MalformedReason::Other => "other",
+        }
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
 
 /// Shared frame counters. Outcome counters are bumped with `Release` after `received`, and a
 /// snapshot reads the outcomes before `received`, so a snapshot never sees more outcomes than
@@ -27,7 +75,12 @@ pub struct Counters {
     pub(crate) received: AtomicU64,
     pub(crate) control: AtomicU64,
     pub(crate) unlabeled: AtomicU64,
+    pub(crate) foreign: AtomicU64,
     pub(crate) malformed: AtomicU64,
+    pub(crate) malformed_by: [AtomicU64; MalformedReason::ALL.len()],
+    pub(crate) duplicate: AtomicU64,
+    pub(crate) stale: AtomicU64,
+    pub(crate) epochs: AtomicU64,
     pub(crate) superseded: AtomicU64,
     pub(crate) late: AtomicU64,
     pub(crate) late_at_pickup: AtomicU64,
@@ -46,28 +99,48 @@ impl Counters {
         c.fetch_add(1, Ordering::Release);
     }
 
-    /// Reads all counters into a snapshot (histograms are filled in by the caller).
-    pub(crate) fn snapshot(
-        &self,
-        elapsed_ns: u64,
-        latency: Histogram<u64>,
-        solve: Histogram<u64>,
-    ) -> Stats {
+    /// Counts one malformed packet: its reason first, then the total (a snapshot reads the
+    /// total last).
+    pub(crate) fn bump_malformed(&self, reason: MalformedReason) {
+        Self::bump(&self.malformed_by[reason.index()]);
+        Self::bump(&self.malformed);
+    }
+
+    /// Reads all counters (no allocation: the emitter sends them to its sinks).
+    pub(crate) fn counts(&self, elapsed_ns: u64) -> Counts {
         let get = |c: &AtomicU64| c.load(Ordering::Acquire);
         let control = get(&self.control);
         let unlabeled = get(&self.unlabeled);
+        let foreign = get(&self.foreign);
+        let malformed_by = std::array::from_fn(|i| get(&self.malformed_by[i]));
         let malformed = get(&self.malformed);
+        let duplicate = get(&self.duplicate);
+        let stale = get(&self.stale);
         let superseded = get(&self.superseded);
         let late = get(&self.late);
         let failed = get(&self.failed);
         let emitted = get(&self.emitted);
         let received = get(&self.received);
-        let done = control + unlabeled + malformed + superseded + late + failed + emitted;
-        Stats {
+        let done = control
+            + unlabeled
+            + foreign
+            + malformed
+            + duplicate
+            + stale
+            + superseded
+            + late
+            + failed
+            + emitted;
+        Counts {
             received,
             control,
             unlabeled,
+            foreign,
             malformed,
+            malformed_by,
+            duplicate,
+            stale,
+            epochs: get(&self.epochs),
             superseded,
             late,
             late_at_pickup: get(&self.late_at_pickup),
@@ -81,25 +154,51 @@ impl Counters {
             period_ns: get(&self.period_ns),
             deadline_ns: get(&self.deadline_ns),
             elapsed_ns,
+        }
+    }
+
+    /// Reads all counters into a snapshot (histograms are filled in by the caller).
+    pub(crate) fn snapshot(
+        &self,
+        elapsed_ns: u64,
+        latency: Histogram<u64>,
+        solve: Histogram<u64>,
+    ) -> Stats {
+        Stats {
+            counts: self.counts(elapsed_ns),
             latency,
             solve,
         }
     }
 }
 
-/// A snapshot of the pipeline's accounting; `Display` prints the one-line report the CLI shows
-/// periodically and at exit.
-#[derive(Debug, Clone)]
-pub struct Stats {
-    /// Packets delivered by the source.
+/// The pipeline's counters at one moment: every packet's bucket and the figures around them.
+/// `Copy` and allocation-free, so the emitter can hand it to its sinks ([`super::Sink::stats`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    /// Packets the source received, those it refused itself included
+    /// ([`super::SourceError::Rejected`]).
     pub received: u64,
     /// Valid packets that carried no frame (server info, model definitions).
     pub control: u64,
-    /// Valid frames the decoder could not label yet ([`super::Decoded::Unlabeled`]: NatNet
-    /// frames before the first model definitions). Shown as "awaiting model definitions".
+    /// Valid frames that cannot be used yet ([`super::Decoded::Unlabeled`], and
+    /// [`super::Rejected::Unlabeled`]: NatNet frames before the first server info or model
+    /// definitions). Shown as "awaiting model definitions".
     pub unlabeled: u64,
-    /// Packets the decoder rejected (or that did not fit the receive buffer).
+    /// Packets from an address other than the server's (refused by the NatNet client).
+    pub foreign: u64,
+    /// Packets the source or the decoder rejected, or that did not fit the receive buffer.
     pub malformed: u64,
+    /// `malformed` by reason, indexed like [`MalformedReason::ALL`].
+    pub malformed_by: [u64; MalformedReason::ALL.len()],
+    /// Frames whose number was already taken in this stream epoch (a duplicated datagram).
+    pub duplicate: u64,
+    /// Frames older than the newest frame already taken in this stream epoch (reordered, or
+    /// delayed): never solved, never sent, so no sink goes back in time.
+    pub stale: u64,
+    /// Stream epochs started after the first: server restarts, reconnects, replay loop passes
+    /// (a count of events, not a bucket).
+    pub epochs: u64,
     /// Frames replaced by a newer one before they were solved or sent (latest wins).
     pub superseded: u64,
     /// Frames dropped because their solve would finish, or did finish, past the deadline.
@@ -128,23 +227,80 @@ pub struct Stats {
     pub deadline_ns: u64,
     /// Time since the pipeline started.
     pub elapsed_ns: u64,
+}
+
+/// A snapshot of the pipeline's accounting ([`Counts`], which it dereferences to) with the
+/// latency histograms; `Display` prints the one-line report the CLI shows at exit.
+#[derive(Debug, Clone)]
+pub struct Stats {
+    /// The counters.
+    pub counts: Counts,
     /// Receive → all sinks done, ns.
     pub latency: Histogram<u64>,
     /// Solver pick-up → solve done, ns.
     pub solve: Histogram<u64>,
 }
 
-impl Stats {
-    /// Sum of the final outcomes plus `in_flight`; equals `received` when the books balance.
+impl std::ops::Deref for Stats {
+    type Target = Counts;
+    fn deref(&self) -> &Counts {
+        &self.counts
+    }
+}
+
+/// Number of buckets in [`Counts::buckets`].
+pub const BUCKETS: usize = 11;
+
+impl Counts {
+    /// Every packet's bucket, `(name, count)`, in the order they are printed; they sum to
+    /// `received` ([`Counts::accounted`]). The names are the JSON keys of `bench` and the labels
+    /// of the OSC statistics message (docs/osc.md).
+    pub fn buckets(&self) -> [(&'static str, u64); BUCKETS] {
+        [
+            ("emitted", self.emitted),
+            ("superseded", self.superseded),
+            ("late", self.late),
+            ("duplicate", self.duplicate),
+            ("stale", self.stale),
+            ("malformed", self.malformed),
+            ("foreign", self.foreign),
+            ("awaiting_model_definitions", self.unlabeled),
+            ("control", self.control),
+            ("failed", self.failed),
+            ("in_flight", self.in_flight),
+        ]
+    }
+
+    /// The malformed packets of one reason.
+    pub fn malformed_of(&self, reason: MalformedReason) -> u64 {
+        self.malformed_by[reason.index()]
+    }
+
+    /// `malformed` by reason, `(name, count)`.
+    pub fn malformed_reasons(&self) -> [(&'static str, u64); MalformedReason::ALL.len()] {
+        MalformedReason::ALL.map(|r| (r.name(), self.malformed_by[r.index()]))
+    }
+
+    /// Sum of the buckets, `in_flight` included; equals `received` when the books balance.
     pub fn accounted(&self) -> u64 {
-        self.control
-            + self.unlabeled
-            + self.malformed
-            + self.superseded
-            + self.late
-            + self.failed
-            + self.emitted
-            + self.in_flight
+        self.buckets().iter().map(|(_, n)| n).sum()
+    }
+
+    /// `malformed 12 [truncated 5, corrupt 7]`: the total with its non-zero reasons.
+    pub fn malformed_text(&self) -> String {
+        let mut s = format!("malformed {}", self.malformed);
+        let mut first = true;
+        for (name, n) in self.malformed_reasons() {
+            if n > 0 {
+                s.push_str(if first { " [" } else { ", " });
+                first = false;
+                let _ = write!(s, "{} {n}", name.replace('_', " "));
+            }
+        }
+        if !first {
+            s.push(']');
+        }
+        s
     }
 }
 
@@ -165,11 +321,16 @@ impl fmt::Display for Stats {
         if self.unlabeled > 0 {
             write!(f, "awaiting model definitions {}, ", self.unlabeled)?;
         }
+        f.write_str(&self.malformed_text())?;
+        if self.foreign > 0 {
+            write!(f, ", foreign source {}", self.foreign)?;
+        }
         write!(
             f,
-            "malformed {}), superseded {}, late {}, failed {}, emitted {}, in flight {}; \
+            "), duplicate {}, stale {}, superseded {}, late {}, failed {}, emitted {}, in flight {}; \
              source errors {}, sink errors {}; stream {:.1} Hz",
-            self.malformed,
+            self.duplicate,
+            self.stale,
             self.superseded,
             self.late,
             self.failed,
@@ -181,6 +342,9 @@ impl fmt::Display for Stats {
         )?;
         if self.deadline_ns != u64::MAX && self.deadline_ns != 0 {
             write!(f, ", deadline {:.0} µs", us(self.deadline_ns))?;
+        }
+        if self.epochs > 0 {
+            write!(f, ", stream restarts {}", self.epochs)?;
         }
         for (name, h) in [("latency", &self.latency), ("solve", &self.solve)] {
             if !h.is_empty() {

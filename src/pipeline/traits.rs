@@ -14,6 +14,7 @@
 use std::fmt;
 
 use super::frame::{MarkerFrame, SolvedFrame, SolvedLayout};
+use super::stats::{Counts, ErrorText, MalformedReason};
 
 /// Which channel a packet arrived on; NatNet unicast frames may arrive on the command socket as
 /// well as the data socket, so a decoder may care.
@@ -52,6 +53,10 @@ pub enum SourceError {
         /// Size of the packet that was cut, if known (else the buffer size).
         len: usize,
     },
+    /// A packet the source received and refused itself, before any decoder saw it (the NatNet
+    /// client's checks of sender and header, a serial frame's CRC): it is counted in its bucket
+    /// like a packet the decoder refused, so every received packet is in exactly one bucket.
+    Rejected(Rejected),
     /// An I/O error. `retry: true` means the reader should go on (the source reconnects by itself
     /// or the error was transient); `false` stops the pipeline.
     Io {
@@ -59,6 +64,23 @@ pub enum SourceError {
         kind: std::io::ErrorKind,
         /// Whether calling `next_packet` again can help.
         retry: bool,
+    },
+}
+
+/// Why a source refused a packet itself ([`SourceError::Rejected`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejected {
+    /// From an address other than the server's: counted *foreign*.
+    Foreign,
+    /// A valid frame that cannot be used yet (before the server info told the version, or
+    /// before the model definitions): counted *awaiting model definitions*.
+    Unlabeled,
+    /// Not a valid packet: counted *malformed* under `reason`; `error` says what was wrong.
+    Malformed {
+        /// The bucket's breakdown.
+        reason: MalformedReason,
+        /// The message, carried to the control side in an [`super::Event::Malformed`].
+        error: ErrorText,
     },
 }
 
@@ -70,6 +92,13 @@ impl fmt::Display for SourceError {
             SourceError::TooLarge { len } => {
                 write!(f, "packet of {len} bytes does not fit the receive buffer")
             }
+            SourceError::Rejected(Rejected::Foreign) => {
+                write!(f, "packet from a foreign source")
+            }
+            SourceError::Rejected(Rejected::Unlabeled) => {
+                write!(f, "frame before the server info or model definitions")
+            }
+            SourceError::Rejected(Rejected::Malformed { error, .. }) => write!(f, "{error}"),
             SourceError::Io { kind, retry } => write!(
                 f,
                 "source I/O error: {kind} ({})",
@@ -86,11 +115,23 @@ impl std::error::Error for SourceError {}
 pub trait PacketSource {
     /// Waits a bounded time for the next packet and copies it into `buf`.
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError>;
+
+    /// The stream epoch of the packet `next_packet` returned last: it changes when the source
+    /// knows its stream started over (the NatNet client reconnected to a restarted server, a
+    /// serial device was re-opened, a replay began a new loop pass). Frame numbers are only
+    /// compared within one epoch ([`super::Stats::stale`]); the pipeline also starts a new one
+    /// by itself when numbers jump far back. Read once per frame: keep it a field read.
+    fn epoch(&self) -> u64 {
+        0
+    }
 }
 
 impl<T: PacketSource + ?Sized> PacketSource for Box<T> {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
         (**self).next_packet(buf)
+    }
+    fn epoch(&self) -> u64 {
+        (**self).epoch()
     }
 }
 
@@ -124,6 +165,13 @@ pub trait FrameDecoder {
         rx: &Received,
         out: &mut MarkerFrame,
     ) -> Result<Decoded, Self::Error>;
+
+    /// The *malformed* bucket's breakdown for `error` ([`MalformedReason::Other`] unless the
+    /// decoder says better).
+    fn reason(&self, error: &Self::Error) -> MalformedReason {
+        let _ = error;
+        MalformedReason::Other
+    }
 }
 
 impl<T: FrameDecoder + ?Sized> FrameDecoder for Box<T> {
@@ -135,6 +183,9 @@ impl<T: FrameDecoder + ?Sized> FrameDecoder for Box<T> {
         out: &mut MarkerFrame,
     ) -> Result<Decoded, Self::Error> {
         (**self).decode(packet, rx, out)
+    }
+    fn reason(&self, error: &Self::Error) -> MalformedReason {
+        (**self).reason(error)
     }
 }
 
@@ -192,6 +243,15 @@ pub trait Sink {
     /// failure and carry on with the next frame.
     fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError>;
 
+    /// The pipeline's counters, every [`super::Config::stats_interval`] (live clock only) and
+    /// once more just before [`Sink::finish`], on the emitter thread: must not allocate or block.
+    /// A sink that carries statistics to its receiver (the OSC `…/stats` message) sends them;
+    /// the default does nothing.
+    fn stats(&mut self, counts: &Counts) -> Result<(), SinkError> {
+        let _ = counts;
+        Ok(())
+    }
+
     /// Called once when the pipeline stops (flush a file, say goodbye); may block briefly.
     fn finish(&mut self) -> Result<(), SinkError> {
         Ok(())
@@ -201,6 +261,9 @@ pub trait Sink {
 impl<T: Sink + ?Sized> Sink for Box<T> {
     fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
         (**self).emit(frame)
+    }
+    fn stats(&mut self, counts: &Counts) -> Result<(), SinkError> {
+        (**self).stats(counts)
     }
     fn finish(&mut self) -> Result<(), SinkError> {
         (**self).finish()

@@ -615,8 +615,13 @@ struct Addresses {
     desc_mask: String,
     desc_fp: String,
     desc_end: String,
+    stats: String,
     fp: Vec<String>,
 }
+
+/// Most values a `…/stats` message carries ([`FramePacker::pack_stats`]); the packer checks at
+/// set-up that a message this long fits a datagram.
+pub const MAX_STATS_VALUES: usize = 32;
 
 /// The mesh description a late-joining renderer needs to map mesh chunks to vertices.
 #[derive(Debug, Clone, Copy)]
@@ -640,6 +645,18 @@ pub struct FramePacker {
     fp_names: Vec<String>,
     buf: Vec<u8>,
     ends: Vec<usize>,
+}
+
+/// A [`Bundler`] over a packer's batch buffer, first restoring the capacity of `ends` (a clone
+/// of the packer has an empty one).
+fn batch_bundler<'b, 'o>(
+    buf: &'b mut [u8],
+    ends: &'b mut Vec<usize>,
+    config: &PackerConfig,
+    out: &'o mut dyn FnMut(Datagrams<'_>),
+) -> Bundler<'b, 'o> {
+    ends.reserve((buf.len() / MIN_DATAGRAM + 1).saturating_sub(ends.len()));
+    Bundler::new(buf, ends, config.max_datagram, config.timetag, out)
 }
 
 /// Fixed part of a `…/mesh` chunk message (everything but the blob payload).
@@ -681,6 +698,7 @@ impl FramePacker {
             desc_mask: format!("{p}/desc/mask"),
             desc_fp: format!("{p}/desc/fp"),
             desc_end: format!("{p}/desc/end"),
+            stats: format!("{p}/stats"),
             fp,
         };
         let points = vec![Vec3::ZERO; feature_points.len()];
@@ -695,6 +713,7 @@ impl FramePacker {
             ),
             message_len(&addr.desc_end, &[Arg::Int(0); 2]),
             message_len(&addr.mesh_end, &[Arg::Int(0); 3]),
+            message_len(&addr.stats, &[Arg::Long(0); MAX_STATS_VALUES]),
         ]
         .into_iter()
         .max()
@@ -840,6 +859,23 @@ impl FramePacker {
                 ],
             )?;
         }
+        Ok(b.finish())
+    }
+
+    /// Encodes the statistics message `…/stats` (docs/osc.md: one int64 per value, in the order
+    /// given; at most [`MAX_STATS_VALUES`], more are cut) into one datagram passed to `out`.
+    pub fn pack_stats(
+        &mut self,
+        values: &[i64],
+        out: &mut dyn FnMut(Datagrams<'_>),
+    ) -> Result<u32, OscError> {
+        let mut args = [Arg::Long(0); MAX_STATS_VALUES];
+        let n = values.len().min(MAX_STATS_VALUES);
+        for (a, &v) in args.iter_mut().zip(&values[..n]) {
+            *a = Arg::Long(v);
+        }
+        let mut b = batch_bundler(&mut self.buf, &mut self.ends, &self.config, out);
+        b.push(&self.addr.stats, &args[..n])?;
         Ok(b.finish())
     }
 

@@ -6,6 +6,8 @@
 use std::path::Path;
 use std::time::Duration;
 
+use facebridge::cli::replay::ReplayArgs;
+use facebridge::cli::run::RunArgs;
 use facebridge::io::record::{LogChannel, LogConfig, LogWriter, NatNetInterface};
 use facebridge::pipeline::PacketKind;
 use facebridge::sim::natnet::{ServerConfig, ServerCore, SimConfig, TICKS_PER_SECOND};
@@ -61,4 +63,21 @@ pub fn sim_take(path: &Path, frames: u64) {
             .unwrap();
     }
     w.into_inner().unwrap();
+}
+
+/// `facebridge replay LOG --speed max` with `bridge`'s flags, as a user types it (no
+/// `--fixed-clock`, the log's default ports).
+pub fn replay_max(log: &Path, bridge: RunArgs) -> ReplayArgs {
+    ReplayArgs {
+        log: log.to_path_buf(),
+        speed: "max".into(),
+        looped: false,
+        from: None,
+        to: None,
+        fixed_clock: false,
+        log_command_port: 1510,
+        log_data_port: 1511,
+        channel: None,
+        bridge,
+    }
 }

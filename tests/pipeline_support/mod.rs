@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use facebridge::pipeline::{
-    clock, Decoded, FrameDecoder, Marker, MarkerFrame, PacketKind, PacketSource, Received, Sink,
-    SinkError, SolvedFrame, SolvedLayout, Solver, SourceError,
+    clock, Counts, Decoded, ErrorText, FrameDecoder, MalformedReason, Marker, MarkerFrame,
+    PacketKind, PacketSource, Received, Rejected, Sink, SinkError, SolvedFrame, SolvedLayout,
+    Solver, SourceError,
 };
 use glam::Vec3;
 
@@ -17,12 +18,34 @@ pub fn packet(frame: u32) -> [u8; 4] {
     frame.to_le_bytes()
 }
 
-/// A source fed by the test through a channel; ends when the sender is dropped.
+/// A packet [`ChannelSource`] refuses itself, as a NatNet client does: `b'f'` foreign,
+/// `b'u'` a frame before the server info, `b't'` a truncated datagram (malformed).
+pub fn rejected(kind: u8) -> Vec<u8> {
+    vec![0xEE, kind, 0]
+}
+
+fn rejection(p: &[u8]) -> Option<Rejected> {
+    match p {
+        [0xEE, b'f', 0] => Some(Rejected::Foreign),
+        [0xEE, b'u', 0] => Some(Rejected::Unlabeled),
+        [0xEE, b't', 0] => Some(Rejected::Malformed {
+            reason: MalformedReason::Truncated,
+            error: ErrorText::of(&"datagram cut short"),
+        }),
+        _ => None,
+    }
+}
+
+/// A source fed by the test through a channel; ends when the sender is dropped. Packets made
+/// by [`rejected`] come out as [`SourceError::Rejected`].
 pub struct ChannelSource(pub Receiver<Vec<u8>>);
 
 impl PacketSource for ChannelSource {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
         match self.0.recv_timeout(Duration::from_millis(5)) {
+            Ok(p) if rejection(&p).is_some() => Err(SourceError::Rejected(
+                rejection(&p).unwrap_or(Rejected::Foreign),
+            )),
             Ok(p) => {
                 let len = p.len().min(buf.len());
                 buf[..len].copy_from_slice(&p[..len]);
@@ -233,6 +256,21 @@ impl Sink for RecordSink {
         assert!(frame.solved_ns <= frame.deformed_ns);
         assert!(frame.deformed_ns <= frame.sent_ns);
         self.frames.lock().unwrap().push(frame.frame);
+        Ok(())
+    }
+}
+
+/// Keeps every [`Counts`] the pipeline hands its sinks ([`Sink::stats`]).
+pub struct CountsSink {
+    pub counts: Arc<Mutex<Vec<Counts>>>,
+}
+
+impl Sink for CountsSink {
+    fn emit(&mut self, _: &SolvedFrame) -> Result<(), SinkError> {
+        Ok(())
+    }
+    fn stats(&mut self, counts: &Counts) -> Result<(), SinkError> {
+        self.counts.lock().unwrap().push(*counts);
         Ok(())
     }
 }
