@@ -22,14 +22,16 @@ const LAYOUT: SolvedLayout = SolvedLayout {
 
 /// Plays `(epoch, frame)` pairs: each frame as a [`packet`], the source's epoch as given.
 struct EpochSource {
-    script: std::vec::IntoIter<(u64, u32)>,
+    script: Vec<(u64, u32)>,
+    next: usize,
     epoch: u64,
 }
 
 impl EpochSource {
     fn new(script: &[(u64, u32)]) -> Self {
         EpochSource {
-            script: script.to_vec().into_iter(),
+            script: script.to_vec(),
+            next: 0,
             epoch: 0,
         }
     }
@@ -37,7 +39,8 @@ impl EpochSource {
 
 impl PacketSource for EpochSource {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        let (epoch, frame) = self.script.next().ok_or(SourceError::End)?;
+        let (epoch, frame) = *self.script.get(self.next).ok_or(SourceError::End)?;
+        self.next += 1;
         self.epoch = epoch;
         buf[..4].copy_from_slice(&packet(frame));
         Ok(Received {

@@ -67,6 +67,8 @@ pub struct ReceivedFrame<'a> {
 
 /// What one [`NatNetDriver::poll_datagram`] brought: every datagram received is exactly one of
 /// the first three.
+// The frame view is the big variant and the common one; boxing it would allocate per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum Polled<'a> {
     /// A validated frame.

@@ -7,8 +7,8 @@
 //! **Accounting invariant** (checked by `tests/pipeline_*.rs`): every packet the source received
 //! — including the ones the source itself refused, [`super::SourceError::Rejected`] — is counted
 //! exactly once, in one of the buckets of [`Stats::buckets`]:
-//! `received = control + unlabeled + foreign + malformed + duplicate + stale + superseded + late
-//! + failed + emitted + in_flight`, where `in_flight` is what sits in a ring or a thread at the
+//! `received = control + unlabeled + foreign + malformed + duplicate + stale + superseded +
+//! late + failed + emitted + in_flight`, where `in_flight` is what sits in a ring or a thread at the
 //! moment of the snapshot (0 after [`super::Pipeline::stop`]). `malformed` is further split by
 //! [`MalformedReason`]. The periodic statistics line, the final summary, `bench`'s JSON and the
 //! OSC statistics message all print these same buckets.
