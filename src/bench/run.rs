@@ -705,7 +705,6 @@ fn throughput_phase(
         true => BenchError::Config(format!("throughput: {e}")),
         false => rt("bridge (throughput)")(&e),
     };
-    let started = Instant::now();
     let (source_name, b) = match log {
         Some(log) => {
             let name = format!(
@@ -744,6 +743,9 @@ fn throughput_phase(
             ("simulator frames from memory".to_owned(), b)
         }
     };
+    // The source's clock starts at its first packet, once the bridge is set up (loading and
+    // clustering the rigs takes longer than a short phase in a debug build on a busy machine).
+    let started = Instant::now();
     let realtime = b.pipeline.realtime();
     // Sample CPU once the threads have recorded their ids (after a tenth of the phase), and
     // again at nine tenths, before the source ends (afterwards the threads, and their /proc

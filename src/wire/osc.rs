@@ -621,7 +621,7 @@ struct Addresses {
 
 /// Most values a `…/stats` message carries ([`FramePacker::pack_stats`]); the packer checks at
 /// set-up that a message this long fits a datagram.
-pub const MAX_STATS_VALUES: usize = 32;
+pub const MAX_STATS_VALUES: usize = 24;
 
 /// The mesh description a late-joining renderer needs to map mesh chunks to vertices.
 #[derive(Debug, Clone, Copy)]
