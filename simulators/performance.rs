@@ -22,6 +22,10 @@
 //!   mesh coordinates) and `τ(t)` a translation of ≤ ~1.5 cm; both are sums of sines like the
 //!   weights. With head motion off, `R = I` and `T = placement` (default `(0, 1.6, 0)` m: a
 //!   standing actor's head).
+//! * **performer** ([`PerformanceConfig::performer`]): the rig's own face, or another face made
+//!   from it by a seeded warp `W` of its proportions ([`super::performer`]): the markers become
+//!   `W(p_i)` before the head pose, so a marker's displacement is the warp's image of the rig's
+//!   displacement; the weights (the truth on the rig as avatar) do not change.
 //! * **noise**: i.i.d. Gaussian per axis, σ = [`PerformanceConfig::noise_mm`].
 //! * **occlusion**: per-marker dropout *runs*. Time is cut into slots of `2·L_max` frames
 //!   (`L_max` = 0.2 s of frames); in each slot a marker starts, with probability `q`, one run at
@@ -43,6 +47,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{EulerRot, Quat, Vec3};
 
+use super::performer::{Performer, Warp};
 use super::rng::{self, SplitMix64};
 use crate::rig::blendshapes::{BlendError, BlendshapeLoadError};
 use crate::rig::{Blendshapes, Rig, RigError};
@@ -73,6 +78,8 @@ mod purpose {
 pub struct PerformanceConfig {
     /// Seed of every random draw (phases, blinks, noise, occlusions).
     pub seed: u64,
+    /// Whose face performs: the rig's own, or a warped one (another person).
+    pub performer: Performer,
     /// Frame rate, Hz: frame `n` is at `t = n / rate_hz` seconds.
     pub rate_hz: f64,
     /// Small rigid head rotations and translations on top of the expressions.
@@ -91,6 +98,7 @@ impl Default for PerformanceConfig {
     fn default() -> Self {
         PerformanceConfig {
             seed: 1,
+            performer: Performer::Rig,
             rate_hz: 240.0,
             head_motion: false,
             noise_mm: 0.0,
@@ -107,7 +115,8 @@ pub struct MarkerSample {
     /// What a mocap system would report: `truth` plus noise (metres, mocap space). Meaningless
     /// when `occluded`.
     pub position: Vec3,
-    /// The exact marker position (metres, mocap space), noise-free, also when occluded.
+    /// The exact marker position on the performer's face (metres, mocap space), noise-free,
+    /// also when occluded.
     pub truth: Vec3,
     /// The marker is not seen this frame.
     pub occluded: bool,
@@ -277,6 +286,7 @@ pub struct Performance {
     loop_frames: u64,
     occ_run_max: u64,
     occ_start_p: f64,
+    warp: Option<Warp>,
     local: Vec<Vec3>,
 }
 
@@ -371,7 +381,16 @@ impl Performance {
         let drives = shapes.names().map(drive_for).collect();
         let vertex_ids = rig.fp_vertices();
         let neutral = rig.mesh.positions.clone();
-        let neutral_markers = vertex_ids.iter().map(|&v| neutral[v as usize]).collect();
+        let rig_markers: Vec<Vec3> = vertex_ids.iter().map(|&v| neutral[v as usize]).collect();
+        let warp = match config.performer {
+            Performer::Rig => None,
+            Performer::Warp { seed } => Some(Warp::new(seed, &rig_markers)),
+        };
+        let neutral_markers = match &warp {
+            None => rig_markers,
+            Some(w) => rig_markers.iter().map(|&p| w.apply(p)).collect(),
+        };
+
         let loop_frames = ((config.loop_seconds * config.rate_hz).round() as u64).max(1);
         let occ_run_max = ((OCCLUSION_RUN_MAX_S * config.rate_hz).round() as u64).max(1);
         let mean_run = (occ_run_max as f64 + 1.0) / 2.0;
@@ -391,6 +410,7 @@ impl Performance {
             loop_frames,
             occ_run_max,
             occ_start_p,
+            warp,
             config,
         })
     }
@@ -426,7 +446,8 @@ impl Performance {
         &self.vertex_ids
     }
 
-    /// Neutral marker positions in the mesh frame (metres), before head placement.
+    /// Neutral marker positions in the mesh frame (metres), before head placement: the
+    /// performer's own (warped, for [`Performer::Warp`]).
     pub fn neutral_markers(&self) -> &[Vec3] {
         &self.neutral_markers
     }
@@ -439,6 +460,11 @@ impl Performance {
     /// Number of blendshapes (length of the weight vector).
     pub fn shape_count(&self) -> usize {
         self.shapes.len()
+    }
+
+    /// The performer's warp (`None`: the rig's own face).
+    pub fn warp(&self) -> Option<&Warp> {
+        self.warp.as_ref()
     }
 
     /// Frames after which the performance repeats.
@@ -537,7 +563,7 @@ impl Performance {
         self.shapes
             .sample_into(weights, &self.vertex_ids, &self.neutral, out)?;
         for p in out.iter_mut() {
-            *p = pose.apply(*p);
+            *p = pose.apply(self.performer_point(*p));
         }
         Ok(())
     }
@@ -555,12 +581,14 @@ impl Performance {
             .sample_into(weights, &self.vertex_ids, &self.neutral, &mut self.local)
             .is_err()
         {
-            self.local.copy_from_slice(&self.neutral_markers);
+            for (l, &v) in self.local.iter_mut().zip(&self.vertex_ids) {
+                *l = self.neutral[v as usize];
+            }
         }
         let pose = self.head_pose(frame);
         let sigma = f64::from(self.config.noise_mm) * 1e-3;
         for (i, (o, &p)) in out.iter_mut().zip(&self.local).enumerate() {
-            let truth = pose.apply(p);
+            let truth = pose.apply(self.performer_point(p));
             let mut position = truth;
             if sigma > 0.0 {
                 let m = i as u64;
@@ -575,6 +603,16 @@ impl Performance {
                 truth,
                 occluded: self.occluded(frame, i),
             };
+        }
+    }
+}
+
+impl Performance {
+    /// A point of the rig's face (mesh frame) on the performer's face.
+    fn performer_point(&self, p: Vec3) -> Vec3 {
+        match &self.warp {
+            None => p,
+            Some(w) => w.apply(p),
         }
     }
 }

@@ -31,6 +31,7 @@ use clap::Args;
 use serialport::{SerialPort, TTYPort};
 
 use crate::sim::performance::{MarkerSample, Performance, PerformanceConfig, PerformanceError};
+use crate::sim::performer::Performer;
 use crate::sim::rng::{self, SplitMix64};
 use crate::wire::serial::{FrameRepr, MarkerRecord, MAX_MARKERS, MAX_WIRE_LEN};
 
@@ -312,6 +313,11 @@ pub struct SerialArgs {
     /// Seed of the performance and of the fault injection.
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub seed: u64,
+    /// Whose face performs: `rig` (the rig's own face) or `warp:SEED` (another person: the
+    /// rig's face with width, height and depth changed by up to ±15 % and a few 1 cm bumps,
+    /// seeded; expressions warped alike, the blendshape weights — the truth — unchanged).
+    #[arg(long, value_name = "rig|warp:SEED", default_value = "rig")]
+    pub performer: Performer,
     /// Add small rigid head rotations and translations.
     #[arg(long)]
     pub head_motion: bool,
@@ -363,6 +369,7 @@ impl SerialArgs {
         }
         let config = PerformanceConfig {
             seed: self.seed,
+            performer: self.performer,
             rate_hz: self.rate,
             head_motion: self.head_motion,
             noise_mm: self.noise_mm,

@@ -8,6 +8,7 @@ use facebridge::rig::{Blendshapes, Rig};
 use facebridge::sim::performance::{
     HeadPose, MarkerSample, Performance, PerformanceConfig, PerformanceError,
 };
+use facebridge::sim::performer::{Performer, MAX_SCALE};
 use glam::{Quat, Vec3};
 
 fn rig() -> &'static Rig {
@@ -331,4 +332,134 @@ fn bad_values_are_refused_naming_the_field() {
         missing.to_string().contains("/nonexistent/rig.toml"),
         "{missing}"
     );
+}
+
+fn warped(seed: u64) -> PerformanceConfig {
+    PerformanceConfig {
+        performer: Performer::Warp { seed },
+        ..busy(seed)
+    }
+}
+
+/// Another person's face: the same expressions (weights, head, occlusions) as the rig's own
+/// performance, markers on a face of other proportions, and each marker's motion the warp's
+/// image of the rig's motion.
+#[test]
+fn a_warped_performer_is_another_face_making_the_same_expressions() {
+    let own = perf(busy(9));
+    let other = perf(warped(9));
+    let w = other.warp().expect("warp:9 warps");
+    assert!(own.warp().is_none());
+    // Proportions really differ, within the stated bounds.
+    let s = w.scale();
+    assert!(
+        (s - Vec3::ONE).abs().max_element() <= MAX_SCALE + 1e-6,
+        "{s}"
+    );
+    assert!((s - Vec3::ONE).abs().max_element() > 0.02, "{s}");
+    assert_ne!(perf(warped(10)).warp().unwrap().scale(), s);
+    // Same truth: weights and head pose are the rig performance's.
+    let (mut wa, mut wb) = (vec![0.0f32; 10], vec![0.0f32; 10]);
+    for frame in [0u64, 700, 9_999] {
+        own.weights_into(frame, &mut wa);
+        other.weights_into(frame, &mut wb);
+        assert_eq!(wa, wb, "frame {frame}");
+        assert_eq!(own.head_pose(frame), other.head_pose(frame));
+    }
+    // Neutral markers are W(rig neutral); markers of any expression are W(rig markers).
+    let rest = HeadPose {
+        rotation: Quat::IDENTITY,
+        translation: Vec3::ZERO,
+    };
+    let mut rig_m = vec![Vec3::ZERO; 33];
+    let mut per_m = vec![Vec3::ZERO; 33];
+    let jaw = {
+        let mut x = vec![0.0f32; 10];
+        x[6] = 1.0;
+        x
+    };
+    own.markers_for(&jaw, &rest, &mut rig_m).unwrap();
+    other.markers_for(&jaw, &rest, &mut per_m).unwrap();
+    let mut largest_change = 0.0f32;
+    for i in 0..33 {
+        let n_rig = own.neutral_markers()[i];
+        let n_per = other.neutral_markers()[i];
+        assert!((n_per - w.apply(n_rig)).length() < 1e-7, "marker {i}");
+        assert!((per_m[i] - w.apply(rig_m[i])).length() < 1e-7, "marker {i}");
+        largest_change = largest_change.max((n_per - n_rig).length());
+        // The displacement is the warp's image of the rig's displacement: to first order J·d
+        // (the bumps curve over the 4 cm a jaw opening moves the chin, hence the slack).
+        let d_rig = rig_m[i] - n_rig;
+        let d_per = per_m[i] - n_per;
+        let linear = w.jacobian(n_rig) * d_rig;
+        assert!(
+            (d_per - linear).length() < 0.15 * d_rig.length() + 2e-4,
+            "marker {i}: {d_per} vs J·d = {linear}"
+        );
+    }
+    // Several millimetres to a couple of centimetres: another face, not noise.
+    assert!((0.005..0.03).contains(&largest_change), "{largest_change}");
+    // The streamed truth is on the performer's face.
+    let mut o = perf(warped(9));
+    let mut model = vec![Vec3::ZERO; 33];
+    other.weights_into(1234, &mut wb);
+    other
+        .markers_for(&wb, &other.head_pose(1234), &mut model)
+        .unwrap();
+    for (m, s) in model.iter().zip(samples(&mut o, 1234)) {
+        assert_eq!(*m, s.truth);
+    }
+}
+
+/// The warp keeps a plausible face: smooth and orientation-preserving on every vertex of the
+/// ICT face, and the landmarks keep their layout (forehead over nose over lips over chin, left
+/// on the left, lids apart, lips in order).
+#[test]
+fn warped_faces_stay_plausible() {
+    let idx = |n: &str| rig().fp_index(n).unwrap();
+    for seed in 0..8 {
+        let p = perf(warped(seed));
+        let w = p.warp().unwrap();
+        let mut min_det = f32::INFINITY;
+        let mut max_det = 0.0f32;
+        for &v in rig().mask.iter().step_by(7) {
+            let d = w.jacobian(rig().mesh.positions[v as usize]).determinant();
+            min_det = min_det.min(d);
+            max_det = max_det.max(d);
+        }
+        assert!(
+            min_det > 0.5 && max_det < 2.0,
+            "seed {seed}: det J in [{min_det}, {max_det}]"
+        );
+        let m = p.neutral_markers();
+        let y = |n: &str| m[idx(n)].y;
+        let order = [
+            "ForeheadC",
+            "NoseBridge",
+            "NoseTip",
+            "NoseBase",
+            "UpperLipC",
+            "LowerLipC",
+            "Chin",
+        ];
+        for pair in order.windows(2) {
+            assert!(y(pair[0]) > y(pair[1]), "seed {seed}: {pair:?}");
+        }
+        assert!(
+            y("UpperLidL") > y("LowerLidL") && y("UpperLidR") > y("LowerLidR"),
+            "seed {seed}"
+        );
+        for side in [
+            "Forehead",
+            "Temple",
+            "Cheek",
+            "Jaw",
+            "MouthCorner",
+            "UpperLid",
+            "BrowOuter",
+        ] {
+            let (l, r) = (m[idx(&format!("{side}L"))], m[idx(&format!("{side}R"))]);
+            assert!(l.x > 0.0 && r.x < 0.0, "seed {seed}: {side} {l} {r}");
+        }
+    }
 }

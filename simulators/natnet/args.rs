@@ -8,6 +8,7 @@ use clap::{Args, ValueEnum};
 
 use super::{OcclusionStyle, SimConfig, SimError, SimServer, SimStats, Transport, DEFAULT_GROUP};
 use crate::sim::performance::PerformanceConfig;
+use crate::sim::performer::Performer;
 use crate::wire::natnet::Version;
 
 /// How occluded markers appear in the labeled-marker list.
@@ -66,6 +67,11 @@ pub struct NatnetArgs {
     /// Seed of the performance (expression phases, blinks, noise, occlusions).
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub seed: u64,
+    /// Whose face performs: `rig` (the rig's own face) or `warp:SEED` (another person: the
+    /// rig's face with width, height and depth changed by up to ±15 % and a few 1 cm bumps,
+    /// seeded; expressions warped alike, the blendshape weights — the truth — unchanged).
+    #[arg(long, value_name = "rig|warp:SEED", default_value = "rig")]
+    pub performer: Performer,
     /// Add small rigid head rotations and translations.
     #[arg(long)]
     pub head_motion: bool,
@@ -161,6 +167,7 @@ impl NatnetArgs {
             data_port: self.data_port,
             performance: PerformanceConfig {
                 seed: self.seed,
+                performer: self.performer,
                 rate_hz: self.rate,
                 head_motion: self.head_motion,
                 noise_mm: self.noise_mm,
