@@ -144,7 +144,11 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
         .collect();
     let fpv = vec![vid(15, 8), vid(15, 4), vid(5, 4), vid(25, 8), vid(10, 10)];
     for variant in ClusterVariant::ALL {
-        for falloff in [Falloff::Partition, Falloff::Compact { radius_scale: 1.0 }] {
+        for falloff in [
+            Falloff::Partition,
+            Falloff::Compact { radius_scale: 1.0 },
+            Falloff::Normalised { radius_scale: 1.5 },
+        ] {
             for k in [1, 3, 5] {
                 let w = cluster(
                     ClusterInput {
@@ -182,7 +186,26 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                             )
                         }
                         Falloff::Compact { .. } => assert!(sum <= 1.0 + 1e-5),
+                        // The reference setting: Σw = 1 wherever a support reaches.
+                        Falloff::Normalised { .. } => assert!(
+                            sum == 0.0 || (sum - 1.0).abs() < 1e-5,
+                            "{variant:?} k={k} v={v}: Σw = {sum}"
+                        ),
                     }
+                }
+                if matches!(falloff, Falloff::Normalised { .. }) {
+                    // Normalised over every support that reaches it, a feature point's own
+                    // vertex is not its alone; but it is its largest share.
+                    for (fp, &v) in fpv.iter().enumerate() {
+                        let (idx, ws) = w.of_vertex(v).unwrap();
+                        let best = idx.iter().zip(ws).max_by(|a, b| a.1.total_cmp(b.1));
+                        assert_eq!(
+                            best.map(|(i, _)| *i as usize),
+                            Some(fp),
+                            "{variant:?} k={k}"
+                        );
+                    }
+                    continue;
                 }
                 // Each feature point's own vertex belongs to it alone.
                 for (fp, &v) in fpv.iter().enumerate() {

@@ -479,10 +479,7 @@ impl RawConfig {
             }
             cluster.k = k;
         }
-        let default_scale = match cluster.falloff {
-            Falloff::Compact { radius_scale } => radius_scale,
-            Falloff::Partition => 2.0,
-        };
+        let default_scale = cluster.falloff.radius_scale().unwrap_or(2.0);
         let scale = s.radius_scale.unwrap_or(default_scale);
         if !(scale.is_finite() && scale > 0.0) {
             return Err(self.err(
@@ -493,6 +490,9 @@ impl RawConfig {
         cluster.falloff = match s.falloff.as_deref() {
             None => match cluster.falloff {
                 Falloff::Compact { .. } => Falloff::Compact {
+                    radius_scale: scale,
+                },
+                Falloff::Normalised { .. } => Falloff::Normalised {
                     radius_scale: scale,
                 },
                 p => p,

@@ -27,6 +27,9 @@
 //!   point's own vertex follows it exactly) times a coverage envelope that is 1 where the supports
 //!   overlap enough (between feature points) and falls smoothly to 0 away from all of them, so a
 //!   vertex far from every marker stays still instead of copying the nearest marker's motion.
+//!   `Normalised` is the simple reference setting `docs/quality.md` compares against: the
+//!   quadratic kernel `φ_i(d) = (1 − d/R_i)²` over the same support radii, and
+//!   `w_i = φ_i / Σ_j φ_j` — weights summing to 1 wherever any support reaches, 0 beyond.
 //!
 //! Vertices outside the mask get no weights and never move. Weights are stored sparse with a
 //! fixed `k` per mask vertex in contiguous index / weight arrays (unused slots: index 0, weight
@@ -90,6 +93,23 @@ pub enum Falloff {
     /// Compact support of `radius_scale ×` the feature point's nearest-neighbour spacing;
     /// normalised only where the kernels sum above 1.
     Compact { radius_scale: f32 },
+    /// The simple reference setting of `docs/quality.md`: a quadratic falloff
+    /// `φ_i = (1 − d_i/R_i)²` over `R_i = radius_scale ×` the nearest-marker spacing, weights
+    /// normalised to sum 1 (`w_i = φ_i / Σ_j φ_j`) wherever any `φ > 0`; vertices beyond every
+    /// support stay still.
+    Normalised { radius_scale: f32 },
+}
+
+impl Falloff {
+    /// The support radius scale of a compact falloff (`None` for [`Falloff::Partition`]).
+    pub fn radius_scale(self) -> Option<f32> {
+        match self {
+            Falloff::Partition => None,
+            Falloff::Compact { radius_scale } | Falloff::Normalised { radius_scale } => {
+                Some(radius_scale)
+            }
+        }
+    }
 }
 
 /// Clustering parameters.
@@ -407,7 +427,7 @@ fn cluster_with(
             feature_points: nfp,
         });
     }
-    if let Falloff::Compact { radius_scale } = opts.falloff {
+    if let Some(radius_scale) = opts.falloff.radius_scale() {
         if !(radius_scale.is_finite() && radius_scale > 0.0) {
             return Err(ClusterError::BadRadiusScale);
         }
@@ -511,7 +531,7 @@ fn cluster_with(
     let mut reached: Vec<u32> = Vec::new();
     let mut radii = vec![0f32; nfp];
     let mut heap = BinaryHeap::new();
-    let compact = matches!(opts.falloff, Falloff::Compact { .. });
+    let compact = opts.falloff.radius_scale().is_some();
     let grid =
         (search == Search::Bounded && compact && adjacency.is_none()).then(|| Grid::new(&mask_pos));
     for fp in 0..nfp {
@@ -521,10 +541,8 @@ fn cluster_with(
         // point (`compact_weights` skips it, and it can only displace other such candidates
         // from a row), so with a finite spacing the search stops there. The weights are
         // identical to the unbounded search's (`tests::bounded_search_is_exact`).
-        let limit = match opts.falloff {
-            Falloff::Compact { radius_scale }
-                if search == Search::Bounded && spacing[fp].is_finite() =>
-            {
+        let limit = match opts.falloff.radius_scale() {
+            Some(radius_scale) if search == Search::Bounded && spacing[fp].is_finite() => {
                 Some(spacing[fp] * radius_scale as f64)
             }
             _ => None,
@@ -574,9 +592,9 @@ fn cluster_with(
                 .fold(0.0, f64::max)
                 .max(f64::MIN_POSITIVE);
         }
-        let r = match opts.falloff {
-            Falloff::Partition => 1.0,
-            Falloff::Compact { radius_scale } => {
+        let r = match opts.falloff.radius_scale() {
+            None => 1.0,
+            Some(radius_scale) => {
                 let r = spacing[fp] * radius_scale as f64;
                 radii[fp] = r as f32;
                 r
@@ -617,6 +635,7 @@ fn cluster_with(
         match opts.falloff {
             Falloff::Partition => partition_weights(row, k, n, &mut w),
             Falloff::Compact { .. } => compact_weights(&row[..n], &mut w),
+            Falloff::Normalised { .. } => normalised_weights(&row[..n], &mut w),
         }
         for j in 0..k {
             if j < n && w[j] > 0.0 {
@@ -659,6 +678,21 @@ fn compact_weights(row: &[Cand], w: &mut [f64]) {
     if total > 0.0 {
         let scale = coverage.min(1.0) / total;
         w.iter_mut().for_each(|x| *x *= scale);
+    }
+}
+
+/// The reference falloff: `φ = (1 − d/R)²`, normalised to sum 1 where any `φ > 0`.
+fn normalised_weights(row: &[Cand], w: &mut [f64]) {
+    let mut total = 0.0;
+    for (j, c) in row.iter().enumerate() {
+        if c.key < 1.0 {
+            let t = 1.0 - c.key;
+            w[j] = t * t;
+            total += w[j];
+        }
+    }
+    if total > 0.0 {
+        w.iter_mut().for_each(|x| *x /= total);
     }
 }
 
@@ -885,6 +919,7 @@ mod tests {
                 Falloff::Compact { radius_scale: 1.0 },
                 Falloff::Compact { radius_scale: 2.0 },
                 Falloff::Compact { radius_scale: 5.0 },
+                Falloff::Normalised { radius_scale: 1.5 },
                 Falloff::Partition,
             ] {
                 for k in [1, 4] {
