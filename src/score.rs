@@ -12,6 +12,9 @@
 //! set-up and the statistics allocate. `facebridge score` prints [`Report::to_markdown`], the
 //! table in `docs/quality.md`.
 
+pub mod metrics;
+pub mod takes;
+
 use std::collections::HashMap;
 use std::fmt;
 
@@ -152,6 +155,7 @@ impl Method {
         match self.cluster.falloff {
             Falloff::Partition => "partition (Σw=1)".to_string(),
             Falloff::Compact { radius_scale } => format!("compact ×{radius_scale}"),
+            Falloff::Normalised { radius_scale } => format!("quadratic Σw=1 ×{radius_scale}"),
         }
     }
 
@@ -388,7 +392,7 @@ impl Report {
 }
 
 /// Why the score could not be computed.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum ScoreError {
     /// The blendshapes are for a mesh with another vertex count.
     VertexCount {
@@ -404,6 +408,8 @@ pub enum ScoreError {
     Retarget(RetargetError),
     Lbs(LbsError),
     Buffer(LengthMismatch),
+    /// A take could not be generated (names the take).
+    Take(String),
 }
 
 impl fmt::Display for ScoreError {
@@ -420,6 +426,7 @@ impl fmt::Display for ScoreError {
             ScoreError::Retarget(e) => write!(f, "retargeting set-up: {e}"),
             ScoreError::Lbs(e) => write!(f, "LBS set-up: {e}"),
             ScoreError::Buffer(e) => e.fmt(f),
+            ScoreError::Take(e) => write!(f, "take {e}"),
         }
     }
 }

@@ -5,6 +5,10 @@ use std::path::Path;
 use facebridge::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs};
 use facebridge::retarget::{HeadPose, RbfOptions, StabilizeOptions, Stabilizer};
 use facebridge::rig::{Blendshapes, Rig, Tags};
+use facebridge::score::metrics::{FaceRegions, LipLidFrame, LipLidStats};
+use facebridge::score::takes::{
+    generalisation, reference_method, ActorNeutral, GeneralisationOptions, TakeKind, TakeSize,
+};
 use facebridge::score::{
     cluster_rig, default_method, score, score_rig, standard_expressions, Method, ScoreRig,
 };
@@ -293,4 +297,127 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         falloff: Falloff::Partition,
     });
     assert_eq!(regions_partition, 0.0);
+}
+
+/// The lip rims and eyelids the lip-gap / glued / blink metrics look at are found on ICT, and
+/// the truth behaves: lips together at the neutral, apart at jawOpen, lids moving in a blink.
+#[test]
+fn lip_and_lid_regions_measure_the_truth() {
+    let (rig, shapes) = ict();
+    let regions = FaceRegions::find(&rig.mesh, &rig.mask, &rig.vertex_tags);
+    println!(
+        "rims {} + {}, lids {}",
+        regions.upper_rim.len(),
+        regions.lower_rim.len(),
+        regions.lids.len()
+    );
+    assert!(regions.upper_rim.len() >= 10 && regions.lower_rim.len() >= 10);
+    assert!(regions.lids.len() > 50);
+    let mask_of = |name: &str| -> Vec<Vec3> {
+        let mut w = vec![0.0; shapes.len()];
+        if let Some(i) = shapes.index_of(name) {
+            w[i] = 1.0;
+        }
+        let mut out = vec![Vec3::ZERO; rig.mesh.vertex_count()];
+        shapes
+            .blend_into(&w, &rig.mesh.positions, &mut out)
+            .unwrap();
+        rig.mask.iter().map(|&v| out[v as usize]).collect()
+    };
+    let neutral = mask_of("none");
+    // ICT's neutral inner rims are about 11 mm apart (the lips meet in front of them).
+    let shut = regions.lip_gap(&neutral).unwrap();
+    assert!((5e-3..0.02).contains(&shut), "{shut}");
+    assert_eq!(regions.lip_opening(&neutral), Some(0.0));
+    let open = regions.lip_opening(&mask_of("jawOpen")).unwrap();
+    let smile = regions.lip_opening(&mask_of("mouthSmile_L")).unwrap();
+    let brow = regions.lip_opening(&mask_of("browDown_L")).unwrap();
+    println!("lip gap: neutral {shut} m; opening at jawOpen {open} m, smile {smile}, brow {brow}");
+    assert!(open > 0.02, "{open}");
+    assert!(brow.abs() < 1e-3, "{brow}");
+    let blink = mask_of("eyeBlink_L");
+    let f = LipLidFrame::measure(&regions, &neutral, &blink, &neutral);
+    assert!(f.blink() && !f.jaw_open(), "{f:?}");
+    // Not moving is exactly the do-nothing error: ratio 1.
+    let s = LipLidStats::of(&[f]);
+    assert!((s.blink_ratio - 1.0).abs() < 1e-12, "{s:?}");
+    // Doing nothing at jawOpen glues the lips.
+    let jaw = mask_of("jawOpen");
+    let g = LipLidFrame::measure(&regions, &neutral, &jaw, &neutral);
+    assert!(g.jaw_open() && g.glued(), "{g:?}");
+}
+
+/// The generalisation score on small takes: leave-one-shape-out, mixes, random combinations,
+/// head motion + noise, the warped performer; the reference row; lips and blinks; the goals.
+#[test]
+fn generalisation_table_on_small_takes() {
+    let (rig, shapes) = ict();
+    let mut opts = GeneralisationOptions::standard(TakeSize::Small);
+    // A few candidates (the CLI chooses among the whole grid): dev-profile clustering is slow.
+    opts.candidates = vec![
+        default_method(),
+        reference_method(),
+        Method {
+            stabilize: Some(StabilizeOptions::default()),
+            ..method(ClusterVariant::Geodesic, 1.5, RbfOptions::AFFINE)
+        },
+    ];
+    let g = generalisation(&rig, &shapes, &opts, None).unwrap();
+    let table = g.to_markdown();
+    println!("{table}");
+    // The reference is a row of its own on every take, at exactly 1× itself.
+    let kinds = [
+        TakeKind::Shapes,
+        TakeKind::Mixes,
+        TakeKind::Random,
+        TakeKind::HeadNoise,
+        TakeKind::Warped,
+    ];
+    for kind in kinds {
+        let refs: Vec<_> = g.row(kind, "reference").collect();
+        assert!(!refs.is_empty(), "{kind}: no reference row");
+        for r in refs {
+            assert!((r.vs_reference - 1.0).abs() < 1e-12, "{r:?}");
+            assert!(r.stats.mean_ratio > 0.1, "{r:?}");
+            if kind != TakeKind::Warped {
+                assert!(r.stats.mean_ratio < 1.0, "{r:?}");
+            }
+        }
+        assert!(g.row(kind, "default").count() > 0, "{kind}");
+    }
+    // Leave-one-shape-out covers every shape, and its row is judged.
+    assert_eq!(g.left_out.len(), shapes.len());
+    let loso: Vec<_> = g
+        .row(TakeKind::Shapes, "chosen without the shape (left out)")
+        .collect();
+    assert_eq!(loso.len(), 1);
+    assert!(loso[0].judged);
+    assert_eq!(loso[0].stats.frames, shapes.len());
+    // Lips: jawOpen and the random mixes open the mouth; blinks are seen.
+    let d = g.row(TakeKind::Shapes, "default").next().unwrap();
+    assert!(d.stats.lips_lids.jaw_open >= 1, "{:?}", d.stats.lips_lids);
+    assert!(d.stats.lips_lids.blinks >= 2, "{:?}", d.stats.lips_lids);
+    assert!(d.stats.lips_lids.gap_error.is_finite());
+    // The warped performer with the rig as its actor (no calibration) is what a new user met:
+    // worse than the same method on the rig's own face by a wide margin.
+    let warped_rig = g
+        .rows
+        .iter()
+        .find(|r| {
+            r.kind == TakeKind::Warped && r.setting == "default" && r.take.contains("rig as actor")
+        })
+        .unwrap();
+    let own = g.row(TakeKind::HeadNoise, "default").next().unwrap();
+    println!(
+        "warped, rig as actor: {:?}; own face: {:?}",
+        warped_rig.stats.mean_ratio, own.stats.mean_ratio
+    );
+    assert!(warped_rig.stats.mean_ratio > 1.5 * own.stats.mean_ratio);
+    // Without a calibration function the calibrated take says so instead of guessing.
+    assert!(g
+        .takes
+        .iter()
+        .any(|t| t.take.actor == ActorNeutral::Calibrated && t.skipped.is_some()));
+    assert!(table.contains("not scored"));
+    assert!(table.contains("| reference |"));
 }

@@ -1,8 +1,10 @@
 //! `facebridge score`: the ground-truth quality table of the retargeting method.
 //!
-//! Loads a rig and a blendshape set over its mesh, then runs [`crate::score`]: feature points
-//! sampled from each expression, retargeted onto the rig itself, the mesh deformed and compared
-//! with the true expression mesh. Prints the Markdown table that `docs/quality.md` holds.
+//! Loads a rig and a blendshape set over its mesh, then runs [`crate::score`]: first the
+//! generalisation table ([`crate::score::takes`]: the shipped shapes left out one at a time,
+//! mixes, random combinations, head motion with noise, a warped performer; the reference row;
+//! lips and blinks; the goals), then the static grid of every clustering variant on the
+//! shipped shapes and a few mixes. Prints the Markdown that `docs/quality.md` holds.
 
 use std::path::PathBuf;
 
@@ -10,6 +12,7 @@ use clap::Args;
 
 use super::{CliError, Globals};
 use crate::rig::{Blendshapes, Rig};
+use crate::score::takes::{generalisation, GeneralisationOptions, TakeSize};
 use crate::score::{score_rig, standard_expressions, standard_methods};
 
 /// Raw flags of `facebridge score`.
@@ -30,6 +33,14 @@ pub struct ScoreArgs {
     /// Also write the Markdown table to this file (it is always printed to stdout).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+
+    /// Small takes (a few frames each; what the tests run): quick, but not the published table.
+    #[arg(long)]
+    pub small: bool,
+
+    /// Skip the static grid of every clustering variant (print the generalisation table only).
+    #[arg(long)]
+    pub no_grid: bool,
 }
 
 /// Validated configuration of `facebridge score`.
@@ -38,6 +49,8 @@ pub struct ScoreConfig {
     pub rig: PathBuf,
     pub blendshapes: PathBuf,
     pub out: Option<PathBuf>,
+    pub size: TakeSize,
+    pub grid: bool,
 }
 
 impl ScoreArgs {
@@ -55,6 +68,12 @@ impl ScoreArgs {
             rig: self.rig,
             blendshapes: self.blendshapes,
             out: self.out,
+            size: if self.small {
+                TakeSize::Small
+            } else {
+                TakeSize::Full
+            },
+            grid: !self.no_grid,
         })
     }
 }
@@ -74,10 +93,22 @@ pub fn run(config: ScoreConfig, _globals: Globals) -> Result<(), CliError> {
             rig.mesh.vertex_count()
         )));
     }
-    let expressions = standard_expressions(&shapes);
-    let report = score_rig(&rig, &shapes, &expressions, &standard_methods())
-        .map_err(|e| CliError::runtime(format!("{}: {e}", config.rig.display())))?;
-    let text = report.to_markdown();
+    let runtime = |e| CliError::runtime(format!("{}: {e}", config.rig.display()));
+    let general = generalisation(
+        &rig,
+        &shapes,
+        &GeneralisationOptions::standard(config.size),
+        None,
+    )
+    .map_err(runtime)?;
+    let mut text = format!("### Generalisation\n\n{}", general.to_markdown());
+    if config.grid {
+        let expressions = standard_expressions(&shapes);
+        let report =
+            score_rig(&rig, &shapes, &expressions, &standard_methods()).map_err(runtime)?;
+        text.push_str("\n### Static grid (identity retarget, no head motion, no noise)\n\n");
+        text.push_str(&report.to_markdown());
+    }
     print!("{text}");
     if let Some(path) = &config.out {
         std::fs::write(path, &text)
