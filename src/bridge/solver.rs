@@ -45,7 +45,9 @@ use std::sync::Arc;
 
 use glam::Vec3;
 
-use crate::deform::{cluster, ClusterError, ClusterInput, ClusterOptions, Lbs, LbsError};
+use crate::deform::{
+    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Lbs, LbsError,
+};
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
     LengthMismatch, PoseStatus, Rbf, RbfError, RbfOptions, StabilizeError, Stabilizer,
@@ -185,6 +187,50 @@ impl From<LengthMismatch> for SolveError {
     }
 }
 
+/// The avatar's deformation exactly as the bridge sets it up: the clustering weights (feature
+/// point indices into the order given to [`avatar_deformer`]) and the [`Lbs`] built on them,
+/// whose quantised weights are the ones the bridge blends with. `facebridge export` writes these
+/// weights into a skinned glTF, so an engine skinning it reproduces the bridge's mesh.
+#[derive(Debug, Clone)]
+pub struct AvatarDeformer {
+    pub weights: ClusterWeights,
+    pub lbs: Lbs,
+}
+
+/// Clusters the avatar's mask around its feature points `order` (avatar feature-point indices;
+/// the deformer's feature point `j` is the avatar's `order[j]`) and builds the LBS deformer.
+/// Set-up only (tens of milliseconds: one search per feature point).
+pub fn avatar_deformer(
+    avatar: &Rig,
+    order: &[usize],
+    cluster_options: ClusterOptions,
+) -> Result<AvatarDeformer, SetupError> {
+    let fp_vertices: Vec<u32> = order
+        .iter()
+        .map(|&i| avatar.feature_points[i].vertex)
+        .collect();
+    let fp_tags: Vec<_> = order.iter().map(|&i| avatar.fp_tags[i]).collect();
+    let weights = cluster(
+        ClusterInput {
+            mesh: &avatar.mesh,
+            fp_vertices: &fp_vertices,
+            mask: &avatar.mask,
+            vertex_tags: &avatar.vertex_tags,
+            fp_tags: &fp_tags,
+        },
+        cluster_options,
+    )
+    .map_err(|error| SetupError::Cluster {
+        avatar: avatar.file.clone(),
+        error,
+    })?;
+    let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(|error| SetupError::Lbs {
+        avatar: avatar.file.clone(),
+        error,
+    })?;
+    Ok(AvatarDeformer { weights, lbs })
+}
+
 /// Counters the solver thread bumps (atomics: readable from the control side without a lock).
 #[derive(Debug, Default)]
 pub struct SolverCounters {
@@ -271,29 +317,7 @@ impl BridgeSolver {
                 error,
             }
         })?;
-        let fp_vertices: Vec<u32> = to_avatar
-            .iter()
-            .map(|&i| avatar.feature_points[i].vertex)
-            .collect();
-        let fp_tags: Vec<_> = to_avatar.iter().map(|&i| avatar.fp_tags[i]).collect();
-        let weights = cluster(
-            ClusterInput {
-                mesh: &avatar.mesh,
-                fp_vertices: &fp_vertices,
-                mask: &avatar.mask,
-                vertex_tags: &avatar.vertex_tags,
-                fp_tags: &fp_tags,
-            },
-            opts.cluster,
-        )
-        .map_err(|error| SetupError::Cluster {
-            avatar: avatar.file.clone(),
-            error,
-        })?;
-        let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(|error| SetupError::Lbs {
-            avatar: avatar.file.clone(),
-            error,
-        })?;
+        let AvatarDeformer { lbs, .. } = avatar_deformer(avatar, &to_avatar, opts.cluster)?;
         let n = actor_neutral.len();
         Ok(BridgeSolver {
             stabilizer,

@@ -80,18 +80,7 @@ impl DemoArgs {
                 self.rate
             )));
         }
-        let avatar = if self.avatar.ends_with(".toml") {
-            PathBuf::from(&self.avatar)
-        } else {
-            let p = shipped_rig(&self.avatar);
-            if !p.exists() {
-                return Err(CliError::usage(format!(
-                    "--avatar: no shipped rig {:?} (ict, mediapipe, lee_perry_smith) and not a .toml file",
-                    self.avatar
-                )));
-            }
-            p
-        };
+        let avatar = super::rig_flag("--avatar", &self.avatar)?;
         let mode = self
             .mode
             .parse::<OscMode>()

@@ -21,6 +21,7 @@ use clap::{Parser, Subcommand};
 pub mod bench;
 pub mod connect;
 pub mod demo;
+pub mod export;
 pub mod inspect;
 pub mod record;
 pub mod replay;
@@ -61,6 +62,8 @@ pub enum Command {
     Demo(demo::DemoArgs),
     /// Measure latency (per stage, against the null relay of this machine) and throughput of the bridge.
     Bench(Box<bench::BenchArgs>),
+    /// Write the avatar as a skinned glTF 2.0 binary (.glb): one joint per feature point, the bridge's LBS weights, for points mode in any glTF engine.
+    Export(export::ExportArgs),
 }
 
 /// Options every subcommand sees.
@@ -153,7 +156,23 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Replay(args) => replay::run((*args).into_config()?, globals),
         Command::Demo(args) => demo::run(args.into_config()?, globals),
         Command::Bench(args) => bench::run((*args).into_config()?, globals),
+        Command::Export(args) => export::run(args.into_config()?, globals),
     }
+}
+
+/// Resolves a rig flag (`--avatar`, …): a `.toml` path as given, else the name of a shipped rig
+/// (ict, mediapipe, lee_perry_smith); a usage error naming the flag otherwise.
+pub(crate) fn rig_flag(flag: &str, value: &str) -> Result<std::path::PathBuf, CliError> {
+    if value.ends_with(".toml") {
+        return Ok(std::path::PathBuf::from(value));
+    }
+    let p = crate::bridge::config::shipped_rig(value);
+    if !p.exists() {
+        return Err(CliError::usage(format!(
+            "{flag}: no shipped rig {value:?} (ict, mediapipe, lee_perry_smith) and not a .toml file"
+        )));
+    }
+    Ok(p)
 }
 
 /// Parses a `--natnet-version X.Y` flag: `None` when absent, a usage error naming the flag when the

@@ -5,6 +5,7 @@
 
 pub mod capture;
 pub mod files;
+pub mod glb;
 pub mod natnet;
 pub mod osc;
 pub mod reassembly;

@@ -7,6 +7,7 @@
 pub mod alloc;
 pub mod capture;
 pub mod jsonl;
+pub mod obj;
 pub mod serial_sim;
 pub mod session;
 pub mod sim_log;
