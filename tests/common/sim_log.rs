@@ -20,12 +20,18 @@ pub const RATE: u64 = 120;
 /// of the ICT face performance at 120 Hz (the simulator's sans-IO core, so the log is the same
 /// on every run).
 pub fn sim_take(path: &Path, frames: u64) {
-    let performance = SimConfig {
+    sim_take_with(path, frames, |_| {});
+}
+
+/// [`sim_take`] with the simulator's configuration adjusted by `tweak` first (e.g. a short
+/// performance loop, so that a short take moves the face a lot).
+pub fn sim_take_with(path: &Path, frames: u64, tweak: impl FnOnce(&mut SimConfig)) {
+    let mut config = SimConfig {
         rate_hz: RATE as f64,
         ..SimConfig::default()
-    }
-    .load_performance()
-    .unwrap();
+    };
+    tweak(&mut config);
+    let performance = config.load_performance().unwrap();
     let mut core = ServerCore::new(
         ServerConfig {
             multicast: false,
