@@ -36,6 +36,7 @@ fn frame<'a>(points: &'a [Vec3], vertices: &'a [Vec3]) -> FrameData<'a> {
         rotation: Quat::IDENTITY,
         translation: Vec3::ZERO,
         points,
+        confidence: &[],
         vertices,
     }
 }

@@ -12,7 +12,9 @@
 //! set-up and the statistics allocate. `facebridge score` prints [`Report::to_markdown`], the
 //! table in `docs/quality.md`.
 
+pub mod gaps;
 pub mod metrics;
+pub mod smoothing;
 pub mod takes;
 
 use std::collections::HashMap;
@@ -244,7 +246,7 @@ pub struct Stats {
 }
 
 impl Stats {
-    fn of(errors: &mut [f64]) -> Stats {
+    pub(crate) fn of(errors: &mut [f64]) -> Stats {
         if errors.is_empty() {
             return Stats {
                 mean: 0.0,

@@ -1,5 +1,6 @@
 //! The bridge's per-frame path allocates nothing: the real NatNet decoder, the real solver on
-//! the shipped ICT rig (stabilise, RBF, LBS over 9409 mask vertices), a real OSC sink in mesh
+//! the shipped ICT rig (stabilise, gap filling, One Euro smoothing, RBF, LBS over 9409 mask
+//! vertices), a real OSC sink in mesh
 //! mode sending to a loopback receiver socket, and a JSON-lines file sink's emit side, over
 //! thousands of frames. A counting global allocator counts allocations made on the pipeline's
 //! three threads (marked by `Config::thread_hook`) once the warm-up is over.
@@ -54,6 +55,8 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     raw.rigs.actor = Some(shipped_rig("ict"));
     raw.rigs.avatar = Some(shipped_rig("ict"));
     raw.osc.destinations = Some(vec![format!("{}=mesh", rx.local_addr().unwrap())]);
+    // Gap filling (the default) and the One Euro filter run on the frame path too.
+    raw.solver.smoothing = Some("one_euro".into());
     raw.output.files = Some(vec![format!(
         "jsonl:{}",
         dir.path().join("f.jsonl").display()
@@ -73,7 +76,7 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     assert_eq!(stats.received, stats.accounted(), "{stats}");
     assert!(stats.emitted > FRAMES / 2, "{stats}");
     assert_eq!(stats.failed, 0, "{stats}");
-    // Occlusions happened and were held (the gap path ran while armed).
+    // Occlusions happened and were filled (the gap path ran while armed).
     assert!(solver.held_points.load(Ordering::Relaxed) > 0);
     assert_eq!(
         alloc::opted_in(),

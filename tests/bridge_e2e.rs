@@ -8,9 +8,9 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::bridge::relaxed;
 use common::jsonl::{json_vec3, read_jsonl};
 use common::udp::process_udp_drops;
-use facebridge::bridge::config::shipped_rig;
 use facebridge::bridge::receiver::OscReceiver;
 use facebridge::bridge::run::pipeline_config;
 use facebridge::bridge::{Bridge, BridgeConfig, BridgeSolver, RawConfig};
@@ -27,23 +27,7 @@ fn sim(rate: f64) -> SimHandle {
 }
 
 fn config(sim: &SimHandle, osc: &[String], files: &[String]) -> BridgeConfig {
-    let mut raw = RawConfig::default();
-    raw.natnet.server = Some(sim.command_addr().to_string());
-    raw.natnet.local = Some("127.0.0.1".into());
-    raw.natnet.transport = Some("unicast".into());
-    raw.rigs.actor = Some(shipped_rig("ict"));
-    raw.rigs.avatar = Some(shipped_rig("ict"));
-    raw.osc.destinations = Some(osc.to_vec());
-    raw.output.files = Some(files.to_vec());
-    raw.output.queue = Some(256);
-    raw.validate().unwrap()
-}
-
-/// Generous fixed deadline: these tests are about delivery, not timing.
-fn relaxed(c: &BridgeConfig) -> facebridge::pipeline::Config {
-    let mut p = pipeline_config(c);
-    p.deadline = Deadline::Fixed(2_000_000_000);
-    p
+    common::bridge::unicast_config(sim.command_addr(), osc, files)
 }
 
 fn run_for(bridge: Bridge, d: Duration) -> Stats {

@@ -1,10 +1,12 @@
 //! The bridge solver on the shipped ICT rig: identity retargeting reproduces the actor, rigid head
-//! motion is removed and reported, gaps hold, and set-up errors name both rig files.
+//! motion is removed and reported, gaps hold or are filled from the neighbours with a decaying
+//! confidence and ease back to neutral once lost, and set-up errors name both rig files.
 
 use std::path::{Path, PathBuf};
 
 use facebridge::bridge::{BridgeSolver, SetupError, SolveError, SolverOptions};
 use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
+use facebridge::retarget::GapOptions;
 use facebridge::rig::{Blendshapes, Rig};
 use glam::{Quat, Vec3};
 
@@ -73,7 +75,11 @@ fn an_expression_is_reproduced_and_occluded_points_hold() {
     let chin = rig.fp_index("Chin").unwrap();
     assert!(expr[chin].y < rig.feature_points[chin].position.y - 0.005);
 
-    let mut solver = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let hold = SolverOptions {
+        gaps: GapOptions::HOLD_FOREVER,
+        ..SolverOptions::default()
+    };
+    let mut solver = BridgeSolver::new(&rig, &rig, hold).unwrap();
     let counters = solver.counters();
     let mut out = SolvedFrame::new(solver.layout());
     solver.solve_into(&frame_of(&expr, &[]), &mut out).unwrap();
@@ -101,6 +107,93 @@ fn an_expression_is_reproduced_and_occluded_points_hold() {
             .held_points
             .load(std::sync::atomic::Ordering::Relaxed),
         1
+    );
+}
+
+/// The jaw opens over frames while the chin is occluded: holding leaves the chin closed, filling
+/// follows its neighbours down; the confidence decays, and past the limit the chin is lost and
+/// eases back to neutral.
+#[test]
+fn an_occluded_chin_follows_the_opening_jaw_and_is_lost_later() {
+    let rig = ict();
+    let bs = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .to_metres();
+    let jaw = bs.index_of("jawOpen").unwrap();
+    let chin = rig.fp_index("Chin").unwrap();
+    let expr = |w: f32| {
+        let mut weights = vec![0.0; bs.len()];
+        weights[jaw] = w;
+        let mut p = vec![Vec3::ZERO; rig.fp_count()];
+        bs.sample_into(&weights, &rig.fp_vertices(), &rig.mesh.positions, &mut p)
+            .unwrap();
+        p
+    };
+    let at = |points: &[Vec3], n: u32, skip: &[usize]| {
+        let mut f = frame_of(points, skip);
+        f.frame = n;
+        f.source_time.timestamp_s = f64::from(n) / 100.0;
+        f
+    };
+    let run = |gaps: GapOptions| {
+        let opts = SolverOptions {
+            gaps,
+            ..SolverOptions::default()
+        };
+        let mut solver = BridgeSolver::new(&rig, &rig, opts).unwrap();
+        let mut out = SolvedFrame::new(solver.layout());
+        solver
+            .solve_into(&at(&expr(0.0), 0, &[]), &mut out)
+            .unwrap();
+        assert!(out.confidence.iter().all(|&c| c == 1.0));
+        // 20 frames at 100 Hz: the jaw opens fully while the chin is not seen.
+        let mut conf = Vec::new();
+        for n in 1..=20 {
+            let w = n as f32 / 20.0;
+            solver
+                .solve_into(&at(&expr(w), n, &[chin]), &mut out)
+                .unwrap();
+            conf.push(out.confidence[chin]);
+        }
+        (solver, out, conf)
+    };
+    let open = expr(1.0)[chin];
+    let closed = rig.feature_points[chin].position;
+    assert!((open - closed).length() > 0.01);
+    let (_, held, _) = run(GapOptions::HOLD_FOREVER);
+    assert!((held.points[chin] - closed).length() < 5e-4);
+    let (mut solver, filled, conf) = run(GapOptions::DEFAULT);
+    let err = (filled.points[chin] - open).length();
+    assert!(
+        err < 0.3 * (open - closed).length(),
+        "filled chin {err} m from the truth"
+    );
+    // Confidence decays with the occlusion (0.2 s of the 0.5 s limit) and stays positive.
+    assert!(conf.windows(2).all(|w| w[1] < w[0]), "{conf:?}");
+    assert!(conf[19] > 0.0 && conf[19] < 0.7, "{conf:?}");
+    assert_eq!(
+        filled.confidence[rig.fp_index("ForeheadC").unwrap_or(0)],
+        1.0
+    );
+    // Keep it occluded past the limit: lost (confidence 0), then eased back to neutral.
+    let mut out = filled.clone();
+    for n in 21..=90 {
+        solver
+            .solve_into(&at(&expr(1.0), n, &[chin]), &mut out)
+            .unwrap();
+    }
+    assert_eq!(out.confidence[chin], 0.0);
+    assert!(
+        (out.points[chin] - closed).length() < 1e-4,
+        "{}",
+        out.points[chin]
+    );
+    assert!(
+        solver
+            .counters()
+            .lost_points
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
     );
 }
 

@@ -3,23 +3,13 @@
 //! point inside the datagram; and whatever a frame or model-definition parse accepts must
 //! re-emit to the very same bytes (so a successful parse never silently dropped anything).
 
-use facebridge::wire::natnet::*;
-use proptest::prelude::*;
+// The version list and the error-offset rule are the stable fuzz campaign's (examples/fuzz).
+#[path = "../examples/fuzz/harness.rs"]
+mod harness;
 
-const VERSIONS: [Version; 12] = [
-    Version::new(2, 5),
-    Version::new(2, 6),
-    Version::new(2, 7),
-    Version::new(2, 9),
-    Version::new(2, 10),
-    Version::new(3, 0),
-    Version::new(3, 1),
-    Version::new(4, 0),
-    Version::new(4, 1),
-    Version::new(4, 2),
-    Version::new(4, 3),
-    Version::new(4, 9),
-];
+use facebridge::wire::natnet::*;
+use harness::{offsets_in_range, VERSIONS};
+use proptest::prelude::*;
 
 fn captures() -> Vec<Vec<u8>> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/natnet");
@@ -33,19 +23,6 @@ fn captures() -> Vec<Vec<u8>> {
         .iter()
         .map(|p| std::fs::read(p).expect("read"))
         .collect()
-}
-
-fn offsets_in_range(e: &Error, len: usize) -> bool {
-    match *e {
-        Error::Truncated { at, .. }
-        | Error::BadCount { at, .. }
-        | Error::BadEndTag { at, .. }
-        | Error::TrailingBytes { at, .. }
-        | Error::SectionSizeMismatch { at, .. }
-        | Error::Unterminated { at, .. }
-        | Error::UnknownDescription { at, .. } => at <= len,
-        _ => true,
-    }
 }
 
 fn exercise(bytes: &[u8]) -> Result<(), TestCaseError> {

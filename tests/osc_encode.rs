@@ -108,6 +108,9 @@ fn every_argument_type_matches_rosc_byte_for_byte() {
     }
 }
 
+/// Confidences the frames below carry (all 0.75: a point estimated for an occluded marker).
+static CONFIDENCE: [f32; 64] = [0.75; 64];
+
 fn frame_data<'a>(points: &'a [Vec3], vertices: &'a [Vec3]) -> FrameData<'a> {
     FrameData {
         frame: 1234,
@@ -126,6 +129,7 @@ fn frame_data<'a>(points: &'a [Vec3], vertices: &'a [Vec3]) -> FrameData<'a> {
         rotation: Quat::from_rotation_y(0.25),
         translation: Vec3::new(0.1, 1.6, -0.2),
         points,
+        confidence: &CONFIDENCE[..points.len().min(CONFIDENCE.len())],
         vertices,
     }
 }
@@ -241,6 +245,18 @@ fn mesh_frame_decodes_and_reassembles() {
         panic!()
     };
     assert_eq!(vec3s(b), points);
+    // The confidence message (added after the original schema: a new address, so receivers
+    // that do not know it ignore it).
+    assert_eq!(msgs[3].addr, "/facebridge/confidence");
+    assert_eq!(msgs[3].args[..2], [OscType::Int(1234), OscType::Int(33)]);
+    let OscType::Blob(b) = &msgs[3].args[2] else {
+        panic!()
+    };
+    let conf: Vec<f32> = b
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert_eq!(conf, vec![0.75; 33]);
     assert_eq!(reassemble_mesh(&msgs, "/facebridge", 1234), vertices);
     assert_eq!(msgs.last().unwrap().addr, "/facebridge/mesh/end");
 }
@@ -274,7 +290,8 @@ fn points_and_fp_modes() {
         [
             "/avatar/face/frame",
             "/avatar/face/head",
-            "/avatar/face/points"
+            "/avatar/face/points",
+            "/avatar/face/confidence"
         ]
     );
 
@@ -300,7 +317,9 @@ fn points_and_fp_modes() {
         vec![
             OscType::Float(1.0),
             OscType::Float(2.0),
-            OscType::Float(3.0)
+            OscType::Float(3.0),
+            // Trailing confidence argument (receivers reading x y z still work).
+            OscType::Float(0.75)
         ]
     );
     // fp mode sends no description.

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 
+use super::faults::Faults;
 use super::{OcclusionStyle, SimConfig, SimError, SimServer, SimStats, Transport, DEFAULT_GROUP};
 use crate::sim::performance::PerformanceConfig;
 use crate::sim::performer::Performer;
@@ -105,6 +106,28 @@ pub struct NatnetArgs {
     /// Application name announced in server info.
     #[arg(long, value_name = "NAME", default_value = "facebridge-sim")]
     pub name: String,
+    /// Fault injection: fraction of frames not sent (0 – 1).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub loss: f64,
+    /// Fault injection: fraction of frames sent twice.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Fault injection: fraction of frames held back and sent after the next one.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Fault injection: fraction of frames preceded by a datagram of random bytes.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub garbage: f64,
+    /// Fault injection: fraction of frames cut to a random prefix.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub truncate: f64,
+    /// Fault injection: restart the server (clients forgotten, frame numbers from 0) every S seconds.
+    #[arg(long, value_name = "S")]
+    pub restart_every: Option<f64>,
+    /// Fault injection: issue #13's scenario (10 % loss, 5 % duplicated, 5 % reordered, 2 %
+    /// garbage, 2 % truncated; restarts only with --restart-every). Overrides the five rates.
+    #[arg(long)]
+    pub faults: bool,
 }
 
 fn seconds(field: &'static str, s: f64) -> Result<Duration, SimError> {
@@ -119,6 +142,37 @@ fn seconds(field: &'static str, s: f64) -> Result<Duration, SimError> {
 }
 
 impl NatnetArgs {
+    fn faults(&self) -> Result<Faults, SimError> {
+        let restart_every = self
+            .restart_every
+            .map(|s| seconds("--restart-every", s))
+            .transpose()?;
+        let f = if self.faults {
+            Faults::scenario(self.seed, restart_every)
+        } else {
+            Faults {
+                seed: self.seed,
+                loss: self.loss,
+                duplicate: self.duplicate,
+                reorder: self.reorder,
+                garbage: self.garbage,
+                truncate: self.truncate,
+                restart_every,
+            }
+        };
+        f.validate().map_err(|field| SimError::Config {
+            field: match field {
+                "loss" => "--loss",
+                "duplicate" => "--duplicate",
+                "reorder" => "--reorder",
+                "garbage" => "--garbage",
+                _ => "--truncate",
+            },
+            expected: "a fraction from 0 to 1".into(),
+        })?;
+        Ok(f)
+    }
+
     /// Validates the arguments into a configuration.
     pub fn to_config(&self) -> Result<SimConfig, SimError> {
         if !self.natnet_version.is_supported() {
@@ -188,6 +242,7 @@ impl NatnetArgs {
                 .map(|d| seconds("--duration", d))
                 .transpose()?,
             app_name: self.name.clone(),
+            faults: self.faults()?,
         })
     }
 }
@@ -237,5 +292,12 @@ pub fn run(args: &NatnetArgs) -> Result<SimStats, SimError> {
         stats.server.model_defs,
         stats.server.keepalives
     );
+    if !config.faults.is_none() {
+        let f = stats.faults;
+        eprintln!(
+            "facebridge-sim: faults injected: {} lost, {} duplicated, {} reordered, {} garbage, {} truncated, {} restarts",
+            f.lost, f.duplicated, f.reordered, f.garbage, f.truncated, f.restarts
+        );
+    }
     Ok(stats)
 }

@@ -36,6 +36,7 @@
 
 mod args;
 mod core;
+pub mod faults;
 
 pub use self::args::{run, NatnetArgs, OccludedArg};
 pub use self::core::{
@@ -130,6 +131,8 @@ pub struct SimConfig {
     pub duration: Option<Duration>,
     /// Application name in server info.
     pub app_name: String,
+    /// Network faults injected into the frame stream ([`faults`]; none by default).
+    pub faults: faults::Faults,
 }
 
 impl Default for SimConfig {
@@ -149,6 +152,7 @@ impl Default for SimConfig {
             keepalive_timeout: Duration::from_secs(3),
             duration: None,
             app_name: "facebridge-sim".into(),
+            faults: faults::Faults::default(),
         }
     }
 }
@@ -237,6 +241,8 @@ pub struct SimStats {
     pub frames_skipped: u64,
     /// Sends that failed (counted, never fatal).
     pub send_errors: u64,
+    /// What the injected faults did.
+    pub faults: faults::FaultStats,
     /// The command channel's counters.
     pub server: ServerStats,
 }
@@ -273,6 +279,10 @@ impl SimServer {
             .natnet_version
             .check_supported()
             .map_err(SimError::Wire)?;
+        config.faults.validate().map_err(|field| SimError::Config {
+            field,
+            expected: "a probability from 0 to 1 (restart_every: more than 0 s)".into(),
+        })?;
         let command = bind_udp(SocketAddrV4::new(config.bind, config.command_port), false)
             .map_err(|error| SimError::Socket {
                 what: format!(
@@ -327,22 +337,22 @@ impl SimServer {
             }
             Transport::Unicast => (false, DEFAULT_GROUP),
         };
-        let core = ServerCore::new(
-            ServerConfig {
-                version: config.natnet_version,
-                app_name: config.app_name.clone(),
-                app_version: [0, 1, 0, 0],
-                data_port: data_addr.port(),
-                multicast_group: group,
-                multicast,
-                keepalive_timeout: config.keepalive_timeout,
-                max_clients: 32,
-                head_rigid_body: config.head_rigid_body,
-                occlusion_style: config.occlusion_style,
-            },
-            performance,
-        )
-        .map_err(SimError::Wire)?;
+        let server_config = ServerConfig {
+            version: config.natnet_version,
+            app_name: config.app_name.clone(),
+            app_version: [0, 1, 0, 0],
+            data_port: data_addr.port(),
+            multicast_group: group,
+            multicast,
+            keepalive_timeout: config.keepalive_timeout,
+            max_clients: 32,
+            head_rigid_body: config.head_rigid_body,
+            occlusion_style: config.occlusion_style,
+        };
+        // A restart re-creates the core from these (set-up only).
+        let restart =
+            (!config.faults.is_none()).then(|| (server_config.clone(), performance.clone()));
+        let core = ServerCore::new(server_config, performance).map_err(SimError::Wire)?;
         let shared = Arc::new(Shared::default());
         let driver = Driver {
             core,
@@ -352,6 +362,12 @@ impl SimServer {
             shared: Arc::clone(&shared),
             duration: config.duration,
             stats: SimStats::default(),
+            faults: config.faults,
+            restart,
+            held: vec![0; MAX_PACKET_SIZE],
+            held_len: None,
+            garbage: vec![0; 256],
+            fault_frame: 0,
         };
         let thread = std::thread::Builder::new()
             .name("facebridge-sim-natnet".into())
@@ -446,6 +462,15 @@ struct Driver {
     shared: Arc<Shared>,
     duration: Option<Duration>,
     stats: SimStats,
+    faults: faults::Faults,
+    /// What a restart re-creates the core from (`None` without faults).
+    restart: Option<(ServerConfig, Performance)>,
+    /// A frame held back by a reorder fault, sent after the next one.
+    held: Vec<u8>,
+    held_len: Option<usize>,
+    garbage: Vec<u8>,
+    /// Frames planned so far (the fault draws' index; not reset by a restart).
+    fault_frame: u64,
 }
 
 impl Driver {
@@ -454,10 +479,10 @@ impl Driver {
         let mut reply_buf = vec![0u8; MAX_PACKET_SIZE];
         let mut frame_buf = vec![0u8; MAX_PACKET_SIZE];
         let rate = self.core.performance().config().rate_hz;
-        let start = Instant::now();
-        let start_ticks = wall_ticks();
+        let mut start = Instant::now();
+        let mut start_ticks = wall_ticks();
         let end = self.duration.map(|d| start + d);
-        let due = |n: u64| start + Duration::from_secs_f64(n as f64 / rate);
+        let mut next_restart = self.faults.restart_every.map(|d| start + d);
         let mut next: u64 = 0;
         while !self.shared.stop.load(Ordering::Relaxed) {
             self.poll_commands(&mut recv_buf, &mut reply_buf);
@@ -465,6 +490,16 @@ impl Driver {
             if end.is_some_and(|e| now >= e) {
                 break;
             }
+            if let (Some(at), Some(every)) = (next_restart, self.faults.restart_every) {
+                if now >= at {
+                    self.restart_core();
+                    start = now;
+                    start_ticks = wall_ticks();
+                    next = 0;
+                    next_restart = Some(now + every);
+                }
+            }
+            let due = |n: u64| start + Duration::from_secs_f64(n as f64 / rate);
             self.core.handle_timeout(now);
             self.shared
                 .clients
@@ -519,16 +554,21 @@ impl Driver {
         }
     }
 
-    fn send_frame(&mut self, index: u64, scheduled: u64, buf: &mut [u8]) {
-        self.core.prepare_frame(index, scheduled, wall_ticks());
-        let len = match self.core.emit_frame(wall_ticks(), buf) {
-            Ok(n) => n,
-            Err(_) => {
-                self.stats.send_errors += 1;
-                return;
-            }
+    /// A server restart: the core is re-created (clients forgotten, frame numbers from 0).
+    fn restart_core(&mut self) {
+        let Some((config, performance)) = &self.restart else {
+            return;
         };
-        let bytes = &buf[..len];
+        if let Ok(core) = ServerCore::new(config.clone(), performance.clone()) {
+            self.core = core;
+            self.held_len = None;
+            self.stats.faults.restarts += 1;
+            self.shared.clients.store(0, Ordering::Relaxed);
+        }
+    }
+
+    /// Sends one datagram to the group or every client; returns how many went out.
+    fn deliver(&mut self, bytes: &[u8]) -> u64 {
         let mut sent = 0u64;
         match self.group {
             Some(group) => {
@@ -548,6 +588,24 @@ impl Driver {
                 }
             }
         }
+        sent
+    }
+
+    fn send_frame(&mut self, index: u64, scheduled: u64, buf: &mut [u8]) {
+        self.core.prepare_frame(index, scheduled, wall_ticks());
+        let len = match self.core.emit_frame(wall_ticks(), buf) {
+            Ok(n) => n,
+            Err(_) => {
+                self.stats.send_errors += 1;
+                return;
+            }
+        };
+        let bytes = &buf[..len];
+        let sent = if self.faults.is_none() {
+            self.deliver(bytes)
+        } else {
+            self.deliver_with_faults(bytes)
+        };
         self.stats.datagrams_sent += sent;
         if sent > 0 {
             self.stats.frames_sent += 1;
@@ -557,6 +615,49 @@ impl Driver {
         } else {
             self.stats.frames_unsent += 1;
         }
+    }
+}
+
+impl Driver {
+    /// [`Driver::deliver`] under the configured faults (see [`faults`]); returns the frame
+    /// datagrams sent (garbage not included).
+    fn deliver_with_faults(&mut self, bytes: &[u8]) -> u64 {
+        let k = self.fault_frame;
+        self.fault_frame += 1;
+        let plan = self.faults.plan(k, bytes.len());
+        if plan.garbage > 0 {
+            let mut g = std::mem::take(&mut self.garbage);
+            let n = plan.garbage.min(g.len());
+            self.faults.garbage_into(k, &mut g[..n]);
+            self.deliver(&g[..n]);
+            self.garbage = g;
+            self.stats.faults.garbage += 1;
+        }
+        if plan.lost {
+            self.stats.faults.lost += 1;
+            return 0;
+        }
+        let payload = &bytes[..plan.send_len.min(bytes.len())];
+        if payload.len() < bytes.len() {
+            self.stats.faults.truncated += 1;
+        }
+        if plan.hold && self.held_len.is_none() && payload.len() <= self.held.len() {
+            self.held[..payload.len()].copy_from_slice(payload);
+            self.held_len = Some(payload.len());
+            self.stats.faults.reordered += 1;
+            return 0;
+        }
+        let mut sent = self.deliver(payload);
+        if plan.duplicate {
+            self.deliver(payload);
+            self.stats.faults.duplicated += 1;
+        }
+        if let Some(n) = self.held_len.take() {
+            let held = std::mem::take(&mut self.held);
+            sent += self.deliver(&held[..n]);
+            self.held = held;
+        }
+        sent
     }
 }
 

@@ -23,7 +23,7 @@ use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
 use crate::io::osc::{GsoMode, OscMode};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
 use crate::pipeline::Deadline;
-use crate::retarget::RbfOptions;
+use crate::retarget::{GapMode, GapOptions, OneEuroOptions, RbfOptions};
 use crate::wire::natnet::Version;
 
 /// A configuration error: where (file and key, or flag) and what was expected.
@@ -92,6 +92,20 @@ pub struct RawSolver {
     pub radius_scale: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
+    /// `"fill"` (default) or `"hold"`: occluded markers (src/retarget/gaps.rs).
+    pub gaps: Option<String>,
+    /// Seconds of occlusion after which a point is lost and eases back to neutral.
+    pub lost_after_s: Option<f32>,
+    /// Seconds a lost point takes to ease back to neutral.
+    pub ease_s: Option<f32>,
+    /// `"off"` (default) or `"one_euro"`: smoothing of the feature points.
+    pub smoothing: Option<String>,
+    /// One Euro minimum cut-off, Hz (setting it turns smoothing on unless `smoothing = "off"`).
+    pub min_cutoff_hz: Option<f32>,
+    /// One Euro speed coefficient β, Hz per m/s.
+    pub beta: Option<f32>,
+    /// One Euro cut-off of the speed estimate, Hz.
+    pub d_cutoff_hz: Option<f32>,
 }
 
 /// `[osc]`.
@@ -339,6 +353,69 @@ impl RawConfig {
     /// `[serial]`: a device makes it the source; it cannot be combined with `[natnet]` keys in
     /// one file (which source was meant?). Flags resolve that in the CLI: `--serial` clears the
     /// file's `[natnet]`, a NatNet flag clears its `[serial]`.
+    fn validate_gaps(&self) -> Result<GapOptions, ConfigError> {
+        let s = &self.solver;
+        let mut g = GapOptions::default();
+        if let Some(m) = &s.gaps {
+            g.mode = GapMode::from_name(m).ok_or_else(|| {
+                self.err(
+                    "solver.gaps",
+                    format!("expected `fill` or `hold`, got {m:?}"),
+                )
+            })?;
+        }
+        if let Some(v) = s.lost_after_s {
+            if v.is_nan() || v <= 0.0 {
+                return Err(self.err(
+                    "solver.lost_after_s",
+                    format!("expected seconds greater than 0 (inf: never lost), got {v}"),
+                ));
+            }
+            g.lost_after_s = v;
+        }
+        if let Some(v) = s.ease_s {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(self.err("solver.ease_s", format!("expected seconds >= 0, got {v}")));
+            }
+            g.ease_s = v;
+        }
+        Ok(g)
+    }
+
+    fn validate_smoothing(&self) -> Result<Option<OneEuroOptions>, ConfigError> {
+        let s = &self.solver;
+        let params = s.min_cutoff_hz.is_some() || s.beta.is_some() || s.d_cutoff_hz.is_some();
+        let on = match s.smoothing.as_deref() {
+            None => params,
+            Some("off") => false,
+            Some("one_euro") => true,
+            Some(other) => {
+                return Err(self.err(
+                    "solver.smoothing",
+                    format!("expected `off` or `one_euro`, got {other:?}"),
+                ))
+            }
+        };
+        if !on {
+            return Ok(None);
+        }
+        let d = OneEuroOptions::DEFAULT;
+        let o = OneEuroOptions {
+            min_cutoff_hz: s.min_cutoff_hz.unwrap_or(d.min_cutoff_hz),
+            beta: s.beta.unwrap_or(d.beta),
+            d_cutoff_hz: s.d_cutoff_hz.unwrap_or(d.d_cutoff_hz),
+        };
+        o.validate().map_err(|e| {
+            let key = match e.field {
+                "min_cutoff" => "solver.min_cutoff_hz",
+                "beta" => "solver.beta",
+                _ => "solver.d_cutoff_hz",
+            };
+            self.err(key, format!("expected {}", e.expected))
+        })?;
+        Ok(Some(o))
+    }
+
     fn validate_serial(&self) -> Result<Option<SerialSettings>, ConfigError> {
         let s = &self.serial;
         let Some(device) = &s.device else {
@@ -529,6 +606,8 @@ impl RawConfig {
             }
             rbf.regularization = l;
         }
+        let gaps = self.validate_gaps()?;
+        let smoothing = self.validate_smoothing()?;
 
         let mut osc = Vec::new();
         for (i, d) in self.osc.destinations.iter().flatten().enumerate() {
@@ -611,7 +690,12 @@ impl RawConfig {
             serial,
             actor,
             avatar,
-            solver: SolverOptions { rbf, cluster },
+            solver: SolverOptions {
+                rbf,
+                cluster,
+                gaps,
+                smoothing,
+            },
             osc,
             osc_prefix,
             osc_max_datagram,
@@ -679,6 +763,41 @@ mod tests {
         assert!(e.to_string().contains("run.deadline_ms: expected"), "{e}");
         let e = load("[solver]\ncluster = \"fancy\"\n").unwrap_err();
         assert!(e.to_string().contains("solver.cluster"), "{e}");
+        let e = load("[solver]\ngaps = \"guess\"\n").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("solver.gaps: expected `fill` or `hold`"),
+            "{e}"
+        );
+        let e = load("[solver]\nlost_after_s = 0\n").unwrap_err();
+        assert!(e.to_string().contains("solver.lost_after_s"), "{e}");
+        let e = load("[solver]\nbeta = -2\n").unwrap_err();
+        assert!(
+            e.to_string().contains("b.toml: solver.beta: expected"),
+            "{e}"
+        );
+        let e = load("[solver]\nsmoothing = \"kalman\"\n").unwrap_err();
+        assert!(e.to_string().contains("solver.smoothing"), "{e}");
+    }
+
+    #[test]
+    fn gaps_and_smoothing() {
+        let c = load("[solver]\ngaps = \"hold\"\nlost_after_s = inf\nease_s = 0\n").unwrap();
+        assert_eq!(c.solver.gaps.mode, GapMode::Hold);
+        assert!(c.solver.gaps.lost_after_s.is_infinite());
+        assert_eq!(c.solver.smoothing, None);
+        let c = load("[solver]\nbeta = 10\n").unwrap();
+        assert_eq!(
+            c.solver.smoothing,
+            Some(OneEuroOptions {
+                beta: 10.0,
+                ..OneEuroOptions::DEFAULT
+            })
+        );
+        let c = load("[solver]\nsmoothing = \"off\"\nbeta = 10\n").unwrap();
+        assert_eq!(c.solver.smoothing, None);
+        let c = load("[solver]\nsmoothing = \"one_euro\"\n").unwrap();
+        assert_eq!(c.solver.smoothing, Some(OneEuroOptions::DEFAULT));
     }
 
     #[test]

@@ -90,8 +90,9 @@ impl fmt::Display for BridgeCounters {
         let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
         write!(
             f,
-            "gaps: {} held feature points in {} frames, {} held head poses",
+            "gaps: {} filled feature points ({} lost) in {} frames, {} held head poses",
             g(&self.solver.held_points),
+            g(&self.solver.lost_points),
             g(&self.solver.frames_with_gaps),
             g(&self.solver.pose_held)
         )?;

@@ -23,13 +23,25 @@
 //!    count writes its position; everything else is NaN (occluded / not seen this frame).
 //! 2. Stabilise: the head pose is fitted on the visible stable points; every point is brought back
 //!    to the neutral head frame.
-//! 3. **Gaps**: a feature point that is NaN after stabilisation holds its last stabilised value,
-//!    or its neutral S0 position if it was never seen. Each held point is counted
-//!    ([`SolverCounters::held_points`]). Holding in the *stabilised* frame means an occluded
-//!    marker keeps its expression while the head keeps moving, rather than freezing in space.
+//! 3. **Gaps** ([`crate::retarget::gaps`], [`SolverOptions::gaps`]): a feature point that is NaN
+//!    after stabilisation is estimated from its last value and its visible neighbours'
+//!    displacements since (or held, `gaps = "hold"`), with a confidence that decays with the
+//!    occlusion's length; past `lost_after_s` it is lost (confidence 0) and eases back to its
+//!    neutral S0 position, as does a point never seen. Each estimated point is counted
+//!    ([`SolverCounters::held_points`]), each lost one too ([`SolverCounters::lost_points`]).
+//!    Working in the *stabilised* frame means the rigid part of an occluded marker's motion
+//!    comes from the head pose fitted on the stable set, so it moves with the head rather than
+//!    freezing in space. Confidences go to [`SolvedFrame::confidence`] (1 for a measured point).
 //!    Until a head pose has been fitted once, frames fail with [`SolveError::NoHeadPose`]
 //!    (counted as failed by the pipeline): without a pose, mocap coordinates cannot be related to
 //!    the neutral face at all.
+//!
+//!    **Smoothing** (off by default, [`SolverOptions::smoothing`]): a One Euro filter
+//!    ([`crate::retarget::smooth`]) on the stabilised points, after gap filling.
+//!
+//! The time step of gaps and smoothing is the source timestamp's difference, or the receive
+//! times' where the source has none (or it went backwards: a restarted server), clamped to
+//! 0 … 0.1 s so a stall does not age every gap at once.
 //! 4. RBF map into avatar feature points `F(s)`, displacements `d = F(s) − T0`, stamped
 //!    `solved_ns`.
 //! 5. LBS of the displacements over the mask: `v = v0 + Σ w d` into [`SolvedFrame::vertices`]
@@ -50,7 +62,8 @@ use crate::deform::{
 };
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
-    LengthMismatch, PoseStatus, Rbf, RbfError, RbfOptions, StabilizeError, Stabilizer,
+    GapFiller, GapOptions, LengthMismatch, OneEuro, OneEuroError, OneEuroOptions, PoseStatus, Rbf,
+    RbfError, RbfOptions, StabilizeError, Stabilizer,
 };
 use crate::rig::Rig;
 
@@ -61,6 +74,10 @@ pub struct SolverOptions {
     pub rbf: RbfOptions,
     /// Clustering of the avatar's mask (variant, k, falloff).
     pub cluster: ClusterOptions,
+    /// Gap policy for occluded markers (fill or hold, loss limit).
+    pub gaps: GapOptions,
+    /// One Euro filter on the stabilised feature points (`None`: off, the default).
+    pub smoothing: Option<OneEuroOptions>,
 }
 
 /// Why the solver could not be set up. Set-up only, so it may own strings.
@@ -93,6 +110,8 @@ pub enum SetupError {
     },
     /// The deformer could not be built.
     Lbs { avatar: PathBuf, error: LbsError },
+    /// The smoothing parameters are out of range.
+    Smoothing(OneEuroError),
 }
 
 impl fmt::Display for SetupError {
@@ -149,6 +168,7 @@ impl fmt::Display for SetupError {
             SetupError::Lbs { avatar, error } => {
                 write!(f, "avatar rig {}: {error}", avatar.display())
             }
+            SetupError::Smoothing(e) => write!(f, "smoothing: {e}"),
         }
     }
 }
@@ -236,8 +256,10 @@ pub fn avatar_deformer(
 pub struct SolverCounters {
     /// Frames solved successfully.
     pub frames: AtomicU64,
-    /// Feature points filled by the gap policy (held or neutral), summed over frames.
+    /// Feature points filled by the gap policy (estimated, held or neutral), summed over frames.
     pub held_points: AtomicU64,
+    /// Of those, points lost (occluded past the limit, or never seen), summed over frames.
+    pub lost_points: AtomicU64,
     /// Frames in which at least one feature point was held.
     pub frames_with_gaps: AtomicU64,
     /// Frames whose head pose was held (too few stable markers visible).
@@ -257,8 +279,11 @@ pub struct BridgeSolver {
     /// Per-frame scratch, allocated once.
     raw: Vec<Vec3>,
     stabilized: Vec<Vec3>,
-    held: Vec<Vec3>,
+    gaps: GapFiller,
+    smooth: Option<OneEuro>,
     displacements: Vec<Vec3>,
+    /// Source timestamp and receive time of the previous frame (the time step).
+    last_time: Option<(f64, u64)>,
     pose_seen: bool,
     counters: Arc<SolverCounters>,
 }
@@ -319,10 +344,16 @@ impl BridgeSolver {
         })?;
         let AvatarDeformer { lbs, .. } = avatar_deformer(avatar, &to_avatar, opts.cluster)?;
         let n = actor_neutral.len();
+        let smooth = match opts.smoothing {
+            None => None,
+            Some(o) => Some(OneEuro::new(n, o).map_err(SetupError::Smoothing)?),
+        };
         Ok(BridgeSolver {
             stabilizer,
             rbf,
-            held: actor_neutral.clone(),
+            gaps: GapFiller::new(&actor_neutral, &actor.fp_tags, opts.gaps),
+            smooth,
+            last_time: None,
             actor_neutral,
             avatar_neutral,
             lbs,
@@ -369,10 +400,32 @@ impl BridgeSolver {
         self.counters.clone()
     }
 
-    /// Forgets held values and the head pose (e.g. after the marker set changed).
+    /// Forgets gap state, the filter state and the head pose (e.g. after the marker set changed).
     pub fn reset(&mut self) {
-        self.held.copy_from_slice(&self.actor_neutral);
+        self.gaps.reset();
+        if let Some(f) = &mut self.smooth {
+            f.reset();
+        }
+        self.last_time = None;
         self.pose_seen = false;
+    }
+
+    /// Seconds since the previous frame (see module docs), and remembers this frame's times.
+    fn time_step(&mut self, input: &MarkerFrame) -> f32 {
+        let ts = input.source_time.timestamp_s;
+        let dt = match self.last_time {
+            None => 0.0,
+            Some((last_ts, last_recv)) => {
+                let d = ts - last_ts;
+                if d.is_finite() && d > 0.0 {
+                    d
+                } else {
+                    input.recv_ns.saturating_sub(last_recv) as f64 * 1e-9
+                }
+            }
+        };
+        self.last_time = Some((ts, input.recv_ns));
+        dt.clamp(0.0, 0.1) as f32
     }
 }
 
@@ -412,20 +465,20 @@ impl Solver for BridgeSolver {
                 self.counters.pose_held.fetch_add(1, Ordering::Relaxed);
             }
         }
-        let mut held = 0u64;
-        for (s, h) in self.stabilized.iter_mut().zip(self.held.iter_mut()) {
-            if s.is_finite() {
-                *h = *s;
-            } else {
-                *s = *h;
-                held += 1;
-            }
+        let dt = self.time_step(input);
+        let filled = self
+            .gaps
+            .fill_into(&mut self.stabilized, dt, &mut out.confidence)?;
+        if filled.filled > 0 {
+            let c = &self.counters;
+            c.held_points
+                .fetch_add(u64::from(filled.filled), Ordering::Relaxed);
+            c.lost_points
+                .fetch_add(u64::from(filled.lost), Ordering::Relaxed);
+            c.frames_with_gaps.fetch_add(1, Ordering::Relaxed);
         }
-        if held > 0 {
-            self.counters.held_points.fetch_add(held, Ordering::Relaxed);
-            self.counters
-                .frames_with_gaps
-                .fetch_add(1, Ordering::Relaxed);
+        if let Some(f) = &mut self.smooth {
+            f.filter_into(&mut self.stabilized, dt)?;
         }
         self.rbf.map_into(&self.stabilized, &mut out.points)?;
         LengthMismatch::check("solved feature points", n, out.points.len())?;

@@ -22,11 +22,13 @@ pub mod bench;
 pub mod connect;
 pub mod demo;
 pub mod export;
+pub mod doctor;
 pub mod inspect;
 pub mod record;
 pub mod replay;
 pub mod run;
 pub mod score;
+pub mod soak;
 
 /// facebridge: optical motion capture (NatNet / serial) → RBF retargeting → LBS face deformation → OSC.
 #[derive(Debug, Parser)]
@@ -64,6 +66,10 @@ pub enum Command {
     Bench(Box<bench::BenchArgs>),
     /// Write the avatar as a skinned glTF 2.0 binary (.glb): one joint per feature point, the bridge's LBS weights, for points mode in any glTF engine.
     Export(export::ExportArgs),
+    /// Run the bridge for a long time against the simulator under network faults and server restarts; check memory, queues and counters stay flat.
+    Soak(soak::SoakArgs),
+    /// Diagnose the network path to a NatNet server: interfaces, ports, handshake, where multicast or unicast frames arrive; ends with a verdict and the flags to use.
+    Doctor(doctor::DoctorArgs),
 }
 
 /// Options every subcommand sees.
@@ -157,6 +163,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Demo(args) => demo::run(args.into_config()?, globals),
         Command::Bench(args) => bench::run((*args).into_config()?, globals),
         Command::Export(args) => export::run(args.into_config()?, globals),
+        Command::Soak(args) => soak::run(args.into_config()?, globals),
+        Command::Doctor(args) => doctor::run(args.into_config()?, globals),
     }
 }
 

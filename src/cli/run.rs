@@ -115,6 +115,26 @@ pub struct RunArgs {
     #[arg(long, value_name = "LAMBDA")]
     pub regularization: Option<f64>,
 
+    /// Occluded markers: fill (estimated from the visible neighbours, default) or hold. [solver.gaps]
+    #[arg(long, value_name = "POLICY")]
+    pub gaps: Option<String>,
+
+    /// Smooth the feature points with a One Euro filter (off by default). [solver.smoothing]
+    #[arg(long)]
+    pub smooth: bool,
+
+    /// One Euro minimum cut-off in Hz (> 0, default 1); implies --smooth. [solver.min_cutoff_hz]
+    #[arg(long, value_name = "HZ")]
+    pub smooth_min_cutoff: Option<f32>,
+
+    /// One Euro speed coefficient beta in Hz per m/s (>= 0, default 50); implies --smooth. [solver.beta]
+    #[arg(long, value_name = "BETA")]
+    pub smooth_beta: Option<f32>,
+
+    /// One Euro cut-off of the speed estimate in Hz (> 0, default 1); implies --smooth. [solver.d_cutoff_hz]
+    #[arg(long, value_name = "HZ")]
+    pub smooth_d_cutoff: Option<f32>,
+
     /// OSC destination ADDR:PORT=MODE with MODE points, mesh or fp (default mesh); repeatable.
     /// Replaces the file's list. [osc.destinations]
     #[arg(long, value_name = "DEST")]
@@ -202,6 +222,18 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
     set(&mut raw.solver.cluster, a.cluster);
     set(&mut raw.solver.rbf, a.rbf);
     set(&mut raw.solver.regularization, a.regularization);
+    set(&mut raw.solver.gaps, a.gaps);
+    if a.smooth {
+        raw.solver.smoothing = Some("one_euro".into());
+    }
+    let any_param =
+        a.smooth_min_cutoff.is_some() || a.smooth_beta.is_some() || a.smooth_d_cutoff.is_some();
+    if any_param && raw.solver.smoothing.as_deref() == Some("off") {
+        raw.solver.smoothing = Some("one_euro".into());
+    }
+    set(&mut raw.solver.min_cutoff_hz, a.smooth_min_cutoff);
+    set(&mut raw.solver.beta, a.smooth_beta);
+    set(&mut raw.solver.d_cutoff_hz, a.smooth_d_cutoff);
     if !a.osc.is_empty() {
         for d in &a.osc {
             parse_osc(d).map_err(|e| CliError::usage(format!("--osc: {e}")))?;

@@ -12,6 +12,7 @@ use clap::Args;
 
 use super::{CliError, Globals};
 use crate::rig::{Blendshapes, Rig};
+use crate::score::gaps::{score_gaps, GapScoreConfig};
 use crate::score::takes::{generalisation, GeneralisationOptions, TakeSize};
 use crate::score::{score_rig, standard_expressions, standard_methods};
 
@@ -41,16 +42,29 @@ pub struct ScoreArgs {
     /// Skip the static grid of every clustering variant (print the generalisation table only).
     #[arg(long)]
     pub no_grid: bool,
+    /// Also score the gap policy (hold against fill) on the simulator's performance with this
+    /// fraction of frames occluded per marker (0 < F <= 0.25; dropout runs of up to 0.2 s).
+    #[arg(long, value_name = "F")]
+    pub occlusion: Option<f32>,
+
+    /// Also measure the One Euro filter: jitter on a still face against lag on a jaw step and a
+    /// fast jaw opening, at 240 Hz with 0.2 mm marker noise, for a few parameter settings.
+    #[arg(long)]
+    pub smoothing: bool,
 }
 
 /// Validated configuration of `facebridge score`.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ScoreConfig {
     pub rig: PathBuf,
     pub blendshapes: PathBuf,
     pub out: Option<PathBuf>,
     pub size: TakeSize,
     pub grid: bool,
+    /// Occlusion fraction of the gap score (`None`: not run).
+    pub occlusion: Option<f32>,
+    /// Run the smoothing measurement.
+    pub smoothing: bool,
 }
 
 impl ScoreArgs {
@@ -64,6 +78,13 @@ impl ScoreArgs {
                 "--blendshapes: expected a blendshape file path",
             ));
         }
+        if let Some(f) = self.occlusion {
+            if f.is_nan() || f <= 0.0 || f > crate::sim::performance::MAX_OCCLUSION {
+                return Err(CliError::usage(format!(
+                    "--occlusion: expected a fraction in (0, 0.25], got {f}"
+                )));
+            }
+        }
         Ok(ScoreConfig {
             rig: self.rig,
             blendshapes: self.blendshapes,
@@ -74,6 +95,8 @@ impl ScoreArgs {
                 TakeSize::Full
             },
             grid: !self.no_grid,
+            occlusion: self.occlusion,
+            smoothing: self.smoothing,
         })
     }
 }
@@ -108,6 +131,29 @@ pub fn run(config: ScoreConfig, _globals: Globals) -> Result<(), CliError> {
             score_rig(&rig, &shapes, &expressions, &standard_methods()).map_err(runtime)?;
         text.push_str("\n### Static grid (identity retarget, no head motion, no noise)\n\n");
         text.push_str(&report.to_markdown());
+    }
+    if let Some(occlusion) = config.occlusion {
+        let gaps = score_gaps(
+            &rig,
+            &shapes,
+            GapScoreConfig {
+                occlusion,
+                ..GapScoreConfig::default()
+            },
+        )
+        .map_err(|e| CliError::runtime(format!("{}: gap score: {e}", config.rig.display())))?;
+        text.push('\n');
+        text.push_str(&gaps.to_markdown());
+    }
+    if config.smoothing {
+        let rows = crate::score::smoothing::measure(
+            &rig,
+            &shapes,
+            &crate::score::smoothing::standard_settings(),
+        )
+        .map_err(|e| CliError::runtime(format!("{}: smoothing: {e}", config.rig.display())))?;
+        text.push('\n');
+        text.push_str(&crate::score::smoothing::to_markdown(&rows));
     }
     print!("{text}");
     if let Some(path) = &config.out {

@@ -21,8 +21,10 @@
 //!   (1-based `f a b c`). Numbers are printed with Rust's shortest round-trip `f32` formatting, so
 //!   reading a file back gives bit-identical values.
 //! * **JSON lines**: one object per frame —
-//!   `{"frame":N,"model_generation":G,"time":{"source_s":…,"mid_exposure_ticks":…,"transmit_ticks":…,"tick_hz":…,"recv_ns":…,"parsed_ns":…,"solve_start_ns":…,"solved_ns":…,"deformed_ns":…,"sent_ns":…},"head":{"valid":…,"rotation":[x,y,z,w],"translation":[x,y,z]},"points":{"ForeheadC":[x,y,z],…}}`
-//!   with feature points in the solver's order, in metres in the avatar's neutral head frame;
+//!   `{"frame":N,"model_generation":G,"time":{"source_s":…,"mid_exposure_ticks":…,"transmit_ticks":…,"tick_hz":…,"recv_ns":…,"parsed_ns":…,"solve_start_ns":…,"solved_ns":…,"deformed_ns":…,"sent_ns":…},"head":{"valid":…,"rotation":[x,y,z,w],"translation":[x,y,z]},"points":{"ForeheadC":[x,y,z],…},"confidence":{"ForeheadC":c,…}}`
+//!   with feature points in the solver's order, in metres in the avatar's neutral head frame,
+//!   and each point's confidence in `[0, 1]` (1 measured, lower estimated for an occluded
+//!   marker, 0 lost; [`crate::retarget::gaps`]);
 //!   `*_ns` on the process clock ([`crate::pipeline::clock`]); a NaN or infinite number is
 //!   written as `null`.
 
@@ -93,6 +95,9 @@ fn copy_frame(dst: &mut SolvedFrame, src: &SolvedFrame) {
     dst.sent_ns = src.sent_ns;
     dst.head = src.head;
     dst.points.copy_from_slice(&src.points);
+    for (d, c) in dst.confidence.iter_mut().zip(&src.confidence) {
+        *d = *c;
+    }
     dst.vertices.copy_from_slice(&src.vertices);
 }
 
@@ -485,6 +490,14 @@ impl FrameWriter for JsonlWriter {
             s.push(':');
             v3(s, *p);
         }
+        s.push_str("},\"confidence\":{");
+        for (i, (k, c)) in self.keys.iter().zip(&fr.confidence).enumerate() {
+            if i > 0 {
+                s.push(',');
+            }
+            s.push_str(k);
+            let _ = write!(s, ":{}", F(*c));
+        }
         s.push_str("}}\n");
         self.out.write_all(s.as_bytes())
     }
@@ -506,6 +519,9 @@ mod tests {
         }
         for (i, p) in f.vertices.iter_mut().enumerate() {
             *p = Vec3::new(1.0 + i as f32, n as f32 * 0.001, 0.5);
+        }
+        if let Some(c) = f.confidence.get_mut(1) {
+            *c = 0.25 * n as f32;
         }
         f
     }
@@ -553,6 +569,11 @@ mod tests {
             }
             assert_eq!(l["head"]["rotation"][3].as_f64().unwrap(), 1.0);
             assert!(l["time"]["source_s"].is_null());
+            assert_eq!(l["confidence"]["A"].as_f64().unwrap(), 1.0);
+            assert_eq!(
+                l["confidence"]["B\"q"].as_f64().unwrap() as f32,
+                0.25 * n as f32
+            );
         }
     }
 

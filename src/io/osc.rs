@@ -397,6 +397,7 @@ pub fn frame_data(frame: &SolvedFrame, sent_unix_ns: u64) -> FrameData<'_> {
         rotation: frame.head.rotation,
         translation: frame.head.translation,
         points: &frame.points,
+        confidence: &frame.confidence,
         vertices: &frame.vertices,
     }
 }
@@ -571,6 +572,7 @@ mod tests {
                 rotation: Quat::IDENTITY,
                 translation: Vec3::ZERO,
                 points: &points,
+                confidence: &[],
                 vertices: &verts,
             };
             let mut runs = Vec::new();

@@ -201,6 +201,10 @@ pub struct SolvedFrame {
     pub head: HeadPose,
     /// Avatar feature-point positions.
     pub points: Vec<Vec3>,
+    /// Confidence of each feature point in `[0, 1]`, in the order of `points`: 1 = measured this
+    /// frame, lower = estimated for an occluded marker (decays with the occlusion's length), 0 =
+    /// lost (easing back to neutral) or never seen. See [`crate::retarget::gaps`].
+    pub confidence: Vec<f32>,
     /// Deformed positions of the masked vertices, in mask order.
     pub vertices: Vec<Vec3>,
 }
@@ -220,6 +224,7 @@ impl SolvedFrame {
             sent_ns: 0,
             head: HeadPose::default(),
             points: vec![Vec3::ZERO; layout.points],
+            confidence: vec![1.0; layout.points],
             vertices: vec![Vec3::ZERO; layout.vertices],
         }
     }

@@ -9,12 +9,16 @@
 //! ([`rbf`]), and turned into avatar feature-point displacements `d_i = F(s_i) − t_i0` that the
 //! LBS deformer ([`crate::deform`]) spreads over the mesh.
 
+pub mod gaps;
 pub mod rbf;
+pub mod smooth;
 pub mod stabilize;
 
 use glam::Vec3;
 
+pub use gaps::{FillCounts, GapFiller, GapMode, GapOptions};
 pub use rbf::{Rbf, RbfError, RbfOptions};
+pub use smooth::{OneEuro, OneEuroError, OneEuroOptions};
 pub use stabilize::{
     HeadPose, Kernel, PoseStatus, StabilizeError, StabilizeOptions, Stabilizer, MAX_STABLE,
 };

@@ -112,6 +112,8 @@ pub enum Arg<'a> {
     Vec3Blob(&'a [Vec3]),
     /// `b`: little-endian u32 values (4 bytes each).
     U32Blob(&'a [u32]),
+    /// `b`: little-endian f32 values (4 bytes each).
+    F32Blob(&'a [f32]),
 }
 
 /// `n` rounded up to a multiple of 4.
@@ -132,7 +134,7 @@ impl Arg<'_> {
             Arg::Double(_) => b'd',
             Arg::Time(_) => b't',
             Arg::Str(_) => b's',
-            Arg::Blob(_) | Arg::Vec3Blob(_) | Arg::U32Blob(_) => b'b',
+            Arg::Blob(_) | Arg::Vec3Blob(_) | Arg::U32Blob(_) | Arg::F32Blob(_) => b'b',
         }
     }
 
@@ -141,6 +143,7 @@ impl Arg<'_> {
             Arg::Blob(b) => Some(b.len()),
             Arg::Vec3Blob(p) => Some(p.len() * 12),
             Arg::U32Blob(v) => Some(v.len() * 4),
+            Arg::F32Blob(v) => Some(v.len() * 4),
             _ => None,
         }
     }
@@ -255,6 +258,12 @@ pub fn encode_message(buf: &mut [u8], addr: &str, args: &[Arg<'_>]) -> Result<us
                 }
             }
             Arg::U32Blob(v) => {
+                o.bytes(&((v.len() * 4) as u32).to_be_bytes());
+                for x in v {
+                    o.bytes(&x.to_le_bytes());
+                }
+            }
+            Arg::F32Blob(v) => {
                 o.bytes(&((v.len() * 4) as u32).to_be_bytes());
                 for x in v {
                     o.bytes(&x.to_le_bytes());
@@ -522,6 +531,9 @@ pub struct FrameData<'a> {
     pub translation: Vec3,
     /// Avatar feature points.
     pub points: &'a [Vec3],
+    /// Confidence of each feature point in `[0, 1]` (order of `points`; see
+    /// [`crate::retarget::gaps`]). A point without an entry is sent as 1.
+    pub confidence: &'a [f32],
     /// Deformed mask vertices (mesh mode).
     pub vertices: &'a [Vec3],
 }
@@ -609,6 +621,7 @@ struct Addresses {
     frame: String,
     head: String,
     points: String,
+    confidence: String,
     mesh: String,
     mesh_end: String,
     desc: String,
@@ -692,6 +705,7 @@ impl FramePacker {
             frame: format!("{p}/frame"),
             head: format!("{p}/head"),
             points: format!("{p}/points"),
+            confidence: format!("{p}/confidence"),
             mesh: format!("{p}/mesh"),
             mesh_end: format!("{p}/mesh/end"),
             desc: format!("{p}/desc"),
@@ -724,6 +738,11 @@ impl FramePacker {
                     &addr.points,
                     &[Arg::Int(0), Arg::Int(0), Arg::Vec3Blob(&points)],
                 ));
+                let confidence = vec![0.0; points.len()];
+                largest = largest.max(message_len(
+                    &addr.confidence,
+                    &[Arg::Int(0), Arg::Int(0), Arg::F32Blob(&confidence)],
+                ));
                 for (i, name) in fp_names.iter().enumerate() {
                     let n = message_len(&addr.desc_fp, &[Arg::Int(i as i32), Arg::Str(name)]);
                     largest = largest.max(n);
@@ -731,7 +750,7 @@ impl FramePacker {
             }
             OscMode::FeaturePoints => {
                 for a in &addr.fp {
-                    largest = largest.max(message_len(a, &[Arg::Float(0.0); 3]));
+                    largest = largest.max(message_len(a, &[Arg::Float(0.0); 4]));
                 }
             }
         }
@@ -817,10 +836,25 @@ impl FramePacker {
                         Arg::Vec3Blob(f.points),
                     ],
                 )?;
+                b.push(
+                    &addr.confidence,
+                    &[
+                        Arg::Int(f.frame as i32),
+                        Arg::Int(f.confidence.len() as i32),
+                        Arg::F32Blob(f.confidence),
+                    ],
+                )?;
             }
             OscMode::FeaturePoints => {
-                for (a, p) in addr.fp.iter().zip(f.points) {
-                    b.push(a, &[Arg::Float(p.x), Arg::Float(p.y), Arg::Float(p.z)])?;
+                for (i, (a, p)) in addr.fp.iter().zip(f.points).enumerate() {
+                    let c = f.confidence.get(i).copied().unwrap_or(1.0);
+                    let args = [
+                        Arg::Float(p.x),
+                        Arg::Float(p.y),
+                        Arg::Float(p.z),
+                        Arg::Float(c),
+                    ];
+                    b.push(a, &args)?;
                 }
             }
         }
@@ -971,6 +1005,7 @@ fn dummy_frame(points: &[Vec3]) -> FrameData<'_> {
         rotation: Quat::IDENTITY,
         translation: Vec3::ZERO,
         points,
+        confidence: &[],
         vertices: &[],
     }
 }

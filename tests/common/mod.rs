@@ -5,6 +5,7 @@
 //! are not affected).
 
 pub mod alloc;
+pub mod bridge;
 pub mod capture;
 pub mod jsonl;
 pub mod obj;
