@@ -24,7 +24,7 @@ use glam::Vec3;
 
 use crate::deform::{
     cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, ClusterWeights, Falloff,
-    Lbs, LbsError,
+    Lbs, LbsError, RegionReach,
 };
 use crate::retarget::{
     Kernel, LengthMismatch, RbfOptions, RetargetError, RetargetOutput, Retargeter, StabilizeOptions,
@@ -156,7 +156,17 @@ impl Method {
     pub fn falloff_label(&self) -> String {
         match self.cluster.falloff {
             Falloff::Partition => "partition (Σw=1)".to_string(),
-            Falloff::Compact { radius_scale } => format!("compact ×{radius_scale}"),
+            Falloff::Compact { radius_scale } => {
+                let mut s = format!("compact ×{radius_scale}");
+                let r = self.cluster.reach;
+                if r != RegionReach::UNIFORM {
+                    s += &format!(", lips ×{}, chin ×{}", r.lips, r.chin);
+                }
+                if self.cluster.shepard_power != 2.0 {
+                    s += &format!(", 1/d^{}", self.cluster.shepard_power);
+                }
+                s
+            }
             Falloff::Normalised { radius_scale } => format!("quadratic Σw=1 ×{radius_scale}"),
         }
     }
@@ -218,6 +228,8 @@ pub fn standard_methods() -> Vec<Method> {
                         variant,
                         k: 4,
                         falloff,
+                        reach: RegionReach::UNIFORM,
+                        shepard_power: 2.0,
                     },
                     rbf,
                     stabilize: None,
@@ -230,6 +242,14 @@ pub fn standard_methods() -> Vec<Method> {
             stabilize: Some(s),
             ..default_method()
         });
+    }
+    // The default before per-region reach, as the live bridge ran it.
+    let uniform = Method {
+        cluster: ClusterOptions::UNIFORM_2,
+        ..default_method()
+    };
+    if !out.contains(&uniform) {
+        out.push(uniform);
     }
     if !out.contains(&default_method()) {
         out.push(default_method());

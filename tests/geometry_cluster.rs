@@ -1,7 +1,7 @@
 //! Feature-point clusters and LBS on synthetic meshes: weight invariants and the "two lips" case.
 
 use facebridge::deform::{
-    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, Falloff, Lbs,
+    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, Falloff, Lbs, RegionReach,
 };
 use facebridge::rig::{Mesh, Tags};
 use glam::Vec3;
@@ -79,6 +79,8 @@ fn lower_lip_motion(mesh: &Mesh, variant: ClusterVariant, falloff: Falloff) -> f
             variant,
             k: 4,
             falloff,
+            reach: RegionReach::UNIFORM,
+            shepard_power: 2.0,
         },
     )
     .unwrap();
@@ -162,6 +164,8 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                         variant,
                         k,
                         falloff,
+                        reach: RegionReach::UNIFORM,
+                        shepard_power: 2.0,
                     },
                 )
                 .unwrap();
@@ -243,6 +247,8 @@ fn compact_falloff_leaves_far_vertices_still() {
             variant: ClusterVariant::Paper,
             k: 2,
             falloff: Falloff::Compact { radius_scale: 1.5 },
+            reach: RegionReach::UNIFORM,
+            shepard_power: 2.0,
         },
     )
     .unwrap();
@@ -269,6 +275,8 @@ fn bad_inputs_name_what_is_wrong() {
                 variant,
                 k,
                 falloff: Falloff::Partition,
+                reach: RegionReach::UNIFORM,
+                shepard_power: 2.0,
             },
         )
     };

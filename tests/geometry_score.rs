@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use facebridge::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs};
+use facebridge::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs, RegionReach};
 use facebridge::retarget::{HeadPose, RbfOptions, StabilizeOptions, Stabilizer};
 use facebridge::rig::{Blendshapes, Rig, Tags};
 use facebridge::score::metrics::{FaceRegions, LipLidFrame, LipLidStats};
@@ -29,6 +29,8 @@ fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions) -> Method
             variant,
             k: 4,
             falloff: Falloff::Compact { radius_scale },
+            reach: RegionReach::UNIFORM,
+            shepard_power: 2.0,
         },
         rbf,
         stabilize: None,
@@ -288,6 +290,8 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         variant: ClusterVariant::Paper,
         k: 4,
         falloff: Falloff::Partition,
+        reach: RegionReach::UNIFORM,
+        shepard_power: 2.0,
     });
     assert!(euclid > 1e-3, "Euclidean clusters glue the lips: {euclid}");
     // Under the paper's partition of unity too, geodesic + regions keep the lower lip still.
@@ -295,6 +299,8 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         variant: ClusterVariant::GeodesicRegions,
         k: 4,
         falloff: Falloff::Partition,
+        reach: RegionReach::UNIFORM,
+        shepard_power: 2.0,
     });
     assert_eq!(regions_partition, 0.0);
 }

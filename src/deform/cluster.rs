@@ -30,6 +30,11 @@
 //!   `Normalised` is the simple reference setting `docs/quality.md` compares against: the
 //!   quadratic kernel `φ_i(d) = (1 − d/R_i)²` over the same support radii, and
 //!   `w_i = φ_i / Σ_j φ_j` — weights summing to 1 wherever any support reaches, 0 beyond.
+//!   The Shepard power is [`ClusterOptions::shepard_power`] (`φ_i / d_i^p`, default 1.5), and a
+//!   feature point's radius is multiplied by its region's [`RegionReach`] (lips ×2.5 so a lip's
+//!   inner rim follows the lip's own markers, chin ×4 so its motion fades down the neck instead
+//!   of folding the skin under it); the extra reach stops at the mask's outer outline where it
+//!   meets mesh that never moves (docs/method.md §3).
 //!
 //! Vertices outside the mask get no weights and never move. Weights are stored sparse with a
 //! fixed `k` per mask vertex in contiguous index / weight arrays (unused slots: index 0, weight
@@ -112,6 +117,53 @@ impl Falloff {
     }
 }
 
+/// Per-region reach: multipliers of a feature point's compact support radius by the region its
+/// tags name (1 = the plain `radius_scale ×` spacing). See the module docs for why the lips and the
+/// chin need more than their marker spacing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionReach {
+    /// Feature points tagged `upper_lip` or `lower_lip`.
+    pub lips: f32,
+    /// Feature points tagged `chin`.
+    pub chin: f32,
+}
+
+impl RegionReach {
+    /// Every feature point's radius from its spacing alone (the method before per-region reach).
+    pub const UNIFORM: RegionReach = RegionReach {
+        lips: 1.0,
+        chin: 1.0,
+    };
+
+    /// The multiplier of a feature point with these tags (the largest that applies).
+    pub fn of(&self, tags: Tags) -> f32 {
+        let mut m = 1.0f32;
+        if tags.contains(Tags::UPPER_LIP) || tags.contains(Tags::LOWER_LIP) {
+            m = m.max(self.lips);
+        }
+        if tags.contains(Tags::CHIN) {
+            m = m.max(self.chin);
+        }
+        m
+    }
+
+    fn valid(&self) -> bool {
+        [self.lips, self.chin]
+            .iter()
+            .all(|x| x.is_finite() && *x > 0.0)
+    }
+}
+
+impl Default for RegionReach {
+    /// Lips ×2.5, chin ×4 (docs/method.md §3, measured in docs/quality.md).
+    fn default() -> Self {
+        RegionReach {
+            lips: 2.5,
+            chin: 4.0,
+        }
+    }
+}
+
 /// Clustering parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClusterOptions {
@@ -119,18 +171,38 @@ pub struct ClusterOptions {
     /// Feature points per vertex (fixed, for the hot path).
     pub k: usize,
     pub falloff: Falloff,
+    /// Per-region multipliers of the compact support radius (ignored by `Partition`).
+    pub reach: RegionReach,
+    /// The power `p` of the compact falloff's Shepard weights `φ_i / d_i^p` (ignored by
+    /// `Partition`): 2 is classic Shepard; lower spreads a marker's share more evenly between its
+    /// neighbours, which keeps steep weight changes (folds) out of the mouth corners.
+    pub shepard_power: f32,
+}
+
+impl ClusterOptions {
+    /// The method before per-region reach (geodesic + regions, compact ×2, k = 4, every radius
+    /// from the marker spacing alone): the default up to session 3, kept for the tables.
+    pub const UNIFORM_2: ClusterOptions = ClusterOptions {
+        variant: ClusterVariant::GeodesicRegions,
+        k: 4,
+        falloff: Falloff::Compact { radius_scale: 2.0 },
+        reach: RegionReach::UNIFORM,
+        shepard_power: 2.0,
+    };
 }
 
 impl Default for ClusterOptions {
-    /// Geodesic + regions with a compact falloff of 2× the feature-point spacing, k = 4. Measured
-    /// on ICT-FaceKit (docs/quality.md): mean vertex error 0.49 of doing nothing, within 1 % of
-    /// the best pooled mean (Euclidean, ×1.5), best jaw opening of the compact-falloff rows, and the only
-    /// family that guarantees no influence across the lips and lids.
+    /// Geodesic + regions, compact ×1.5 of the feature-point spacing with the lips' support ×2.5
+    /// and the chin's ×4 ([`RegionReach::default`]), k = 4. Chosen on held-out expressions
+    /// (docs/quality.md): the lips part at jaw-open, the chin's motion fades down the neck instead
+    /// of folding the skin under it, and a blink's lid motion stays below the brow.
     fn default() -> Self {
         ClusterOptions {
             variant: ClusterVariant::GeodesicRegions,
             k: 4,
-            falloff: Falloff::Compact { radius_scale: 2.0 },
+            falloff: Falloff::Compact { radius_scale: 1.5 },
+            reach: RegionReach::default(),
+            shepard_power: 1.5,
         }
     }
 }
@@ -142,7 +214,8 @@ pub enum ClusterError {
     NoFeaturePoints,
     /// `k` is 0 or larger than the number of feature points.
     BadK { k: usize, feature_points: usize },
-    /// The compact radius scale is not a positive finite number.
+    /// The compact radius scale or a region's reach is not a positive finite number, or the
+    /// Shepard power is negative or not finite.
     BadRadiusScale,
     /// Feature point `fp` names vertex `vertex`, which the mesh does not have.
     FeaturePointOutOfRange { fp: usize, vertex: u32 },
@@ -175,7 +248,10 @@ impl std::fmt::Display for ClusterError {
                 "cluster k = {k} must be between 1 and the number of feature points ({feature_points})"
             ),
             ClusterError::BadRadiusScale => {
-                write!(f, "cluster radius_scale must be a positive finite number")
+                write!(
+                    f,
+                    "cluster radius_scale and region reach must be positive finite numbers, shepard_power finite and >= 0"
+                )
             }
             ClusterError::FeaturePointOutOfRange { fp, vertex } => write!(
                 f,
@@ -428,7 +504,13 @@ fn cluster_with(
         });
     }
     if let Some(radius_scale) = opts.falloff.radius_scale() {
-        if !(radius_scale.is_finite() && radius_scale > 0.0) {
+        let p = opts.shepard_power;
+        if !(radius_scale.is_finite()
+            && radius_scale > 0.0
+            && opts.reach.valid()
+            && p.is_finite()
+            && p >= 0.0)
+        {
             return Err(ClusterError::BadRadiusScale);
         }
     }
@@ -516,6 +598,68 @@ fn cluster_with(
         })
         .collect();
 
+    // Each feature point's support radius: `radius_scale ×` its spacing, times its region's reach
+    // — but the extra reach stops at the mask's outer outline (the face's edge, which never
+    // moves): a chin marker's motion fades down the neck as far as the mask goes and no further,
+    // so on a mask that ends right under the chin the falloff stays as it was.
+    let outer = outer_outline(mesh, input.mask, &local);
+    let mut radius = vec![f64::INFINITY; nfp];
+    let mut scratch = vec![f64::INFINITY; nm];
+    let mut scratch_reached: Vec<u32> = Vec::new();
+    let mut heap = BinaryHeap::new();
+    // Region reach is part of the compact falloff only (the reference `Normalised` keeps the
+    // plain radii it is defined with).
+    let reach_of = |fp: usize| match opts.falloff {
+        Falloff::Compact { .. } => opts.reach.of(ftag(fp)) as f64,
+        _ => 1.0,
+    };
+    if let Some(radius_scale) = opts.falloff.radius_scale() {
+        for fp in 0..nfp {
+            if !spacing[fp].is_finite() {
+                continue;
+            }
+            let base = spacing[fp] * radius_scale as f64;
+            let reach = reach_of(fp);
+            radius[fp] = if reach > 1.0 && !outer.is_empty() {
+                let src = input.fp_vertices[fp];
+                let to_outline = match &adjacency {
+                    None => outer
+                        .iter()
+                        .map(|&l| {
+                            mask_pos[l as usize]
+                                .as_dvec3()
+                                .distance(mesh.positions[src as usize].as_dvec3())
+                        })
+                        .fold(f64::INFINITY, f64::min),
+                    Some(g) => {
+                        for &i in &scratch_reached {
+                            scratch[i as usize] = f64::INFINITY;
+                        }
+                        scratch_reached.clear();
+                        let blocked = |l: u32| {
+                            regions && ftag(fp).conflicts(vtag(input.mask[l as usize] as usize))
+                        };
+                        g.dijkstra(
+                            local[src as usize],
+                            None,
+                            &mut scratch,
+                            &mut scratch_reached,
+                            &mut heap,
+                            blocked,
+                        );
+                        outer
+                            .iter()
+                            .map(|&l| scratch[l as usize])
+                            .fold(f64::INFINITY, f64::min)
+                    }
+                };
+                (base * reach).min(to_outline).max(base)
+            } else {
+                base * reach
+            };
+        }
+    }
+
     // Distances from each feature point over the mask, ranked into each vertex's row.
     let slots = opts.k + 1;
     let mut best: Vec<Cand> = vec![
@@ -530,7 +674,6 @@ fn cluster_with(
     // The vertices whose `dist` the current feature point set (all others are infinite).
     let mut reached: Vec<u32> = Vec::new();
     let mut radii = vec![0f32; nfp];
-    let mut heap = BinaryHeap::new();
     let compact = opts.falloff.radius_scale().is_some();
     let grid =
         (search == Search::Bounded && compact && adjacency.is_none()).then(|| Grid::new(&mask_pos));
@@ -542,8 +685,7 @@ fn cluster_with(
         // from a row), so with a finite spacing the search stops there. The weights are
         // identical to the unbounded search's (`tests::bounded_search_is_exact`).
         let limit = match opts.falloff.radius_scale() {
-            Some(radius_scale) if search == Search::Bounded && spacing[fp].is_finite() => {
-                Some(spacing[fp] * radius_scale as f64)
+            Some(_) if search == Search::Bounded && spacing[fp].is_finite() => Some(radius[fp]),
             }
             _ => None,
         };
@@ -595,7 +737,12 @@ fn cluster_with(
         let r = match opts.falloff.radius_scale() {
             None => 1.0,
             Some(radius_scale) => {
-                let r = spacing[fp] * radius_scale as f64;
+                let r = if radius[fp].is_finite() {
+                    radius[fp]
+                } else {
+                    // A lone feature point: its spacing was only found by the search above.
+                    spacing[fp] * radius_scale as f64 * reach_of(fp)
+                };
                 radii[fp] = r as f32;
                 r
             }
@@ -634,7 +781,9 @@ fn cluster_with(
         w.iter_mut().for_each(|x| *x = 0.0);
         match opts.falloff {
             Falloff::Partition => partition_weights(row, k, n, &mut w),
-            Falloff::Compact { .. } => compact_weights(&row[..n], &mut w),
+            Falloff::Compact { .. } => {
+                compact_weights(&row[..n], opts.shepard_power as f64, &mut w)
+            }
             Falloff::Normalised { .. } => normalised_weights(&row[..n], &mut w),
         }
         for j in 0..k {
@@ -655,9 +804,9 @@ fn cluster_with(
     })
 }
 
-/// Compact falloff: Shepard weights `φ_i / d_i²` (normalised, so `w = 1` at a feature point's
+/// Compact falloff: Shepard weights `φ_i / d_i^p` (normalised, so `w = 1` at a feature point's
 /// own vertex) scaled by the coverage `min(1, Σ φ_j)`, which falls to 0 away from all supports.
-fn compact_weights(row: &[Cand], w: &mut [f64]) {
+fn compact_weights(row: &[Cand], p: f64, w: &mut [f64]) {
     let mut coverage = 0.0;
     let mut total = 0.0;
     for (j, c) in row.iter().enumerate() {
@@ -671,7 +820,12 @@ fn compact_weights(row: &[Cand], w: &mut [f64]) {
                 w[j] = 1.0;
                 return;
             }
-            w[j] = phi / (c.dist * c.dist);
+            w[j] = phi
+                / if p == 2.0 {
+                    c.dist * c.dist
+                } else {
+                    c.dist.powf(p)
+                };
             total += w[j];
         }
     }
@@ -724,6 +878,88 @@ fn partition_weights(row: &[Cand], k: usize, n: usize, w: &mut [f64]) {
         // All k tie with the (k+1)-th: equal shares.
         w[..n].iter_mut().for_each(|x| *x = 1.0 / n as f64);
     }
+}
+
+/// Where the mask's outer outline meets mesh that never moves, in local (mask) numbering: the
+/// vertices of the largest connected chain of mask boundary edges (edges of exactly one triangle
+/// whose three vertices are all in the mask) that have an edge to a vertex outside the mask. The
+/// mouth and eye openings are boundary chains too, but shorter than the face's edge on every
+/// shipped rig; an outline that is the mesh's own edge (MediaPipe's face ends there) touches
+/// nothing still and is left out. Empty when there is no such outline.
+fn outer_outline(mesh: &Mesh, mask: &[u32], local: &[u32]) -> Vec<u32> {
+    let inside = |v: u32| local.get(v as usize).is_some_and(|&l| l != u32::MAX);
+    let boundary: Vec<(u32, u32)> = boundary_edges(mesh, inside)
+        .into_iter()
+        .map(|[a, b]| (local[a as usize], local[b as usize]))
+        .collect();
+    // Union-find over the boundary vertices.
+    let mut parent: Vec<u32> = (0..mask.len() as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    for &(a, b) in &boundary {
+        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+        if ra != rb {
+            parent[ra as usize] = rb;
+        }
+    }
+    let mut on: Vec<u32> = boundary.iter().flat_map(|&(a, b)| [a, b]).collect();
+    on.sort_unstable();
+    on.dedup();
+    let mut size = vec![0u32; mask.len()];
+    for &v in &on {
+        size[find(&mut parent, v) as usize] += 1;
+    }
+    let Some(root) = (0..mask.len() as u32).max_by_key(|&r| (size[r as usize], u32::MAX - r))
+    else {
+        return Vec::new();
+    };
+    // Mask vertices with an edge to a vertex outside the mask.
+    let mut touches = vec![false; mask.len()];
+    for t in &mesh.triangles {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            match (inside(a), inside(b)) {
+                (true, false) => touches[local[a as usize] as usize] = true,
+                (false, true) => touches[local[b as usize] as usize] = true,
+                _ => {}
+            }
+        }
+    }
+    on.into_iter()
+        .filter(|&v| find(&mut parent, v) == root && touches[v as usize])
+        .collect()
+}
+
+/// The boundary edges of the triangles whose three vertices are `inside`: the edges exactly one of
+/// them uses (mesh vertex ids, ends ascending, sorted).
+pub(crate) fn boundary_edges(mesh: &Mesh, inside: impl Fn(u32) -> bool) -> Vec<[u32; 2]> {
+    let mut edges: Vec<[u32; 2]> = mesh
+        .triangles
+        .iter()
+        .filter(|t| t.iter().all(|&v| inside(v)))
+        .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
+        .filter(|e| e[0] != e[1])
+        .map(|[a, b]| [a.min(b), a.max(b)])
+        .collect();
+    edges.sort_unstable();
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < edges.len() {
+        let mut j = i + 1;
+        while j < edges.len() && edges[j] == edges[i] {
+            j += 1;
+        }
+        if j - i == 1 {
+            out.push(edges[i]);
+        }
+        i = j;
+    }
+    out
 }
 
 /// The mask's edge graph in compressed sparse rows (local vertex numbering).
@@ -927,6 +1163,7 @@ mod tests {
                         variant,
                         k,
                         falloff,
+                        ..ClusterOptions::default()
                     };
                     let a = cluster_with(input, opts, Search::Bounded).unwrap();
                     let b = cluster_with(input, opts, Search::Unbounded).unwrap();
@@ -946,6 +1183,7 @@ mod tests {
                 variant,
                 k: 1,
                 falloff: Falloff::Compact { radius_scale: 2.0 },
+                ..ClusterOptions::default()
             };
             let a = cluster_with(one, opts, Search::Bounded).unwrap();
             assert_eq!(a, cluster_with(one, opts, Search::Unbounded).unwrap());

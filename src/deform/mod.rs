@@ -7,10 +7,11 @@
 
 pub mod cluster;
 pub mod lbs;
+pub mod metrics;
 
 pub use crate::retarget::LengthMismatch;
 pub use cluster::{
     cluster, ClusterError, ClusterInput, ClusterOptions, ClusterVariant, ClusterWeights, Falloff,
-    WeightsError,
+    RegionReach, WeightsError,
 };
 pub use lbs::{Lbs, LbsError, WEIGHT_ONE};

@@ -3,6 +3,7 @@
 //! Tags come in mutually exclusive pairs (upper / lower lip, upper / lower eyelid, left / right). A
 //! feature point may influence a vertex unless the two carry opposite tags of some pair: that is how
 //! the clustering keeps the upper lip's markers from moving the lower lip (the paper's future work).
+//! `chin` has no opposite: it marks the chin feature point, whose falloff reaches further.
 
 /// A set of region tags, as bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -16,15 +17,19 @@ impl Tags {
     pub const LOWER_LID: Tags = Tags(1 << 3);
     pub const LEFT: Tags = Tags(1 << 4);
     pub const RIGHT: Tags = Tags(1 << 5);
+    /// The chin point (feature points only): the jaw's front, whose motion reaches down the neck.
+    /// It has no opposite; the clustering gives it a longer reach ([`crate::deform::RegionReach`]).
+    pub const CHIN: Tags = Tags(1 << 6);
 
     /// Every tag with its name as written in rig files.
-    pub const NAMED: [(&'static str, Tags); 6] = [
+    pub const NAMED: [(&'static str, Tags); 7] = [
         ("upper_lip", Tags::UPPER_LIP),
         ("lower_lip", Tags::LOWER_LIP),
         ("upper_lid", Tags::UPPER_LID),
         ("lower_lid", Tags::LOWER_LID),
         ("left", Tags::LEFT),
         ("right", Tags::RIGHT),
+        ("chin", Tags::CHIN),
     ];
 
     /// The exclusive pairs.
@@ -73,6 +78,8 @@ mod tests {
         assert!(!Tags::NONE.conflicts(Tags::LOWER_LID));
         assert!(Tags::LOWER_LID.conflicts(Tags::UPPER_LID.union(Tags::RIGHT)));
         assert_eq!(Tags::from_name("lower_lid"), Some(Tags::LOWER_LID));
-        assert_eq!(Tags::from_name("chin"), None);
+        assert_eq!(Tags::from_name("chin"), Some(Tags::CHIN));
+        assert_eq!(Tags::from_name("jaw"), None);
+        assert!(!Tags::CHIN.conflicts(Tags::LOWER_LIP.union(Tags::UPPER_LIP)));
     }
 }

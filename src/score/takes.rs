@@ -36,7 +36,7 @@ use glam::Vec3;
 
 use super::metrics::{FaceRegions, LipLidFrame, LipLidStats};
 use super::{default_method, standard_methods, Expression, Method, ScoreError};
-use crate::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs};
+use crate::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs, RegionReach};
 use crate::retarget::{RbfOptions, RetargetOutput, Retargeter, StabilizeOptions};
 use crate::rig::{Blendshapes, Rig};
 use crate::sim::performance::{Performance, PerformanceConfig};
@@ -62,6 +62,8 @@ pub fn reference_method() -> Method {
             variant: ClusterVariant::Geodesic,
             k: 4,
             falloff: Falloff::Normalised { radius_scale: 1.5 },
+            reach: RegionReach::UNIFORM,
+            shepard_power: 2.0,
         },
         rbf: RbfOptions::AFFINE,
         stabilize: Some(StabilizeOptions::default()),

@@ -1,0 +1,224 @@
+//! No folds, no seams, lips that part: the default deformation on every shipped avatar, driven by
+//! the ICT-FaceKit expressions (the score's frames: every shape alone, the standard mixes and a
+//! few held-out mixes), checked with `facebridge::deform::metrics`.
+//!
+//! On ICT the truth exists (the blended expression mesh): folds count only where the truth does
+//! not fold (ICT's jaw opening creases its mouth corners), and a border edge may stretch as far as
+//! the truth stretches the same edge. MediaPipe and Lee Perry-Smith have no truth: they get the
+//! ICT performer retargeted through the RBF, and their border edges are bounded by the largest
+//! strain ICT's *truth* puts on any zero-weight-border edge of ICT's own deformer in the same
+//! expression, plus 10 % (the same expression on a similar face should not tear more).
+//!
+//! The mask border (lip and lid rims against ICT's mouth and eye sockets, which no mask vertex
+//! drags along) is measured and printed but not bounded yet: see docs/quality.md.
+
+use std::path::Path;
+
+use facebridge::deform::metrics::{self, FrameCheck, FrameGeometry, LipRim};
+use facebridge::deform::{ClusterOptions, ClusterWeights};
+use facebridge::rig::{Blendshapes, Rig};
+use facebridge::score::{standard_expressions, Expression};
+use glam::Vec3;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn rig(name: &str) -> Rig {
+    Rig::load(&root().join(format!("configs/rigs/{name}.toml"))).unwrap()
+}
+
+/// The score's expressions plus held-out mixes that no default was chosen on.
+fn expressions(shapes: &Blendshapes) -> Vec<Expression> {
+    let mut out = standard_expressions(shapes);
+    let mixes: [(&str, &[(&str, f32)]); 4] = [
+        (
+            "jaw_smile",
+            &[
+                ("jawOpen", 1.0),
+                ("mouthSmile_L", 1.0),
+                ("mouthSmile_R", 1.0),
+            ],
+        ),
+        (
+            "pucker_browdown",
+            &[
+                ("mouthPucker", 1.0),
+                ("browDown_L", 1.0),
+                ("browDown_R", 1.0),
+            ],
+        ),
+        ("half_jaw_blink", &[("jawOpen", 0.5), ("eyeBlink_L", 1.0)]),
+        (
+            "smirk_brow",
+            &[
+                ("mouthSmile_L", 1.0),
+                ("browInnerUp_R", 0.8),
+                ("jawOpen", 0.3),
+            ],
+        ),
+    ];
+    for (name, parts) in mixes {
+        let mut w = vec![0.0; shapes.len()];
+        for (s, x) in parts {
+            w[shapes.index_of(s).unwrap()] = *x;
+        }
+        out.push(Expression {
+            name: name.to_string(),
+            weights: w,
+        });
+    }
+    out
+}
+
+/// One avatar driven by the ICT performer: per expression, the deformed full mesh.
+struct Driven {
+    rig: Rig,
+    weights: ClusterWeights,
+    frames: Vec<Vec<Vec3>>,
+}
+
+fn drive(
+    ict: &Rig,
+    shapes: &Blendshapes,
+    ex: &[Expression],
+    avatar: Rig,
+    opts: ClusterOptions,
+) -> Driven {
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    let d = metrics::drive(ict, shapes, &w, &avatar, opts).unwrap();
+    Driven {
+        rig: avatar,
+        weights: d.weights,
+        frames: d.frames,
+    }
+}
+
+fn ict_truth(ict: &Rig, shapes: &Blendshapes, ex: &[Expression]) -> Vec<Vec<Vec3>> {
+    ex.iter()
+        .map(|e| {
+            let mut m = vec![Vec3::ZERO; ict.mesh.positions.len()];
+            shapes
+                .blend_into(&e.weights, &ict.mesh.positions, &mut m)
+                .unwrap();
+            m
+        })
+        .collect()
+}
+
+fn load_ict() -> (Rig, Blendshapes) {
+    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .to_metres();
+    (rig("ict"), shapes)
+}
+
+fn checks(d: &Driven, truth: Option<&[Vec<Vec3>]>) -> Vec<FrameGeometry> {
+    let check = FrameCheck::new(&d.rig.mesh, &d.weights);
+    d.frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| check.frame(&d.rig.mesh.positions, f, truth.map(|t| t[i].as_slice())))
+        .collect()
+}
+
+#[test]
+fn default_deformation_folds_nothing_the_truth_does_not_on_ict() {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let d = drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::default());
+    let old = drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::UNIFORM_2);
+    let (new, before) = (checks(&d, Some(&truth)), checks(&old, Some(&truth)));
+    for ((e, g), b) in ex.iter().zip(&new).zip(&before) {
+        eprintln!("ict {:16} {g:?}\n     before {b:?}", e.name);
+    }
+    let inside = |g: &FrameGeometry| g.flips - g.flips_at_mask_border;
+    // Before: a faceted band under the chin (hundreds of folded triangles at jaw-open).
+    let jaw = ex.iter().position(|e| e.name == "jawOpen").unwrap();
+    assert!(inside(&before[jaw]) > 100, "{:?}", before[jaw]);
+    for (e, g) in ex.iter().zip(&new) {
+        assert_eq!(inside(g), 0, "{}: {g:?}", e.name);
+        // The zero-weight border (where the falloff ends) stretches no edge beyond what the
+        // truth does to the same edge, with 2 % for the f32 blend.
+        assert!(
+            g.zero_border_strain <= g.zero_border_strain_truth + 0.02,
+            "{}: {g:?}",
+            e.name
+        );
+    }
+}
+
+#[test]
+fn lips_part_at_jaw_open_as_far_as_the_truth() {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let upper = ict.feature_points[ict.fp_index("UpperLipC").unwrap()].vertex;
+    let lower = ict.feature_points[ict.fp_index("LowerLipC").unwrap()].vertex;
+    let rim = LipRim::new(&ict.mesh, &ict.in_mask, &ict.vertex_tags, upper, lower).unwrap();
+    let rest = rim.gap(&ict.mesh.positions);
+    let new = drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::default());
+    let old = drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::UNIFORM_2);
+    for name in ["jawOpen", "jaw_smile", "smile_open", "surprise"] {
+        let i = ex.iter().position(|e| e.name == name).unwrap();
+        let t = rim.gap(&truth[i]) - rest;
+        let (n, o) = (
+            rim.gap(&new.frames[i]) - rest,
+            rim.gap(&old.frames[i]) - rest,
+        );
+        eprintln!(
+            "{name}: lip opening truth {:.1} mm, default {:.1} mm, before {:.1} mm",
+            t * 1e3,
+            n * 1e3,
+            o * 1e3
+        );
+        assert!(t > 0.01, "{name} opens the mouth by {t} m");
+        // Before: the rims moved together (glued) or barely apart.
+        assert!(o < 0.35 * t, "{name}: before {o}, truth {t}");
+        // Now within 25 % of the truth's opening.
+        assert!((n - t).abs() < 0.25 * t, "{name}: {n} vs truth {t}");
+    }
+}
+
+#[test]
+fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let own = checks(
+        &drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::default()),
+        Some(&truth),
+    );
+    for name in ["mediapipe", "lee_perry_smith"] {
+        let d = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::default());
+        let before = checks(
+            &drive(&ict, &shapes, &ex, rig(name), ClusterOptions::UNIFORM_2),
+            None,
+        );
+        let mut inside = 0;
+        let mut inside_before = 0;
+        for (((e, g), o), b) in ex.iter().zip(checks(&d, None)).zip(&own).zip(&before) {
+            eprintln!("{name} {:16} {g:?}\n     before {b:?}", e.name);
+            inside += g.flips - g.flips_at_mask_border;
+            inside_before += b.flips - b.flips_at_mask_border;
+            let bound = o.zero_border_strain_truth * 1.1 + 0.02;
+            assert!(
+                g.zero_border_strain <= bound,
+                "{name} {}: {g:?}, bound {bound}",
+                e.name
+            );
+        }
+        eprintln!("{name}: {inside} folded triangles inside the mask over all frames, before {inside_before}");
+        // Not yet zero (docs/quality.md, "Folds and seams"): MediaPipe's coarse lower lip-chin
+        // strip (8.5 mm tall) folds 2 triangles at jaw-open (31 before); Lee Perry-Smith, a
+        // closed-mouth scan whose mask ends 1 cm under the chin, folds 167 over all frames, at
+        // the lip crease and under the chin (324 before). These bounds stop a regression.
+        let allowed = if name == "mediapipe" { 2 } else { 167 };
+        assert!(inside <= allowed, "{name}: {inside} folded triangles");
+        assert!(
+            inside < inside_before,
+            "{name}: {inside} vs {inside_before} before"
+        );
+    }
+}
