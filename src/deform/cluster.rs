@@ -686,7 +686,6 @@ fn cluster_with(
         // identical to the unbounded search's (`tests::bounded_search_is_exact`).
         let limit = match opts.falloff.radius_scale() {
             Some(_) if search == Search::Bounded && spacing[fp].is_finite() => Some(radius[fp]),
-            }
             _ => None,
         };
         for &i in &reached {

@@ -416,16 +416,17 @@ mod tests {
 
     #[test]
     fn lip_rim_gap_follows_the_rims() {
-        // Two strips, upper (y = 1 cm) and lower (y = -1 cm), each a row of quads; the mouth
-        // between them is not meshed, so the facing rows are mask boundary.
+        // Two strips of three rows, upper (y = 5, 1.5, 1 cm) and lower (mirrored); the mouth
+        // between them is not meshed, so the facing rows (y = ±1 cm) are the inner rims and the
+        // outer rows (±5 cm) the far boundary. The centre points sit on the middle rows.
         let mut positions = Vec::new();
-        for y in [0.02f32, 0.01, -0.01, -0.02] {
+        for y in [0.05f32, 0.015, 0.01, -0.01, -0.015, -0.05] {
             for x in 0..5 {
                 positions.push(Vec3::new(x as f32 * 0.01, y, 0.0));
             }
         }
         let mut triangles = Vec::new();
-        for r in [0u32, 2] {
+        for r in [0u32, 1, 3, 4] {
             for c in 0..4u32 {
                 let (a, b) = (r * 5 + c, (r + 1) * 5 + c);
                 triangles.push([a, b, b + 1]);
@@ -436,26 +437,26 @@ mod tests {
             positions,
             triangles,
         };
-        let tags: Vec<Tags> = (0..20)
+        let tags: Vec<Tags> = (0..30)
             .map(|v| {
-                if v < 10 {
+                if v < 15 {
                     Tags::UPPER_LIP
                 } else {
                     Tags::LOWER_LIP
                 }
             })
             .collect();
-        let rim = LipRim::new(&m, &[true; 20], &tags, 2, 17).unwrap();
+        let rim = LipRim::new(&m, &[true; 30], &tags, 7, 22).unwrap();
         assert_eq!(rim.upper.len(), LipRim::PER_SIDE);
-        assert!(rim.upper.iter().all(|v| (5..10).contains(v)), "{rim:?}");
-        assert!(rim.lower.iter().all(|v| (10..15).contains(v)), "{rim:?}");
+        assert!(rim.upper.iter().all(|v| (10..15).contains(v)), "{rim:?}");
+        assert!(rim.lower.iter().all(|v| (15..20).contains(v)), "{rim:?}");
         assert!((rim.gap(&m.positions) - 0.02).abs() < 1e-7);
         let mut open = m.positions.clone();
-        for p in &mut open[10..] {
+        for p in &mut open[15..] {
             p.y -= 0.01;
         }
         assert!((rim.gap(&open) - 0.03).abs() < 1e-7);
         // No lip tags: no rim.
-        assert!(LipRim::new(&m, &[true; 20], &[], 2, 17).is_none());
+        assert!(LipRim::new(&m, &[true; 30], &[], 7, 22).is_none());
     }
 }
