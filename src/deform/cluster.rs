@@ -653,7 +653,7 @@ fn cluster_with(
                             .fold(f64::INFINITY, f64::min)
                     }
                 };
-                (base * reach).min(to_outline).max(base)
+                base.max((base * reach).min(to_outline))
             } else {
                 base * reach
             };

@@ -126,7 +126,11 @@ pub fn max_strain(edges: &[[u32; 2]], rest: &[Vec3], deformed: &[Vec3]) -> f64 {
             let l1 = deformed[a as usize]
                 .as_dvec3()
                 .distance(deformed[b as usize].as_dvec3());
-            (l0 > 1e-5).then(|| (l1 / l0 - 1.0).abs())
+            if l0 > 1e-5 {
+                Some((l1 / l0 - 1.0).abs())
+            } else {
+                None
+            }
         })
         .fold(0.0, f64::max)
 }
