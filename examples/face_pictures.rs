@@ -379,7 +379,8 @@ fn zlib(data: &[u8]) -> Vec<u8> {
     b.put(1, 2); // fixed Huffman
     let mut head = vec![usize::MAX; 1 << 15];
     let hash = |i: usize| {
-        ((data[i] as usize) << 10 ^ (data[i + 1] as usize) << 5 ^ data[i + 2] as usize) & 0x7fff
+        (((data[i] as usize) << 10) ^ ((data[i + 1] as usize) << 5) ^ (data[i + 2] as usize))
+            & 0x7fff
     };
     let mut i = 0;
     while i < data.len() {

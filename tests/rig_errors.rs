@@ -161,8 +161,8 @@ fn feature_point_outside_the_mask() {
 
 #[test]
 fn unknown_tag() {
-    let (p, e) = fail(&edit(r#"tags = ["left"]"#, r#"tags = ["chin"]"#));
-    assert_eq!(e.kind, RigErrorKind::UnknownTag("chin".into()));
+    let (p, e) = fail(&edit(r#"tags = ["left"]"#, r#"tags = ["nostril"]"#));
+    assert_eq!(e.kind, RigErrorKind::UnknownTag("nostril".into()));
     check(&e, &p, "feature_points[1].tags[0]", &["upper_lip", "right"]);
     let (p, e) = fail(&edit(r#"tag = "left""#, r#"tag = "forehead""#));
     check(&e, &p, "tags[0].tag", &["unknown tag `forehead`"]);

@@ -44,7 +44,8 @@ fn ict_loads_in_metres_y_up() {
         );
     }
     let count = |t: Tags| rig.vertex_tags.iter().filter(|x| x.contains(t)).count();
-    for (name, t) in Tags::NAMED {
+    // `chin` marks a feature point only (its reach, docs/method.md §3), no vertex region.
+    for (name, t) in Tags::NAMED.into_iter().filter(|&(_, t)| t != Tags::CHIN) {
         println!("{name}: {} vertices", count(t));
         assert!(count(t) > 0, "{name}");
     }
@@ -175,7 +176,7 @@ fn mask_geodesics_go_around_the_mouth_and_the_eyes() {
 fn lip_and_lid_tags_are_on_every_rig() {
     for name in RIGS {
         let rig = load(name);
-        for (tag_name, t) in Tags::NAMED {
+        for (tag_name, t) in Tags::NAMED.into_iter().filter(|&(_, t)| t != Tags::CHIN) {
             let n = rig.vertex_tags.iter().filter(|x| x.contains(t)).count();
             println!("{name}: {tag_name} {n}");
             assert!(n > 0, "{name}: no {tag_name} vertex");
