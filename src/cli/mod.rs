@@ -24,6 +24,7 @@ pub mod demo;
 pub mod doctor;
 pub mod export;
 pub mod inspect;
+pub mod preview;
 pub mod record;
 pub mod replay;
 pub mod run;
@@ -62,6 +63,8 @@ pub enum Command {
     Replay(Box<replay::ReplayArgs>),
     /// Run simulator → bridge → OSC receiver on loopback and show live statistics (start here).
     Demo(demo::DemoArgs),
+    /// Render the deformed avatar to PNG from a log or a live source: one frame, a contact sheet or an animated PNG.
+    Preview(Box<preview::PreviewArgs>),
     /// Measure latency (per stage, against the null relay of this machine) and throughput of the bridge.
     Bench(Box<bench::BenchArgs>),
     /// Write the avatar as a skinned glTF 2.0 binary (.glb): one joint per feature point, the bridge's LBS weights, for points mode in any glTF engine.
@@ -165,6 +168,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Export(args) => export::run(args.into_config()?, globals),
         Command::Soak(args) => soak::run(args.into_config()?, globals),
         Command::Doctor(args) => doctor::run(args.into_config()?, globals),
+        Command::Preview(args) => preview::run((*args).into_config()?, globals),
     }
 }
 

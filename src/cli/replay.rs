@@ -43,12 +43,12 @@ use super::run::{install_signal_handler, interrupted, stats_line, RunArgs};
 use super::{CliError, Globals};
 use crate::bridge::run::pipeline_config;
 use crate::bridge::serial::DEFAULT_BAUD;
-use crate::bridge::{Bridge, BridgeConfig, SerialSettings};
+use crate::bridge::{Bridge, BridgeConfig, BridgeSolver, SerialSettings};
 use crate::io::record::LogChannel;
 use crate::io::replay::{
     LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, ReplayProgress, Speed,
 };
-use crate::pipeline::{ClockMode, Deadline, Event, Stats};
+use crate::pipeline::{ClockMode, Deadline, Event, Solver, Stats};
 
 /// `--channel`: which of a log's two channels to replay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -274,6 +274,21 @@ pub fn replay(
     quiet: bool,
     stop: &dyn Fn() -> bool,
 ) -> Result<ReplaySummary, CliError> {
+    replay_with(config, quiet, stop, |s, _| s)
+}
+
+/// [`replay`] with the bridge's solver wrapped by `wrap`, which also sees the loaded log
+/// (`facebridge preview` captures frames with it).
+pub fn replay_with<V, W>(
+    config: &ReplayConfig,
+    quiet: bool,
+    stop: &dyn Fn() -> bool,
+    wrap: W,
+) -> Result<ReplaySummary, CliError>
+where
+    V: Solver + Send + 'static,
+    W: FnOnce(BridgeSolver, &ReplayLog) -> V,
+{
     let log = ReplayLog::load(&config.log, config.load)
         .map_err(|e| CliError::runtime(format!("cannot replay: {e}")))?;
     let damaged = log.stopped().map(|s| {
@@ -305,6 +320,7 @@ pub fn replay(
     }
     let log = Arc::new(log);
     let replay = Replay::new(log.clone(), config.replay);
+    let wrap = |s| wrap(s, &log);
     let progress = replay.progress();
     let per_pass = replay.packets_per_pass() as u64;
     let fixed = config.replay.clock == ReplayClock::Log;
@@ -322,7 +338,7 @@ pub fn replay(
             unix_at_zero_ns: log.start_unix_ns().saturating_add(from_ns),
         };
     }
-    let mut bridge = Bridge::start_with(&bridge_config, pipeline, replay, |s| s).map_err(|e| {
+    let mut bridge = Bridge::start_with(&bridge_config, pipeline, replay, wrap).map_err(|e| {
         if e.is_config() {
             CliError::usage(e.to_string())
         } else {
