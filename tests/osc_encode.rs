@@ -284,6 +284,8 @@ fn points_and_fp_modes() {
             fractional: 0x8000_0000
         }
     );
+    // No mesh vertices follow outside mesh mode, whatever the frame carries (docs/osc.md).
+    assert_eq!(messages(&dgrams)[0].args[12], OscType::Int(0));
     let addrs: Vec<String> = messages(&dgrams).into_iter().map(|m| m.addr).collect();
     assert_eq!(
         addrs,
@@ -301,6 +303,7 @@ fn points_and_fp_modes() {
     };
     let mut packer = FramePacker::new(cfg, &names).unwrap();
     let msgs = messages(&pack(&mut packer, &f));
+    assert_eq!(msgs[0].args[12], OscType::Int(0));
     let addrs: Vec<&str> = msgs.iter().map(|m| m.addr.as_str()).collect();
     assert_eq!(
         addrs,

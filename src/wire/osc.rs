@@ -717,7 +717,7 @@ impl FramePacker {
         };
         let points = vec![Vec3::ZERO; feature_points.len()];
         let mut largest = [
-            message_len(&addr.frame, &frame_args(&dummy_frame(&points))),
+            message_len(&addr.frame, &frame_args(&dummy_frame(&points), true)),
             message_len(&addr.head, &head_args(&dummy_frame(&points))),
             mesh_chunk_fixed(&addr.mesh) + 12 * 16,
             message_len(&addr.desc, &[Arg::Int(0); 3]),
@@ -824,7 +824,7 @@ impl FramePacker {
             self.config.timetag,
             out,
         );
-        b.push(&addr.frame, &frame_args(f))?;
+        b.push(&addr.frame, &frame_args(f, mode == OscMode::Mesh))?;
         b.push(&addr.head, &head_args(f))?;
         match mode {
             OscMode::Points | OscMode::Mesh => {
@@ -1014,8 +1014,9 @@ fn ns(v: u64) -> Arg<'static> {
     Arg::Long(i64::try_from(v).unwrap_or(i64::MAX))
 }
 
-/// `…/frame` arguments, in the order docs/osc.md lists them.
-fn frame_args(f: &FrameData<'_>) -> [Arg<'static>; 13] {
+/// `…/frame` arguments, in the order docs/osc.md lists them; the vertex count is the number of
+/// mesh vertices that follow, so 0 unless `mesh` (liblo's oscdump showed 9409 in fp mode).
+fn frame_args(f: &FrameData<'_>, mesh: bool) -> [Arg<'static>; 13] {
     [
         Arg::Int(f.frame as i32),
         Arg::Int(f.model_generation as i32),
@@ -1029,7 +1030,7 @@ fn frame_args(f: &FrameData<'_>) -> [Arg<'static>; 13] {
         ns(f.deformed_ns),
         ns(f.sent_ns),
         ns(f.sent_unix_ns),
-        Arg::Int(f.vertices.len() as i32),
+        Arg::Int(if mesh { f.vertices.len() as i32 } else { 0 }),
     ]
 }
 

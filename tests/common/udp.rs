@@ -53,3 +53,26 @@ pub fn process_udp_drops() -> u64 {
     }
     drops
 }
+
+/// Sum of the kernel's drop counters over the UDP sockets (any process) bound to local `port`:
+/// for a receiver that runs as another program (oscdump, a Python script). Read it while the
+/// receiver still has the socket open.
+pub fn port_udp_drops(port: u16) -> u64 {
+    let suffix = format!(":{port:04X}");
+    let mut drops = 0;
+    for table in ["/proc/net/udp", "/proc/net/udp6"] {
+        let Ok(text) = std::fs::read_to_string(table) else {
+            continue;
+        };
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.len() < 13 || !f[1].ends_with(&suffix) {
+                continue;
+            }
+            if let Ok(d) = f[12].parse::<u64>() {
+                drops += d;
+            }
+        }
+    }
+    drops
+}
