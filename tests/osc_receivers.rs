@@ -251,9 +251,11 @@ fn oscdump_reads_fp_mode_and_agrees_with_the_json_lines() {
         assert_eq!(fps.len(), points.len(), "frame {f}");
         for m in fps {
             let name = &m.address["/facebridge/fp/".len()..];
-            assert_eq!(m.types, "fff", "{m:?}");
+            // x, y, z, then the confidence (a trailing argument added to the schema later).
+            assert_eq!(m.types, "ffff", "{m:?}");
             let want = json_vec3(&points[name]);
-            for (i, w) in [want.x, want.y, want.z].into_iter().enumerate() {
+            let confidence = e["confidence"][name].as_f64().unwrap() as f32;
+            for (i, w) in [want.x, want.y, want.z, confidence].into_iter().enumerate() {
                 let got = num(&m.args[i]);
                 assert!(
                     (got - f64::from(w)).abs() <= tol,
