@@ -165,10 +165,10 @@ fn an_ict_mesh_frame_takes_three_sends() {
     let first = c.snapshot();
     sink.emit(&solved(2, 33, 9_409)).unwrap();
     let s = c.snapshot();
-    // 81 datagrams: the first (frame, head, points and a 63-vertex chunk: 1464 bytes), 79 full
-    // chunks of 1468 bytes, the last (103 vertices and `/mesh/end`): sent as the first alone,
-    // 44 full chunks, 35 full chunks and the last.
-    assert_eq!(s.datagrams - first.datagrams, 81, "{s:?}");
+    // 82 datagrams since the per-point confidence message (gap filling) joined the frame's
+    // first datagram (frame, head, points, confidence), which pushes the mesh chunks one
+    // datagram further; equal-sized runs still go out in a few GSO sends.
+    assert_eq!(s.datagrams - first.datagrams, 82, "{s:?}");
     assert_eq!(s.sends - first.sends, 3, "{s:?}");
     let _ = recv_plain(&rx, s.datagrams as usize);
 }
