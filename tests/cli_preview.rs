@@ -301,3 +301,48 @@ fn the_command_line_exits_2_on_a_bad_flag_and_writes_a_png() {
     assert_eq!(decode(&std::fs::read(&out).unwrap()).width, 40);
     assert!(String::from_utf8_lossy(&o.stdout).contains("wrote"));
 }
+
+#[test]
+fn a_live_source_gives_a_frame_and_a_sheet() {
+    use facebridge::sim::natnet::{SimConfig, SimServer, Transport};
+    let sim = SimServer::spawn(SimConfig {
+        rate_hz: 120.0,
+        transport: Transport::Unicast,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let server = sim.command_addr().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let one = dir.path().join("live.png");
+    let live = |extra: &[&str], out: &Path| {
+        let mut args = vec![
+            "--server",
+            &server,
+            "--local",
+            "127.0.0.1",
+            "--unicast",
+            "--size",
+            "40x48",
+            "-o",
+        ];
+        let out = out.to_str().unwrap().to_string();
+        args.push(&out);
+        args.extend_from_slice(extra);
+        let c = config(&args).unwrap();
+        preview(&c, true).unwrap()
+    };
+    let s = live(&["--at", "0.2"], &one);
+    assert_eq!(s.frames.len(), 1);
+    assert!(s.frames[0].1 >= 200_000_000, "{:?}", s.frames);
+    let d = decode(&std::fs::read(&one).unwrap());
+    assert_eq!((d.width, d.height), (40, 48));
+    let sheet = dir.path().join("live-sheet.png");
+    let s = live(
+        &["--sheet", "3", "--columns", "3", "--duration", "0.6"],
+        &sheet,
+    );
+    assert_eq!(s.frames.len(), 3);
+    let d = decode(&std::fs::read(&sheet).unwrap());
+    assert_eq!((d.width, d.height), (3 * 40 + 2 * 2, 48));
+    sim.stop().unwrap();
+}
