@@ -119,6 +119,7 @@ fn send(c: &mut Criterion) {
         feature_points: (0..33).map(|i| format!("fp{i}")).collect(),
         vertex_count: 26_719,
         mask: (0..vertices as u32).collect(),
+        rest: vec![Vec3::ZERO; vertices],
     });
     let mut frame = SolvedFrame::new(SolvedLayout {
         points: 33,

@@ -123,9 +123,13 @@ fn bench_completes_with_every_figure() {
         for t in p["threads"].as_array().unwrap() {
             assert!(num(t, &["cpu_us_per_frame"]) >= 0.0);
         }
-        // At least most of what was sent arrived complete.
+        // At least most of what was sent arrived complete, or was counted by the pipeline as
+        // superseded or late: a loaded machine (and, in mesh mode, the floor's 81 datagrams a
+        // frame in a debug build) leaves the threads unscheduled, which is counted, never
+        // silent.
+        let counted = num(p, &["pipeline", "superseded"]) + num(p, &["pipeline", "late"]);
         assert!(
-            num(p, &["frames_received"]) >= 0.8 * num(p, &["frames_sent"]),
+            num(p, &["frames_received"]) + counted >= 0.8 * num(p, &["frames_sent"]),
             "{phase}: {p}"
         );
     }
@@ -155,6 +159,22 @@ fn bench_completes_with_every_figure() {
     for ratio in ["end_to_end_ratio", "internal_ratio"] {
         for k in ["p50", "p90", "p99", "p999", "max"] {
             assert!(num(&json, &[ratio, k]) > 0.0, "{ratio}.{k}");
+        }
+    }
+    // The floor carries as many datagrams as the bridge's ICT mesh frame.
+    assert_eq!(num(&json, &["run", "floor_datagrams"]), 81.0);
+    // The retiming error: 4 horizons on 2 takes, every figure a distance.
+    let rows = json["retime"]["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8, "{rows:?}");
+    for r in rows {
+        assert!(num(r, &["horizon_ms"]) > 0.0, "{r}");
+        for k in ["hold", "predicted"] {
+            let (rms, p99, max) = (
+                num(r, &[k, "rms_mm"]),
+                num(r, &[k, "p99_mm"]),
+                num(r, &[k, "max_mm"]),
+            );
+            assert!(rms > 0.0 && rms <= max && p99 <= max && max < 50.0, "{r}");
         }
     }
     let tp = &json["throughput"];

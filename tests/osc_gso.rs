@@ -43,6 +43,7 @@ fn layout(points: usize, vertices: usize) -> Arc<AvatarLayout> {
         feature_points: names(points),
         vertex_count: (vertices * 2) as u32,
         mask: (0..vertices as u32).map(|i| i * 2 + 1).collect(),
+        rest: vec![Vec3::ZERO; vertices],
     })
 }
 

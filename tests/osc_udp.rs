@@ -23,6 +23,7 @@ fn layout(vertices: usize) -> Arc<AvatarLayout> {
         feature_points: (0..33).map(|i| format!("fp{i}")).collect(),
         vertex_count: (vertices * 2) as u32,
         mask: (0..vertices as u32).map(|i| i * 2).collect(),
+        rest: vec![Vec3::ZERO; vertices],
     })
 }
 

@@ -69,6 +69,9 @@ fn per_frame_path_does_not_allocate() {
         feature_points: (0..33).map(|i| format!("fp{i}")).collect(),
         vertex_count: 4_000,
         mask: (0..2_000).collect(),
+        rest: (0..2_000)
+            .map(|i| glam::Vec3::splat(i as f32 * 1e-4))
+            .collect(),
     });
     let quiet = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let dead = std::net::UdpSocket::bind("127.0.0.1:0")
@@ -80,6 +83,10 @@ fn per_frame_path_does_not_allocate() {
     mesh_cfg.description_interval = std::time::Duration::from_millis(20);
     let mesh = OscSink::new(mesh_cfg, avatar.clone()).unwrap();
     let mesh_counters = mesh.counters();
+    let mut mesh16_cfg = OscSinkConfig::new(quiet.local_addr().unwrap(), OscMode::Mesh16);
+    mesh16_cfg.description_interval = std::time::Duration::from_millis(20);
+    let mesh16 = OscSink::new(mesh16_cfg, avatar.clone()).unwrap();
+    let mesh16_counters = mesh16.counters();
     let refused = OscSink::new(OscSinkConfig::new(dead, OscMode::Points), avatar.clone()).unwrap();
     let refused_counters = refused.counters();
     let fp = OscSink::new(
@@ -99,12 +106,20 @@ fn per_frame_path_does_not_allocate() {
         BurstSource { next: 1 },
         TestDecoder { markers: 40 },
         solver,
-        vec![sink, Box::new(mesh), Box::new(refused), Box::new(fp)],
+        vec![
+            sink,
+            Box::new(mesh),
+            Box::new(mesh16),
+            Box::new(refused),
+            Box::new(fp),
+        ],
     )
     .unwrap();
     let s = p.wait().unwrap();
     let m = mesh_counters.snapshot();
     assert!(m.datagrams > 100 * 10 && m.descriptions > 3, "{m:?}");
+    let m16 = mesh16_counters.snapshot();
+    assert!(m16.datagrams > 100 * 5 && m16.descriptions > 3, "{m16:?}");
     assert!(
         refused_counters.snapshot().refused > 10,
         "{:?}",

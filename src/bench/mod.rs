@@ -9,6 +9,7 @@
 //! * [`cpu`]: per-thread CPU time from `/proc`; [`load`]: `--load N` busy threads;
 //!   [`machine`]: cores, CPU model, kernel.
 //! * [`summary`], [`report`], [`plot`]: histograms → percentiles, ratios, text, JSON and SVG.
+//! * [`retime`]: the retiming error on the simulator's take (predicted vs true positions).
 //! * [`run`]: the whole `facebridge bench` (simulator, relay, bridge, throughput phases).
 //!
 //! User documentation and measured figures: `docs/latency.md`.
@@ -21,6 +22,7 @@ pub mod plot;
 pub mod receiver;
 pub mod relay;
 pub mod report;
+pub mod retime;
 pub mod run;
 pub mod summary;
 pub mod wallclock;

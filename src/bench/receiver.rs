@@ -2,11 +2,13 @@
 //! [`crate::pipeline::clock`] right after `recv` returns and turns the stream back into frames.
 //!
 //! * [`ReceiverMode::NatNet`] (null relay phase): every datagram is a NatNet frame the relay
-//!   passed on unchanged; the receiver reads its frame number and transmit timestamp.
+//!   passed on unchanged; the receiver reads its frame number and transmit timestamp. Fanned
+//!   out, the frame arrives with the last of its filler datagrams, all of which must come.
 //! * [`ReceiverMode::Osc`] (bridge phase): the bridge's OSC schema (docs/osc.md). `P/frame`
 //!   carries the frame number, the source transmit ticks and the bridge's own stamps (receive,
 //!   parsed, solved, deformed, sent); the frame counts as arrived when its last datagram does
-//!   (`P/mesh/end` with every vertex chunk seen in mesh mode, `P/points` in points mode,
+//!   (`P/mesh/end` with every vertex chunk seen in mesh mode, `P/mesh16/end` with every
+//!   `P/mesh16` chunk in mesh16 mode, `P/points` in points mode,
 //!   `P/head` in fp mode). An incomplete frame is counted, not recorded.
 //!
 //! Records go into a vector allocated once for the expected number of frames (plus margin);
@@ -46,8 +48,12 @@ pub enum ReceiverMode {
         version: Version,
         /// The source's tick frequency (NAT_SERVERINFO HighResClockFrequency).
         tick_hz: u64,
+        /// Datagrams per frame: 1 for the plain relay; more for the fan-out relay, whose
+        /// frames end with their last filler datagram (`src/bench/relay.rs`).
+        fanout: u16,
     },
-    /// The bridge's OSC schema under `prefix`, in `mode` (`"mesh"`, `"points"` or `"fp"`).
+    /// The bridge's OSC schema under `prefix`, in `mode` (`"mesh"`, `"mesh16"`, `"points"` or
+    /// `"fp"`).
     Osc {
         /// Address prefix (default `/facebridge`).
         prefix: String,
@@ -335,6 +341,8 @@ pub(crate) struct State {
     mesh_addr: String,
     end_addr: String,
     pending: Option<FrameRecord>,
+    /// Fan-out relay: filler datagrams seen since the pending frame's NatNet datagram.
+    fillers: u16,
     expected_vertices: u64,
     covered: u64,
     pub(crate) records: Vec<FrameRecord>,
@@ -343,18 +351,22 @@ pub(crate) struct State {
 
 impl State {
     pub(crate) fn new(mode: ReceiverMode, capacity: usize) -> State {
-        let prefix = match &mode {
-            ReceiverMode::Osc { prefix, .. } => prefix.trim_end_matches('/').to_owned(),
-            ReceiverMode::NatNet { .. } => String::new(),
+        let (prefix, mesh) = match &mode {
+            ReceiverMode::Osc { prefix, mode } => (
+                prefix.trim_end_matches('/').to_owned(),
+                if mode == "mesh16" { "mesh16" } else { "mesh" },
+            ),
+            ReceiverMode::NatNet { .. } => (String::new(), "mesh"),
         };
         State {
             frame_addr: format!("{prefix}/frame"),
             points_addr: format!("{prefix}/points"),
             head_addr: format!("{prefix}/head"),
-            mesh_addr: format!("{prefix}/mesh"),
-            end_addr: format!("{prefix}/mesh/end"),
+            mesh_addr: format!("{prefix}/{mesh}"),
+            end_addr: format!("{prefix}/{mesh}/end"),
             mode,
             pending: None,
+            fillers: 0,
             expected_vertices: 0,
             covered: 0,
             records: Vec::with_capacity(capacity),
@@ -374,19 +386,54 @@ impl State {
     pub(crate) fn datagram(&mut self, d: &[u8], at: u64) {
         self.counts.datagrams += 1;
         match &self.mode {
-            ReceiverMode::NatNet { version, tick_hz } => match FrameView::parse(d, *version) {
-                Ok(f) => {
-                    let r = FrameRecord {
-                        frame: f.frame_number() as u32,
-                        transmit_ticks: f.suffix().transmit.unwrap_or(0),
-                        tick_hz: *tick_hz,
-                        arrived_ns: at,
-                        ..FrameRecord::default()
-                    };
-                    self.push(r);
+            ReceiverMode::NatNet {
+                version,
+                tick_hz,
+                fanout,
+            } => {
+                let fanout = *fanout;
+                if d.starts_with(super::relay::FANOUT_MAGIC) && d.len() >= 12 {
+                    let index = u16::from_le_bytes([d[8], d[9]]);
+                    let count = u16::from_le_bytes([d[10], d[11]]);
+                    let Some(p) = self.pending else { return };
+                    if count != fanout || index != self.fillers + 1 {
+                        // A datagram of the frame was lost or reordered.
+                        self.counts.incomplete += 1;
+                        self.pending = None;
+                        return;
+                    }
+                    self.fillers = index;
+                    if index + 1 == count {
+                        self.pending = None;
+                        self.push(FrameRecord {
+                            arrived_ns: at,
+                            ..p
+                        });
+                    }
+                    return;
                 }
-                Err(_) => self.counts.malformed += 1,
-            },
+                match FrameView::parse(d, *version) {
+                    Ok(f) => {
+                        let r = FrameRecord {
+                            frame: f.frame_number() as u32,
+                            transmit_ticks: f.suffix().transmit.unwrap_or(0),
+                            tick_hz: *tick_hz,
+                            arrived_ns: at,
+                            ..FrameRecord::default()
+                        };
+                        if fanout <= 1 {
+                            self.push(r);
+                        } else {
+                            if self.pending.is_some() {
+                                self.counts.incomplete += 1;
+                            }
+                            self.pending = Some(r);
+                            self.fillers = 0;
+                        }
+                    }
+                    Err(_) => self.counts.malformed += 1,
+                }
+            }
             ReceiverMode::Osc { mode, .. } => {
                 let complete_on = match mode.as_str() {
                     "points" => 1,
@@ -597,6 +644,103 @@ mod tests {
         assert_eq!(s.counts.incomplete, 1);
         assert_eq!(s.counts.malformed, 1);
         assert_eq!(s.counts.datagrams, 5);
+    }
+
+    #[test]
+    fn mesh16_frames_from_the_packer_complete_and_a_lost_chunk_is_counted() {
+        use crate::wire::osc::{FrameData, FramePacker, OscMode, PackerConfig};
+        use glam::Vec3;
+        let cfg = PackerConfig {
+            mode: OscMode::Mesh16,
+            ..PackerConfig::default()
+        };
+        let mut p = FramePacker::new(cfg, &["a"]).unwrap();
+        let rest = vec![Vec3::ZERO; 1000];
+        p.set_rest(&rest, None).unwrap();
+        let points = [Vec3::ONE];
+        let mut frames = Vec::new();
+        for frame in [1u32, 2] {
+            let f = FrameData {
+                frame,
+                transmit_ticks: 5,
+                tick_hz: 1_000,
+                recv_ns: 1,
+                sent_ns: 5,
+                ..FrameData::blank(&points, &rest)
+            };
+            let mut d = Vec::new();
+            p.pack_frame(&f, &mut |b| d.push(b.to_vec())).unwrap();
+            frames.push(d);
+        }
+        assert!(frames[0].len() >= 4);
+        let mut s = State::new(
+            ReceiverMode::Osc {
+                prefix: "/facebridge".into(),
+                mode: "mesh16".into(),
+            },
+            4,
+        );
+        for (i, d) in frames[0].iter().enumerate() {
+            s.datagram(d, 10 + i as u64);
+        }
+        // Frame 2 loses its second datagram.
+        for (i, d) in frames[1].iter().enumerate().filter(|(i, _)| *i != 1) {
+            s.datagram(d, 100 + i as u64);
+        }
+        assert_eq!(s.records.len(), 1);
+        assert_eq!(s.records[0].frame, 1);
+        assert_eq!(s.records[0].arrived_ns, 10 + frames[0].len() as u64 - 1);
+        assert_eq!((s.counts.incomplete, s.counts.malformed), (1, 0));
+    }
+
+    #[test]
+    fn fanned_out_relay_frames_end_with_their_last_filler() {
+        use crate::sim::natnet::{ServerConfig, ServerCore, SimConfig};
+        let version = Version::new(3, 0);
+        let perf = SimConfig::default().load_performance().unwrap();
+        let mut core = ServerCore::new(
+            ServerConfig {
+                version,
+                ..ServerConfig::default()
+            },
+            perf,
+        )
+        .unwrap();
+        let mut buf = vec![0u8; 65_536];
+        core.prepare_frame(7, 1, 1);
+        let n = core.emit_frame(99, &mut buf).unwrap();
+        let natnet = buf[..n].to_vec();
+        let filler = |i: u16, count: u16| {
+            let mut d = vec![0u8; 100];
+            d[..8].copy_from_slice(super::super::relay::FANOUT_MAGIC);
+            d[8..10].copy_from_slice(&i.to_le_bytes());
+            d[10..12].copy_from_slice(&count.to_le_bytes());
+            d
+        };
+        let mut s = State::new(
+            ReceiverMode::NatNet {
+                version,
+                tick_hz: 1_000_000_000,
+                fanout: 3,
+            },
+            4,
+        );
+        s.datagram(&natnet, 1);
+        s.datagram(&filler(1, 3), 2);
+        s.datagram(&filler(2, 3), 3);
+        // The next frame loses filler 1.
+        s.datagram(&natnet, 4);
+        s.datagram(&filler(2, 3), 5);
+        assert_eq!(s.records.len(), 1);
+        assert_eq!(
+            (
+                s.records[0].frame,
+                s.records[0].transmit_ticks,
+                s.records[0].arrived_ns
+            ),
+            (7, 99, 3)
+        );
+        assert_eq!(s.counts.incomplete, 1);
     }
 
     #[test]

@@ -26,6 +26,17 @@
 //! no run for UDP GSO to batch), and the bench's receiver reads both phases the same way (UDP
 //! GRO on, which changes nothing for single datagrams). The relay therefore pays exactly one
 //! send and one read per frame: the least any bridge output can cost.
+//!
+//! # The same-bytes floor: fan-out
+//!
+//! A mesh frame is many datagrams, and moving their bytes through the kernel costs what it costs
+//! whoever sends them. [`RelaySink::fan_out`] makes the relay send, after each frame's original
+//! NatNet datagram, as many more datagrams as the bridge's frame has, of the bridge's lengths
+//! ([`FANOUT_MAGIC`] header, zeros after it), with UDP GSO in runs like the OSC sink's (at most
+//! [`crate::io::osc::GSO_MAX_SEGMENTS`] datagrams and [`crate::io::osc::GSO_MAX_BYTES`] bytes a
+//! run; one send each where the kernel refuses GSO). The datagrams are built once at set-up;
+//! per frame only the sends remain. The receiver counts the frame when its last filler
+//! arrives (`ReceiverMode::NatNet` with `fanout`).
 
 use std::fmt;
 use std::net::{SocketAddr, UdpSocket};
@@ -79,11 +90,119 @@ pub struct RelayDecoder {
 #[derive(Debug, Default, Clone, Copy)]
 pub struct RelaySolver;
 
-/// The relay's sink: sends the original bytes of each frame that reaches it to `dest`.
+/// The relay's sink: sends the original bytes of each frame that reaches it to `dest` (and,
+/// fanned out, the filler datagrams after them).
 pub struct RelaySink {
     pool: HeapProd<Slot>,
     bytes: HeapCons<Slot>,
     socket: UdpSocket,
+    fanout: Option<Fanout>,
+}
+
+/// First bytes of every fan-out filler datagram; then the filler's index (1 … count−1) and the
+/// datagram count of a frame, both `u16` little-endian; zeros after that.
+pub const FANOUT_MAGIC: &[u8; 8] = b"FBFILL\0\0";
+
+/// Bytes of a filler's header: magic, index, count.
+pub const FANOUT_HEADER: usize = 12;
+
+/// The filler datagrams of a fanned-out frame, back to back, and how to send them.
+struct Fanout {
+    bytes: Vec<u8>,
+    /// (first filler, byte start, byte end, segment) of each GSO run; `segment == end − start`
+    /// for a single datagram.
+    runs: Vec<(usize, usize, usize, usize)>,
+    /// Filler lengths, for the one-by-one fallback.
+    lens: Vec<usize>,
+    gso: bool,
+}
+
+impl Fanout {
+    fn new(lens: &[usize]) -> Fanout {
+        let count = u16::try_from(lens.len() + 1).unwrap_or(u16::MAX);
+        let mut bytes = Vec::new();
+        for (i, &len) in lens.iter().enumerate() {
+            let mut d = vec![0u8; len.max(FANOUT_HEADER)];
+            d[..8].copy_from_slice(FANOUT_MAGIC);
+            d[8..10].copy_from_slice(&u16::try_from(i + 1).unwrap_or(u16::MAX).to_le_bytes());
+            d[10..12].copy_from_slice(&count.to_le_bytes());
+            bytes.extend_from_slice(&d);
+        }
+        let lens: Vec<usize> = lens.iter().map(|&l| l.max(FANOUT_HEADER)).collect();
+        // The OSC sink's rules: equal lengths, then at most one shorter; segment and byte caps.
+        let mut runs = Vec::new();
+        let (mut i, mut at) = (0, 0);
+        while i < lens.len() {
+            let segment = lens[i];
+            let (mut j, mut end) = (i + 1, at + segment);
+            while j < lens.len()
+                && j - i < crate::io::osc::GSO_MAX_SEGMENTS
+                && lens[j] <= segment
+                && end - at + lens[j] <= crate::io::osc::GSO_MAX_BYTES
+            {
+                end += lens[j];
+                j += 1;
+                if lens[j - 1] < segment {
+                    break;
+                }
+            }
+            runs.push((i, at, end, segment));
+            at = end;
+            i = j;
+        }
+        Fanout {
+            bytes,
+            runs,
+            lens,
+            gso: cfg!(target_os = "linux"),
+        }
+    }
+
+    /// Sends every filler; returns how many sends failed.
+    fn send(&mut self, socket: &UdpSocket) -> u32 {
+        let mut failed = 0;
+        let mut from = (0, 0); // (filler, byte) to send one by one from
+        if self.gso {
+            for &(first, start, end, segment) in &self.runs {
+                let bytes = &self.bytes[start..end];
+                let sent = if end - start == segment {
+                    socket.send(bytes)
+                } else {
+                    let seg = u16::try_from(segment).unwrap_or(u16::MAX);
+                    crate::io::osc::send_segments(socket, bytes, seg)
+                };
+                match sent {
+                    Ok(_) => {}
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::ConnectionRefused
+                        ) =>
+                    {
+                        failed += 1;
+                    }
+                    Err(_) => {
+                        // The kernel refused GSO: this run and the rest one datagram per send,
+                        // and so from now on.
+                        self.gso = false;
+                        from = (first, start);
+                        break;
+                    }
+                }
+            }
+            if self.gso {
+                return failed;
+            }
+        }
+        let (first, mut at) = from;
+        for &len in &self.lens[first..] {
+            if socket.send(&self.bytes[at..at + len]).is_err() {
+                failed += 1;
+            }
+            at += len;
+        }
+        failed
+    }
 }
 
 /// Builds the three relay parts with `buffers` pooled buffers of `max_packet` bytes, sending
@@ -115,6 +234,7 @@ pub fn relay(
             pool: pool_prod,
             bytes: bytes_cons,
             socket,
+            fanout: None,
         },
     ))
 }
@@ -160,6 +280,21 @@ impl Solver for RelaySolver {
     }
 }
 
+impl RelaySink {
+    /// Fans every frame out (see the module docs): after the original datagram, filler
+    /// datagrams of `lens` bytes each (the lengths of a bridge frame's datagrams after its
+    /// first). Set-up only; an empty `lens` is the plain one-datagram relay.
+    pub fn fan_out(mut self, lens: &[usize]) -> RelaySink {
+        self.fanout = (!lens.is_empty()).then(|| Fanout::new(lens));
+        self
+    }
+
+    /// Datagrams per frame: 1 plus the fillers.
+    pub fn datagrams_per_frame(&self) -> usize {
+        1 + self.fanout.as_ref().map_or(0, |f| f.lens.len())
+    }
+}
+
 impl Sink for RelaySink {
     fn emit(&mut self, frame: &SolvedFrame) -> Result<(), SinkError> {
         while let Some((seq, len, buf)) = self.bytes.try_pop() {
@@ -172,7 +307,19 @@ impl Sink for RelaySink {
             let _ = self.pool.try_push((0, 0, buf));
             match result {
                 None => continue,
-                Some(Ok(_)) => return Ok(()),
+                Some(Ok(_)) => {
+                    let failed = match &mut self.fanout {
+                        Some(f) => f.send(&self.socket),
+                        None => 0,
+                    };
+                    if failed > 0 {
+                        return Err(SinkError {
+                            kind: std::io::ErrorKind::WouldBlock,
+                            failures: failed,
+                        });
+                    }
+                    return Ok(());
+                }
                 Some(Err(e)) => {
                     return Err(SinkError {
                         kind: e.kind(),
@@ -249,5 +396,38 @@ mod tests {
             dec.decode(b"x", &rx(1, PacketKind::Data), &mut mf),
             Err(RelayError::PoolEmpty)
         );
+    }
+
+    #[test]
+    fn fan_out_sends_the_frame_then_fillers_of_the_given_lengths() {
+        let out = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let dest = UdpSocket::bind("127.0.0.1:0").unwrap();
+        dest.set_read_timeout(Some(std::time::Duration::from_secs(2)))
+            .unwrap();
+        let (mut dec, solver, sink) = relay(3, 64, out, dest.local_addr().unwrap()).unwrap();
+        // An ICT-like mesh16 frame after its first datagram: 39 full, one shorter.
+        let mut lens = vec![1468usize; 39];
+        lens.push(700);
+        let mut sink = sink.fan_out(&lens);
+        assert_eq!(sink.datagrams_per_frame(), 41);
+        let mut mf = MarkerFrame::default();
+        dec.decode(b"natnet", &rx(6, PacketKind::Data), &mut mf)
+            .unwrap();
+        let mut sf = SolvedFrame::new(solver.layout());
+        sf.frame = mf.frame;
+        sink.emit(&sf).unwrap();
+        let mut buf = [0u8; 2048];
+        let n = dest.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..n], b"natnet");
+        for (i, &len) in lens.iter().enumerate() {
+            let n = dest.recv(&mut buf).unwrap();
+            assert_eq!(n, len, "filler {i}");
+            assert_eq!(&buf[..8], FANOUT_MAGIC);
+            assert_eq!(u16::from_le_bytes([buf[8], buf[9]]) as usize, i + 1);
+            assert_eq!(u16::from_le_bytes([buf[10], buf[11]]), 41);
+        }
+        // Runs as the OSC sink's: 44 × 1468 B fit 65,507 bytes, so 39 + the shorter one is one.
+        let f = sink.fanout.as_ref().unwrap();
+        assert_eq!(f.runs.len(), 1);
     }
 }

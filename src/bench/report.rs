@@ -250,6 +250,9 @@ pub struct RunInfo {
     pub realtime_requested: Option<u8>,
     /// Whether the pipeline threads of every phase ran under `SCHED_FIFO`.
     pub realtime_in_effect: bool,
+    /// Datagrams the null relay sends a frame: 1, or as many as the bridge's frame in this
+    /// mode has (the same-bytes floor, `src/bench/relay.rs`).
+    pub floor_datagrams: usize,
 }
 
 /// The budget from the issue, checked against this run.
@@ -288,6 +291,8 @@ pub struct BenchReport {
     pub throughput: Option<ThroughputReport>,
     /// The issue's budget.
     pub budget: BudgetCheck,
+    /// The retiming error on the simulator's take (`src/bench/retime.rs`).
+    pub retime: Option<super::retime::RetimeReport>,
 }
 
 /// What [`analyze`] needs to know about a phase besides the records.
@@ -438,6 +443,14 @@ impl BenchReport {
         );
         let _ = writeln!(
             s,
+            "floor: the null relay sends {} datagram{} a frame (the same datagrams as the bridge's {} mode{})",
+            r.floor_datagrams,
+            if r.floor_datagrams == 1 { "" } else { "s" },
+            r.mode,
+            if r.floor_datagrams > 1 { ", UDP GSO runs" } else { "" }
+        );
+        let _ = writeln!(
+            s,
             "scheduling of the pipeline threads: {}",
             match r.realtime_requested {
                 None => "normal (--realtime not given)".to_owned(),
@@ -520,6 +533,35 @@ impl BenchReport {
                     s,
                     "  cpu {:<10} {:>8.1} µs/frame {:>6.1} % of a core",
                     th.thread, th.cpu_us_per_frame, th.cpu_percent
+                );
+            }
+        }
+        if let Some(rt) = &self.retime {
+            let _ = writeln!(
+                s,
+                "\nretiming error ({:.1} s of the simulator's take at {} Hz; avatar feature points, mm: hold = sent as solved, predicted = constant velocity):",
+                rt.seconds, rt.rate_hz
+            );
+            let _ = writeln!(
+                s,
+                "  {:<8} {:>8}  {:>22}  {:>22}  {:>15}  horizon",
+                "take", "ms", "hold rms / p99 / max", "pred. rms / p99 / max", "head hold/pred"
+            );
+            for r in &rt.rows {
+                let _ = writeln!(
+                    s,
+                    "  {:<8} {:>8.3}  {:>6.3} / {:>6.3} / {:>6.3}  {:>6.3} / {:>6.3} / {:>6.3}  {:>6.3} / {:>6.3}  {}",
+                    r.take,
+                    r.horizon_ms,
+                    r.hold.rms_mm,
+                    r.hold.p99_mm,
+                    r.hold.max_mm,
+                    r.predicted.rms_mm,
+                    r.predicted.p99_mm,
+                    r.predicted.max_mm,
+                    r.head_hold_rms_mm,
+                    r.head_predicted_rms_mm,
+                    r.label
                 );
             }
         }

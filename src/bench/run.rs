@@ -251,7 +251,13 @@ pub fn run(
     };
     let bridge_config = |osc: &[String]| bridge_config(config, sim.as_ref(), osc);
 
-    progress("phase 1/3: null relay");
+    // The same-bytes floor: as many datagrams a frame as the measured mode sends.
+    let fillers = floor_fillers(config)?;
+    progress(&format!(
+        "phase 1/3: null relay ({} datagram{} a frame)",
+        fillers.len() + 1,
+        if fillers.is_empty() { "" } else { "s" }
+    ));
     let relay_config = bridge_config(&[])?;
     let relay_phase = phase(
         "null relay",
@@ -260,6 +266,7 @@ pub fn run(
         ReceiverMode::NatNet {
             version: config.natnet_version,
             tick_hz: crate::sim::natnet::TICKS_PER_SECOND,
+            fanout: u16::try_from(fillers.len() + 1).unwrap_or(u16::MAX),
         },
         |rx| {
             let source = NatNetSource::connect(driver_config(&relay_config))
@@ -267,6 +274,7 @@ pub fn run(
             let socket = std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0))
                 .map_err(|e| rt("relay socket")(&e))?;
             let (d, s, k) = relay(64, 65_536, socket, rx).map_err(|e| rt("relay")(&e))?;
+            let k = k.fan_out(&fillers);
             Pipeline::spawn(
                 pipeline_config(relay_config.deadline, config.realtime),
                 source,
@@ -325,14 +333,76 @@ pub fn run(
     }
     let _ = load.stop();
 
-    Ok(assemble(
+    progress("retiming error on the simulator's take");
+    let latency_ns = (bridge_phase.end_to_end.p50_us * 1e3).max(0.0) as u64;
+    let horizons = [
+        (
+            "the measured latency (bridge end to end p50)".to_owned(),
+            latency_ns,
+        ),
+        (
+            "latency + a 240 Hz display frame".to_owned(),
+            latency_ns + 4_166_667,
+        ),
+        (
+            "latency + a 120 Hz display frame".to_owned(),
+            latency_ns + 8_333_333,
+        ),
+        (
+            "latency + a 60 Hz display frame".to_owned(),
+            latency_ns + 16_666_667,
+        ),
+    ];
+    let retime = super::retime::measure(
+        &config.actor,
+        &config.avatar,
+        config.rate_hz,
+        RETIME_SECONDS,
+        &horizons,
+    )
+    .map_err(|e| BenchError::Runtime(format!("retiming error: {e}")))?;
+
+    let mut report = assemble(
         machine,
         config,
         relay_phase,
         bridge_phase,
         throughput,
         layout_info,
-    ))
+    );
+    report.run.floor_datagrams = fillers.len() + 1;
+    report.retime = Some(retime);
+    Ok(report)
+}
+
+/// Seconds of the simulator's take the retiming error is measured on.
+const RETIME_SECONDS: f64 = 3.0;
+
+/// The lengths of the datagrams a bridge frame in `config.mode` has after its first, for the
+/// fan-out floor (none in points mode: one datagram a frame). From the avatar rig's sizes and
+/// the default OSC settings the bench's bridge phase uses.
+fn floor_fillers(config: &BenchConfig) -> Result<Vec<usize>, BenchError> {
+    use crate::wire::osc::{FrameData, FramePacker, PackerConfig};
+    let rig =
+        crate::rig::Rig::load(&config.avatar).map_err(|e| BenchError::Config(e.to_string()))?;
+    let names: Vec<String> = (0..rig.fp_count()).map(|i| format!("fp{i}")).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    let cfg = PackerConfig {
+        mode: config.mode,
+        ..PackerConfig::default()
+    };
+    let mut packer = FramePacker::new(cfg, &names).map_err(|e| rt("floor")(&e))?;
+    let points = vec![glam::Vec3::ZERO; rig.fp_count()];
+    let vertices = vec![glam::Vec3::ZERO; rig.mask.len()];
+    packer
+        .set_rest(&vertices, None)
+        .map_err(|e| rt("floor")(&e))?;
+    let f = FrameData::blank(&points, &vertices);
+    let mut lens = Vec::new();
+    packer
+        .pack_frame(&f, &mut |d| lens.push(d.len()))
+        .map_err(|e| rt("floor")(&e))?;
+    Ok(lens.split_off(1.min(lens.len())))
 }
 
 /// The bridge configuration of a phase: the simulator's (or `--server`'s) NatNet, the rigs, the
@@ -402,6 +472,7 @@ fn mode_name(mode: OscMode) -> &'static str {
     match mode {
         OscMode::Points => "points",
         OscMode::Mesh => "mesh",
+        OscMode::Mesh16 => "mesh16",
         OscMode::FeaturePoints => "fp",
     }
 }
@@ -833,6 +904,7 @@ fn assemble(
             realtime_in_effect: relay.realtime
                 && bridge.realtime
                 && throughput.as_ref().is_none_or(|t| t.realtime),
+            floor_datagrams: 1,
         },
         null_relay: relay,
         bridge,
@@ -840,5 +912,6 @@ fn assemble(
         internal_ratio,
         throughput,
         budget,
+        retime: None,
     }
 }

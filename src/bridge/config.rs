@@ -23,6 +23,7 @@ use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
 use crate::io::osc::{GsoMode, OscMode};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
 use crate::pipeline::Deadline;
+use crate::retarget::retime::RetimeOptions;
 use crate::retarget::{GapMode, GapOptions, OneEuroOptions, RbfOptions};
 use crate::wire::natnet::Version;
 
@@ -210,6 +211,8 @@ pub struct NatNetSettings {
 pub struct OscDestination {
     pub address: SocketAddr,
     pub mode: OscMode,
+    /// Predict frames to this renderer's "now" (`,retime=MS`); `None`: off (the default).
+    pub retime: Option<RetimeOptions>,
 }
 
 /// One file output.
@@ -250,16 +253,61 @@ pub struct BridgeConfig {
     pub realtime: Option<u8>,
 }
 
-/// Parses `ADDR:PORT=MODE` (the `--osc` flag and `osc.destinations` entries).
+/// Parses `ADDR:PORT[=MODE][,retime=MS][,retime_max=MS]` (the `--osc` flag and
+/// `osc.destinations` entries). `retime=MS` turns retiming on for this destination with a lead
+/// of MS milliseconds (the renderer's own latency, 0–100; docs/osc.md "Retiming"),
+/// `retime_max=MS` caps the horizon (default 20 ms, at least the lead).
 pub fn parse_osc(s: &str) -> Result<OscDestination, String> {
-    let (addr, mode) = s.rsplit_once('=').unwrap_or((s, "mesh"));
-    let address: SocketAddr = addr
-        .parse()
-        .map_err(|_| format!("expected ADDR:PORT[=MODE] (e.g. 127.0.0.1:9000=mesh), got {s:?}"))?;
+    let mut parts = s.split(',');
+    let base = parts.next().unwrap_or(s);
+    let (addr, mode) = base.rsplit_once('=').unwrap_or((base, "mesh"));
+    let address: SocketAddr = addr.parse().map_err(|_| {
+        format!("expected ADDR:PORT[=MODE][,retime=MS] (e.g. 127.0.0.1:9000=mesh), got {s:?}")
+    })?;
     let mode = mode
         .parse::<OscMode>()
         .map_err(|e| format!("OSC mode in {s:?} must be {e}"))?;
-    Ok(OscDestination { address, mode })
+    let ms = |key: &str, v: &str| -> Result<u64, String> {
+        match v.trim_end_matches("ms").parse::<f64>() {
+            Ok(ms) if ms.is_finite() && (0.0..=100.0).contains(&ms) => {
+                Ok((ms * 1e6).round() as u64)
+            }
+            _ => Err(format!(
+                "{key} in {s:?}: expected milliseconds from 0 to 100, got {v:?}"
+            )),
+        }
+    };
+    let (mut lead, mut max) = (None, None);
+    for option in parts {
+        match option.split_once('=') {
+            Some(("retime", v)) => lead = Some(ms("retime", v)?),
+            Some(("retime_max", v)) => max = Some(ms("retime_max", v)?),
+            _ => {
+                return Err(format!(
+                    "unknown OSC destination option {option:?} in {s:?}: expected retime=MS or retime_max=MS"
+                ))
+            }
+        }
+    }
+    let retime = match (lead, max) {
+        (None, None) => None,
+        (None, Some(_)) => return Err(format!("retime_max in {s:?} needs retime=MS too")),
+        (Some(l), None) => Some(RetimeOptions::lead(l)),
+        (Some(l), Some(m)) if m >= l => Some(RetimeOptions {
+            lead_ns: l,
+            max_horizon_ns: m,
+        }),
+        (Some(_), Some(_)) => {
+            return Err(format!(
+                "retime_max in {s:?} must be at least the retime lead"
+            ))
+        }
+    };
+    Ok(OscDestination {
+        address,
+        mode,
+        retime,
+    })
 }
 
 /// Parses `obj:DIR` or `jsonl:FILE` (the `--out` flag and `output.files` entries).
@@ -753,6 +801,15 @@ mod tests {
             e.to_string().contains("osc.destinations[0]: OSC mode"),
             "{e}"
         );
+        let e = load(
+            "[osc]\ndestinations = [\"127.0.0.1:9000=mesh\", \"127.0.0.1:9001=points,retime=x\"]\n",
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("b.toml: osc.destinations[1]: retime in \"127.0.0.1:9001=points,retime=x\": expected milliseconds"),
+            "{e}"
+        );
         let e = load("[osc]\ngso = \"maybe\"\n").unwrap_err();
         assert!(
             e.to_string()
@@ -860,10 +917,32 @@ mod tests {
             parse_osc("127.0.0.1:9000=fp").unwrap(),
             OscDestination {
                 address: "127.0.0.1:9000".parse().unwrap(),
-                mode: OscMode::FeaturePoints
+                mode: OscMode::FeaturePoints,
+                retime: None,
             }
         );
         assert_eq!(parse_osc("[::1]:9000").unwrap().mode, OscMode::Mesh);
+        assert_eq!(
+            parse_osc("[::1]:9000=mesh16").unwrap().mode,
+            OscMode::Mesh16
+        );
+        let r = parse_osc("127.0.0.1:9000=points,retime=8.5").unwrap();
+        assert_eq!(r.retime, Some(RetimeOptions::lead(8_500_000)));
+        let r = parse_osc("127.0.0.1:9000,retime=0,retime_max=5ms").unwrap();
+        assert_eq!(
+            (r.mode, r.retime.map(|o| o.max_horizon_ns)),
+            (OscMode::Mesh, Some(5_000_000))
+        );
+        for bad in [
+            "127.0.0.1:9000=points,retime=soon",
+            "127.0.0.1:9000=points,retime=-1",
+            "127.0.0.1:9000=points,retime=101",
+            "127.0.0.1:9000=points,retime_max=5",
+            "127.0.0.1:9000=points,retime=9,retime_max=5",
+            "127.0.0.1:9000=points,predict=5",
+        ] {
+            assert!(parse_osc(bad).is_err(), "{bad}");
+        }
         assert!(parse_osc("localhost=mesh").is_err());
         assert_eq!(
             parse_output("obj:out").unwrap(),

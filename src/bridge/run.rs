@@ -178,11 +178,18 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         feature_points: fp_names.clone(),
         vertex_count: u32::try_from(avatar.mesh.positions.len()).unwrap_or(u32::MAX),
         mask: mask.clone(),
+        rest: {
+            let neutral = solver.avatar_neutral_mesh();
+            mask.iter()
+                .map(|&i| neutral.get(i as usize).copied().unwrap_or(glam::Vec3::ZERO))
+                .collect()
+        },
     });
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);
         c.clock = pipeline.clock;
         c.gso = config.osc_gso;
+        c.retime = d.retime;
         c.packer = PackerConfig {
             prefix: config.osc_prefix.clone(),
             max_datagram: config.osc_max_datagram,

@@ -32,7 +32,7 @@ pub struct BenchArgs {
     /// Actor rig (the simulator plays the ICT face on it): a shipped name or a TOML file.
     #[arg(long, default_value = "ict")]
     pub actor: String,
-    /// OSC mode measured: mesh, points or fp.
+    /// OSC mode measured: mesh, mesh16 (16-bit offsets from rest), points or fp.
     #[arg(long, default_value = "mesh")]
     pub mode: String,
     /// Busy threads to run beside the bridge (a loaded machine).

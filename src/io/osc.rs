@@ -35,6 +35,20 @@
 //! [`OscCounters::gso_fallbacks`] and logs once. [`GsoMode::Off`] (`osc.gso = "off"`,
 //! `--osc-gso off`) sends one datagram per syscall from the start.
 //!
+//! # `mesh16`
+//!
+//! A `mesh16` destination sends the mask vertices as 16-bit offsets from their rest positions
+//! ([`AvatarLayout::rest`], see [`crate::wire::osc::Quantizer`]): about 6 instead of 12 bytes a
+//! vertex, so an ICT frame is ~41 datagrams instead of 81, through the same GSO path. Clamped
+//! coordinates are counted in [`OscCounters::saturated`].
+//!
+//! # Retiming
+//!
+//! With [`OscSinkConfig::retime`] the sink predicts each frame forward to the renderer's "now"
+//! ([`Retimer`]: constant velocity over the last two frames, horizon = the frame's measured
+//! latency plus the destination's lead, capped) into a frame allocated at set-up, and encodes
+//! that; the other destinations are not affected. Counted in [`OscCounters::retimed`].
+//!
 //! The mesh description (`…/desc…`) goes out with the first frame and then every
 //! [`OscSinkConfig::description_interval`], so a renderer that joins late can map mesh chunks to
 //! vertex indices. The statistics message (`…/stats`, [`stats_values`]) goes out whenever the
@@ -47,7 +61,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::pipeline::{ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame};
+use crate::pipeline::{
+    ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame, SolvedLayout,
+};
+use crate::retarget::retime::{RetimeOptions, Retimer};
 use crate::wire::osc::{
     Datagrams, Description, FrameData, FramePacker, OscError, PackerConfig, PackerError,
 };
@@ -113,6 +130,9 @@ pub struct OscSinkConfig {
     /// `UDP_MAX_SEGMENTS` makes the kernel refuse long runs with `EINVAL` and the sink fall back
     /// to one send per datagram (the tests force the fallback that way).
     pub gso_max_segments: usize,
+    /// Predict each frame to the renderer's "now" before encoding ([`Retimer`]); `None` (the
+    /// default): send frames as solved.
+    pub retime: Option<RetimeOptions>,
 }
 
 impl OscSinkConfig {
@@ -128,6 +148,7 @@ impl OscSinkConfig {
             clock: ClockMode::Live,
             gso: GsoMode::Auto,
             gso_max_segments: GSO_MAX_SEGMENTS,
+            retime: None,
         }
     }
 }
@@ -141,6 +162,10 @@ pub struct AvatarLayout {
     pub vertex_count: u32,
     /// Indices of the mask vertices, in the order the solved frame carries them.
     pub mask: Vec<u32>,
+    /// Rest (neutral) positions of the mask vertices, in mask order: what `mesh16`
+    /// destinations send offsets from (and describe in `…/desc/rest`). Must be as long as
+    /// `mask` for a `mesh16` destination; unused by the other modes.
+    pub rest: Vec<glam::Vec3>,
 }
 
 /// Set-up failures of an OSC sink.
@@ -148,6 +173,13 @@ pub struct AvatarLayout {
 pub enum OscSinkError {
     /// The encoding configuration is invalid.
     Config(PackerError),
+    /// A `mesh16` destination needs a rest position per mask vertex.
+    Rest {
+        /// Rest positions given.
+        rest: usize,
+        /// Mask vertices.
+        mask: usize,
+    },
     /// The socket could not be created or connected.
     Socket {
         /// The destination.
@@ -161,6 +193,10 @@ impl fmt::Display for OscSinkError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             OscSinkError::Config(e) => write!(f, "{e}"),
+            OscSinkError::Rest { rest, mask } => write!(
+                f,
+                "mesh16 needs the rest position of every mask vertex: got {rest} for {mask}"
+            ),
             OscSinkError::Socket { destination, error } => {
                 write!(f, "OSC destination {destination}: {error}")
             }
@@ -192,6 +228,10 @@ pub struct OscCounters {
     pub other_errors: AtomicU64,
     /// Mesh descriptions sent.
     pub descriptions: AtomicU64,
+    /// `mesh16`: coordinates clamped to ±32767 steps or sent as rest because not finite.
+    pub saturated: AtomicU64,
+    /// Frames sent predicted ahead (retiming on; the first frame and gaps are not).
+    pub retimed: AtomicU64,
 }
 
 /// A plain copy of [`OscCounters`].
@@ -215,6 +255,10 @@ pub struct OscStats {
     pub other_errors: u64,
     /// Mesh descriptions sent.
     pub descriptions: u64,
+    /// `mesh16` coordinates clamped (or not finite).
+    pub saturated: u64,
+    /// Frames sent predicted ahead.
+    pub retimed: u64,
 }
 
 impl OscCounters {
@@ -231,6 +275,8 @@ impl OscCounters {
             would_block: g(&self.would_block),
             other_errors: g(&self.other_errors),
             descriptions: g(&self.descriptions),
+            saturated: g(&self.saturated),
+            retimed: g(&self.retimed),
         }
     }
 }
@@ -243,6 +289,8 @@ pub struct OscSink {
     interval_ns: u64,
     last_description_ns: Option<u64>,
     clock: ClockMode,
+    /// Retiming: the predictor and the frame it predicts into (allocated at set-up).
+    retime: Option<(Retimer, SolvedFrame)>,
 }
 
 /// Failed datagrams of one frame: how many, and the first error's kind.
@@ -377,6 +425,13 @@ pub fn stats_values(c: &Counts) -> [i64; STATS_VALUES] {
     out
 }
 
+/// One `sendmsg` of `bytes` that the kernel cuts into datagrams of `segment` bytes (the last
+/// may be shorter) with UDP GSO, on a connected socket; `Unsupported` off Linux. For other
+/// senders that must cost what the OSC sink costs (the bench's fan-out relay).
+pub fn send_segments(socket: &UdpSocket, bytes: &[u8], segment: u16) -> io::Result<usize> {
+    gso::send(socket, bytes, segment)
+}
+
 /// The OSC encoder's view of a solved frame (`sent_unix_ns`: the wall-clock send time, from
 /// [`ClockMode::unix_ns`] — live or a replay's fixed clock).
 pub fn frame_data(frame: &SolvedFrame, sent_unix_ns: u64) -> FrameData<'_> {
@@ -410,8 +465,19 @@ impl OscSink {
     /// (counted in [`OscCounters::gso_fallbacks`], logged).
     pub fn new(config: OscSinkConfig, layout: Arc<AvatarLayout>) -> Result<OscSink, OscSinkError> {
         let names: Vec<&str> = layout.feature_points.iter().map(String::as_str).collect();
-        let packer =
+        let mut packer =
             FramePacker::new(config.packer.clone(), &names).map_err(OscSinkError::Config)?;
+        if config.packer.mode == OscMode::Mesh16 {
+            if layout.rest.len() != layout.mask.len() {
+                return Err(OscSinkError::Rest {
+                    rest: layout.rest.len(),
+                    mask: layout.mask.len(),
+                });
+            }
+            packer
+                .set_rest(&layout.rest, None)
+                .map_err(OscSinkError::Config)?;
+        }
         let sock_err = |error| OscSinkError::Socket {
             destination: config.destination,
             error,
@@ -436,7 +502,19 @@ impl OscSink {
                 Err(e) => sender.fall_back(&e),
             }
         }
+        let retime = config.retime.map(|o| {
+            let points = layout.feature_points.len();
+            let vertices = match config.packer.mode {
+                OscMode::Mesh | OscMode::Mesh16 => layout.mask.len(),
+                OscMode::Points | OscMode::FeaturePoints => 0,
+            };
+            (
+                Retimer::new(points, vertices, o),
+                SolvedFrame::new(SolvedLayout { points, vertices }),
+            )
+        });
         Ok(OscSink {
+            retime,
             sender,
             packer,
             layout,
@@ -513,13 +591,32 @@ impl Sink for OscSink {
             desc = self.send_description();
         }
         let unix = self.clock.unix_ns(frame.sent_ns);
-        let data = frame_data(frame, unix);
+        let mut data = frame_data(frame, unix);
+        if let Some((retimer, predicted)) = &mut self.retime {
+            if let Some(r) = retimer.predict_into(frame, predicted) {
+                if r.predicted {
+                    self.sender.counters.retimed.fetch_add(1, Ordering::Relaxed);
+                }
+                data = frame_data(predicted, unix);
+                if predicted.vertices.is_empty() {
+                    // Points-only destinations: the vertex count as without retiming.
+                    data.vertices = &frame.vertices;
+                }
+            }
+        }
         let mut failed = (0u32, None);
         let sender = &mut self.sender;
         let r = self
             .packer
             .pack_frame_batches(&data, &mut |b| sender.send_batch(b, &mut failed));
         sender.counters.frames.fetch_add(1, Ordering::Relaxed);
+        if self.packer.config().mode == OscMode::Mesh16 {
+            let n = self.packer.last_saturated();
+            sender
+                .counters
+                .saturated
+                .fetch_add(u64::from(n), Ordering::Relaxed);
+        }
         let sent = finish(r, failed);
         match (desc, sent) {
             (Ok(()), s) => s,
@@ -535,7 +632,7 @@ impl Sink for OscSink {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::{Quat, Vec3};
+    use glam::Vec3;
 
     /// The runs of an ICT-sized mesh frame follow the kernel's rules and cover every datagram.
     #[test]
@@ -557,23 +654,8 @@ mod tests {
             let mut p = FramePacker::new(cfg, &names).unwrap();
             let f = FrameData {
                 frame: 1,
-                model_generation: 0,
-                source_timestamp_s: 0.0,
-                mid_exposure_ticks: 0,
-                transmit_ticks: 0,
-                tick_hz: 0,
-                recv_ns: 0,
-                parsed_ns: 0,
-                solved_ns: 0,
-                deformed_ns: 0,
-                sent_ns: 0,
-                sent_unix_ns: 0,
                 head_valid: true,
-                rotation: Quat::IDENTITY,
-                translation: Vec3::ZERO,
-                points: &points,
-                confidence: &[],
-                vertices: &verts,
+                ..FrameData::blank(&points, &verts)
             };
             let mut runs = Vec::new();
             let mut total = 0;

@@ -11,6 +11,7 @@
 
 pub mod gaps;
 pub mod rbf;
+pub mod retime;
 pub mod smooth;
 pub mod stabilize;
 

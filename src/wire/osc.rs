@@ -70,6 +70,14 @@ pub enum OscError {
         /// The configured maximum datagram size.
         max: usize,
     },
+    /// `mesh16` mode: the frame's vertex count differs from the rest mesh the packer was set
+    /// up with ([`FramePacker::set_rest`]).
+    RestMismatch {
+        /// Rest vertices the packer holds.
+        rest: usize,
+        /// Vertices of the frame.
+        vertices: usize,
+    },
 }
 
 impl fmt::Display for OscError {
@@ -84,6 +92,10 @@ impl fmt::Display for OscError {
             OscError::MessageTooLarge { len, max } => write!(
                 f,
                 "OSC message of {len} bytes does not fit a {max}-byte datagram"
+            ),
+            OscError::RestMismatch { rest, vertices } => write!(
+                f,
+                "mesh16: frame has {vertices} vertices, the rest mesh {rest}"
             ),
         }
     }
@@ -468,6 +480,9 @@ pub enum OscMode {
     Points,
     /// `points` plus the deformed mask vertices in `…/mesh` chunks and `…/mesh/end`.
     Mesh,
+    /// `points` plus the mask vertices as 16-bit fixed-point offsets from their rest positions
+    /// in `…/mesh16` chunks and `…/mesh16/end` (half the bytes of `mesh`; see [`Quantizer`]).
+    Mesh16,
     /// `…/frame`, `…/head` and one `…/fp/<name> x y z` float message per feature point, for
     /// Max, TouchDesigner and other patchers.
     FeaturePoints,
@@ -479,8 +494,9 @@ impl std::str::FromStr for OscMode {
         match s {
             "points" => Ok(OscMode::Points),
             "mesh" => Ok(OscMode::Mesh),
+            "mesh16" => Ok(OscMode::Mesh16),
             "fp" | "feature-points" => Ok(OscMode::FeaturePoints),
-            _ => Err("one of `points`, `mesh`, `fp`"),
+            _ => Err("one of `points`, `mesh`, `mesh16`, `fp`"),
         }
     }
 }
@@ -490,6 +506,7 @@ impl fmt::Display for OscMode {
         f.write_str(match self {
             OscMode::Points => "points",
             OscMode::Mesh => "mesh",
+            OscMode::Mesh16 => "mesh16",
             OscMode::FeaturePoints => "fp",
         })
     }
@@ -564,7 +581,7 @@ impl Default for PackerConfig {
 }
 
 /// Why a [`FramePacker`] cannot be set up.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum PackerError {
     /// `prefix` is not a valid OSC address (or ends with `/`).
     Prefix(OscError),
@@ -579,6 +596,11 @@ pub enum PackerError {
     FeaturePointName {
         /// Index of the feature point.
         index: usize,
+    },
+    /// The `mesh16` quantisation step is not a finite number greater than 0.
+    Step {
+        /// The step given.
+        value: f32,
     },
 }
 
@@ -596,6 +618,10 @@ impl fmt::Display for PackerError {
             PackerError::FeaturePointName { index } => {
                 write!(f, "feature point {index} has an empty name")
             }
+            PackerError::Step { value } => write!(
+                f,
+                "mesh16 quantisation step is {value}: expected a finite number greater than 0"
+            ),
         }
     }
 }
@@ -624,7 +650,11 @@ struct Addresses {
     confidence: String,
     mesh: String,
     mesh_end: String,
+    mesh16: String,
+    mesh16_end: String,
     desc: String,
+    desc_mesh16: String,
+    desc_rest: String,
     desc_mask: String,
     desc_fp: String,
     desc_end: String,
@@ -658,6 +688,12 @@ pub struct FramePacker {
     fp_names: Vec<String>,
     buf: Vec<u8>,
     ends: Vec<usize>,
+    /// `mesh16`: rest positions and step ([`FramePacker::set_rest`]).
+    quantizer: Option<Quantizer>,
+    /// `mesh16`: the frame's offsets, 3 LE i16 per vertex, written before chunking.
+    offsets: Vec<u8>,
+    /// `mesh16`: coordinates clamped in the last frame.
+    saturated: u32,
 }
 
 /// A [`Bundler`] over a packer's batch buffer, first restoring the capacity of `ends` (a clone
@@ -708,7 +744,11 @@ impl FramePacker {
             confidence: format!("{p}/confidence"),
             mesh: format!("{p}/mesh"),
             mesh_end: format!("{p}/mesh/end"),
+            mesh16: format!("{p}/mesh16"),
+            mesh16_end: format!("{p}/mesh16/end"),
             desc: format!("{p}/desc"),
+            desc_mesh16: format!("{p}/desc/mesh16"),
+            desc_rest: format!("{p}/desc/rest"),
             desc_mask: format!("{p}/desc/mask"),
             desc_fp: format!("{p}/desc/fp"),
             desc_end: format!("{p}/desc/end"),
@@ -728,12 +768,17 @@ impl FramePacker {
             message_len(&addr.desc_end, &[Arg::Int(0); 2]),
             message_len(&addr.mesh_end, &[Arg::Int(0); 3]),
             message_len(&addr.stats, &[Arg::Long(0); MAX_STATS_VALUES]),
+            mesh_chunk_fixed(&addr.mesh16) + 6 * 16,
+            message_len(&addr.mesh16_end, &[Arg::Int(0); 4]),
+            message_len(&addr.desc_mesh16, &[Arg::Int(0), Arg::Float(0.0)]),
+            mesh_chunk_fixed(&addr.desc_rest) + 12 * 16,
+            message_len(&addr.desc_end, &[Arg::Int(0); 3]),
         ]
         .into_iter()
         .max()
         .unwrap_or(0);
         match config.mode {
-            OscMode::Points | OscMode::Mesh => {
+            OscMode::Points | OscMode::Mesh | OscMode::Mesh16 => {
                 largest = largest.max(message_len(
                     &addr.points,
                     &[Arg::Int(0), Arg::Int(0), Arg::Vec3Blob(&points)],
@@ -769,7 +814,33 @@ impl FramePacker {
             fp_names,
             buf,
             ends,
+            quantizer: None,
+            offsets: Vec::new(),
+            saturated: 0,
         })
+    }
+
+    /// Sets up `mesh16` mode: the rest positions of the mask vertices (mask order) the offsets
+    /// are taken from, and the quantisation step (`None`: [`Quantizer::auto_step`]). Allocates
+    /// the offset buffer (6 bytes per vertex) once; frames must then carry `rest.len()`
+    /// vertices. Harmless in the other modes (they ignore it).
+    pub fn set_rest(&mut self, rest: &[Vec3], step: Option<f32>) -> Result<(), PackerError> {
+        let step = step.unwrap_or_else(|| Quantizer::auto_step(rest));
+        let q = Quantizer::new(rest.to_vec(), step).ok_or(PackerError::Step { value: step })?;
+        self.offsets = vec![0; 6 * rest.len()];
+        self.quantizer = Some(q);
+        Ok(())
+    }
+
+    /// The `mesh16` quantiser set up by [`FramePacker::set_rest`].
+    pub fn quantizer(&self) -> Option<&Quantizer> {
+        self.quantizer.as_ref()
+    }
+
+    /// Coordinates the last `mesh16` frame had to clamp to ±32767 steps (or sent as 0 because
+    /// they were not finite); also the last argument of its `…/mesh16/end`.
+    pub fn last_saturated(&self) -> u32 {
+        self.saturated
     }
 
     /// The configuration.
@@ -777,22 +848,27 @@ impl FramePacker {
         &self.config
     }
 
-    /// Vertices a `…/mesh` chunk carries at most (in an otherwise empty datagram).
+    /// Vertices a `…/mesh` chunk (in `mesh16` mode: a `…/mesh16` chunk) carries at most, in an
+    /// otherwise empty datagram.
     pub fn max_chunk_vertices(&self) -> usize {
-        (self.config.max_datagram
-            - BUNDLE_HEADER_LEN
-            - ELEMENT_PREFIX_LEN
-            - mesh_chunk_fixed(&self.addr.mesh))
-            / 12
+        let avail = |a: &str| {
+            self.config.max_datagram - BUNDLE_HEADER_LEN - ELEMENT_PREFIX_LEN - mesh_chunk_fixed(a)
+        };
+        match self.config.mode {
+            OscMode::Mesh16 => fit16(avail(&self.addr.mesh16), usize::MAX),
+            _ => avail(&self.addr.mesh) / 12,
+        }
     }
 
-    /// Length of a datagram holding one full `…/mesh` chunk and nothing else: the length of
-    /// every mesh datagram of a frame but (possibly) the first and the last.
+    /// Length of a datagram holding one full `…/mesh` (`mesh16`: `…/mesh16`) chunk and nothing
+    /// else: the length of every mesh datagram of a frame but (possibly) the first and the last.
     pub fn full_chunk_datagram(&self) -> usize {
-        BUNDLE_HEADER_LEN
-            + ELEMENT_PREFIX_LEN
-            + mesh_chunk_fixed(&self.addr.mesh)
-            + 12 * self.max_chunk_vertices()
+        let n = self.max_chunk_vertices();
+        let (addr, bytes) = match self.config.mode {
+            OscMode::Mesh16 => (&self.addr.mesh16, pad4(6 * n)),
+            _ => (&self.addr.mesh, 12 * n),
+        };
+        BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN + mesh_chunk_fixed(addr) + bytes
     }
 
     /// Encodes one frame into datagrams passed to `out` one by one; returns how many.
@@ -813,7 +889,22 @@ impl FramePacker {
         out: &mut dyn FnMut(Datagrams<'_>),
     ) -> Result<u32, OscError> {
         let mode = self.config.mode;
+        if mode == OscMode::Mesh16 {
+            let q = self.quantizer.as_ref().ok_or(OscError::RestMismatch {
+                rest: 0,
+                vertices: f.vertices.len(),
+            })?;
+            if q.rest.len() != f.vertices.len() {
+                return Err(OscError::RestMismatch {
+                    rest: q.rest.len(),
+                    vertices: f.vertices.len(),
+                });
+            }
+            self.saturated = q.quantize_into(f.vertices, &mut self.offsets);
+        }
         let addr = &self.addr;
+        let offsets = &self.offsets;
+        let saturated = self.saturated;
         // A clone of the packer has an empty `ends` without capacity: restore it once.
         self.ends
             .reserve((self.buf.len() / MIN_DATAGRAM + 1).saturating_sub(self.ends.len()));
@@ -824,10 +915,13 @@ impl FramePacker {
             self.config.timetag,
             out,
         );
-        b.push(&addr.frame, &frame_args(f, mode == OscMode::Mesh))?;
+        b.push(
+            &addr.frame,
+            &frame_args(f, matches!(mode, OscMode::Mesh | OscMode::Mesh16)),
+        )?;
         b.push(&addr.head, &head_args(f))?;
         match mode {
-            OscMode::Points | OscMode::Mesh => {
+            OscMode::Points | OscMode::Mesh | OscMode::Mesh16 => {
                 b.push(
                     &addr.points,
                     &[
@@ -860,36 +954,47 @@ impl FramePacker {
         }
         if mode == OscMode::Mesh {
             let fixed = mesh_chunk_fixed(&addr.mesh);
-            let full = b.capacity().saturating_sub(fixed) / 12;
-            let mut offset = 0usize;
-            let mut chunks = 0i32;
-            while offset < f.vertices.len() {
-                let left = f.vertices.len() - offset;
-                let mut n = (b.room().saturating_sub(fixed) / 12).min(left);
-                // Do not split off tiny fragments: start a fresh datagram instead.
-                if n < left.min(16) {
-                    b.flush();
-                    n = full.min(left);
-                }
-                let chunk = &f.vertices[offset..offset + n];
+            let chunks = push_chunks(&mut b, fixed, f.vertices.len(), fit12, |b, at, n| {
                 b.push(
                     &addr.mesh,
                     &[
                         Arg::Int(f.frame as i32),
-                        Arg::Int(offset as i32),
+                        Arg::Int(at as i32),
                         Arg::Int(n as i32),
-                        Arg::Vec3Blob(chunk),
+                        Arg::Vec3Blob(&f.vertices[at..at + n]),
                     ],
-                )?;
-                offset += n;
-                chunks += 1;
-            }
+                )
+            })?;
             b.push(
                 &addr.mesh_end,
                 &[
                     Arg::Int(f.frame as i32),
                     Arg::Int(f.vertices.len() as i32),
                     Arg::Int(chunks),
+                ],
+            )?;
+        }
+        if mode == OscMode::Mesh16 {
+            let total = f.vertices.len();
+            let fixed = mesh_chunk_fixed(&addr.mesh16);
+            let chunks = push_chunks(&mut b, fixed, total, fit16, |b, at, n| {
+                b.push(
+                    &addr.mesh16,
+                    &[
+                        Arg::Int(f.frame as i32),
+                        Arg::Int(at as i32),
+                        Arg::Int(n as i32),
+                        Arg::Blob(&offsets[6 * at..6 * (at + n)]),
+                    ],
+                )
+            })?;
+            b.push(
+                &addr.mesh16_end,
+                &[
+                    Arg::Int(f.frame as i32),
+                    Arg::Int(total as i32),
+                    Arg::Int(chunks),
+                    Arg::Int(i32::try_from(saturated).unwrap_or(i32::MAX)),
                 ],
             )?;
         }
@@ -935,7 +1040,21 @@ impl FramePacker {
             return Ok(0);
         }
         let addr = &self.addr;
-        let mask: &[u32] = if mode == OscMode::Mesh { d.mask } else { &[] };
+        let mask: &[u32] = if matches!(mode, OscMode::Mesh | OscMode::Mesh16) {
+            d.mask
+        } else {
+            &[]
+        };
+        let quantizer = match (mode, &self.quantizer) {
+            (OscMode::Mesh16, Some(q)) if q.rest.len() == mask.len() => Some(q),
+            (OscMode::Mesh16, q) => {
+                return Err(OscError::RestMismatch {
+                    rest: q.as_ref().map_or(0, |q| q.rest.len()),
+                    vertices: mask.len(),
+                })
+            }
+            _ => None,
+        };
         // A clone of the packer has an empty `ends` without capacity: restore it once.
         self.ends
             .reserve((self.buf.len() / MIN_DATAGRAM + 1).saturating_sub(self.ends.len()));
@@ -954,59 +1073,258 @@ impl FramePacker {
                 Arg::Int(self.fp_names.len() as i32),
             ],
         )?;
+        if let Some(q) = quantizer {
+            b.push(
+                &addr.desc_mesh16,
+                &[Arg::Int(mask.len() as i32), Arg::Float(q.step)],
+            )?;
+        }
         for (i, name) in self.fp_names.iter().enumerate() {
             b.push(&addr.desc_fp, &[Arg::Int(i as i32), Arg::Str(name)])?;
         }
         let fixed = message_len(&addr.desc_mask, &[Arg::Int(0), Arg::Int(0), Arg::Blob(&[])]);
-        let full = b.capacity().saturating_sub(fixed) / 4;
-        let mut offset = 0usize;
-        let mut chunks = 0i32;
-        while offset < mask.len() {
-            let left = mask.len() - offset;
-            let mut n = (b.room().saturating_sub(fixed) / 4).min(left);
-            if n < left.min(16) {
-                b.flush();
-                n = full.min(left);
-            }
+        let chunks = push_chunks(&mut b, fixed, mask.len(), fit4, |b, at, n| {
             b.push(
                 &addr.desc_mask,
                 &[
-                    Arg::Int(offset as i32),
+                    Arg::Int(at as i32),
                     Arg::Int(n as i32),
-                    Arg::U32Blob(&mask[offset..offset + n]),
+                    Arg::U32Blob(&mask[at..at + n]),
                 ],
+            )
+        })?;
+        let Some(q) = quantizer else {
+            b.push(
+                &addr.desc_end,
+                &[Arg::Int(mask.len() as i32), Arg::Int(chunks)],
             )?;
-            offset += n;
-            chunks += 1;
-        }
+            return Ok(b.finish());
+        };
+        let fixed = message_len(&addr.desc_rest, &[Arg::Int(0), Arg::Int(0), Arg::Blob(&[])]);
+        let rest_chunks = push_chunks(&mut b, fixed, q.rest.len(), fit12, |b, at, n| {
+            b.push(
+                &addr.desc_rest,
+                &[
+                    Arg::Int(at as i32),
+                    Arg::Int(n as i32),
+                    Arg::Vec3Blob(&q.rest[at..at + n]),
+                ],
+            )
+        })?;
         b.push(
             &addr.desc_end,
-            &[Arg::Int(mask.len() as i32), Arg::Int(chunks)],
+            &[
+                Arg::Int(mask.len() as i32),
+                Arg::Int(chunks),
+                Arg::Int(rest_chunks),
+            ],
         )?;
         Ok(b.finish())
     }
 }
 
+/// Writes `total` items as chunk messages through `push(bundler, offset, count)`, each as
+/// large as the current datagram allows (`fit(payload bytes, items left)`, after the chunk
+/// message's `fixed` bytes), and returns how many chunks. A chunk that would carry fewer than
+/// 16 items (and not the last ones) is not split off: it starts a fresh datagram instead, so
+/// every chunk but the first and the last fills a datagram and they all have one length.
+fn push_chunks(
+    b: &mut Bundler<'_, '_>,
+    fixed: usize,
+    total: usize,
+    fit: fn(usize, usize) -> usize,
+    mut push: impl FnMut(&mut Bundler<'_, '_>, usize, usize) -> Result<(), OscError>,
+) -> Result<i32, OscError> {
+    let full = fit(b.capacity().saturating_sub(fixed), usize::MAX);
+    let (mut offset, mut chunks) = (0usize, 0i32);
+    while offset < total {
+        let left = total - offset;
+        let mut n = fit(b.room().saturating_sub(fixed), left);
+        if n < left.min(16) {
+            b.flush();
+            n = full.min(left);
+        }
+        push(b, offset, n)?;
+        offset += n;
+        chunks += 1;
+    }
+    Ok(chunks)
+}
+
+/// Items of 12 bytes (f32 x, y, z) that fit `avail` bytes, at most `left`.
+fn fit12(avail: usize, left: usize) -> usize {
+    (avail / 12).min(left)
+}
+
+/// Items of 4 bytes (u32) that fit `avail` bytes, at most `left`.
+fn fit4(avail: usize, left: usize) -> usize {
+    (avail / 4).min(left)
+}
+
+/// Vertices of a `…/mesh16` chunk that fit `avail` payload bytes when `left` remain: all of
+/// them if their padded blob fits, else an even number (6 × even is a multiple of 4, so full
+/// chunks carry no padding and all have the same length).
+fn fit16(avail: usize, left: usize) -> usize {
+    let n = avail / 6;
+    if left <= n && pad4(6 * left) <= avail {
+        left
+    } else {
+        (n & !1).min(left)
+    }
+}
+
+/// Quantisation of the `mesh16` mode: each coordinate of a mask vertex is sent as a signed
+/// 16-bit count of `step`s away from its rest position,
+/// `q = clamp(round((v − rest) / step), −32767, 32767)`, and decoded as
+/// `v' = rest + q · step` ([`dequantize`]).
+///
+/// **Error bound.** For a coordinate whose offset is within ±32767 steps,
+/// `|v' − v| ≤ step / 2 + 2⁻²¹ · (|v| + |rest|)` (half a step, plus the f32 rounding of the
+/// subtraction, scaling and addition: 0.1 µm for a face within 0.2 m of its origin). A
+/// coordinate further away is clamped, and a non-finite one is sent as 0 (its rest position);
+/// both are counted ([`FramePacker::last_saturated`], `…/mesh16/end`), never hidden. −32768 is
+/// never sent.
+///
+/// The default step ([`Quantizer::auto_step`]) spans half the rest mask's largest extent in
+/// either direction: ICT's face mask (0.29 m tall) gets a 4.4 µm step, a 2.2 µm bound.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Quantizer {
+    rest: Vec<Vec3>,
+    step: f32,
+    inv: f32,
+}
+
+/// Largest offset in steps `mesh16` sends (−32768 is never used).
+pub const MESH16_MAX: i16 = i16::MAX;
+
+impl Quantizer {
+    /// A quantiser over `rest` (mask order) with `step` (rig units per count); `None` unless
+    /// `step` is finite and positive.
+    pub fn new(rest: Vec<Vec3>, step: f32) -> Option<Quantizer> {
+        (step.is_finite() && step > 0.0 && (1.0 / step).is_finite()).then(|| Quantizer {
+            rest,
+            step,
+            inv: 1.0 / step,
+        })
+    }
+
+    /// Half the largest extent of `rest`'s bounding box divided by 32767, so offsets up to half
+    /// the face's size in any direction fit; `1 / 32767` (±1 unit) for a degenerate rest.
+    pub fn auto_step(rest: &[Vec3]) -> f32 {
+        let (lo, hi) = rest
+            .iter()
+            .filter(|p| p.is_finite())
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| {
+                (lo.min(p), hi.max(p))
+            });
+        let extent = (hi - lo).max_element();
+        if extent.is_finite() && extent > 0.0 {
+            0.5 * extent / f32::from(MESH16_MAX)
+        } else {
+            1.0 / f32::from(MESH16_MAX)
+        }
+    }
+
+    /// The step (rig units per count).
+    pub fn step(&self) -> f32 {
+        self.step
+    }
+
+    /// The rest positions.
+    pub fn rest(&self) -> &[Vec3] {
+        &self.rest
+    }
+
+    /// The documented error bound for coordinate `v` of a vertex resting at `rest`.
+    pub fn error_bound(&self, v: f32, rest: f32) -> f32 {
+        0.5 * self.step + (v.abs() + rest.abs()) * (2.0f32).powi(-21)
+    }
+
+    /// Writes the offsets of `vertices` (same length as the rest) into `out` (6 bytes each: x, y,
+    /// z as LE i16) and returns how many coordinates were clamped or not finite.
+    pub fn quantize_into(&self, vertices: &[Vec3], out: &mut [u8]) -> u32 {
+        let max = f32::from(MESH16_MAX);
+        let mut saturated = 0u32;
+        for ((v, r), o) in vertices.iter().zip(&self.rest).zip(out.chunks_exact_mut(6)) {
+            let d = (*v - *r) * self.inv;
+            for (c, b) in d.to_array().into_iter().zip(o.chunks_exact_mut(2)) {
+                let q = if c.is_nan() {
+                    saturated += 1;
+                    0.0
+                } else if c.abs() > max {
+                    saturated += 1;
+                    c.clamp(-max, max)
+                } else {
+                    c.round()
+                };
+                b.copy_from_slice(&(q as i16).to_le_bytes());
+            }
+        }
+        saturated
+    }
+
+    /// Decodes the blob of a `…/mesh16` chunk starting at vertex `offset` into `out`; returns
+    /// how many vertices it held, or `None` when the chunk does not fit the rest mesh, `out`
+    /// or its blob is not 6 bytes per vertex (as checked against `count`).
+    pub fn decode_chunk(
+        &self,
+        offset: usize,
+        count: usize,
+        blob: &[u8],
+        out: &mut [Vec3],
+    ) -> Option<usize> {
+        let end = offset.checked_add(count)?;
+        let rest = self.rest.get(offset..end)?;
+        let out = out.get_mut(offset..end)?;
+        if blob.len() < 6 * count {
+            return None;
+        }
+        for ((o, r), b) in out.iter_mut().zip(rest).zip(blob.chunks_exact(6)) {
+            let q = [
+                i16::from_le_bytes([b[0], b[1]]),
+                i16::from_le_bytes([b[2], b[3]]),
+                i16::from_le_bytes([b[4], b[5]]),
+            ];
+            *o = dequantize(*r, q, self.step);
+        }
+        Some(count)
+    }
+}
+
+/// A `mesh16` coordinate triple decoded: `rest + q · step`.
+pub fn dequantize(rest: Vec3, q: [i16; 3], step: f32) -> Vec3 {
+    rest + Vec3::new(f32::from(q[0]), f32::from(q[1]), f32::from(q[2])) * step
+}
+
 fn dummy_frame(points: &[Vec3]) -> FrameData<'_> {
-    FrameData {
-        frame: 0,
-        model_generation: 0,
-        source_timestamp_s: 0.0,
-        mid_exposure_ticks: 0,
-        transmit_ticks: 0,
-        tick_hz: 0,
-        recv_ns: 0,
-        parsed_ns: 0,
-        solved_ns: 0,
-        deformed_ns: 0,
-        sent_ns: 0,
-        sent_unix_ns: 0,
-        head_valid: false,
-        rotation: Quat::IDENTITY,
-        translation: Vec3::ZERO,
-        points,
-        confidence: &[],
-        vertices: &[],
+    FrameData::blank(points, &[])
+}
+
+impl<'a> FrameData<'a> {
+    /// A frame of `points` and `vertices` with every number 0 and no valid head pose
+    /// (identity): for sizing (e.g. the datagrams a mode needs) and as the base of test frames
+    /// (`FrameData { frame: 7, ..FrameData::blank(p, v) }`).
+    pub fn blank(points: &'a [Vec3], vertices: &'a [Vec3]) -> FrameData<'a> {
+        FrameData {
+            frame: 0,
+            model_generation: 0,
+            source_timestamp_s: 0.0,
+            mid_exposure_ticks: 0,
+            transmit_ticks: 0,
+            tick_hz: 0,
+            recv_ns: 0,
+            parsed_ns: 0,
+            solved_ns: 0,
+            deformed_ns: 0,
+            sent_ns: 0,
+            sent_unix_ns: 0,
+            head_valid: false,
+            rotation: Quat::IDENTITY,
+            translation: Vec3::ZERO,
+            points,
+            confidence: &[],
+            vertices,
+        }
     }
 }
 
@@ -1015,7 +1333,7 @@ fn ns(v: u64) -> Arg<'static> {
 }
 
 /// `…/frame` arguments, in the order docs/osc.md lists them; the vertex count is the number of
-/// mesh vertices that follow, so 0 unless `mesh` (liblo's oscdump showed 9409 in fp mode).
+/// mesh vertices that follow, so 0 unless `mesh` or `mesh16` (liblo's oscdump showed 9409 in fp mode).
 fn frame_args(f: &FrameData<'_>, mesh: bool) -> [Arg<'static>; 13] {
     [
         Arg::Int(f.frame as i32),

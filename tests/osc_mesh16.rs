@@ -1,0 +1,459 @@
+//! The compact mesh mode (`mesh16`, docs/osc.md): what a receiver decodes from the description
+//! and the `…/mesh16` chunks alone matches what the f32 `mesh` mode sends within the documented
+//! bound, for 0 to 20,000 vertices and several datagram limits; clamping is counted; the
+//! encoder and the sink allocate nothing per frame.
+
+mod common;
+
+use std::net::UdpSocket;
+use std::sync::Arc;
+use std::time::Duration;
+
+use common::alloc;
+use facebridge::io::osc::{AvatarLayout, OscMode, OscSink, OscSinkConfig};
+use facebridge::pipeline::{Sink, SolvedFrame, SolvedLayout};
+use facebridge::wire::osc::{
+    Description, FrameData, FramePacker, OscError, PackerConfig, Quantizer, MESH16_MAX,
+};
+use glam::Vec3;
+use rosc::{OscPacket, OscType};
+
+/// Deterministic pseudo-random numbers in [-1, 1) (xorshift), so the cases are reproducible.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 40) as f32 / (1u64 << 23) as f32) - 1.0
+    }
+    fn vec(&mut self, scale: f32) -> Vec3 {
+        Vec3::new(self.next(), self.next(), self.next()) * scale
+    }
+}
+
+/// A face-sized rest mask (within ±0.12 m of the origin, 1.6 m up like a standing actor's
+/// head) and vertices moved from it by up to `moved` metres.
+fn face(n: usize, moved: f32, seed: u64) -> (Vec<Vec3>, Vec<Vec3>) {
+    let mut r = Rng(seed | 1);
+    let rest: Vec<Vec3> = (0..n)
+        .map(|_| Vec3::new(0.0, 1.6, 0.0) + r.vec(0.12))
+        .collect();
+    let moved: Vec<Vec3> = rest.iter().map(|&p| p + r.vec(moved)).collect();
+    (rest, moved)
+}
+
+fn frame<'a>(points: &'a [Vec3], vertices: &'a [Vec3]) -> FrameData<'a> {
+    FrameData {
+        frame: 77,
+        head_valid: true,
+        ..FrameData::blank(points, vertices)
+    }
+}
+
+/// Every message of `datagrams` as (address, arguments), each datagram checked to be a bundle
+/// rosc decodes and re-encodes to the same bytes, and to be within `max` bytes.
+fn decode_all(datagrams: &[Vec<u8>], max: usize) -> Vec<(String, Vec<OscType>)> {
+    let mut out = Vec::new();
+    for d in datagrams {
+        assert!(d.len() <= max, "{} > {max}", d.len());
+        let (rest, packet) = rosc::decoder::decode_udp(d).expect("valid OSC");
+        assert!(rest.is_empty());
+        assert_eq!(rosc::encoder::encode(&packet).unwrap(), *d);
+        let OscPacket::Bundle(b) = packet else {
+            panic!("not a bundle")
+        };
+        for p in b.content {
+            let OscPacket::Message(m) = p else {
+                panic!("nested bundle")
+            };
+            out.push((m.addr, m.args));
+        }
+    }
+    out
+}
+
+fn int(a: &OscType) -> i32 {
+    match a {
+        OscType::Int(v) => *v,
+        other => panic!("expected int, got {other:?}"),
+    }
+}
+
+fn blob(a: &OscType) -> &[u8] {
+    match a {
+        OscType::Blob(b) => b,
+        other => panic!("expected blob, got {other:?}"),
+    }
+}
+
+/// What a receiver knows after one description: the mask, the step and the rest positions.
+struct Learned {
+    mask: Vec<u32>,
+    quantizer: Quantizer,
+}
+
+/// Rebuilds the mesh16 description the way a receiver would, checking its chunk bookkeeping.
+fn learn(msgs: &[(String, Vec<OscType>)]) -> Learned {
+    let mut mask = Vec::new();
+    let mut rest = Vec::new();
+    let mut step = None;
+    let (mut mask_chunks, mut rest_chunks, mut ended) = (0, 0, false);
+    for (addr, args) in msgs {
+        match addr.as_str() {
+            "/facebridge/desc/mesh16" => {
+                let OscType::Float(s) = args[1] else { panic!() };
+                step = Some((int(&args[0]), s));
+            }
+            "/facebridge/desc/mask" => {
+                assert_eq!(int(&args[0]) as usize, mask.len());
+                let b = blob(&args[2]);
+                assert_eq!(b.len(), 4 * int(&args[1]) as usize);
+                mask.extend(
+                    b.chunks_exact(4)
+                        .map(|c| u32::from_le_bytes(c.try_into().unwrap())),
+                );
+                mask_chunks += 1;
+            }
+            "/facebridge/desc/rest" => {
+                assert_eq!(int(&args[0]) as usize, rest.len());
+                let b = blob(&args[2]);
+                assert_eq!(b.len(), 12 * int(&args[1]) as usize);
+                let f: Vec<f32> = b
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+                rest.extend(f.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])));
+                rest_chunks += 1;
+            }
+            "/facebridge/desc/end" => {
+                assert_eq!(int(&args[0]) as usize, mask.len());
+                assert_eq!(int(&args[1]), mask_chunks);
+                assert_eq!(int(&args[2]), rest_chunks);
+                ended = true;
+            }
+            _ => {}
+        }
+    }
+    assert!(ended, "no P/desc/end");
+    let (count, step) = step.expect("P/desc/mesh16");
+    assert_eq!(count as usize, mask.len());
+    assert_eq!(rest.len(), mask.len());
+    Learned {
+        mask,
+        quantizer: Quantizer::new(rest, step).expect("a usable step"),
+    }
+}
+
+/// Decodes one mesh16 frame from its messages with what the description taught; returns the
+/// positions and the saturation count of `P/mesh16/end`.
+fn decode_frame(msgs: &[(String, Vec<OscType>)], learned: &Learned) -> (Vec<Vec3>, i32) {
+    let q = &learned.quantizer;
+    let mut out = vec![Vec3::NAN; q.rest().len()];
+    let mut covered = vec![false; q.rest().len()];
+    let mut chunks = 0;
+    for (addr, args) in msgs {
+        match addr.as_str() {
+            "/facebridge/frame" => assert_eq!(int(&args[12]) as usize, out.len()),
+            "/facebridge/mesh16" => {
+                assert_eq!(int(&args[0]), 77);
+                let (off, n) = (int(&args[1]) as usize, int(&args[2]) as usize);
+                let b = blob(&args[3]);
+                assert_eq!(b.len(), 6 * n, "blob is 6 bytes a vertex");
+                assert_eq!(q.decode_chunk(off, n, b, &mut out), Some(n));
+                for c in &mut covered[off..off + n] {
+                    assert!(!*c, "vertex sent twice");
+                    *c = true;
+                }
+                chunks += 1;
+            }
+            "/facebridge/mesh16/end" => {
+                assert_eq!(int(&args[0]), 77);
+                assert_eq!(int(&args[1]) as usize, out.len());
+                assert_eq!(int(&args[2]), chunks);
+                assert!(covered.iter().all(|&c| c), "chunks cover every vertex");
+                return (out, int(&args[3]));
+            }
+            "/facebridge/mesh" | "/facebridge/mesh/end" => panic!("f32 mesh in mesh16 mode"),
+            _ => {}
+        }
+    }
+    panic!("no P/mesh16/end")
+}
+
+/// The f32 mode's positions, as a receiver of `mesh` reads them.
+fn decode_f32(msgs: &[(String, Vec<OscType>)]) -> Vec<Vec3> {
+    let mut out = Vec::new();
+    for (addr, args) in msgs {
+        if addr == "/facebridge/mesh" {
+            assert_eq!(int(&args[1]) as usize, out.len());
+            let f: Vec<f32> = blob(&args[3])
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            out.extend(f.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])));
+        }
+    }
+    out
+}
+
+fn packer(mode: OscMode, max: usize, rest: &[Vec3], names: &[&str]) -> FramePacker {
+    let cfg = PackerConfig {
+        mode,
+        max_datagram: max,
+        ..PackerConfig::default()
+    };
+    let mut p = FramePacker::new(cfg, names).unwrap();
+    p.set_rest(rest, None).unwrap();
+    p
+}
+
+fn datagrams(p: &mut FramePacker, f: &FrameData<'_>) -> Vec<Vec<u8>> {
+    let mut out = Vec::new();
+    p.pack_frame(f, &mut |d| out.push(d.to_vec())).unwrap();
+    out
+}
+
+#[test]
+fn mesh16_decodes_to_the_f32_mode_within_the_bound() {
+    let names = ["a", "b", "c"];
+    let points = [Vec3::X, Vec3::Y, Vec3::Z];
+    for (n, max) in [
+        (0usize, 1472usize),
+        (1, 1472),
+        (2, 1472),
+        (233, 1472),
+        (234, 1472),
+        (235, 1472),
+        (469, 576),
+        (1_000, 9000),
+        (9_409, 1472),
+        (20_000, 1472),
+        (20_000, 65_507),
+    ] {
+        // Expressions move vertices by up to 3 cm, well inside the auto range.
+        let (rest, moved) = face(n, 0.03, n as u64 + max as u64);
+        let mask: Vec<u32> = (0..n as u32).map(|i| 3 * i + 2).collect();
+        let f = frame(&points, &moved);
+
+        let mut p32 = packer(OscMode::Mesh, max, &rest, &names);
+        let d32 = datagrams(&mut p32, &f);
+        let truth = decode_f32(&decode_all(&d32, max));
+        assert_eq!(truth, moved, "the f32 mode is exact");
+
+        let mut p16 = packer(OscMode::Mesh16, max, &rest, &names);
+        let mut desc = Vec::new();
+        p16.pack_description(
+            &Description {
+                vertex_count: 3 * n as u32 + 3,
+                mask: &mask,
+            },
+            &mut |d| desc.push(d.to_vec()),
+        )
+        .unwrap();
+        let learned = learn(&decode_all(&desc, max));
+        assert_eq!(learned.mask, mask);
+        assert_eq!(learned.quantizer.rest(), &rest[..]);
+        let d16 = datagrams(&mut p16, &f);
+        let (got, saturated) = decode_frame(&decode_all(&d16, max), &learned);
+        assert_eq!(saturated, 0);
+        assert_eq!(p16.last_saturated(), 0);
+        let q = &learned.quantizer;
+        let mut worst = 0.0f32;
+        for ((g, t), r) in got.iter().zip(&truth).zip(&rest) {
+            for k in 0..3 {
+                let err = (g[k] - t[k]).abs();
+                let bound = q.error_bound(t[k], r[k]);
+                assert!(err <= bound, "n={n}: error {err} > bound {bound}");
+                worst = worst.max(err / q.step());
+            }
+        }
+        assert!(worst <= 0.5 + 1e-2, "worst error {worst} steps");
+        // Half the bytes, so at most a bit more than half the datagrams.
+        if n >= 9_409 && max == 1472 {
+            let (b32, b16): (usize, usize) = (
+                d32.iter().map(Vec::len).sum(),
+                d16.iter().map(Vec::len).sum(),
+            );
+            assert!(b16 * 100 < b32 * 52, "{b16} vs {b32} bytes");
+            assert!(
+                d16.len() * 100 < d32.len() * 53,
+                "{} vs {}",
+                d16.len(),
+                d32.len()
+            );
+        }
+        // Every full chunk's datagram has the same length (what makes GSO runs long).
+        if d16.len() > 3 {
+            let full = p16.full_chunk_datagram();
+            assert!(d16[1..d16.len() - 1].iter().all(|d| d.len() == full));
+        }
+    }
+}
+
+#[test]
+fn an_ict_sized_frame_is_41_datagrams_with_a_micrometre_step() {
+    let (rest, moved) = face(9_409, 0.03, 7);
+    let mut p = packer(OscMode::Mesh16, 1472, &rest, &[]);
+    let d = datagrams(&mut p, &frame(&[], &moved));
+    assert_eq!(p.max_chunk_vertices(), 234);
+    assert_eq!(p.full_chunk_datagram(), 1468);
+    assert_eq!(d.len(), 41, "vs 81 in f32 mesh mode");
+    // Half the mask's largest extent (0.24 m) over 32767 steps.
+    let step = p.quantizer().unwrap().step();
+    assert!((3.0e-6..4.0e-6).contains(&step), "{step}");
+}
+
+#[test]
+fn clamped_and_non_finite_coordinates_are_counted() {
+    let rest = vec![Vec3::ZERO, Vec3::ONE, Vec3::splat(0.5)];
+    let mut p = FramePacker::new(
+        PackerConfig {
+            mode: OscMode::Mesh16,
+            ..PackerConfig::default()
+        },
+        &[],
+    )
+    .unwrap();
+    p.set_rest(&rest, Some(1e-3)).unwrap();
+    // x: 100 steps beyond the range; y: NaN; z: exactly the largest offset.
+    let far = 1e-3 * (f32::from(MESH16_MAX) + 100.0);
+    let moved = [
+        Vec3::new(far, 0.0, 0.0),
+        Vec3::new(1.0, f32::NAN, 1.0),
+        Vec3::new(0.5, 0.5, 0.5 + 1e-3 * f32::from(MESH16_MAX)),
+    ];
+    let d = datagrams(&mut p, &frame(&[], &moved));
+    let msgs = decode_all(&d, 1472);
+    let mut desc = Vec::new();
+    p.pack_description(
+        &Description {
+            vertex_count: 3,
+            mask: &[0, 1, 2],
+        },
+        &mut |d| desc.push(d.to_vec()),
+    )
+    .unwrap();
+    let learned = learn(&decode_all(&desc, 1472));
+    let (got, saturated) = decode_frame(&msgs, &learned);
+    assert_eq!((saturated, p.last_saturated()), (2, 2));
+    assert!(
+        (got[0].x - 1e-3 * f32::from(MESH16_MAX)).abs() < 1e-5,
+        "clamped"
+    );
+    assert_eq!(got[1].y, 1.0, "non-finite: sent as rest");
+    assert!(
+        (got[2].z - moved[2].z).abs() < 1e-5,
+        "the largest offset is not clamped"
+    );
+    assert!(p.set_rest(&rest, Some(0.0)).is_err());
+    assert!(p.set_rest(&rest, Some(f32::NAN)).is_err());
+}
+
+#[test]
+fn a_frame_that_does_not_fit_the_rest_mesh_is_an_error() {
+    let (rest, moved) = face(10, 0.01, 3);
+    let mut p = packer(OscMode::Mesh16, 1472, &rest, &[]);
+    assert_eq!(
+        p.pack_frame(&frame(&[], &moved[..9]), &mut |_| {}),
+        Err(OscError::RestMismatch {
+            rest: 10,
+            vertices: 9
+        })
+    );
+    let mut bare = FramePacker::new(
+        PackerConfig {
+            mode: OscMode::Mesh16,
+            ..PackerConfig::default()
+        },
+        &[],
+    )
+    .unwrap();
+    assert!(bare.pack_frame(&frame(&[], &moved), &mut |_| {}).is_err());
+    let layout = Arc::new(AvatarLayout {
+        feature_points: vec![],
+        vertex_count: 20,
+        mask: (0..10).collect(),
+        rest: rest[..5].to_vec(),
+    });
+    let dest = "127.0.0.1:9".parse().unwrap();
+    let e = OscSink::new(OscSinkConfig::new(dest, OscMode::Mesh16), layout)
+        .err()
+        .expect("5 rest positions for 10 mask vertices");
+    assert!(e.to_string().contains("got 5 for 10"), "{e}");
+    // Malformed chunks do not decode (and do not panic).
+    let q = Quantizer::new(rest, 1e-3).unwrap();
+    let mut out = vec![Vec3::ZERO; 10];
+    assert_eq!(
+        q.decode_chunk(8, 4, &[0; 24], &mut out),
+        None,
+        "past the rest mesh"
+    );
+    assert_eq!(q.decode_chunk(0, 4, &[0; 23], &mut out), None, "short blob");
+    assert_eq!(q.decode_chunk(usize::MAX, 2, &[0; 12], &mut out), None);
+}
+
+#[test]
+fn packing_and_sending_mesh16_allocates_nothing_per_frame() {
+    let (rest, moved) = face(9_409, 0.03, 11);
+    let names: Vec<String> = (0..33).map(|i| format!("fp{i}")).collect();
+    let points = vec![Vec3::ONE; 33];
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let mut p = packer(OscMode::Mesh16, 1472, &rest, &refs);
+    let f = frame(&points, &moved);
+    let mut n = 0usize;
+    p.pack_frame_batches(&f, &mut |d| n += d.len()).unwrap();
+    let (r, allocs) = alloc::on_this_thread(|| {
+        for _ in 0..50 {
+            p.pack_frame_batches(&f, &mut |d| n += d.len()).unwrap();
+        }
+    });
+    assert_eq!((r, allocs), ((), 0), "packer allocations");
+    assert_eq!(n, 51 * 41);
+
+    // The sink over UDP (GSO path), description repeats included.
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let layout = Arc::new(AvatarLayout {
+        feature_points: names.clone(),
+        vertex_count: 30_000,
+        mask: (0..9_409).collect(),
+        rest: rest.clone(),
+    });
+    let mut cfg = OscSinkConfig::new(rx.local_addr().unwrap(), OscMode::Mesh16);
+    cfg.description_interval = Duration::from_nanos(1);
+    let mut sink = OscSink::new(cfg, layout).unwrap();
+    let counters = sink.counters();
+    let mut solved = SolvedFrame::new(SolvedLayout {
+        points: 33,
+        vertices: 9_409,
+    });
+    solved.vertices.copy_from_slice(&moved);
+    solved.sent_ns = 1;
+    sink.emit(&solved).unwrap();
+    let drain = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        let mut got = 0u64;
+        while rx.recv(&mut buf).is_ok() {
+            got += 1;
+        }
+        got
+    });
+    let ((), allocs) = alloc::on_this_thread(|| {
+        for i in 0..20u64 {
+            solved.frame = i as u32;
+            solved.sent_ns = 10 + i;
+            // Frames may be dropped by a full buffer; that is counted, not an allocation.
+            let _ = sink.emit(&solved);
+        }
+    });
+    assert_eq!(allocs, 0, "sink allocations: {:?}", counters.snapshot());
+    let got = drain.join().unwrap();
+    let s = counters.snapshot();
+    assert_eq!(s.frames, 21);
+    assert_eq!(s.descriptions, 21);
+    assert_eq!(s.saturated, 0);
+    assert!(got > 0 && s.datagrams >= got, "{got} received, {s:?}");
+}
