@@ -124,7 +124,7 @@ fn bench_completes_with_every_figure() {
             assert!(num(t, &["cpu_us_per_frame"]) >= 0.0);
         }
         // At least most of what was sent arrived complete, or was counted by the pipeline as
-        // superseded or late: a loaded machine (and, in mesh mode, the floor's 81 datagrams a
+        // superseded or late: a loaded machine (and, in mesh mode, the floor's 82 datagrams a
         // frame in a debug build) leaves the threads unscheduled, which is counted, never
         // silent.
         let counted = num(p, &["pipeline", "superseded"]) + num(p, &["pipeline", "late"]);
@@ -161,8 +161,8 @@ fn bench_completes_with_every_figure() {
             assert!(num(&json, &[ratio, k]) > 0.0, "{ratio}.{k}");
         }
     }
-    // The floor carries as many datagrams as the bridge's ICT mesh frame.
-    assert_eq!(num(&json, &["run", "floor_datagrams"]), 81.0);
+    // The floor carries as many datagrams as the bridge's ICT mesh frame (tests/osc_gso.rs).
+    assert_eq!(num(&json, &["run", "floor_datagrams"]), 82.0);
     // The retiming error: 4 horizons on 2 takes, every figure a distance.
     let rows = json["retime"]["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 8, "{rows:?}");

@@ -299,7 +299,11 @@ fn an_ict_sized_frame_is_41_datagrams_with_a_micrometre_step() {
     let d = datagrams(&mut p, &frame(&[], &moved));
     assert_eq!(p.max_chunk_vertices(), 234);
     assert_eq!(p.full_chunk_datagram(), 1468);
-    assert_eq!(d.len(), 41, "vs 81 in f32 mesh mode");
+    assert_eq!(
+        d.len(),
+        41,
+        "vs 81 in f32 mesh mode for this frame without points"
+    );
     // Half the mask's largest extent (0.24 m) over 32767 steps.
     let step = p.quantizer().unwrap().step();
     assert!((3.0e-6..4.0e-6).contains(&step), "{step}");

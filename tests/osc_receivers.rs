@@ -391,7 +391,7 @@ fn python_osc_reads_points_mode_and_agrees_with_the_json_lines() {
 #[test]
 fn python_osc_reassembles_mesh_mode_and_agrees_with_the_obj_files() {
     let Some(py) = python() else { return };
-    // 12 frames over about a second (81 datagrams each): gentle for a Python receiver.
+    // 12 frames over about a second (82 datagrams each): gentle for a Python receiver.
     let (got, done, drops, _dir, jsonl, obj) = python_receive(&py, "mesh", 12, "0.1");
     let expected = read_jsonl(&jsonl);
     assert_eq!(done["undecodable"], 0, "{done}");

@@ -180,6 +180,13 @@ fn record_tid(role: Role) {
     PIPELINE_TIDS[i].store(cpu::current_tid().unwrap_or(0), Ordering::Release);
 }
 
+/// Waits until every pipeline thread has recorded its id, or until `until`.
+fn await_tids(until: Instant) {
+    while PIPELINE_TIDS.iter().any(|t| t.load(Ordering::Acquire) == 0) && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
 fn pipeline_config(deadline: Deadline, realtime: Option<Realtime>) -> pipeline::Config {
     pipeline::Config {
         deadline,
@@ -382,7 +389,7 @@ const RETIME_SECONDS: f64 = 3.0;
 /// fan-out floor (none in points mode: one datagram a frame). From the avatar rig's sizes and
 /// the default OSC settings the bench's bridge phase uses.
 fn floor_fillers(config: &BenchConfig) -> Result<Vec<usize>, BenchError> {
-    use crate::wire::osc::{FrameData, FramePacker, PackerConfig};
+    use crate::wire::osc::{FramePacker, PackerConfig};
     let rig =
         crate::rig::Rig::load(&config.avatar).map_err(|e| BenchError::Config(e.to_string()))?;
     let names: Vec<String> = (0..rig.fp_count()).map(|i| format!("fp{i}")).collect();
@@ -392,12 +399,16 @@ fn floor_fillers(config: &BenchConfig) -> Result<Vec<usize>, BenchError> {
         ..PackerConfig::default()
     };
     let mut packer = FramePacker::new(cfg, &names).map_err(|e| rt("floor")(&e))?;
-    let points = vec![glam::Vec3::ZERO; rig.fp_count()];
-    let vertices = vec![glam::Vec3::ZERO; rig.mask.len()];
+    // A solved frame of the bridge's layout through the sink's own mapping: the floor carries
+    // whatever a bridge frame carries (the per-point confidence shares the first datagram).
+    let solved = crate::pipeline::SolvedFrame::new(crate::pipeline::SolvedLayout {
+        points: rig.fp_count(),
+        vertices: rig.mask.len(),
+    });
     packer
-        .set_rest(&vertices, None)
+        .set_rest(&solved.vertices, None)
         .map_err(|e| rt("floor")(&e))?;
-    let f = FrameData::blank(&points, &vertices);
+    let f = crate::io::osc::frame_data(&solved, 0);
     let mut lens = Vec::new();
     packer
         .pack_frame(&f, &mut |d| lens.push(d.len()))
@@ -822,6 +833,9 @@ fn throughput_phase(
     // again at nine tenths, before the source ends (afterwards the threads, and their /proc
     // entries, are gone).
     std::thread::sleep((duration / 10).saturating_sub(started.elapsed()));
+    // On a loaded machine a pipeline thread may not have run (and recorded its id) yet: wait
+    // for the ids, bounded, so the CPU rows are not silently missing.
+    await_tids(started + duration / 2);
     let ids = threads(&receiver, None);
     let cpu0 = samples(&ids);
     let t0 = clock::now_ns();
@@ -913,5 +927,26 @@ fn assemble(
         throughput,
         budget,
         retime: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The floor has as many datagrams as a bridge frame of the ICT rig in each mode (mesh mode:
+    /// the 82 `tests/osc_gso.rs` counts on the wire; mesh16: about half, 41).
+    #[test]
+    fn the_floor_carries_a_bridge_frames_datagrams() {
+        let count = |mode| {
+            let config = BenchConfig {
+                mode,
+                ..BenchConfig::new()
+            };
+            floor_fillers(&config).unwrap().len() + 1
+        };
+        assert_eq!(count(OscMode::Points), 1);
+        assert_eq!(count(OscMode::Mesh), 82);
+        assert_eq!(count(OscMode::Mesh16), 41);
     }
 }

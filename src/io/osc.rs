@@ -39,7 +39,7 @@
 //!
 //! A `mesh16` destination sends the mask vertices as 16-bit offsets from their rest positions
 //! ([`AvatarLayout::rest`], see [`crate::wire::osc::Quantizer`]): about 6 instead of 12 bytes a
-//! vertex, so an ICT frame is ~41 datagrams instead of 81, through the same GSO path. Clamped
+//! vertex, so an ICT frame is 41 datagrams instead of 82, through the same GSO path. Clamped
 //! coordinates are counted in [`OscCounters::saturated`].
 //!
 //! # Retiming
