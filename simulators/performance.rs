@@ -61,6 +61,9 @@ pub const OCCLUSION_RUN_MAX_S: f64 = 0.2;
 /// Largest accepted occlusion fraction: with slots of `2·L_max` frames the run-start
 /// probability `q ≈ 4·fraction` must stay ≤ 1.
 pub const MAX_OCCLUSION: f32 = 0.25;
+/// After [`PerformanceConfig::neutral_s`] the expressions fade in over this many seconds
+/// (smoothstep), so the end of the neutral hold is not a jump.
+pub const NEUTRAL_RAMP_S: f64 = 0.5;
 /// The head's rotation pivot in mesh coordinates (metres): below the ICT head's centre, about
 /// where the skull meets the neck, so a nod moves the chin more than the forehead.
 pub const HEAD_PIVOT: Vec3 = Vec3::new(0.0, -0.06, -0.02);
@@ -92,6 +95,10 @@ pub struct PerformanceConfig {
     pub loop_seconds: f64,
     /// Where the head's mesh origin sits in mocap space (metres, Y up) at rest.
     pub placement: Vec3,
+    /// Seconds of neutral face at the start of the take (every weight 0; head motion, noise and
+    /// occlusions go on), then the expressions fade in over [`NEUTRAL_RAMP_S`]: a performer
+    /// holding still for calibration (`facebridge calibrate`, `run --calibrate`).
+    pub neutral_s: f64,
 }
 
 impl Default for PerformanceConfig {
@@ -105,6 +112,7 @@ impl Default for PerformanceConfig {
             occlusion: 0.0,
             loop_seconds: 60.0,
             placement: Vec3::new(0.0, 1.6, 0.0),
+            neutral_s: 0.0,
         }
     }
 }
@@ -483,6 +491,12 @@ impl Performance {
     pub fn weights_into(&self, frame: u64, out: &mut [f32]) {
         let (t, omega) = self.time(frame);
         let ch = |i: usize| self.channels[i].eval(omega, t);
+        // The neutral hold at the start of the take (absolute time, not loop time).
+        let fade = {
+            let u = ((frame as f64 / self.config.rate_hz - self.config.neutral_s) / NEUTRAL_RAMP_S)
+                .clamp(0.0, 1.0);
+            u * u * (3.0 - 2.0 * u)
+        };
         let asym = ch(CH_ASYM);
         let blink = self.blink(t);
         for (o, d) in out.iter_mut().zip(&self.drives) {
@@ -492,7 +506,7 @@ impl Performance {
                 Drive::Pucker { channel, smile } => ch(channel) - 1.5 * ch(smile).max(0.0),
                 Drive::Blink { flutter } => blink.max(ch(flutter)),
             };
-            *o = w.clamp(0.0, 1.0) as f32;
+            *o = (w.clamp(0.0, 1.0) * fade) as f32;
         }
     }
 
@@ -666,6 +680,9 @@ fn check_config(c: &PerformanceConfig) -> Result<(), PerformanceError> {
     }
     if !(c.loop_seconds.is_finite() && c.loop_seconds >= 1.0 && c.loop_seconds <= 86_400.0) {
         return bad("loop_seconds", "a loop length in [1, 86400] s");
+    }
+    if !(c.neutral_s.is_finite() && (0.0..=86_400.0).contains(&c.neutral_s)) {
+        return bad("neutral_s", "seconds of neutral face in [0, 86400]");
     }
     if !c.placement.is_finite() {
         return bad("placement", "a finite position");

@@ -330,6 +330,10 @@ pub struct SerialArgs {
     /// Seconds after which the performance repeats.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     pub loop_seconds: f64,
+    /// Hold a neutral face for the first S seconds (head motion, noise and occlusions go on),
+    /// then fade the expressions in over 0.5 s: a take to calibrate the actor from.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub neutral_s: f64,
     /// Probability per frame of a burst of 1-32 random bytes before it.
     #[arg(long, value_name = "P", default_value_t = 0.0)]
     pub garbage: f64,
@@ -375,6 +379,7 @@ impl SerialArgs {
             noise_mm: self.noise_mm,
             occlusion: self.occlusion,
             loop_seconds: self.loop_seconds,
+            neutral_s: self.neutral_s,
             ..PerformanceConfig::default()
         };
         let rig = self

@@ -462,4 +462,54 @@ fn warped_faces_stay_plausible() {
             assert!(l.x > 0.0 && r.x < 0.0, "seed {seed}: {side} {l} {r}");
         }
     }
+
+#[test]
+fn neutral_hold_at_the_start_then_the_expressions_fade_in() {
+    let rate = 120.0;
+    let cfg = PerformanceConfig {
+        rate_hz: rate,
+        neutral_s: 1.0,
+        ..busy(3)
+    };
+    let p = perf(cfg.clone());
+    let plain = perf(PerformanceConfig {
+        neutral_s: 0.0,
+        ..cfg
+    });
+    let mut w = vec![0.0; p.shape_count()];
+    let mut w_plain = vec![0.0; p.shape_count()];
+    // Every weight 0 during the hold (the take without the hold moves in the same frames).
+    let mut moving_without_hold = 0;
+    for f in 0..120 {
+        p.weights_into(f, &mut w);
+        assert!(w.iter().all(|&x| x == 0.0), "frame {f}: {w:?}");
+        plain.weights_into(f, &mut w_plain);
+        moving_without_hold += usize::from(w_plain.iter().any(|&x| x > 0.01));
+    }
+    assert!(moving_without_hold > 100, "{moving_without_hold}");
+    // Head motion goes on during the hold.
+    assert_ne!(p.head_pose(0), p.head_pose(60));
+    // Fading in over NEUTRAL_RAMP_S, then the plain performance.
+    p.weights_into(126, &mut w);
+    plain.weights_into(126, &mut w_plain);
+    let sum = |v: &[f32]| v.iter().sum::<f32>();
+    assert!(
+        sum(&w) > 0.0 && sum(&w) < sum(&w_plain),
+        "{w:?} vs {w_plain:?}"
+    );
+    let after = (rate * (1.0 + facebridge::sim::performance::NEUTRAL_RAMP_S)) as u64 + 1;
+    p.weights_into(after, &mut w);
+    plain.weights_into(after, &mut w_plain);
+    assert_eq!(w, w_plain);
+    // Checked like every other field.
+    let bad = Performance::from_rig(
+        rig(),
+        shapes().clone(),
+        PerformanceConfig {
+            neutral_s: -1.0,
+            ..PerformanceConfig::default()
+        },
+    )
+    .unwrap_err();
+    assert!(bad.to_string().contains("neutral_s"), "{bad}");
 }

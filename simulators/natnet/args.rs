@@ -91,6 +91,10 @@ pub struct NatnetArgs {
     /// Seconds after which the performance repeats.
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     pub loop_seconds: f64,
+    /// Hold a neutral face for the first S seconds (head motion, noise and occlusions go on),
+    /// then fade the expressions in over 0.5 s: a take to calibrate the actor from.
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub neutral_s: f64,
     /// Drop a client after this many seconds without a keep-alive (or any datagram).
     #[arg(long, value_name = "S", default_value_t = 3.0)]
     pub keepalive_timeout: f64,
