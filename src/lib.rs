@@ -8,7 +8,7 @@
 //! | layer | modules | rule |
 //! |---|---|---|
 //! | **wire** | [`wire`] (`natnet`, `osc`, `serial`) | sans-IO: parse borrowed bytes, emit into caller buffers; no sockets, no clock, no allocation while parsing; never panics on any input |
-//! | **geometry** | [`rig`], [`retarget`], [`deform`], [`render`] | pure and deterministic: `fit`/`new` at set-up, `*_into(&input, &mut out)` per frame |
+//! | **geometry** | [`rig`], [`retarget`], [`deform`], [`calibrate`], [`render`] | pure and deterministic: `fit`/`new` at set-up, `*_into(&input, &mut out)` per frame |
 //! | **I/O edges** | [`io`] | sockets (multicast, receive buffers), serial ports, packet logs, OSC sending |
 //! | **pipeline** | [`pipeline`] | reader / solver / emitter threads, SPSC rings, the frame deadline, statistics |
 //! | **CLI** | [`cli`] and `src/main.rs` | clap arguments → validated configuration → `run()` → exit code |
@@ -26,6 +26,7 @@
 
 pub mod bench;
 pub mod bridge;
+pub mod calibrate;
 pub mod cli;
 pub mod deform;
 pub mod io;

@@ -1,4 +1,4 @@
-//! Avatar and actor rigs: meshes, feature points, marker-label maps, face masks and region tags.
+//! Avatar and actor rigs ([`ActorRig`]: a mesh rig or a calibrated actor without a mesh): meshes, feature points, marker-label maps, face masks and region tags.
 //!
 //! Geometry layer: everything here is loaded and validated once at set-up, except
 //! [`Blendshapes::blend_into`] / [`Blendshapes::sample_into`] and [`Rig::fp_for_label`], which are
@@ -6,6 +6,7 @@
 //!
 //! Rig file format, shipped rigs and the 33 feature points: `docs/rigs.md`.
 
+pub mod actor;
 pub mod blendshapes;
 mod error;
 mod loader;
@@ -13,6 +14,7 @@ pub mod mesh;
 mod select;
 pub mod tags;
 
+pub use actor::{ActorPoint, ActorRig, Calibration, Units};
 pub use blendshapes::Blendshapes;
 pub use error::{RigError, RigErrorKind};
 pub use loader::{FeaturePoint, Rig};
