@@ -143,6 +143,12 @@ pub struct RawRun {
     pub deadline_ms: Option<RawDeadline>,
     pub duration_s: Option<f64>,
     pub stats_interval_s: Option<f64>,
+    /// Calibrate the actor on the first this-many seconds of the stream, then bridge.
+    pub calibrate_s: Option<f64>,
+    /// Save the calibrated actor rig here.
+    pub calibrate_out: Option<PathBuf>,
+    /// Length of a re-calibration window (SIGUSR1, `c` on a terminal), seconds.
+    pub recalibrate_s: Option<f64>,
 }
 
 /// `pipeline.realtime` as written: `true` / `false`, or a `SCHED_FIFO` priority.
@@ -251,6 +257,15 @@ pub struct BridgeConfig {
     /// `SCHED_FIFO` priority for the pipeline threads (`None`: normal scheduling);
     /// see [`crate::pipeline::realtime`].
     pub realtime: Option<u8>,
+    /// Calibrate the actor on the first this-long of the stream before bridging
+    /// (`run.calibrate_s`, `--calibrate`; the actor rig is then the template: labels, names,
+    /// stable set). See [`crate::bridge::calibrating`].
+    pub calibrate: Option<Duration>,
+    /// Save each calibrated actor rig here (`run.calibrate_out`, `--calibrate-out`).
+    pub calibrate_out: Option<PathBuf>,
+    /// Window of a re-calibration while running (`run.recalibrate_s`; default: `calibrate`,
+    /// else 2 s).
+    pub recalibrate: Duration,
 }
 
 /// Parses `ADDR:PORT[=MODE][,retime=MS][,retime_max=MS]` (the `--osc` flag and
@@ -377,6 +392,7 @@ impl RawConfig {
         fix(&mut raw.rigs.actor);
         fix(&mut raw.serial.ids);
         fix(&mut raw.rigs.avatar);
+        fix(&mut raw.run.calibrate_out);
         if let Some(files) = raw.output.files.as_mut() {
             for f in files.iter_mut() {
                 if let Some((kind, p)) = f.split_once(':') {
@@ -725,6 +741,10 @@ impl RawConfig {
             }
         };
         let duration = secs("run.duration_s", r.duration_s)?;
+        let calibrate = secs("run.calibrate_s", r.calibrate_s)?;
+        let recalibrate = secs("run.recalibrate_s", r.recalibrate_s)?
+            .or(calibrate)
+            .unwrap_or(Duration::from_secs(2));
         let stats_interval =
             secs("run.stats_interval_s", r.stats_interval_s)?.unwrap_or(Duration::from_secs(1));
 
@@ -754,6 +774,9 @@ impl RawConfig {
             duration,
             stats_interval,
             realtime,
+            calibrate,
+            calibrate_out: r.calibrate_out.clone(),
+            recalibrate,
         })
     }
 }

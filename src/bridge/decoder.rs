@@ -48,7 +48,7 @@ use crate::pipeline::{
     Decoded, FrameDecoder, FrameFull, MalformedReason, Marker, MarkerFrame, Received, SourceTime,
     MAX_MARKERS,
 };
-use crate::rig::Rig;
+use crate::rig::{ActorRig, Rig};
 use crate::wire::natnet::{
     DescriptionView, Error as WireError, FrameView, Header, MessageId, ModelDefView, Sections,
     ServerInfoView, Version,
@@ -208,13 +208,26 @@ pub struct NatNetDecoder {
 }
 
 impl NatNetDecoder {
-    /// A decoder labeling markers with `actor`'s label map.
+    /// A decoder labeling markers with a mesh actor rig's label map.
     pub fn new(actor: &Rig, config: DecoderConfig) -> NatNetDecoder {
+        NatNetDecoder::with_labels(actor.label_to_fp.clone(), actor.fp_count(), config)
+    }
+
+    /// A decoder labeling markers with any actor's label map ([`ActorRig`]: mesh or calibrated).
+    pub fn for_actor(actor: &ActorRig, config: DecoderConfig) -> NatNetDecoder {
+        NatNetDecoder::with_labels(actor.label_to_fp.clone(), actor.fp_count(), config)
+    }
+
+    fn with_labels(
+        labels: HashMap<String, usize>,
+        fp_count: usize,
+        config: DecoderConfig,
+    ) -> NatNetDecoder {
         NatNetDecoder {
             version: config.fallback_version,
             config,
-            labels: actor.label_to_fp.clone(),
-            fp_count: actor.fp_count(),
+            labels,
+            fp_count,
             tick_hz: 0,
             generation: 0,
             face: None,

@@ -8,6 +8,8 @@
 //! * [`serial`]: a serial marker device as the source instead (`run --serial`), and the
 //!   [`BridgeDecoder`] enum that lets one pipeline type carry either decoder.
 //! * [`solver`]: the [`crate::pipeline::Solver`] (gap handling, head stabilisation, RBF, LBS).
+//! * [`calibrating`]: calibrating the actor from the stream (`--calibrate`, re-calibration) and
+//!   swapping the new fit into the running solver between frames.
 //! * [`config`]: raw TOML / flags → validated [`BridgeConfig`].
 //! * [`run`]: [`Bridge::start`] assembles all of it with the OSC and file sinks.
 //! * [`receiver`]: a rosc-based OSC receiver that checks frames complete (demo, tests).
@@ -15,6 +17,7 @@
 //! See `docs/bridge.md` for the architecture of one frame, the configuration reference and the
 //! deadline policy.
 
+pub mod calibrating;
 pub mod config;
 pub mod decoder;
 pub mod receiver;
@@ -27,5 +30,7 @@ pub use config::{BridgeConfig, ConfigError, FileOutput, OscDestination, RawConfi
 pub use decoder::{DecodeError, DecoderConfig, FaceSet, MarkerSource, NatNetDecoder, UNMAPPED};
 pub use run::{Bridge, BridgeCounters, StartError};
 pub use serial::{BridgeDecodeError, BridgeDecoder, SerialCounters, SerialSettings};
-pub use solver::{BridgeSolver, SetupError, SolveError, SolverCounters, SolverOptions};
+pub use solver::{
+    ActorFit, ActorFitter, BridgeSolver, SetupError, SolveError, SolverCounters, SolverOptions,
+};
 pub use source::{NatNetSource, SourceCounters};

@@ -20,7 +20,7 @@ use crate::io::osc::{AvatarLayout, OscCounters, OscSink, OscSinkConfig};
 use crate::io::serial::SerialReader;
 use crate::natnet_client::{ClientConfig, Transport};
 use crate::pipeline::{self, PacketSource, Pipeline, PipelineError, Sink, Solver, Stats};
-use crate::rig::{Rig, RigError};
+use crate::rig::{ActorRig, Rig, RigError};
 use crate::wire::osc::PackerConfig;
 
 /// Why a bridge could not start. Names the file, destination or socket involved.
@@ -145,19 +145,30 @@ struct Parts {
     mask: Vec<u32>,
 }
 
+/// The actor (a mesh rig or a calibrated actor rig without a mesh, [`ActorRig::load`]) and the
+/// avatar of `config`; one load when both are the same mesh rig file.
+pub fn load_rigs(config: &BridgeConfig) -> Result<(ActorRig, Rig), StartError> {
+    if config.avatar == config.actor {
+        let avatar = Rig::load(&config.avatar).map_err(StartError::Rig)?;
+        return Ok((ActorRig::from_rig(&avatar), avatar));
+    }
+    let actor = ActorRig::load(&config.actor).map_err(StartError::Rig)?;
+    let avatar = Rig::load(&config.avatar).map_err(StartError::Rig)?;
+    Ok((actor, avatar))
+}
+
 /// `pipeline` tells the sinks about a replay's lossless / fixed-clock mode (file sinks wait
 /// instead of dropping; OSC `sent_unix_ns` from the log's clock).
 fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, StartError> {
-    let actor = Rig::load(&config.actor).map_err(StartError::Rig)?;
-    let avatar = if config.avatar == config.actor {
-        actor.clone()
-    } else {
-        Rig::load(&config.avatar).map_err(StartError::Rig)?
-    };
-    let solver = BridgeSolver::new(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
+    let (actor, avatar) = load_rigs(config)?;
+    let solver =
+        BridgeSolver::with_actor(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
     let (decoder, serial_unmapped) = match &config.serial {
         None => (
-            BridgeDecoder::NatNet(NatNetDecoder::new(&actor, config.natnet.decoder.clone())),
+            BridgeDecoder::NatNet(NatNetDecoder::for_actor(
+                &actor,
+                config.natnet.decoder.clone(),
+            )),
             None,
         ),
         Some(s) => {

@@ -35,7 +35,7 @@ use crate::io::serial::{
     SerialStats,
 };
 use crate::pipeline::{Decoded, FrameDecoder, MalformedReason, MarkerFrame, Received};
-use crate::rig::Rig;
+use crate::rig::ActorRig;
 
 /// Default line rate of `--serial` (the serial simulator's default; pseudo-terminals ignore it).
 pub const DEFAULT_BAUD: u32 = 921_600;
@@ -179,7 +179,10 @@ impl fmt::Display for SerialSetupError {
 impl std::error::Error for SerialSetupError {}
 
 /// The decoder for `settings` on `actor`: identity, or the id table read (set-up only).
-pub fn decoder(actor: &Rig, settings: &SerialSettings) -> Result<SerialDecoder, SerialSetupError> {
+pub fn decoder(
+    actor: &ActorRig,
+    settings: &SerialSettings,
+) -> Result<SerialDecoder, SerialSetupError> {
     match &settings.ids {
         None => Ok(SerialDecoder::new()),
         Some(p) => id_table(actor, p).map(|t| SerialDecoder::with_table(&t)),
@@ -187,10 +190,12 @@ pub fn decoder(actor: &Rig, settings: &SerialSettings) -> Result<SerialDecoder, 
 }
 
 /// Reads an id table file against `actor`'s label map.
-pub fn id_table(actor: &Rig, path: &Path) -> Result<Vec<Option<u16>>, SerialSetupError> {
+pub fn id_table(actor: &ActorRig, path: &Path) -> Result<Vec<Option<u16>>, SerialSetupError> {
     read_id_table(path, |label| {
         actor
-            .fp_for_label_str(label)
+            .label_to_fp
+            .get(label)
+            .copied()
             .and_then(|fp| u16::try_from(fp).ok())
     })
     .map_err(SerialSetupError::Ids)
@@ -207,6 +212,7 @@ pub fn open(settings: &SerialSettings) -> Result<SerialReader, SerialSetupError>
 mod tests {
     use super::*;
     use crate::pipeline::PacketKind;
+    use crate::rig::Rig;
     use crate::wire::serial::{FrameRepr, MarkerRecord};
 
     fn rig() -> Rig {
@@ -269,12 +275,14 @@ mod tests {
             baud: DEFAULT_BAUD,
             ids: Some(p.clone()),
         };
-        let t = id_table(&rig, &p).unwrap();
+        let t = id_table(&ActorRig::from_rig(&rig), &p).unwrap();
         let want: Vec<Option<u16>> = labels.iter().map(|&(_, fp)| Some(fp as u16)).collect();
         assert_eq!(t, want);
-        assert!(decoder(&rig, &s).is_ok());
+        assert!(decoder(&ActorRig::from_rig(&rig), &s).is_ok());
         std::fs::write(&p, "Nope\n").unwrap();
-        let e = decoder(&rig, &s).unwrap_err().to_string();
+        let e = decoder(&ActorRig::from_rig(&rig), &s)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("ids.txt") && e.contains("line 1") && e.contains("Nope"),
             "{e}"

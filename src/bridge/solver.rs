@@ -65,7 +65,7 @@ use crate::retarget::{
     GapFiller, GapOptions, LengthMismatch, OneEuro, OneEuroError, OneEuroOptions, PoseStatus, Rbf,
     RbfError, RbfOptions, StabilizeError, Stabilizer,
 };
-use crate::rig::Rig;
+use crate::rig::{ActorRig, Rig};
 
 /// Options of the geometry, beside the two rigs.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -286,6 +286,107 @@ pub struct BridgeSolver {
     last_time: Option<(f64, u64)>,
     pose_seen: bool,
     counters: Arc<SolverCounters>,
+    /// The actor in use.
+    actor: ActorRig,
+    /// For [`BridgeSolver::fitter`].
+    rbf_options: RbfOptions,
+    avatar_file: PathBuf,
+}
+
+/// What the actor contributes to a [`BridgeSolver`]: the head stabiliser and the RBF fitted on
+/// the actor's neutral S0 (in the solver's feature-point order). Built off the solver thread by
+/// [`ActorFitter::fit`] and swapped in between frames by [`BridgeSolver::install`], which
+/// neither allocates nor frees (the replaced fit comes back in the same value, to be dropped
+/// elsewhere).
+#[derive(Debug, Clone)]
+pub struct ActorFit {
+    stabilizer: Stabilizer,
+    rbf: Rbf,
+    actor_neutral: Vec<Vec3>,
+    actor: ActorRig,
+}
+
+impl ActorFit {
+    /// The actor this fit is for.
+    pub fn actor(&self) -> &ActorRig {
+        &self.actor
+    }
+
+    /// The actor's neutral S0, in the solver's feature-point order.
+    pub fn actor_neutral(&self) -> &[Vec3] {
+        &self.actor_neutral
+    }
+}
+
+/// Everything needed to fit an [`ActorFit`] for one solver, on any thread
+/// ([`BridgeSolver::fitter`]): the solver's feature-point order, the avatar's T0 in it and the
+/// RBF form.
+#[derive(Debug, Clone)]
+pub struct ActorFitter {
+    names: Vec<String>,
+    avatar_neutral: Vec<Vec3>,
+    rbf: RbfOptions,
+    avatar: PathBuf,
+}
+
+impl ActorFitter {
+    /// The solver's feature-point names, in its order.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Fits the stabiliser and the RBF S0 → T0 for `actor`, whose feature points are matched to
+    /// the solver's by name (any order; the same set of names, else
+    /// [`SetupError::FeaturePointNames`]). Set-up work: allocates.
+    pub fn fit(&self, actor: &ActorRig) -> Result<ActorFit, SetupError> {
+        let mut order = Vec::with_capacity(self.names.len());
+        let mut missing_on_actor = Vec::new();
+        for name in &self.names {
+            match actor.fp_index(name) {
+                Some(i) => order.push(i),
+                None => missing_on_actor.push(name.clone()),
+            }
+        }
+        let missing_on_avatar: Vec<String> = actor
+            .feature_points
+            .iter()
+            .filter(|f| !self.names.contains(&f.name))
+            .map(|f| f.name.clone())
+            .collect();
+        if !missing_on_actor.is_empty() || !missing_on_avatar.is_empty() {
+            return Err(SetupError::FeaturePointNames {
+                actor: actor.file.clone(),
+                avatar: self.avatar.clone(),
+                missing_on_avatar,
+                missing_on_actor,
+            });
+        }
+        let actor_neutral: Vec<Vec3> = order
+            .iter()
+            .map(|&i| actor.feature_points[i].position)
+            .collect();
+        let stable: Vec<usize> = (0..order.len())
+            .filter(|&k| actor.feature_points[order[k]].stable)
+            .collect();
+        let stabilizer =
+            Stabilizer::new(&actor_neutral, &stable).map_err(|error| SetupError::Stabilize {
+                actor: actor.file.clone(),
+                error,
+            })?;
+        let rbf = Rbf::fit(&actor_neutral, &self.avatar_neutral, self.rbf).map_err(|error| {
+            SetupError::Rbf {
+                actor: actor.file.clone(),
+                avatar: self.avatar.clone(),
+                error,
+            }
+        })?;
+        Ok(ActorFit {
+            stabilizer,
+            rbf,
+            actor_neutral,
+            actor: actor.clone(),
+        })
+    }
 }
 
 impl fmt::Debug for BridgeSolver {
@@ -298,9 +399,20 @@ impl fmt::Debug for BridgeSolver {
 }
 
 impl BridgeSolver {
-    /// Sets up everything (see module docs). Clustering runs one Dijkstra per feature point over
-    /// the avatar's mask: this is the slow part (tens of milliseconds).
+    /// Sets up everything (see module docs) with a mesh rig as the actor. Clustering runs one
+    /// Dijkstra per feature point over the avatar's mask: this is the slow part (tens of
+    /// milliseconds).
     pub fn new(actor: &Rig, avatar: &Rig, opts: SolverOptions) -> Result<BridgeSolver, SetupError> {
+        BridgeSolver::with_actor(&ActorRig::from_rig(actor), avatar, opts)
+    }
+
+    /// [`BridgeSolver::new`] with any actor: a mesh rig's or a calibrated one without a mesh
+    /// ([`ActorRig`], `facebridge calibrate`).
+    pub fn with_actor(
+        actor: &ActorRig,
+        avatar: &Rig,
+        opts: SolverOptions,
+    ) -> Result<BridgeSolver, SetupError> {
         // Map by name: avatar index of every actor feature point.
         let mut missing_on_avatar = Vec::new();
         let mut to_avatar = Vec::with_capacity(actor.fp_count());
@@ -324,24 +436,27 @@ impl BridgeSolver {
                 missing_on_actor,
             });
         }
-        let actor_neutral = actor.fp_positions();
         let avatar_neutral: Vec<Vec3> = to_avatar
             .iter()
             .map(|&i| avatar.feature_points[i].position)
             .collect();
-        let stabilizer = Stabilizer::new(&actor_neutral, &actor.stable).map_err(|error| {
-            SetupError::Stabilize {
-                actor: actor.file.clone(),
-                error,
-            }
-        })?;
-        let rbf = Rbf::fit(&actor_neutral, &avatar_neutral, opts.rbf).map_err(|error| {
-            SetupError::Rbf {
-                actor: actor.file.clone(),
-                avatar: avatar.file.clone(),
-                error,
-            }
-        })?;
+        let names: Vec<String> = actor
+            .feature_points
+            .iter()
+            .map(|f| f.name.clone())
+            .collect();
+        let fitter = ActorFitter {
+            names: names.clone(),
+            avatar_neutral: avatar_neutral.clone(),
+            rbf: opts.rbf,
+            avatar: avatar.file.clone(),
+        };
+        let ActorFit {
+            stabilizer,
+            rbf,
+            actor_neutral,
+            actor,
+        } = fitter.fit(actor)?;
         let AvatarDeformer { lbs, .. } = avatar_deformer(avatar, &to_avatar, opts.cluster)?;
         let n = actor_neutral.len();
         let smooth = match opts.smoothing {
@@ -357,11 +472,10 @@ impl BridgeSolver {
             actor_neutral,
             avatar_neutral,
             lbs,
-            names: actor
-                .feature_points
-                .iter()
-                .map(|f| f.name.clone())
-                .collect(),
+            names,
+            actor,
+            rbf_options: opts.rbf,
+            avatar_file: avatar.file.clone(),
             raw: vec![Vec3::NAN; n],
             stabilized: vec![Vec3::ZERO; n],
             displacements: vec![Vec3::ZERO; n],
@@ -398,6 +512,38 @@ impl BridgeSolver {
     /// Shared counters (gap filling, held poses).
     pub fn counters(&self) -> Arc<SolverCounters> {
         self.counters.clone()
+    }
+
+    /// The actor in use (the one set up with, or the last one installed).
+    pub fn actor(&self) -> &ActorRig {
+        &self.actor
+    }
+
+    /// A fitter for new actors of this solver (same feature points, avatar and RBF form), to
+    /// be used on another thread (re-calibration).
+    pub fn fitter(&self) -> ActorFitter {
+        ActorFitter {
+            names: self.names.clone(),
+            avatar_neutral: self.avatar_neutral.clone(),
+            rbf: self.rbf_options,
+            avatar: self.avatar_file.clone(),
+        }
+    }
+
+    /// Swaps in a new actor fit between frames: the head pose and held points start again from
+    /// the new neutral. `fit` must come from this solver's [`BridgeSolver::fitter`] (else it is
+    /// left alone and `false` returned). No allocation and no deallocation: `fit` holds the old
+    /// fit afterwards — drop it off the real-time thread.
+    pub fn install(&mut self, fit: &mut ActorFit) -> bool {
+        if fit.actor_neutral.len() != self.actor_neutral.len() {
+            return false;
+        }
+        std::mem::swap(&mut self.stabilizer, &mut fit.stabilizer);
+        std::mem::swap(&mut self.rbf, &mut fit.rbf);
+        std::mem::swap(&mut self.actor_neutral, &mut fit.actor_neutral);
+        std::mem::swap(&mut self.actor, &mut fit.actor);
+        self.reset();
+        true
     }
 
     /// Forgets gap state, the filter state and the head pose (e.g. after the marker set changed).

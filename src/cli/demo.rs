@@ -176,6 +176,7 @@ pub fn run(config: DemoConfig, globals: Globals) -> Result<(), CliError> {
         Duration::from_secs(1),
         globals.verbosity < 0,
         status,
+        || false,
     );
     let sent_by_sim = sim.frames_sent();
     let Bridge {

@@ -19,6 +19,7 @@ use std::fmt;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod calibrate;
 pub mod connect;
 pub mod demo;
 pub mod doctor;
@@ -61,6 +62,8 @@ pub enum Command {
     Run(Box<run::RunArgs>),
     /// Replay a packet log or capture through the bridge (same options as run; --fixed-clock for byte-identical re-runs).
     Replay(Box<replay::ReplayArgs>),
+    /// Calibrate the actor: measure the performer's neutral face from a log or a live source (NatNet / serial) and write an actor rig without a mesh (use it with run/replay --actor).
+    Calibrate(Box<calibrate::CalibrateArgs>),
     /// Run simulator → bridge → OSC receiver on loopback and show live statistics (start here).
     Demo(demo::DemoArgs),
     /// Render the deformed avatar to PNG from a log or a live source: one frame, a contact sheet or an animated PNG.
@@ -154,6 +157,10 @@ pub fn init_logging(globals: Globals) {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     let globals = Globals::from_cli(&cli);
     init_logging(globals);
+    if let Command::Run(_) | Command::Replay(_) = cli.command {
+        // Before any thread exists, so SIGUSR1 (re-calibrate) is blocked in all of them.
+        let _ = calibrate::recalibration_requests();
+    }
     match cli.command {
         Command::Inspect(args) => inspect::run(args.into_config()?, globals),
         Command::Score(args) => score::run(args.into_config()?, globals),
@@ -163,6 +170,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
             run::run_with((*args).into_config()?, record, globals)
         }
         Command::Replay(args) => replay::run((*args).into_config()?, globals),
+        Command::Calibrate(args) => calibrate::run((*args).into_config()?, globals),
         Command::Demo(args) => demo::run(args.into_config()?, globals),
         Command::Bench(args) => bench::run((*args).into_config()?, globals),
         Command::Export(args) => export::run(args.into_config()?, globals),

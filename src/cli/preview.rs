@@ -746,7 +746,7 @@ pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, Cl
     let done = || state.captured.load(Ordering::Relaxed) >= want;
     let solved = match &config.source {
         PreviewSource::Log(replay) => {
-            let summary = replay_with(replay, quiet, &done, |s: BridgeSolver, log| {
+            let summary = replay_with(replay, quiet, &done, |s, log| {
                 Capture::new(
                     s,
                     selection,

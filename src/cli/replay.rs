@@ -41,6 +41,7 @@ use clap::{Args, ValueEnum};
 
 use super::run::{install_signal_handler, interrupted, stats_line, RunArgs};
 use super::{CliError, Globals};
+use crate::bridge::calibrating;
 use crate::bridge::run::pipeline_config;
 use crate::bridge::serial::DEFAULT_BAUD;
 use crate::bridge::{Bridge, BridgeConfig, BridgeSolver, SerialSettings};
@@ -263,6 +264,9 @@ pub struct ReplaySummary {
     pub damaged: Option<String>,
     /// Counters of the solver and sinks, formatted.
     pub counters: String,
+    /// `--calibrate`: what was calibrated on (frames not bridged), and the re-calibrations.
+    pub calibration: String,
+
     /// The channel replayed (and so the decoder used).
     pub channel: LogChannel,
 }
@@ -287,7 +291,7 @@ pub fn replay_with<V, W>(
 ) -> Result<ReplaySummary, CliError>
 where
     V: Solver + Send + 'static,
-    W: FnOnce(BridgeSolver, &ReplayLog) -> V,
+    W: FnOnce(calibrating::CalibratingSolver, &ReplayLog) -> V,
 {
     let log = ReplayLog::load(&config.log, config.load)
         .map_err(|e| CliError::runtime(format!("cannot replay: {e}")))?;
@@ -314,13 +318,73 @@ where
             );
         }
     }
-    let bridge_config = bridge_for(config, &log, channel);
+    let mut bridge_config = bridge_for(config, &log, channel);
     if let Some(d) = &damaged {
         tracing::warn!("{d}");
     }
+    let mut replay_options = config.replay;
+    // `--calibrate S`: the actor is calibrated on the log's frames from --from to --from + S
+    // (log time, whatever the speed), and the replay bridges from there on.
+    let mut calibrated = String::new();
+    let mut temp_actor = None;
+    if let Some(window) = config.bridge.calibrate {
+        let template = crate::rig::ActorRig::load(&config.bridge.actor)
+            .map_err(|e| CliError::usage(e.to_string()))?;
+        let from = config.replay.from.map_or(0.0, |d| d.as_secs_f64());
+        let serial_ids = bridge_config.serial.as_ref().and_then(|s| s.ids.clone());
+        let frames = super::calibrate::log_frames(
+            &config.log,
+            &template,
+            &bridge_config.natnet.decoder,
+            serial_ids.as_deref(),
+        )?;
+        let mut opts = super::run::calibration_setup(&config.bridge).options;
+        opts.source = format!("log {}", config.log.display());
+        opts.utc = crate::calibrate::utc_now();
+        let out = match &config.bridge.calibrate_out {
+            Some(p) => p.clone(),
+            None => {
+                static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+                let p = std::env::temp_dir().join(format!(
+                    "facebridge-calibrated-{}-{}.toml",
+                    std::process::id(),
+                    N.fetch_add(1, Ordering::Relaxed)
+                ));
+                temp_actor = Some(p.clone());
+                p
+            }
+        };
+        let actor = super::calibrate::fit_log_window(
+            &template,
+            &frames,
+            (from, window.as_secs_f64()),
+            &opts,
+            &config.log,
+            &out,
+            "--from",
+        )?;
+        let actor = super::calibrate::save(actor, &out)?;
+        let c = actor.calibration.clone().unwrap_or_default();
+        let end = from + window.as_secs_f64();
+        calibrated = format!(
+            "calibrated the actor on {} frames of the log ({from:.2}–{end:.2} s; not bridged): head residual {:.3} mm RMS, largest marker spread {:.3} mm{}",
+            c.frames,
+            c.head_rms * 1e3,
+            c.spread_max * 1e3,
+            if temp_actor.is_none() {
+                format!("; actor rig written to {}", out.display())
+            } else {
+                String::new()
+            }
+        );
+        if !quiet {
+            eprintln!("facebridge: {calibrated}");
+        }
+        bridge_config.actor = out;
+        replay_options.from = Some(Duration::from_secs_f64(end));
+    }
     let log = Arc::new(log);
-    let replay = Replay::new(log.clone(), config.replay);
-    let wrap = |s| wrap(s, &log);
+    let replay = Replay::new(log.clone(), replay_options);
     let progress = replay.progress();
     let per_pass = replay.packets_per_pass() as u64;
     let fixed = config.replay.clock == ReplayClock::Log;
@@ -338,13 +402,30 @@ where
             unix_at_zero_ns: log.start_unix_ns().saturating_add(from_ns),
         };
     }
-    let mut bridge = Bridge::start_with(&bridge_config, pipeline, replay, wrap).map_err(|e| {
+    let requests = super::calibrate::recalibration_requests();
+    let mut setup = super::run::calibration_setup(&bridge_config);
+    setup.initial = None;
+    setup.options.source = format!("log {} (replayed)", config.log.display());
+    let mut handle = None;
+    let wrap = |s| {
+        let (solver, h) = calibrating::calibrating(s, setup);
+        handle = Some(h);
+        wrap(solver, &log)
+    };
+    let started = Bridge::start_with(&bridge_config, pipeline, replay, wrap);
+    if let Some(p) = &temp_actor {
+        let _ = std::fs::remove_file(p);
+    }
+    let mut bridge = started.map_err(|e| {
         if e.is_config() {
             CliError::usage(e.to_string())
         } else {
             CliError::runtime(e.to_string())
         }
     })?;
+    let handle = handle.ok_or_else(|| CliError::runtime("the calibrator did not start"))?;
+    let mut watch = super::run::CalibrationWatch::default();
+    let mut control = || watch.poll(&handle, &requests, &bridge_config, quiet);
     let what = match channel {
         LogChannel::NatNet => format!(
             "NatNet {}",
@@ -363,7 +444,19 @@ where
         config.bridge.osc.len(),
         config.bridge.files.len()
     );
-    let (stats, refusals) = supervise(&mut bridge, config, &progress, per_pass, quiet, stop);
+    let (stats, refusals) = supervise(
+        &mut bridge,
+        config,
+        &progress,
+        per_pass,
+        quiet,
+        stop,
+        &mut control,
+    );
+    let mut calibration = super::run::calibration_summary(&handle);
+    if !calibrated.is_empty() {
+        calibration = format!("{calibrated}; {calibration}");
+    }
     let Bridge {
         pipeline, counters, ..
     } = bridge;
@@ -379,6 +472,7 @@ where
         damaged,
         counters: counters.to_string(),
         channel,
+        calibration,
     })
 }
 
@@ -389,6 +483,7 @@ fn supervise(
     per_pass: u64,
     quiet: bool,
     stop: &dyn Fn() -> bool,
+    control: &mut dyn FnMut() -> bool,
 ) -> (Stats, Vec<String>) {
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
@@ -421,7 +516,8 @@ fn supervise(
             let passes = progress.passes.load(Ordering::Relaxed);
             b.set_position(done.saturating_sub(passes * per_pass));
         }
-        if stop()
+        if control()
+            || stop()
             || bridge.pipeline.is_finished()
             || config
                 .bridge
@@ -499,6 +595,7 @@ pub fn run(config: ReplayConfig, globals: Globals) -> Result<(), CliError> {
     );
     println!("final: {}", s.stats);
     println!("final: {}", s.counters);
+    println!("final: {}", s.calibration);
     if s.stats.emitted == 0 && s.stats.malformed > 0 {
         println!(
             "no frame reached the outputs: the decoder refused {} packet(s) of the log:",

@@ -17,15 +17,17 @@ use std::time::{Duration, Instant};
 use clap::Args;
 
 use super::{CliError, Globals};
+use crate::bridge::calibrating::{self, CalibrationEvent, CalibrationHandle, CalibrationSetup};
 use crate::bridge::config::TransportChoice;
 use crate::bridge::config::{parse_deadline, parse_osc, parse_output, RawDeadline};
 use crate::bridge::run::{driver_config, pipeline_config};
 use crate::bridge::serial::SerialSetupError;
-use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig, StartError};
+use crate::bridge::{Bridge, BridgeConfig, BridgeSolver, NatNetSource, RawConfig, StartError};
+use crate::calibrate::CalibrateOptions;
 use crate::io::record::{
     LogChannel, LogConfig, NatNetInterface, RecordCounters, Recorder, Recording,
 };
-use crate::pipeline::{Event, Pipeline, Stats};
+use crate::pipeline::{Event, Pipeline, Solver, Stats};
 
 /// The NatNet source flags, which `--serial`, `--baud` and `--serial-ids` exclude.
 const NATNET_FLAGS: [&str; 8] = [
@@ -159,6 +161,18 @@ pub struct RunArgs {
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
 
+    /// Calibrate the actor on the first S seconds of the stream (hold a neutral face), then
+    /// bridge with it; frames of those seconds are not bridged (counted as withheld). --actor
+    /// (or [rigs] actor) is then the template: its marker labels, feature points and stable set,
+    /// and the head frame the neutral is aligned to. [run.calibrate_s]
+    #[arg(long, value_name = "S")]
+    pub calibrate: Option<f64>,
+
+    /// Write each calibrated actor rig to FILE (TOML, docs/rigs.md), to use later with --actor.
+    /// [run.calibrate_out]
+    #[arg(long, value_name = "FILE")]
+    pub calibrate_out: Option<PathBuf>,
+
     /// Also record every packet the bridge receives to this pcapng log (docs/logs.md): NatNet
     /// starting with the server info, or with --serial every frame (link type 147, the device
     /// and baud in the interface description); replay it with `facebridge replay`.
@@ -263,6 +277,15 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
         }
         raw.pipeline.realtime = Some(crate::bridge::config::RawRealtime::Priority(i64::from(p)));
     }
+    if let Some(s) = a.calibrate {
+        if !(s.is_finite() && s > 0.0 && s < 3600.0) {
+            return Err(CliError::usage(format!(
+                "--calibrate: expected seconds of neutral face (greater than 0, e.g. 2), got {s}"
+            )));
+        }
+        raw.run.calibrate_s = Some(s);
+    }
+    set(&mut raw.run.calibrate_out, a.calibrate_out);
     if let Some(s) = a.duration {
         if !(s.is_finite() && s > 0.0) {
             return Err(CliError::usage(format!(
@@ -364,6 +387,7 @@ pub(crate) fn supervise(
     interval: Duration,
     quiet: bool,
     mut status: impl FnMut() -> String,
+    mut control: impl FnMut() -> bool,
 ) -> Stats {
     install_signal_handler();
     let started = Instant::now();
@@ -379,7 +403,8 @@ pub(crate) fn supervise(
     loop {
         std::thread::sleep(Duration::from_millis(50));
         drain_events(&bridge.pipeline, &mut seen);
-        if interrupted()
+        if control()
+            || interrupted()
             || bridge.pipeline.is_finished()
             || duration.is_some_and(|d| started.elapsed() >= d)
         {
@@ -417,9 +442,10 @@ pub fn run(config: BridgeConfig, globals: Globals) -> Result<(), CliError> {
 }
 
 /// Starts the bridge on a live NatNet source wrapped in a [`Recording`] to `path`.
-fn start_recording(
+fn start_recording<V: Solver + Send + 'static>(
     config: &BridgeConfig,
     path: &std::path::Path,
+    wrap: impl FnOnce(BridgeSolver) -> V,
 ) -> Result<(Bridge, Arc<RecordCounters>), StartError> {
     let driver = driver_config(config);
     let source = NatNetSource::connect(driver).map_err(|e| StartError::Socket(e.to_string()))?;
@@ -449,7 +475,7 @@ fn start_recording(
     let record_counters = recorder.counters();
     let source_counters = source.counters();
     let recording = Recording::new(source, recorder, LogChannel::NatNet).server_info_first();
-    let mut bridge = Bridge::start_with(config, pipeline_config(config), recording, |s| s)?;
+    let mut bridge = Bridge::start_with(config, pipeline_config(config), recording, wrap)?;
     bridge.counters.source = Some(source_counters);
     Ok((bridge, record_counters))
 }
@@ -463,9 +489,10 @@ pub fn serial_description(device: &str, baud: u32) -> String {
 /// every frame the reader yields (unstuffed and CRC-checked, see [`crate::io::serial`]) is
 /// recorded under `LINKTYPE_USER0` with its receive stamp. The device is opened before the log
 /// is created, so a wrong path leaves no empty log behind.
-fn start_serial_recording(
+fn start_serial_recording<V: Solver + Send + 'static>(
     config: &BridgeConfig,
     path: &std::path::Path,
+    wrap: impl FnOnce(BridgeSolver) -> V,
 ) -> Result<(Bridge, Arc<RecordCounters>), StartError> {
     let Some(serial) = &config.serial else {
         return Err(StartError::Serial(SerialSetupError::Ids(
@@ -487,7 +514,7 @@ fn start_serial_recording(
             counters = Some(recorder.counters());
             Ok(Recording::new(reader, recorder, LogChannel::Serial))
         },
-        |s| s,
+        wrap,
     )?;
     let counters = counters.ok_or_else(|| StartError::Log("the recorder did not start".into()))?;
     Ok((bridge, counters))
@@ -499,13 +526,26 @@ pub fn run_with(
     record: Option<PathBuf>,
     globals: Globals,
 ) -> Result<(), CliError> {
+    let requests = super::calibrate::recalibration_requests();
     install_signal_handler();
+    let setup = calibration_setup(&config);
+    let mut handle = None;
+    let wrap = |s| {
+        let (solver, h) = calibrating::calibrating(s, setup);
+        handle = Some(h);
+        solver
+    };
     let started = match &record {
         Some(path) if config.serial.is_some() => {
-            start_serial_recording(&config, path).map(|(b, c)| (b, Some(c)))
+            start_serial_recording(&config, path, wrap).map(|(b, c)| (b, Some(c)))
         }
-        Some(path) => start_recording(&config, path).map(|(b, c)| (b, Some(c))),
-        None => Bridge::start(&config).map(|b| (b, None)),
+        Some(path) => start_recording(&config, path, wrap).map(|(b, c)| (b, Some(c))),
+        None if config.serial.is_some() => {
+            Bridge::start_serial_with(&config, pipeline_config(&config), wrap).map(|b| (b, None))
+        }
+        None => {
+            Bridge::start_natnet_with(&config, pipeline_config(&config), wrap).map(|b| (b, None))
+        }
     };
     let (mut bridge, record_counters) = started.map_err(|e| {
         if e.is_config() {
@@ -531,18 +571,24 @@ pub fn run_with(
     if config.realtime.is_some() {
         eprintln!("facebridge: {}", bridge.pipeline.realtime());
     }
+    let handle = handle.ok_or_else(|| CliError::runtime("the calibrator did not start"))?;
+    let quiet = globals.verbosity < 0;
+    announce_calibration(&config, quiet);
     let serial = bridge.counters.serial.clone();
+    let mut calibration = CalibrationWatch::default();
     let stats = supervise(
         &mut bridge,
         config.duration,
         config.stats_interval,
-        globals.verbosity < 0,
+        quiet,
         || {
             let mut s = serial.as_ref().map(|s| s.short()).unwrap_or_default();
             s.push_str(&record_status());
             s
         },
+        || calibration.poll(&handle, &requests, &config, quiet),
     );
+    let calibration_failed = calibration.failed_initial.take();
     let Bridge {
         pipeline, counters, ..
     } = bridge;
@@ -552,6 +598,7 @@ pub fn run_with(
         .map_err(|e| CliError::runtime(e.to_string()))?;
     println!("final: {final_stats}");
     println!("final: {counters}");
+    println!("final: {}", calibration_summary(&handle));
     if let (Some(c), Some(path)) = (record_counters, &record) {
         let r = c.stats();
         let before = if config.serial.is_some() {
@@ -572,5 +619,121 @@ pub fn run_with(
             )));
         }
     }
-    Ok(())
+    match calibration_failed {
+        Some(e) => Err(CliError::runtime(e)),
+        None => Ok(()),
+    }
+}
+
+/// The calibration set-up a config implies (`--calibrate`, `--calibrate-out`).
+pub(crate) fn calibration_setup(config: &BridgeConfig) -> CalibrationSetup {
+    CalibrationSetup {
+        initial: config.calibrate,
+        options: CalibrateOptions {
+            name: config
+                .calibrate_out
+                .as_ref()
+                .and_then(|p| p.file_stem())
+                .map_or_else(|| "actor".into(), |s| s.to_string_lossy().into_owned()),
+            source: match &config.serial {
+                Some(s) => format!("serial {} {}", s.device, s.baud),
+                None => format!("natnet {}", config.natnet.server),
+            },
+            ..CalibrateOptions::default()
+        },
+        out: config.calibrate_out.clone(),
+    }
+}
+
+/// Tells the user to hold a neutral face (`--calibrate`) and how to re-calibrate.
+pub(crate) fn announce_calibration(config: &BridgeConfig, quiet: bool) {
+    if quiet {
+        return;
+    }
+    if let Some(d) = config.calibrate {
+        eprintln!(
+            "facebridge: hold a neutral face and keep still: calibrating the actor on the first {:.1} s (nothing is bridged until then)",
+            d.as_secs_f64()
+        );
+    }
+    let key = if std::io::stdin().is_terminal() {
+        "type c + Enter or "
+    } else {
+        ""
+    };
+    eprintln!(
+        "facebridge: to re-calibrate ({:.1} s of neutral face): {key}kill -USR1 {}",
+        config.recalibrate.as_secs_f64(),
+        std::process::id()
+    );
+}
+
+/// The control side of calibration in a running bridge: forwards triggers, reports events.
+#[derive(Default)]
+pub(crate) struct CalibrationWatch {
+    /// The start-up calibration failed (the message); the bridge stops.
+    pub failed_initial: Option<String>,
+    /// When the current window ends (for the countdown on a terminal).
+    collecting_until: Option<Instant>,
+}
+
+impl CalibrationWatch {
+    /// Called every ~50 ms by [`supervise`]; returns `true` to stop the bridge.
+    pub fn poll(
+        &mut self,
+        handle: &CalibrationHandle,
+        requests: &crossbeam_channel::Receiver<()>,
+        config: &BridgeConfig,
+        quiet: bool,
+    ) -> bool {
+        while requests.try_recv().is_ok() {
+            if !handle.request(config.recalibrate.as_secs_f64()) {
+                tracing::warn!("re-calibration already requested");
+            }
+        }
+        while let Ok(ev) = handle.events().try_recv() {
+            match &ev {
+                CalibrationEvent::Started { seconds } => {
+                    self.collecting_until =
+                        Some(Instant::now() + Duration::from_secs_f64(*seconds));
+                }
+                CalibrationEvent::Ready { .. } => self.collecting_until = None,
+                CalibrationEvent::Failed { error, initial } => {
+                    self.collecting_until = None;
+                    if *initial {
+                        self.failed_initial = Some(format!(
+                            "calibration failed: {error}; nothing was bridged (hold a still, neutral face for the first seconds, or use --actor)"
+                        ));
+                        eprintln!("facebridge: calibration failed: {error}");
+                        return true;
+                    }
+                }
+            }
+            if !quiet {
+                eprintln!("facebridge: {ev}");
+            }
+        }
+        if let (Some(until), false) = (self.collecting_until, quiet) {
+            if std::io::stderr().is_terminal() {
+                let left = until.saturating_duration_since(Instant::now());
+                eprint!("\rhold a neutral face: {:4.1} s left ", left.as_secs_f64());
+            }
+        }
+        false
+    }
+}
+
+/// The final line about calibration.
+pub(crate) fn calibration_summary(handle: &CalibrationHandle) -> String {
+    let c = handle.counters();
+    let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    format!(
+        "calibration: {} requested, {} installed, {} failed; {} frames collected, {} not queued, {} withheld (not bridged)",
+        g(&c.requested),
+        g(&c.installed),
+        g(&c.failed),
+        g(&c.collected),
+        g(&c.dropped),
+        g(&c.withheld)
+    )
 }

@@ -402,7 +402,7 @@ impl Sender {
 
 /// Values of the `…/stats` message (docs/osc.md), in order: `received`, the buckets of
 /// [`Counts::buckets`] (emitted, superseded, late, duplicate, stale, malformed, foreign,
-/// awaiting model definitions, control, failed, in flight; they sum to `received`), the
+/// awaiting model definitions, control, failed, withheld, in flight; they sum to `received`), the
 /// malformed reasons of [`Counts::malformed_reasons`] (truncated, too large, corrupt,
 /// unsupported, unusable, other), then the stream restarts (epochs).
 pub const STATS_VALUES: usize = 1 + crate::pipeline::BUCKETS + MalformedReason::ALL.len() + 1;

@@ -43,7 +43,7 @@
 //!   and [`ClockMode::Fixed`] stamps every step with the frame's receive time, so a log replayed
 //!   twice gives byte-identical sink output. Live sources never use either.
 //! * **Accounting.** `received = control + unlabeled + malformed + superseded + late + failed +
-//!   emitted + in_flight` at every snapshot; see [`Stats`].
+//!   withheld + emitted + in_flight` at every snapshot; see [`Stats`].
 //! * **Control plane.** Errors leave the threads as `Copy` [`Event`]s over a bounded crossbeam
 //!   channel (`try_send`, rate-limited); counters are atomics; the emitter's latency histograms
 //!   are copied into recycled histograms at [`Config::stats_interval`]. Shutdown: [`Stopper`]

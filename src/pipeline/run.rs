@@ -1076,6 +1076,7 @@ impl<V: Solver> SolverCtx<V> {
                 out.deformed_ns = input.recv_ns;
             }
             match result {
+                Err(e) if self.solver.withheld(&e) => Counters::bump(&self.counters.withheld),
                 Err(e) => {
                     Counters::bump(&self.counters.failed);
                     let error = ErrorText::of(&e);

@@ -8,7 +8,7 @@
 //! — including the ones the source itself refused, [`super::SourceError::Rejected`] — is counted
 //! exactly once, in one of the buckets of [`Stats::buckets`]:
 //! `received = control + unlabeled + foreign + malformed + duplicate + stale + superseded +
-//! late + failed + emitted + in_flight`, where `in_flight` is what sits in a ring or a thread at the
+//! late + failed + withheld + emitted + in_flight`, where `in_flight` is what sits in a ring or a thread at the
 //! moment of the snapshot (0 after [`super::Pipeline::stop`]). `malformed` is further split by
 //! [`MalformedReason`]. The periodic statistics line, the final summary, `bench`'s JSON and the
 //! OSC statistics message all print these same buckets.
@@ -86,6 +86,7 @@ pub struct Counters {
     pub(crate) late_at_pickup: AtomicU64,
     pub(crate) late_predicted: AtomicU64,
     pub(crate) failed: AtomicU64,
+    pub(crate) withheld: AtomicU64,
     pub(crate) emitted: AtomicU64,
     pub(crate) source_errors: AtomicU64,
     pub(crate) sink_errors: AtomicU64,
@@ -119,6 +120,7 @@ impl Counters {
         let superseded = get(&self.superseded);
         let late = get(&self.late);
         let failed = get(&self.failed);
+        let withheld = get(&self.withheld);
         let emitted = get(&self.emitted);
         let received = get(&self.received);
         let done = control
@@ -130,6 +132,7 @@ impl Counters {
             + superseded
             + late
             + failed
+            + withheld
             + emitted;
         Counts {
             received,
@@ -146,6 +149,7 @@ impl Counters {
             late_at_pickup: get(&self.late_at_pickup),
             late_predicted: get(&self.late_predicted),
             failed,
+            withheld,
             emitted,
             in_flight: received.saturating_sub(done),
             source_errors: get(&self.source_errors),
@@ -211,6 +215,9 @@ pub struct Counts {
     pub late_predicted: u64,
     /// Frames the solver returned an error for.
     pub failed: u64,
+    /// Frames the solver kept back on purpose ([`super::Solver::withheld`]: the frames of a
+    /// calibration window before there is an actor to bridge with). Printed when not empty.
+    pub withheld: u64,
     /// Frames handed to every sink.
     pub emitted: u64,
     /// Frames in a ring or a thread at the time of the snapshot.
@@ -249,7 +256,7 @@ impl std::ops::Deref for Stats {
 }
 
 /// Number of buckets in [`Counts::buckets`].
-pub const BUCKETS: usize = 11;
+pub const BUCKETS: usize = 12;
 
 impl Counts {
     /// Every packet's bucket, `(name, count)`, in the order they are printed; they sum to
@@ -267,6 +274,7 @@ impl Counts {
             ("awaiting_model_definitions", self.unlabeled),
             ("control", self.control),
             ("failed", self.failed),
+            ("withheld", self.withheld),
             ("in_flight", self.in_flight),
         ]
     }
@@ -340,6 +348,9 @@ impl fmt::Display for Stats {
             self.sink_errors,
             rate,
         )?;
+        if self.withheld > 0 {
+            write!(f, "; withheld (calibrating) {}", self.withheld)?;
+        }
         if self.deadline_ns != u64::MAX && self.deadline_ns != 0 {
             write!(f, ", deadline {:.0} µs", us(self.deadline_ns))?;
         }

@@ -203,6 +203,14 @@ pub trait Solver {
     /// vectors.
     fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame)
         -> Result<(), Self::Error>;
+
+    /// Whether `error` means the solver kept the frame back on purpose rather than failed on
+    /// it (the frames of a calibration window, before there is an actor to bridge with): such a
+    /// frame is counted as [`super::Stats::withheld`], not as failed, and raises no event.
+    fn withheld(&self, error: &Self::Error) -> bool {
+        let _ = error;
+        false
+    }
 }
 
 impl<T: Solver + ?Sized> Solver for Box<T> {
@@ -216,6 +224,9 @@ impl<T: Solver + ?Sized> Solver for Box<T> {
         out: &mut SolvedFrame,
     ) -> Result<(), Self::Error> {
         (**self).solve_into(input, out)
+    }
+    fn withheld(&self, error: &Self::Error) -> bool {
+        (**self).withheld(error)
     }
 }
 
