@@ -10,16 +10,18 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use facebridge::rig::{ActorRig, Rig};
-use facebridge::sim::natnet::{SimConfig, SimServer, Transport};
+use facebridge::sim::natnet::{SimConfig, SimHandle, SimServer, Transport};
 use facebridge::sim::performance::PerformanceConfig;
 
 use common::serial_sim::spawn_serial_sim;
 
-fn sim(neutral_s: f64) -> SimServer {
+fn sim(neutral_s: f64) -> SimHandle {
     SimServer::spawn(SimConfig {
         rate_hz: 120.0,
         transport: Transport::Unicast,
         performance: PerformanceConfig {
+            // Seed 11: brows and smile build up within the first two seconds.
+            seed: 11,
             head_motion: true,
             noise_mm: 0.2,
             neutral_s,
@@ -30,7 +32,7 @@ fn sim(neutral_s: f64) -> SimServer {
     .unwrap()
 }
 
-fn connect_args(sim: &SimServer) -> Vec<String> {
+fn connect_args(sim: &SimHandle) -> Vec<String> {
     let a = sim.command_addr();
     vec![
         "--server".into(),
@@ -55,8 +57,8 @@ fn facebridge(args: &[String]) -> (i32, String, String) {
 
 fn mean_error_to_ict(actor: &Path) -> f32 {
     let a = ActorRig::load(actor).unwrap();
-    let ict = Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml"))
-        .unwrap();
+    let ict =
+        Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml")).unwrap();
     a.feature_points
         .iter()
         .zip(&ict.feature_points)
@@ -106,7 +108,8 @@ fn a_live_face_that_moves_is_refused_and_nothing_is_written() {
 
 #[test]
 fn live_serial_calibration() {
-    let (_child, pty) = spawn_serial_sim(&["--head-motion", "--noise-mm", "0.2", "--neutral-s", "60"]);
+    let (_child, pty) =
+        spawn_serial_sim(&["--head-motion", "--noise-mm", "0.2", "--neutral-s", "60"]);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("serial.toml");
     let args: Vec<String> = [
@@ -159,7 +162,7 @@ fn run_calibrate_bridges_after_the_window_and_sigusr1_recalibrates() {
         }
     });
     let mut log = Vec::new();
-    let mut wait_for = |what: &str, log: &mut Vec<String>| {
+    let wait_for = |what: &str, log: &mut Vec<String>| {
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(20) {
             if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
@@ -181,7 +184,10 @@ fn run_calibrate_bridges_after_the_window_and_sigusr1_recalibrates() {
             .unwrap()
     };
     assert!(kill("-USR1").success());
-    assert!(wait_for("calibrating: hold a neutral face", &mut log), "{log:#?}");
+    assert!(
+        wait_for("calibrating: hold a neutral face", &mut log),
+        "{log:#?}"
+    );
     assert!(wait_for("calibrated from", &mut log), "{log:#?}");
     assert!(kill("-TERM").success());
     let out = child.wait_with_output().unwrap();

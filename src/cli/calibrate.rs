@@ -314,7 +314,8 @@ pub fn log_frames(
                 }
             }
             Err(SourceError::End) => break,
-            Err(SourceError::Timeout | SourceError::TooLarge { .. }) => {}
+            Err(SourceError::Timeout | SourceError::TooLarge { .. } | SourceError::Rejected(_)) => {
+            }
             Err(e @ SourceError::Io { .. }) => {
                 return Err(CliError::runtime(format!("{}: {e}", path.display())))
             }
