@@ -231,6 +231,7 @@ impl NatnetArgs {
                 noise_mm: self.noise_mm,
                 occlusion: self.occlusion,
                 loop_seconds: self.loop_seconds,
+                neutral_s: self.neutral_s,
                 ..PerformanceConfig::default()
             },
             rig: self.rig.clone(),
