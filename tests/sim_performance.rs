@@ -462,6 +462,7 @@ fn warped_faces_stay_plausible() {
             assert!(l.x > 0.0 && r.x < 0.0, "seed {seed}: {side} {l} {r}");
         }
     }
+}
 
 #[test]
 fn neutral_hold_at_the_start_then_the_expressions_fade_in() {
