@@ -38,7 +38,7 @@ fn take() -> &'static Path {
         .get_or_init(|| {
             let dir = tempfile::tempdir().unwrap();
             let p = dir.path().join("take.pcapng");
-            sim_take_with(&p, FRAMES, take_config());
+            sim_take_with(&p, FRAMES, |c| c.performance = take_config());
             (dir, p)
         })
         .1
@@ -144,14 +144,12 @@ fn a_moving_face_is_named_nothing_is_written_and_the_neutral_is_suggested() {
 fn a_take_without_a_neutral_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("busy.pcapng");
-    sim_take_with(
-        &p,
-        2 * RATE,
-        PerformanceConfig {
+    sim_take_with(&p, 2 * RATE, |c| {
+        c.performance = PerformanceConfig {
             neutral_s: 0.0,
             ..take_config()
-        },
-    );
+        }
+    });
     let out = dir.path().join("actor.toml");
     let (code, _, stderr) = facebridge(&["calibrate", s(&p), "--out", s(&out)]);
     assert_eq!(code, 1, "{stderr}");
