@@ -392,6 +392,7 @@ pub fn fit(
             .collect(),
         label_to_fp: template.label_to_fp.clone(),
         stable: template.stable.clone(),
+        fp_tags: template.fp_tags.clone(),
         units: crate::rig::Units::MM,
         calibration: Some(Calibration {
             source: opts.source.clone(),

@@ -21,7 +21,7 @@ use glam::Vec3;
 use serde::Deserialize;
 
 use super::error::{RigError, RigErrorKind};
-use super::Rig;
+use super::{Rig, Tags};
 
 /// One feature point of an actor.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,6 +75,8 @@ pub struct ActorRig {
     pub label_to_fp: HashMap<String, usize>,
     /// Indices of the stable points, ascending.
     pub stable: Vec<usize>,
+    /// Region tags per feature point (lip and lid lines for gap filling), file order.
+    pub fp_tags: Vec<Tags>,
     /// Unit the positions are written in when saved: metres per unit and its name.
     pub units: Units,
     /// Present on a calibrated actor.
@@ -135,6 +137,8 @@ struct ActorFpFile {
     #[serde(default)]
     stable: bool,
     spread: Option<f32>,
+    #[serde(default)]
+    tags: Vec<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -171,6 +175,7 @@ impl ActorRig {
                 .collect(),
             label_to_fp: rig.label_to_fp.clone(),
             stable: rig.stable.clone(),
+            fp_tags: rig.fp_tags.clone(),
             units: Units::M,
             calibration: None,
         }
@@ -203,6 +208,7 @@ impl ActorRig {
         let units = Units::from_name(&file.units)
             .ok_or_else(|| err("units", RigErrorKind::BadUnits(file.units.clone())))?;
         let mut points: Vec<ActorPoint> = Vec::with_capacity(file.feature_points.len());
+        let mut fp_tags = Vec::with_capacity(file.feature_points.len());
         for (i, fp) in file.feature_points.iter().enumerate() {
             if points.iter().any(|p| p.name == fp.name) {
                 return Err(err(
@@ -225,6 +231,17 @@ impl ActorRig {
                     ));
                 }
             }
+            let mut tags = Tags::NONE;
+            for (j, t) in fp.tags.iter().enumerate() {
+                let tag = Tags::from_name(t).ok_or_else(|| {
+                    err(
+                        &format!("feature_points[{i}].tags[{j}]"),
+                        RigErrorKind::UnknownTag(t.clone()),
+                    )
+                })?;
+                tags = tags.union(tag);
+            }
+            fp_tags.push(tags);
             points.push(ActorPoint {
                 name: fp.name.clone(),
                 position: p * units.metres,
@@ -280,6 +297,7 @@ impl ActorRig {
             feature_points: points,
             label_to_fp,
             stable,
+            fp_tags,
             units,
             calibration,
         })
@@ -325,6 +343,15 @@ impl ActorRig {
             );
             if p.stable {
                 s.push_str(", stable = true");
+            }
+            let i = self.fp_index(&p.name).unwrap_or(0);
+            let names: Vec<String> = Tags::NAMED
+                .iter()
+                .filter(|(_, t)| self.fp_tags.get(i).is_some_and(|x| x.union(*t) == *x))
+                .map(|(n, _)| q(n))
+                .collect();
+            if !names.is_empty() {
+                let _ = write!(s, ", tags = [{}]", names.join(", "));
             }
             if let Some(sp) = p.spread {
                 let _ = write!(s, ", spread = {}", num(sp));
