@@ -44,7 +44,7 @@ use super::{CliError, Globals};
 use crate::bridge::calibrating;
 use crate::bridge::run::pipeline_config;
 use crate::bridge::serial::DEFAULT_BAUD;
-use crate::bridge::{Bridge, BridgeConfig, BridgeSolver, SerialSettings};
+use crate::bridge::{Bridge, BridgeConfig, SerialSettings};
 use crate::io::record::LogChannel;
 use crate::io::replay::{
     LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, ReplayProgress, Speed,
