@@ -492,10 +492,13 @@ impl Performance {
         let (t, omega) = self.time(frame);
         let ch = |i: usize| self.channels[i].eval(omega, t);
         // The neutral hold at the start of the take (absolute time, not loop time).
-        let fade = {
+        // No hold (`neutral_s` = 0): no fade either, frame 0 is the loop's frame 0.
+        let fade = if self.config.neutral_s > 0.0 {
             let u = ((frame as f64 / self.config.rate_hz - self.config.neutral_s) / NEUTRAL_RAMP_S)
                 .clamp(0.0, 1.0);
             u * u * (3.0 - 2.0 * u)
+        } else {
+            1.0
         };
         let asym = ch(CH_ASYM);
         let blink = self.blink(t);
