@@ -303,6 +303,8 @@ pub struct ActorFit {
     stabilizer: Stabilizer,
     rbf: Rbf,
     actor_neutral: Vec<Vec3>,
+    /// The gap filler's neighbours and mirror partners, found on this actor's neutral.
+    gaps: GapFiller,
     actor: ActorRig,
 }
 
@@ -326,6 +328,7 @@ pub struct ActorFitter {
     names: Vec<String>,
     avatar_neutral: Vec<Vec3>,
     rbf: RbfOptions,
+    gaps: GapOptions,
     avatar: PathBuf,
 }
 
@@ -380,9 +383,11 @@ impl ActorFitter {
                 error,
             }
         })?;
+        let tags: Vec<_> = order.iter().map(|&i| actor.fp_tags[i]).collect();
         Ok(ActorFit {
             stabilizer,
             rbf,
+            gaps: GapFiller::new(&actor_neutral, &tags, self.gaps),
             actor_neutral,
             actor: actor.clone(),
         })
@@ -449,12 +454,14 @@ impl BridgeSolver {
             names: names.clone(),
             avatar_neutral: avatar_neutral.clone(),
             rbf: opts.rbf,
+            gaps: opts.gaps,
             avatar: avatar.file.clone(),
         };
         let ActorFit {
             stabilizer,
             rbf,
             actor_neutral,
+            gaps,
             actor,
         } = fitter.fit(actor)?;
         let AvatarDeformer { lbs, .. } = avatar_deformer(avatar, &to_avatar, opts.cluster)?;
@@ -466,7 +473,7 @@ impl BridgeSolver {
         Ok(BridgeSolver {
             stabilizer,
             rbf,
-            gaps: GapFiller::new(&actor_neutral, &actor.fp_tags, opts.gaps),
+            gaps,
             smooth,
             last_time: None,
             actor_neutral,
@@ -526,12 +533,13 @@ impl BridgeSolver {
             names: self.names.clone(),
             avatar_neutral: self.avatar_neutral.clone(),
             rbf: self.rbf_options,
+            gaps: self.gaps.options(),
             avatar: self.avatar_file.clone(),
         }
     }
 
     /// Swaps in a new actor fit between frames: the head pose and held points start again from
-    /// the new neutral. `fit` must come from this solver's [`BridgeSolver::fitter`] (else it is
+    /// the new neutral, and gap filling uses the neighbours found on it. `fit` must come from this solver's [`BridgeSolver::fitter`] (else it is
     /// left alone and `false` returned). No allocation and no deallocation: `fit` holds the old
     /// fit afterwards — drop it off the real-time thread.
     pub fn install(&mut self, fit: &mut ActorFit) -> bool {
@@ -541,6 +549,7 @@ impl BridgeSolver {
         std::mem::swap(&mut self.stabilizer, &mut fit.stabilizer);
         std::mem::swap(&mut self.rbf, &mut fit.rbf);
         std::mem::swap(&mut self.actor_neutral, &mut fit.actor_neutral);
+        std::mem::swap(&mut self.gaps, &mut fit.gaps);
         std::mem::swap(&mut self.actor, &mut fit.actor);
         self.reset();
         true
@@ -647,5 +656,45 @@ impl Solver for BridgeSolver {
             .deform_mask_into(&self.displacements, &mut out.vertices)?;
         self.counters.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ict() -> Rig {
+        Rig::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml"))
+            .unwrap()
+    }
+
+    /// A re-calibrated solver fills gaps from the neighbours of the *new* neutral, as a solver
+    /// set up with that actor does (not from the neighbours found on the old one).
+    #[test]
+    fn install_rebuilds_the_gap_fillers_neighbours_on_the_new_neutral() {
+        let rig = ict();
+        let opts = SolverOptions::default();
+        let mut solver = BridgeSolver::new(&rig, &rig, opts).unwrap();
+        // Another face: half as wide, a little deeper.
+        let mut other = ActorRig::from_rig(&rig);
+        for p in &mut other.feature_points {
+            p.position *= Vec3::new(0.5, 1.0, 1.2);
+        }
+        let fresh = BridgeSolver::with_actor(&other, &rig, opts).unwrap();
+        let n = solver.fp_names().len();
+        let changed = (0..n).any(|j| solver.gaps.neighbours(j) != fresh.gaps.neighbours(j));
+        assert!(changed, "the test's warp must change some neighbour set");
+        let mut fit = solver.fitter().fit(&other).unwrap();
+        assert!(solver.install(&mut fit));
+        for j in 0..n {
+            assert_eq!(
+                solver.gaps.neighbours(j),
+                fresh.gaps.neighbours(j),
+                "{}",
+                solver.fp_names()[j]
+            );
+            assert_eq!(solver.gaps.mirror_partner(j), fresh.gaps.mirror_partner(j));
+        }
+        assert_eq!(solver.gaps.options(), fresh.gaps.options());
     }
 }
