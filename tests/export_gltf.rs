@@ -18,7 +18,7 @@ use glam::{Mat4, Vec3, Vec4};
 
 use common::jsonl::{json_vec3, read_jsonl};
 use common::obj::read_frame_obj;
-use common::sim_log::sim_take;
+use common::sim_log::{replay_max, sim_take};
 
 fn export(rig: &str) -> Vec<u8> {
     let config = ExportArgs {
@@ -136,22 +136,17 @@ fn skinning_the_export_with_a_frames_points_gives_the_bridges_obj() {
     let jsonl = dir.path().join("frames.jsonl");
     let obj = dir.path().join("obj");
     let config = ReplayArgs {
-        log: log.clone(),
-        speed: "max".into(),
-        looped: false,
-        from: None,
-        to: None,
         fixed_clock: true,
-        log_command_port: 1510,
-        log_data_port: 1511,
-        channel: None,
-        bridge: RunArgs {
-            out: vec![
-                format!("jsonl:{}", jsonl.display()),
-                format!("obj:{}", obj.display()),
-            ],
-            ..RunArgs::default()
-        },
+        ..replay_max(
+            &log,
+            RunArgs {
+                out: vec![
+                    format!("jsonl:{}", jsonl.display()),
+                    format!("obj:{}", obj.display()),
+                ],
+                ..RunArgs::default()
+            },
+        )
     }
     .into_config()
     .unwrap();

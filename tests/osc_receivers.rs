@@ -29,7 +29,7 @@ use facebridge::cli::replay::{replay, ReplayArgs};
 use facebridge::cli::run::RunArgs;
 
 use common::jsonl::{json_vec3, read_jsonl};
-use common::sim_log::sim_take;
+use common::sim_log::{replay_max, sim_take};
 use common::udp::port_udp_drops;
 
 /// Skips (returns true) when a receiver is missing, unless CI demands it.
@@ -70,23 +70,19 @@ fn replay_to(log: &Path, osc: &str, speed: &str, dir: &Path) -> (PathBuf, PathBu
     let jsonl = dir.join("frames.jsonl");
     let obj = dir.join("obj");
     let a = ReplayArgs {
-        log: log.to_path_buf(),
         speed: speed.into(),
-        looped: false,
-        from: None,
-        to: None,
         fixed_clock: true,
-        log_command_port: 1510,
-        log_data_port: 1511,
-        channel: None,
-        bridge: RunArgs {
-            osc: vec![osc.into()],
-            out: vec![
-                format!("jsonl:{}", jsonl.display()),
-                format!("obj:{}", obj.display()),
-            ],
-            ..RunArgs::default()
-        },
+        ..replay_max(
+            log,
+            RunArgs {
+                osc: vec![osc.into()],
+                out: vec![
+                    format!("jsonl:{}", jsonl.display()),
+                    format!("obj:{}", obj.display()),
+                ],
+                ..RunArgs::default()
+            },
+        )
     };
     let s = replay(&a.into_config().unwrap(), true, &|| false).unwrap();
     assert!(s.stats.emitted > 0, "{}", s.stats);
