@@ -13,6 +13,7 @@ use facebridge::rig::{ActorRig, Rig};
 use facebridge::sim::natnet::{SimConfig, SimHandle, SimServer, Transport};
 use facebridge::sim::performance::PerformanceConfig;
 
+use common::cli::facebridge;
 use common::serial_sim::spawn_serial_sim;
 
 fn sim(neutral_s: f64) -> SimHandle {
@@ -41,18 +42,6 @@ fn connect_args(sim: &SimHandle) -> Vec<String> {
         a.port().to_string(),
         "--unicast".into(),
     ]
-}
-
-fn facebridge(args: &[String]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
 }
 
 fn mean_error_to_ict(actor: &Path) -> f32 {

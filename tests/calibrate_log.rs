@@ -7,13 +7,13 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 use facebridge::rig::{ActorRig, Rig};
 use facebridge::sim::performance::{HeadPose, Performance, PerformanceConfig};
 use glam::{Quat, Vec3};
 
+use common::cli::facebridge;
 use common::jsonl::{json_vec3, read_jsonl};
 use common::sim_log::{sim_take_with, RATE};
 
@@ -46,18 +46,6 @@ fn take() -> &'static Path {
 
 fn ict() -> Rig {
     Rig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml")).unwrap()
-}
-
-fn facebridge(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
 }
 
 fn s(p: &Path) -> &str {

@@ -15,13 +15,13 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use facebridge::rig::{Blendshapes, Rig};
 use facebridge::sim::performance::{Performance, PerformanceConfig};
 use facebridge::sim::performer::Performer;
 use glam::Vec3;
 
+use common::cli::facebridge;
 use common::obj::read_frame_obj;
 use common::sim_log::{sim_take_with, RATE};
 
@@ -53,18 +53,6 @@ fn config(seed: u64) -> PerformanceConfig {
         neutral_s: NEUTRAL_S,
         ..PerformanceConfig::default()
     }
-}
-
-fn facebridge(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
 }
 
 fn s(p: &Path) -> &str {

@@ -7,6 +7,7 @@
 pub mod alloc;
 pub mod bridge;
 pub mod capture;
+pub mod cli;
 pub mod jsonl;
 pub mod obj;
 pub mod serial_sim;
