@@ -26,9 +26,11 @@ use common::obj::read_frame_obj;
 use common::sim_log::{sim_take_with, RATE};
 
 const NEUTRAL_S: f64 = 0.5;
-/// The replayed (scored) span of the take, seconds: the default performance's expressions are
-/// well under way by then (jaw, brows, smiles and blinks all move between 9.5 and 11 s).
-const SCORED: (f64, f64) = (9.5, 11.0);
+/// The performance's loop, seconds: short, so that a short take goes through its expressions
+/// (jaw, brows, smiles, blinks) soon after the neutral hold.
+const LOOP_S: f64 = 4.0;
+/// The replayed (scored) span of the take, seconds: after the hold and the fade-in.
+const SCORED: (f64, f64) = (1.5, 2.75);
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -51,6 +53,7 @@ fn config(seed: u64) -> PerformanceConfig {
         head_motion: true,
         noise_mm: 0.2,
         neutral_s: NEUTRAL_S,
+        loop_seconds: LOOP_S,
         ..PerformanceConfig::default()
     }
 }
@@ -132,7 +135,7 @@ fn a_warped_performer_calibrated_from_its_neutral_drives_the_ict_avatar_close_to
     for seed in [3u64, 8] {
         let dir = tempfile::tempdir().unwrap();
         let take: PathBuf = dir.path().join("take.pcapng");
-        let frames = (SCORED.1 * RATE as f64) as u64 + RATE;
+        let frames = (SCORED.1 * RATE as f64) as u64 + RATE / 2;
         sim_take_with(&take, frames, |c| c.performance = config(seed));
         let actor = dir.path().join("actor.toml");
         let said = calibrate(&take, &actor);
