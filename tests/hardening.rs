@@ -13,7 +13,9 @@ use std::time::{Duration, Instant};
 mod common;
 
 use common::bridge::{relaxed, unicast_config as config};
+use common::udp::process_udp_drops;
 use facebridge::bridge::Bridge;
+use facebridge::pipeline::MalformedReason;
 use facebridge::sim::natnet::faults::Faults;
 use facebridge::sim::natnet::{SimConfig, SimServer, Transport};
 use facebridge::wire::natnet::Version;
@@ -127,6 +129,12 @@ fn a_frame_larger_than_the_receive_buffer_is_counted() {
     sim.stop().unwrap();
     assert_eq!(stats.emitted, 0, "{stats}");
     assert_eq!(stats.received, stats.accounted(), "{stats}");
+    // Refused as too large, not mistaken for a cut or corrupt frame (or parsed from a prefix).
+    assert_eq!(
+        stats.malformed_of(MalformedReason::TooLarge),
+        stats.malformed,
+        "{stats}"
+    );
 }
 
 /// A renderer that starts after the bridge gets frames from then on (the sink keeps sending
@@ -179,18 +187,26 @@ fn injected_network_faults_are_counted_not_fatal() {
     .unwrap();
     let cfg = config(sim.command_addr(), &[], &[]);
     let mut bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
-    let source = bridge.counters.source.clone().unwrap();
     assert!(wait_until(Duration::from_secs(10), || bridge
         .pipeline
         .stats()
         .emitted
         > 300));
-    let stats = bridge.stop().unwrap();
+    // The simulator stops first, so the bridge sees everything it sent.
     let sim_stats = sim.stop().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let drops = process_udp_drops();
+    let stats = bridge.stop().unwrap();
     let f = sim_stats.faults;
     assert!(f.lost > 0 && f.garbage > 0 && f.truncated > 0 && f.duplicated > 0 && f.reordered > 0);
-    let rejected = stats.malformed + source.client_malformed.load(Ordering::Relaxed);
-    assert!(rejected > 0, "no bad datagram was counted: {stats}");
+    // Every malformed datagram the simulator says it sent is in the bridge's malformed bucket
+    // (the NatNet client refuses it, the pipeline counts it), but for what the kernel dropped;
+    // and nothing else is.
+    assert!(
+        stats.malformed <= f.malformed_sent && stats.malformed + drops >= f.malformed_sent,
+        "{f:?}, kernel drops {drops}: {stats}"
+    );
+
     assert_eq!(stats.failed, 0, "{stats}");
     assert_eq!(stats.received, stats.accounted(), "{stats}");
 }

@@ -300,8 +300,8 @@ pub fn run(args: &NatnetArgs) -> Result<SimStats, SimError> {
     if !config.faults.is_none() {
         let f = stats.faults;
         eprintln!(
-            "facebridge-sim: faults injected: {} lost, {} duplicated, {} reordered, {} garbage, {} truncated, {} restarts",
-            f.lost, f.duplicated, f.reordered, f.garbage, f.truncated, f.restarts
+            "facebridge-sim: faults injected: {} lost, {} duplicated, {} reordered, {} garbage, {} truncated, {} restarts; {} frames sent intact, {} malformed datagrams sent",
+            f.lost, f.duplicated, f.reordered, f.garbage, f.truncated, f.restarts, f.intact, f.malformed_sent
         );
     }
     Ok(stats)

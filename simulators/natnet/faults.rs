@@ -142,15 +142,28 @@ pub struct Plan {
     pub duplicate: bool,
 }
 
-/// What the injected faults did (in [`super::SimStats`]).
+/// What the injected faults did, counted as it went out (in [`super::SimStats`]): a fault
+/// planned for a frame nobody receives (unicast before a client connects) is not counted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FaultStats {
+    /// Frames not sent (including a frame held back for reordering when the server restarts).
     pub lost: u64,
+    /// Frames sent twice.
     pub duplicated: u64,
+    /// Frames sent after their successor.
     pub reordered: u64,
+    /// Frames preceded by a garbage datagram.
     pub garbage: u64,
+    /// Frames sent truncated (only a prefix).
     pub truncated: u64,
     pub restarts: u64,
+    /// Frames sent whole at least once: what a client can deliver (the denominator of the
+    /// delivered share).
+    pub intact: u64,
+    /// Datagrams no NatNet decoder can accept that left the socket (garbage and truncated
+    /// frames, a duplicated truncated frame twice, once per unicast client): what the bridge's
+    /// `malformed` bucket must count, less what the kernel dropped.
+    pub malformed_sent: u64,
 }
 
 #[cfg(test)]

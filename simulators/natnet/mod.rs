@@ -467,7 +467,8 @@ struct Driver {
     restart: Option<(ServerConfig, Performance)>,
     /// A frame held back by a reorder fault, sent after the next one.
     held: Vec<u8>,
-    held_len: Option<usize>,
+    /// Its length and whether it was truncated.
+    held_len: Option<(usize, bool)>,
     garbage: Vec<u8>,
     /// Frames planned so far (the fault draws' index; not reset by a restart).
     fault_frame: u64,
@@ -561,7 +562,10 @@ impl Driver {
         };
         if let Ok(core) = ServerCore::new(config.clone(), performance.clone()) {
             self.core = core;
-            self.held_len = None;
+            // A frame held back for reordering dies with the old server: lost.
+            if self.held_len.take().is_some() {
+                self.stats.faults.lost += 1;
+            }
             self.stats.faults.restarts += 1;
             self.shared.clients.store(0, Ordering::Relaxed);
         }
@@ -601,11 +605,16 @@ impl Driver {
             }
         };
         let bytes = &buf[..len];
-        let sent = if self.faults.is_none() {
-            self.deliver(bytes)
+        if self.faults.is_none() {
+            let sent = self.deliver(bytes);
+            self.count_frame(sent);
         } else {
-            self.deliver_with_faults(bytes)
-        };
+            self.deliver_with_faults(bytes);
+        }
+    }
+
+    /// Counts one frame that went out as `sent` datagrams (0: nobody to send it to).
+    fn count_frame(&mut self, sent: u64) {
         self.stats.datagrams_sent += sent;
         if sent > 0 {
             self.stats.frames_sent += 1;
@@ -619,9 +628,11 @@ impl Driver {
 }
 
 impl Driver {
-    /// [`Driver::deliver`] under the configured faults (see [`faults`]); returns the frame
-    /// datagrams sent (garbage not included).
-    fn deliver_with_faults(&mut self, bytes: &[u8]) -> u64 {
+    /// [`Driver::deliver`] under the configured faults (see [`faults`]), counting what really
+    /// went out: a frame held back is counted when it is sent (after its successor), a
+    /// truncated frame's datagrams and the garbage datagrams as malformed datagrams sent, a
+    /// frame sent whole at least once as intact.
+    fn deliver_with_faults(&mut self, bytes: &[u8]) {
         let k = self.fault_frame;
         self.fault_frame += 1;
         let plan = self.faults.plan(k, bytes.len());
@@ -629,35 +640,53 @@ impl Driver {
             let mut g = std::mem::take(&mut self.garbage);
             let n = plan.garbage.min(g.len());
             self.faults.garbage_into(k, &mut g[..n]);
-            self.deliver(&g[..n]);
+            let sent = self.deliver(&g[..n]);
             self.garbage = g;
-            self.stats.faults.garbage += 1;
+            if sent > 0 {
+                self.stats.faults.garbage += 1;
+                self.stats.faults.malformed_sent += sent;
+            }
         }
         if plan.lost {
             self.stats.faults.lost += 1;
-            return 0;
+            return;
         }
         let payload = &bytes[..plan.send_len.min(bytes.len())];
-        if payload.len() < bytes.len() {
-            self.stats.faults.truncated += 1;
-        }
+        let truncated = payload.len() < bytes.len();
         if plan.hold && self.held_len.is_none() && payload.len() <= self.held.len() {
             self.held[..payload.len()].copy_from_slice(payload);
-            self.held_len = Some(payload.len());
-            self.stats.faults.reordered += 1;
-            return 0;
+            self.held_len = Some((payload.len(), truncated));
+            return;
         }
         let mut sent = self.deliver(payload);
-        if plan.duplicate {
-            self.deliver(payload);
+        if plan.duplicate && sent > 0 {
+            sent += self.deliver(payload);
             self.stats.faults.duplicated += 1;
         }
-        if let Some(n) = self.held_len.take() {
+        self.count_faulty_frame(sent, truncated);
+        if let Some((n, truncated)) = self.held_len.take() {
             let held = std::mem::take(&mut self.held);
-            sent += self.deliver(&held[..n]);
+            let sent = self.deliver(&held[..n]);
             self.held = held;
+            if sent > 0 {
+                self.stats.faults.reordered += 1;
+            }
+            self.count_faulty_frame(sent, truncated);
         }
-        sent
+    }
+
+    /// Counts a frame sent under faults: `sent` datagrams, whole or `truncated`.
+    fn count_faulty_frame(&mut self, sent: u64, truncated: bool) {
+        self.count_frame(sent);
+        if sent == 0 {
+            return;
+        }
+        if truncated {
+            self.stats.faults.truncated += 1;
+            self.stats.faults.malformed_sent += sent;
+        } else {
+            self.stats.faults.intact += 1;
+        }
     }
 }
 

@@ -13,7 +13,8 @@
 //! * **no queue growing**: frames in flight never above the pipeline's fixed ring capacity, and
 //!   no higher in the second half of the run than in the first;
 //! * **counters consistent**: every packet received is in exactly one outcome bucket
-//!   (`accounted == received`), at every sample and at the end;
+//!   (`accounted == received`), at every sample and at the end, and no more datagrams counted
+//!   malformed than the simulator sent malformed;
 //! * **it recovers**: frames reached the renderer after every server restart. (How many of the
 //!   frames sent are delivered is reported, not checked: on a loaded machine a debug build
 //!   supersedes many at 360 Hz in mesh mode, which is the latest-wins policy doing its job.)
@@ -157,14 +158,16 @@ impl SoakReport {
             }
         );
         t += &format!(
-            "simulator: {} frames sent; injected {} lost, {} duplicated, {} reordered, {} garbage, {} truncated, {} restarts\n",
-            self.sim_frames_sent, f.lost, f.duplicated, f.reordered, f.garbage, f.truncated, f.restarts
+            "simulator: {} frames sent, {} of them intact; injected {} lost, {} duplicated, {} reordered, {} garbage, {} truncated, {} restarts; {} malformed datagrams sent\n",
+            self.sim_frames_sent, f.intact, f.lost, f.duplicated, f.reordered, f.garbage, f.truncated, f.restarts, f.malformed_sent
         );
         t += &format!(
-            "bridge: {s}\ndelivered {} of {} frames sent ({:.0} %)\n",
+            "bridge: {s}\ndelivered {} of {} intact frames ({:.1} %); malformed {} of {} sent\n",
             s.emitted,
-            self.sim_frames_sent,
-            100.0 * s.emitted as f64 / self.sim_frames_sent.max(1) as f64
+            f.intact,
+            100.0 * s.emitted as f64 / f.intact.max(1) as f64,
+            s.malformed,
+            f.malformed_sent
         );
         t += &format!(
             "client: {} disconnects, {} datagrams rejected by the NatNet client; OSC receiver: {} datagrams\n",
@@ -347,14 +350,16 @@ pub fn soak(config: &SoakConfig, progress: &dyn Fn(&str)) -> Result<SoakReport, 
         samples.push(sample);
     }
     let source = bridge.counters.source.clone();
+    // The simulator first, so the bridge has seen everything it sent when its counts are read.
+    let sim_stats = sim
+        .stop()
+        .map_err(|e| CliError::runtime(format!("simulator: {e}")))?;
+    std::thread::sleep(Duration::from_millis(200));
     let stats = bridge
         .pipeline
         .stop()
         .map_err(|e| CliError::runtime(format!("bridge: {e}")))?;
     let rss_end = rss_bytes();
-    let sim_stats = sim
-        .stop()
-        .map_err(|e| CliError::runtime(format!("simulator: {e}")))?;
     let osc_datagrams = receiver.finish();
     emitted_per_period.push(stats.emitted - emitted_at_restart.min(stats.emitted));
     let (disconnects, client_malformed) = source.as_ref().map_or((0, 0), |s| {
@@ -396,6 +401,14 @@ pub fn soak(config: &SoakConfig, progress: &dyn Fn(&str)) -> Result<SoakReport, 
     if sim_stats.faults.restarts > 0 && emitted_per_period.contains(&0) {
         failures.push(format!(
             "a restart period delivered no frame: {emitted_per_period:?}"
+        ));
+    }
+    // Every malformed datagram counted, and nothing else: at most what was sent (the kernel
+    // may drop some on a loaded machine, so fewer is not a failure by itself).
+    if stats.malformed > sim_stats.faults.malformed_sent {
+        failures.push(format!(
+            "{} malformed counted but only {} malformed datagrams sent",
+            stats.malformed, sim_stats.faults.malformed_sent
         ));
     }
     if stats.emitted == 0 {
