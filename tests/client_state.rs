@@ -364,3 +364,74 @@ fn malformed_datagrams_are_reported_not_fatal() {
     ));
     assert_eq!(c.stats().malformed, 1);
 }
+
+/// A restarted unicast server has forgotten its clients and streams to nobody (keep-alives do
+/// not make it track a client again): the client connects again 250 ms after the last frame,
+/// without dropping the connection, so frames are back well within 0.5 s of the restart
+/// instead of after the 3 s silence timeout (#13). Without the re-subscription the first
+/// transmit after the frames stop is a keep-alive and the first connect comes at 3 s.
+#[test]
+fn unicast_frames_stopping_connects_again_at_once() {
+    let t0 = Instant::now();
+    let mut c = connected(Transport::Unicast, t0);
+    let period = Duration::from_micros(4167); // 240 Hz
+    let mut now = t0;
+    for i in 0..240 {
+        now = t0 + period * i;
+        c.handle_datagram(now, from_cmd(), &frame(v3(), 1000 + i as i32, 0));
+    }
+    let last = now;
+    events(&mut c);
+    sent(&mut c, now);
+    // The frames stop (the server restarted). Run the timers as the driver does.
+    let mut connects = Vec::new();
+    let mut wakeups = 0;
+    while now < last + Duration::from_millis(1500) {
+        let Some(t) = c.poll_timeout() else { break };
+        wakeups += 1;
+        assert!(wakeups < 20, "a timeout that never moves on: the driver would spin");
+        now = t.max(now + Duration::from_millis(1));
+        c.handle_timeout(now);
+        for id in sent(&mut c, now) {
+            if id == MessageId::Connect {
+                connects.push(now - last);
+            }
+        }
+    }
+    assert_eq!(
+        connects,
+        vec![Duration::from_millis(250), Duration::from_millis(1250)],
+        "connects after the frames stopped"
+    );
+    assert!(c.is_connected(), "a stall is not a disconnect");
+    assert!(events(&mut c).is_empty());
+    assert_eq!(c.stats().resubscribes, 2);
+    // The restarted server answers with its server info and streams from where it is.
+    c.handle_datagram(now, from_cmd(), &server_info(v3(), true));
+    assert!(matches!(
+        c.handle_datagram(now, from_cmd(), &frame(v3(), 60, 0)),
+        Datagram::Frame(_)
+    ));
+    assert_eq!(
+        events(&mut c)[0],
+        Event::Disconnected(DisconnectReason::FrameNumberJumpedBack {
+            last: 1239,
+            now: 60
+        })
+    );
+    assert_eq!(c.stats().reconnects, 1);
+}
+
+/// Multicast frames go to the group whoever listens: a gap in them is not answered by
+/// connecting again.
+#[test]
+fn multicast_frames_stopping_do_not_connect_again() {
+    let t0 = Instant::now();
+    let mut c = connected(multicast(), t0);
+    c.handle_datagram(t0, from_data(), &frame(v3(), 10, 0));
+    sent(&mut c, t0);
+    let t = t0 + Duration::from_millis(2900);
+    c.handle_timeout(t);
+    assert!(sent(&mut c, t).is_empty());
+    assert_eq!(c.stats().resubscribes, 0);
+}

@@ -24,6 +24,13 @@
 //! # Recovery
 //! * No datagram from the server for [`ClientConfig::silence_timeout`] → `Disconnected`, then
 //!   reconnect (step 1) by itself, then re-request model definitions.
+//! * Unicast: no frame for [`ClientConfig::resubscribe_after`] while connected → `NAT_CONNECT`
+//!   again (then every [`ClientConfig::connect_retry`] while the frames stay away), without
+//!   giving up the connection. A restarted server has forgotten its unicast clients and streams
+//!   to nobody — keep-alives do not make it track a client again — so without this the bridge
+//!   would wait the whole silence timeout; a server that still knows the client answers the
+//!   repeated connect with its server info and streams on. The restart itself is then seen in
+//!   the frame numbers (next point).
 //! * Frame numbers jumping back by more than [`ClientConfig::restart_jump`] frames, or a server
 //!   info announcing a different version/port/group → the server restarted: reconnect.
 //! * Frame params bit 0x02 ("models changed", NatNet 2.6+) → re-request model definitions.
@@ -65,6 +72,9 @@ pub struct ClientConfig {
     pub keepalive_interval: Duration,
     /// Silence after which the server is considered gone.
     pub silence_timeout: Duration,
+    /// Unicast: frames absent this long while connected → connect again (a restarted server
+    /// streams only to clients that connected to it).
+    pub resubscribe_after: Duration,
     /// A frame number this many frames below the last one means the server restarted (smaller
     /// steps back are UDP reordering and are counted, not acted on).
     pub restart_jump: u32,
@@ -74,8 +84,9 @@ pub struct ClientConfig {
 }
 
 impl ClientConfig {
-    /// Defaults: connect retry 1 s, model-def retry 1 s, keep-alive 1 s, silence 3 s, restart on
-    /// a jump back of more than 120 frames (1 s at Motive's default 120 Hz).
+    /// Defaults: connect retry 1 s, model-def retry 1 s, keep-alive 1 s, silence 3 s, unicast
+    /// re-subscribe after 250 ms without frames, restart on a jump back of more than 120 frames
+    /// (1 s at Motive's default 120 Hz).
     pub fn new(server: SocketAddrV4, transport: Transport) -> Self {
         ClientConfig {
             server,
@@ -84,6 +95,7 @@ impl ClientConfig {
             modeldef_retry: Duration::from_secs(1),
             keepalive_interval: Duration::from_secs(1),
             silence_timeout: Duration::from_secs(3),
+            resubscribe_after: Duration::from_millis(250),
             restart_jump: 120,
             fallback_version: None,
         }
@@ -169,6 +181,8 @@ pub struct ClientStats {
     pub keepalives_sent: u64,
     pub modeldef_requests_sent: u64,
     pub reconnects: u64,
+    /// Unicast connects re-sent because frames stopped ([`ClientConfig::resubscribe_after`]).
+    pub resubscribes: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -251,6 +265,8 @@ pub struct Client {
     /// When to resend the model-definition request; `None` = not waiting for one.
     modeldef_due: Option<Instant>,
     next_keepalive: Option<Instant>,
+    /// Unicast: when to connect again if no frame arrives before.
+    next_resubscribe: Option<Instant>,
     last_heard: Option<Instant>,
     last_frame: Option<i32>,
     pending: VecDeque<Pending>,
@@ -280,6 +296,7 @@ impl Client {
             generation: 0,
             modeldef_due: None,
             next_keepalive: None,
+            next_resubscribe: None,
             last_heard: None,
             last_frame: None,
             pending: VecDeque::with_capacity(4),
@@ -344,7 +361,13 @@ impl Client {
             Phase::Connected => None,
         };
         let silence = self.last_heard.map(|t| t + self.config.silence_timeout);
-        [connect, self.modeldef_due, self.next_keepalive, silence]
+        [
+            connect,
+            self.modeldef_due,
+            self.next_keepalive,
+            self.next_resubscribe,
+            silence,
+        ]
             .into_iter()
             .flatten()
             .min()
@@ -382,6 +405,17 @@ impl Client {
                 self.next_keepalive = Some(now + self.config.keepalive_interval);
             }
         }
+        if let Some(due) = self.next_resubscribe {
+            if now >= due {
+                // While connecting the connect retries do this; the next frame re-arms it.
+                self.next_resubscribe = None;
+                if self.phase == Phase::Connected {
+                    self.queue(Pending::Connect);
+                    self.stats.resubscribes += 1;
+                    self.next_resubscribe = Some(now + self.config.connect_retry);
+                }
+            }
+        }
     }
 
     fn queue(&mut self, p: Pending) {
@@ -401,6 +435,7 @@ impl Client {
         self.last_frame = None;
         self.modeldef_due = None;
         self.next_keepalive = None;
+        self.next_resubscribe = None;
         self.pending.retain(|p| *p == Pending::Connect);
         // The version stays: a restarted Motive almost always speaks the same one, and frames
         // arriving before the new server info are then still decodable.
@@ -512,6 +547,7 @@ impl Client {
                 self.last_heard = Some(now);
                 self.last_frame = Some(number);
                 self.stats.frames += 1;
+                self.arm_resubscribe(now);
                 return Datagram::Frame(frame);
             }
             if back > 0 {
@@ -524,7 +560,16 @@ impl Client {
         }
         self.last_frame = Some(self.last_frame.map_or(number, |l| l.max(number)));
         self.stats.frames += 1;
+        self.arm_resubscribe(now);
         Datagram::Frame(frame)
+    }
+
+    /// Unicast: a frame arrived; connect again if the next one is [`ClientConfig::resubscribe_after`]
+    /// away.
+    fn arm_resubscribe(&mut self, now: Instant) {
+        if self.config.transport == Transport::Unicast {
+            self.next_resubscribe = Some(now + self.config.resubscribe_after);
+        }
     }
 
     fn on_server_info(&mut self, now: Instant, info: ServerInfo) {
