@@ -1,6 +1,8 @@
 //! A misbehaving NatNet server on loopback, through the live client and the whole bridge:
 //! duplicated, reordered, garbage and truncated datagrams, a foreign sender, and a server restart
-//! that numbers frames from scratch. The JSON-lines sink must never see a frame twice or go back
+//! that numbers frames from scratch and, like Motive, forgets its unicast clients (the bridge
+//! must connect again by itself when the frames stop: its silence timeout is set longer than
+//! the test, so only the client's re-subscription brings the second session). The JSON-lines sink must never see a frame twice or go back
 //! in time except at the restart; every datagram the client refused is in a bucket of the
 //! bridge's statistics (the NatNet client used to drop them uncounted: `malformed 0`), the books
 //! balance, and the OSC `…/stats` message carries the same buckets.
@@ -15,11 +17,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::capture::Capture;
+use common::jsonl::frame_order;
 use common::udp::process_udp_drops;
-use facebridge::bridge::config::shipped_rig;
-use facebridge::bridge::run::pipeline_config;
-use facebridge::bridge::{Bridge, RawConfig};
-use facebridge::pipeline::{Deadline, MalformedReason};
+use facebridge::bridge::run::driver_config;
+use facebridge::bridge::{Bridge, NatNetSource};
+use facebridge::pipeline::MalformedReason;
 use facebridge::sim::natnet::{ServerConfig, ServerCore, Stamp};
 use facebridge::sim::performance::{Performance, PerformanceConfig};
 
@@ -41,14 +43,11 @@ struct Sent {
 /// [`FRAMES`] frames at ~1 kHz to it with faults injected; returns what it injected.
 fn misbehave(cmd: UdpSocket, stop: Arc<AtomicBool>) -> Sent {
     let perf = Performance::load_ict(PerformanceConfig::default()).unwrap();
-    let mut core = ServerCore::new(
-        ServerConfig {
-            multicast: false,
-            ..ServerConfig::default()
-        },
-        perf,
-    )
-    .unwrap();
+    let server_config = ServerConfig {
+        multicast: false,
+        ..ServerConfig::default()
+    };
+    let mut core = ServerCore::new(server_config.clone(), perf.clone()).unwrap();
     let foreign = UdpSocket::bind("127.0.0.2:0").unwrap();
     cmd.set_read_timeout(Some(Duration::from_micros(500)))
         .unwrap();
@@ -60,14 +59,16 @@ fn misbehave(cmd: UdpSocket, stop: Arc<AtomicBool>) -> Sent {
     let mut ready = false;
     let (mut session, mut i) = (0u64, 0u64);
     let mut held: Option<Vec<u8>> = None;
-    let end = Instant::now() + Duration::from_secs(60);
+    let end = Instant::now() + Duration::from_secs(30);
     while !stop.load(Ordering::Relaxed) && Instant::now() < end {
         if let Ok((n, from)) = cmd.recv_from(&mut rx) {
             if let Some(len) = core.handle_datagram(Stamp::now(), from, &rx[..n], &mut reply) {
                 let _ = cmd.send_to(&reply[..len], from);
             }
             client = Some(from);
-            ready |= core.stats().model_defs > 0;
+            // The first session streams once the bridge has the model definitions; the
+            // restarted server as soon as the bridge connected to it again (it has the labels).
+            ready |= core.stats().model_defs > 0 || (session > 0 && !core.clients().is_empty());
         }
         let (Some(to), true) = (client, ready) else {
             continue;
@@ -117,28 +118,21 @@ fn misbehave(cmd: UdpSocket, stop: Arc<AtomicBool>) -> Sent {
         }
         i += 1;
         if i == FRAMES {
-            // The server restarts: frame numbers from scratch.
+            // The server restarts: frame numbers from scratch, and like Motive (and the
+            // bundled simulator) it has forgotten its unicast clients: it streams again only
+            // once the bridge connects again.
             session += 1;
             i = 0;
             if let Some(h) = held.take() {
                 send(&h);
             }
+            core = ServerCore::new(server_config.clone(), perf.clone()).unwrap();
+            client = None;
+            ready = false;
         }
         std::thread::sleep(Duration::from_micros(900));
     }
     sent
-}
-
-/// Frame numbers in the order the JSON-lines sink wrote them.
-fn jsonl_order(p: &std::path::Path) -> Vec<u32> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v["frame"].as_u64().unwrap() as u32
-        })
-        .collect()
 }
 
 /// The int64 arguments of the last `/facebridge/stats` message captured.
@@ -180,27 +174,30 @@ fn a_misbehaving_server_gives_an_ordered_stream_and_honest_counts() {
     let dir = tempfile::tempdir().unwrap();
     let jsonl = dir.path().join("frames.jsonl");
     let osc = Capture::start();
-    let mut raw = RawConfig::default();
-    raw.natnet.server = Some(server.to_string());
-    raw.natnet.local = Some("127.0.0.1".into());
-    raw.natnet.transport = Some("unicast".into());
-    raw.rigs.actor = Some(shipped_rig("ict"));
-    raw.rigs.avatar = Some(shipped_rig("ict"));
-    raw.osc.destinations = Some(vec![format!("{}=points", osc.addr)]);
-    raw.output.files = Some(vec![format!("jsonl:{}", jsonl.display())]);
-    raw.output.queue = Some(4096);
-    let cfg = raw.validate().unwrap();
-    let mut p = pipeline_config(&cfg);
-    // About delivery and order, not timing: a debug build on a busy machine.
-    p.deadline = Deadline::Fixed(2_000_000_000);
+    let SocketAddr::V4(server) = server else {
+        unreachable!("bound to 127.0.0.1")
+    };
+    let mut cfg = common::bridge::unicast_config(
+        server,
+        &[format!("{}=points", osc.addr)],
+        &[format!("jsonl:{}", jsonl.display())],
+    );
+    cfg.file_queue = 4096;
+    let mut p = common::bridge::relaxed(&cfg);
     p.stats_interval = Duration::from_millis(100);
-    let mut bridge = Bridge::start_natnet_with(&cfg, p, |s| s).unwrap();
+    let mut d = driver_config(&cfg);
+    // Longer than the test: only connecting again when the frames stop (the client's unicast
+    // re-subscription) brings the restarted server back, not the silence timeout.
+    d.client.silence_timeout = Duration::from_secs(600);
+    let source = NatNetSource::connect(d).unwrap();
+    let mut bridge = Bridge::start_with(&cfg, p, source, |s| s).unwrap();
 
     let t = Instant::now();
     while !server_thread.is_finished() {
         assert!(
-            t.elapsed() < Duration::from_secs(60),
-            "server never finished"
+            t.elapsed() < Duration::from_secs(30),
+            "the restarted server never streamed to the bridge again: {}",
+            bridge.pipeline.stats()
         );
         std::thread::sleep(Duration::from_millis(20));
         // Both sessions sent: give the last datagrams a moment.
@@ -239,12 +236,18 @@ fn a_misbehaving_server_gives_an_ordered_stream_and_honest_counts() {
         s.foreign <= sent.foreign && s.foreign + drops >= sent.foreign,
         "{sent:?}: {s}"
     );
-    assert!(s.duplicate > 0 && s.stale > 0, "{sent:?}: {s}");
+    assert!(s.duplicate > 0, "{sent:?}: {s}");
+    // The reordered pairs go back in order (the reorder window): without it every one of
+    // them costs a stale frame.
+    assert!(
+        s.stale * 2 < sent.reordered,
+        "reordered frames lost as stale: {sent:?}: {s}"
+    );
     assert!(s.epochs >= 1, "the restart was not seen: {s}");
     assert!(s.emitted > 0, "{s}");
 
     // The sink never sees a frame twice or goes back, except once, at the restart.
-    let order = jsonl_order(&jsonl);
+    let order = frame_order(&jsonl);
     assert!(!order.is_empty());
     let backwards: Vec<(u32, u32)> = order
         .windows(2)
@@ -254,6 +257,11 @@ fn a_misbehaving_server_gives_an_ordered_stream_and_honest_counts() {
     assert!(
         backwards.len() <= s.epochs as usize && backwards.iter().all(|(a, b)| a - b > 120),
         "frames went back in time: {backwards:?} ({s})"
+    );
+    assert_eq!(
+        backwards.len(),
+        1,
+        "the restarted server's frames reached the sink: {s}"
     );
 
     // The OSC stream's statistics: received, then buckets that sum to it (docs/osc.md).

@@ -21,10 +21,13 @@ const LAYOUT: SolvedLayout = SolvedLayout {
 };
 
 /// Plays `(epoch, frame)` pairs: each frame as a [`packet`], the source's epoch as given.
+/// With `pollable`, [`PacketSource::poll_packet`] hands out the next one too (as the live
+/// NatNet source does with what has arrived), so the reorder window applies.
 struct EpochSource {
     script: Vec<(u64, u32)>,
     next: usize,
     epoch: u64,
+    pollable: bool,
 }
 
 impl EpochSource {
@@ -33,6 +36,7 @@ impl EpochSource {
             script: script.to_vec(),
             next: 0,
             epoch: 0,
+            pollable: false,
         }
     }
 }
@@ -53,6 +57,18 @@ impl PacketSource for EpochSource {
     fn epoch(&self) -> u64 {
         self.epoch
     }
+
+    fn poll_packet(&mut self, buf: &mut [u8], _wait: Duration) -> Result<Received, SourceError> {
+        if self.pollable {
+            self.next_packet(buf)
+        } else {
+            Err(SourceError::Timeout)
+        }
+    }
+
+    fn can_poll(&self) -> bool {
+        self.pollable
+    }
 }
 
 /// Every decoded frame goes through (no deadline, back-pressure), so what reaches the sink is
@@ -66,14 +82,18 @@ fn lossless() -> Config {
 }
 
 fn run(script: &[(u64, u32)]) -> (Vec<u32>, Stats) {
+    run_with(lossless(), EpochSource::new(script))
+}
+
+fn run_with(config: Config, source: EpochSource) -> (Vec<u32>, Stats) {
     let frames = Arc::new(Mutex::new(Vec::new()));
     let sink = Box::new(RecordSink {
         frames: frames.clone(),
         delay: None,
     });
     let p = Pipeline::spawn(
-        lossless(),
-        EpochSource::new(script),
+        config,
+        source,
         TestDecoder { markers: 2 },
         TestSolver::new(LAYOUT, Behaviour::Fast),
         vec![sink],
@@ -98,6 +118,34 @@ fn duplicates_and_stale_frames_never_reach_a_sink() {
     assert_eq!((s.stale, s.duplicate), (1, 3), "{s}");
     assert_eq!(s.epochs, 0, "{s}");
     assert!(s.to_string().contains("duplicate 3, stale 1"), "{s}");
+}
+
+/// The reorder window (#13's *Why*: 5 % of the frames reordered): a frame after a gap waits
+/// for the missing ones, so a reordered pair reaches the sink in order — both frames — where
+/// without the window (the test above) the older one is stale. A gap that stays open lets the
+/// held frame go on with the next newer one or at the end; numbers filling part of a wider gap
+/// go on at once; a duplicate of the held frame is still a duplicate.
+#[test]
+fn the_reorder_window_puts_a_reordered_pair_back_in_order() {
+    let config = Config {
+        reorder_window: Duration::from_millis(500),
+        ..lossless()
+    };
+    let mut source = EpochSource::new(&epoch0(&[
+        1, 2, 4, 3, 5, // a swapped pair
+        7, 8, // 6 lost: 7 waits, 8 lets it go
+        11, 9, 10, // a gap of two, filled in turn
+        13, 13, 12, // the held frame duplicated, then its predecessor (too late: stale)
+        15, // 14 lost, and the source ends: 15 goes on
+    ]));
+    source.pollable = true;
+    let (got, s) = run_with(config.clone(), source);
+    assert_eq!(got, vec![1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13, 15], "{s}");
+    assert_eq!((s.stale, s.duplicate), (1, 1), "{s}");
+    // The same stream without the window: 3, 9 and 10 are stale.
+    let (got, s) = run_with(config, EpochSource::new(&epoch0(&[1, 2, 4, 3, 5, 11, 9, 10])));
+    assert_eq!(got, vec![1, 2, 4, 5, 11], "{s}");
+    assert_eq!(s.stale, 3, "{s}");
 }
 
 #[test]

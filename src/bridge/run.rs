@@ -246,6 +246,9 @@ pub fn pipeline_config(config: &BridgeConfig) -> pipeline::Config {
         deadline: config.deadline,
         stats_interval: config.stats_interval,
         realtime: config.realtime.map(pipeline::Realtime::fifo),
+        // Only sources that can poll use it (live NatNet, recorded or not); serial and
+        // replayed logs keep their order as they come.
+        reorder_window: pipeline::LIVE_REORDER_WINDOW,
         ..pipeline::Config::default()
     }
 }

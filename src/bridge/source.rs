@@ -131,9 +131,11 @@ impl NatNetSource {
     }
 }
 
-impl PacketSource for NatNetSource {
-    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        let (bytes, at, kind) = match self.driver.poll_datagram(Self::WAIT) {
+impl NatNetSource {
+    /// One datagram within `wait` into `buf` ([`PacketSource::next_packet`] waits
+    /// [`NatNetSource::WAIT`], [`PacketSource::poll_packet`] less).
+    fn receive(&mut self, buf: &mut [u8], wait: Duration) -> Result<Received, SourceError> {
+        let (bytes, at, kind) = match self.driver.poll_datagram(wait) {
             Ok(Polled::Frame(frame)) => (frame.bytes, frame.at, PacketKind::Data),
             Ok(Polled::Control { bytes, at }) => (bytes, at, PacketKind::Command),
             Ok(Polled::Ignored { why, .. }) => {
@@ -175,8 +177,22 @@ impl PacketSource for NatNetSource {
         self.drain_events();
         got
     }
+}
+
+impl PacketSource for NatNetSource {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        self.receive(buf, Self::WAIT)
+    }
 
     fn epoch(&self) -> u64 {
         self.driver.client().stats().reconnects
+    }
+
+    fn poll_packet(&mut self, buf: &mut [u8], wait: Duration) -> Result<Received, SourceError> {
+        self.receive(buf, wait.min(Self::WAIT))
+    }
+
+    fn can_poll(&self) -> bool {
+        true
     }
 }

@@ -808,25 +808,45 @@ impl<S: PacketSource> Recording<S> {
     }
 }
 
-impl<S: PacketSource> PacketSource for Recording<S> {
-    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        let rx = self.inner.next_packet(buf)?;
+impl<S: PacketSource> Recording<S> {
+    /// Records a packet the inner source gave.
+    fn note(&mut self, buf: &[u8], rx: Received) -> Received {
         if self.waiting_for_command {
             if rx.kind != PacketKind::Command {
                 let c = &self.recorder.counters;
                 c.before_start.fetch_add(1, Ordering::Relaxed);
-                return Ok(rx);
+                return rx;
             }
             self.waiting_for_command = false;
         }
         let len = rx.len.min(buf.len());
         self.recorder
             .record(self.channel, rx.kind, rx.recv_ns, &buf[..len]);
-        Ok(rx)
+        rx
+    }
+}
+
+impl<S: PacketSource> PacketSource for Recording<S> {
+    fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
+        let rx = self.inner.next_packet(buf)?;
+        Ok(self.note(buf, rx))
     }
 
     fn epoch(&self) -> u64 {
         self.inner.epoch()
+    }
+
+    fn poll_packet(
+        &mut self,
+        buf: &mut [u8],
+        wait: std::time::Duration,
+    ) -> Result<Received, SourceError> {
+        let rx = self.inner.poll_packet(buf, wait)?;
+        Ok(self.note(buf, rx))
+    }
+
+    fn can_poll(&self) -> bool {
+        self.inner.can_poll()
     }
 }
 

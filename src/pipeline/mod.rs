@@ -38,6 +38,9 @@
 //!   predicted to finish past it (average of recent on-time solves), or whose solve actually
 //!   finished past it is dropped and counted *late*: a renderer is better served by the next,
 //!   fresher frame than by a stale one.
+//! * **Reorder window** ([`Config::reorder_window`], live NatNet): a frame after a gap in the
+//!   numbers waits up to half a millisecond for the missing ones, polling the source without
+//!   blocking, so a reordered pair reaches the sinks in order instead of losing one as stale.
 //! * **Lossless replay mode** ([`Config::lossless`], replay only): back-pressure instead of
 //!   latest-wins — the reader waits for ring space, the solver and emitter take frames in order —
 //!   and [`ClockMode::Fixed`] stamps every step with the frame's receive time, so a log replayed
@@ -68,7 +71,9 @@ pub use frame::{
     FrameFull, HeadPose, Marker, MarkerFrame, SolvedFrame, SolvedLayout, SourceTime, MAX_MARKERS,
 };
 pub use realtime::{Realtime, RealtimeStatus, SchedOutcome};
-pub use run::{ClockMode, Config, Deadline, Pipeline, PipelineError, Role, Stopper};
+pub use run::{
+    ClockMode, Config, Deadline, Pipeline, PipelineError, Role, Stopper, LIVE_REORDER_WINDOW,
+};
 pub use stats::{Counts, ErrorText, Event, MalformedReason, Stats, BUCKETS, ERROR_TEXT_LEN};
 pub use traits::{
     Decoded, FrameDecoder, PacketKind, PacketSource, Received, Rejected, Sink, SinkError, Solver,

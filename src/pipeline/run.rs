@@ -158,7 +158,24 @@ pub struct Config {
     /// epoch (a server that restarted numbering from scratch) instead of counting as stale;
     /// smaller steps back are reordering. The NatNet client's rule, with its default (120).
     pub restart_jump: u32,
+    /// Reorder window: a frame that arrives after a gap in the numbers (N+2 after N) is held
+    /// back this long for the missing ones, so a reordered pair (N+2, then N+1) reaches the
+    /// sinks as N+1, N+2 instead of losing N+1 as stale. Only a frame after a gap waits, and
+    /// only while the source has nothing newer; what arrives meanwhile is read by
+    /// [`PacketSource::poll_packet`] without blocking (sources that cannot poll get no window).
+    /// Zero (the default here) disables it; the live bridge uses [`LIVE_REORDER_WINDOW`].
+    pub reorder_window: Duration,
 }
+
+/// The live bridge's [`Config::reorder_window`]: UDP reordering on a LAN (and the simulator's)
+/// puts the swapped datagrams back to back, microseconds apart; a lost frame costs the frame
+/// after it at most this much latency.
+pub const LIVE_REORDER_WINDOW: Duration = Duration::from_micros(500);
+
+/// The longest single wait of a [`PacketSource::poll_packet`] call in the reorder window:
+/// under a millisecond, which sockets serve as a non-blocking poll (a socket timeout would be
+/// rounded up to the kernel's tick).
+const POLL_SLICE: Duration = Duration::from_micros(900);
 
 impl Default for Config {
     fn default() -> Self {
@@ -177,6 +194,7 @@ impl Default for Config {
             clock: ClockMode::Live,
             realtime: None,
             restart_jump: 120,
+            reorder_window: Duration::ZERO,
         }
     }
 }
@@ -709,6 +727,30 @@ impl OrderGate {
         self.taken = 1;
     }
 
+    /// Whether `frame` would be taken with numbers missing before it (2 – 64 ahead of the
+    /// newest in the same epoch): the reorder window holds it back.
+    fn gap_before(&self, source_epoch: u64, frame: u32) -> bool {
+        let Some(last) = self.last else { return false };
+        let step = frame.wrapping_sub(last) as i32;
+        source_epoch == self.source_epoch
+            && (2..=64).contains(&step)
+            && step.unsigned_abs() <= self.restart_jump
+    }
+
+    /// Whether `frame` lies between the newest taken and `held` (same epoch): it fills the gap
+    /// before a held frame.
+    fn fills_gap(&self, source_epoch: u64, frame: u32, held: u32) -> bool {
+        let Some(last) = self.last else { return false };
+        source_epoch == self.source_epoch
+            && frame.wrapping_sub(last) as i32 > 0
+            && held.wrapping_sub(frame) as i32 > 0
+    }
+
+    /// Whether `frame` is the very next number after the newest taken.
+    fn is_next(&self, frame: u32) -> bool {
+        self.last.is_some_and(|l| frame.wrapping_sub(l) == 1)
+    }
+
     fn check(&mut self, source_epoch: u64, frame: u32) -> Order {
         if source_epoch != self.source_epoch {
             self.source_epoch = source_epoch;
@@ -755,6 +797,19 @@ impl OrderGate {
     }
 }
 
+/// A frame the reorder window holds back ([`Config::reorder_window`]).
+#[derive(Debug, Clone, Copy)]
+struct Held {
+    frame: MarkerFrame,
+    /// The source epoch it arrived in.
+    epoch: u64,
+    /// When it goes on even if the gap before it stays open.
+    until: Instant,
+    /// The gap before it is filled: it goes on as soon as the solver has taken the frames
+    /// before it (pushed together, the solver's latest-wins would supersede the older one).
+    filled: bool,
+}
+
 struct ReaderCtx<S, D> {
     flags: Arc<Flags>,
     counters: Arc<Counters>,
@@ -780,6 +835,12 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
         let mut staged: Option<MarkerFrame> = None;
         let mut period = PeriodWindow::default();
         let mut order = OrderGate::new(self.config.restart_jump);
+        let window = if self.source.can_poll() {
+            self.config.reorder_window
+        } else {
+            Duration::ZERO
+        };
+        let mut held: Option<Held> = None;
         loop {
             if let Some(f) = staged.take() {
                 match self.in_prod.try_push(f) {
@@ -790,7 +851,33 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             if self.flags.stop.load(Ordering::Acquire) {
                 break;
             }
-            let rx = match self.source.next_packet(&mut buf) {
+            if held.as_ref().is_some_and(|h| h.filled) && staged.is_none() && self.in_prod.is_empty() {
+                if let Some(h) = held.take() {
+                    self.pass(&mut order, &mut period, &mut staged, h, true);
+                }
+            }
+            let got = match held.as_ref().map(|h| h.until) {
+                // A frame waits for the gap before it: take only what is there or comes
+                // within the window, without blocking.
+                Some(until) => {
+                    let left = until.saturating_duration_since(Instant::now());
+                    match self.source.poll_packet(&mut buf, left.min(POLL_SLICE)) {
+                        Err(SourceError::Timeout) => {
+                            if left.is_zero() {
+                                if let Some(h) = held.take() {
+                                    self.pass(&mut order, &mut period, &mut staged, h, true);
+                                }
+                            } else {
+                                std::hint::spin_loop();
+                            }
+                            continue;
+                        }
+                        other => other,
+                    }
+                }
+                None => self.source.next_packet(&mut buf),
+            };
+            let rx = match got {
                 Ok(rx) => rx,
                 Err(SourceError::Timeout) => continue,
                 Err(SourceError::End) => {
@@ -858,57 +945,33 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             frame.recv_ns = rx.recv_ns;
             match self.decoder.decode(&buf[..rx.len], &rx, &mut frame) {
                 Ok(Decoded::Frame) => {
-                    match order.check(self.source.epoch(), frame.frame) {
-                        Order::Newer => {}
-                        Order::NewEpoch => Counters::bump(&self.counters.epochs),
-                        Order::Duplicate => {
-                            Counters::bump(&self.counters.duplicate);
+                    let epoch = self.source.epoch();
+                    let now = Instant::now();
+                    let this = Held {
+                        frame,
+                        epoch,
+                        until: now + window,
+                        filled: false,
+                    };
+                    if let Some(h) = held.take() {
+                        if order.fills_gap(epoch, frame.frame, h.frame.frame) {
+                            // The reordered frame the held one waited for (or one of them).
+                            self.pass(&mut order, &mut period, &mut staged, this, false);
+                            held = Some(Held {
+                                filled: order.is_next(h.frame.frame),
+                                ..h
+                            });
                             continue;
                         }
-                        Order::Stale => {
-                            Counters::bump(&self.counters.stale);
-                            continue;
-                        }
+                        self.pass(&mut order, &mut period, &mut staged, h, true);
                     }
-                    frame.parsed_ns = self.config.clock.stamp(rx.recv_ns);
-                    if let Some(period_ns) = period.push(rx.recv_ns) {
-                        self.counters.period_ns.store(period_ns, Ordering::Relaxed);
-                        if let Deadline::Auto { .. } = self.config.deadline {
-                            self.counters
-                                .deadline_ns
-                                .store(period_ns, Ordering::Relaxed);
-                        }
+                    if !window.is_zero() && order.gap_before(epoch, frame.frame) {
+                        // Its receive time counts for the period now, in arrival order.
+                        self.note_period(&mut period, frame.recv_ns);
+                        held = Some(this);
+                        continue;
                     }
-                    if self.config.lossless {
-                        // Back-pressure: wait for the solver instead of superseding.
-                        let mut spins = 0;
-                        let mut f = frame;
-                        loop {
-                            match self.in_prod.try_push(f) {
-                                Ok(()) => {
-                                    self.solver.unpark();
-                                    break;
-                                }
-                                Err(back) if self.flags.stop.load(Ordering::Acquire) => {
-                                    staged = Some(back);
-                                    break;
-                                }
-                                Err(back) => {
-                                    f = back;
-                                    self.solver.unpark();
-                                    back_off(&mut spins);
-                                }
-                            }
-                        }
-                    } else {
-                        if staged.take().is_some() {
-                            Counters::bump(&self.counters.superseded);
-                        }
-                        match self.in_prod.try_push(frame) {
-                            Ok(()) => self.solver.unpark(),
-                            Err(f) => staged = Some(f),
-                        }
-                    }
+                    self.pass(&mut order, &mut period, &mut staged, this, false);
                 }
                 Ok(Decoded::Control) => Counters::bump(&self.counters.control),
                 Ok(Decoded::Unlabeled) => Counters::bump(&self.counters.unlabeled),
@@ -927,6 +990,9 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                 }
             }
         }
+        if let Some(h) = held.take() {
+            self.pass(&mut order, &mut period, &mut staged, h, true);
+        }
         // Hand over the last staged frame: the solver keeps running until `reader_done`.
         let mut spins = 0u32;
         while let Some(f) = staged.take() {
@@ -941,6 +1007,78 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
         }
         self.flags.reader_done.store(true, Ordering::Release);
         self.solver.unpark();
+    }
+
+    /// The frame period from receive times, and the automatic deadline with it.
+    fn note_period(&self, period: &mut PeriodWindow, recv_ns: u64) {
+        if let Some(period_ns) = period.push(recv_ns) {
+            self.counters.period_ns.store(period_ns, Ordering::Relaxed);
+            if let Deadline::Auto { .. } = self.config.deadline {
+                self.counters
+                    .deadline_ns
+                    .store(period_ns, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// A decoded frame through the order gate and into the ring (latest wins, or back-pressure
+    /// when lossless). `period_noted`: its receive time already went into the period estimate
+    /// (a frame the reorder window held).
+    fn pass(
+        &mut self,
+        order: &mut OrderGate,
+        period: &mut PeriodWindow,
+        staged: &mut Option<MarkerFrame>,
+        h: Held,
+        period_noted: bool,
+    ) {
+        let mut frame = h.frame;
+        match order.check(h.epoch, frame.frame) {
+            Order::Newer => {}
+            Order::NewEpoch => Counters::bump(&self.counters.epochs),
+            Order::Duplicate => {
+                Counters::bump(&self.counters.duplicate);
+                return;
+            }
+            Order::Stale => {
+                Counters::bump(&self.counters.stale);
+                return;
+            }
+        }
+        frame.parsed_ns = self.config.clock.stamp(frame.recv_ns);
+        if !period_noted {
+            self.note_period(period, frame.recv_ns);
+        }
+        if self.config.lossless {
+            // Back-pressure: wait for the solver instead of superseding.
+            let mut spins = 0;
+            let mut f = frame;
+            loop {
+                match self.in_prod.try_push(f) {
+                    Ok(()) => {
+                        self.solver.unpark();
+                        break;
+                    }
+                    Err(back) if self.flags.stop.load(Ordering::Acquire) => {
+                        *staged = Some(back);
+                        break;
+                    }
+                    Err(back) => {
+                        f = back;
+                        self.solver.unpark();
+                        back_off(&mut spins);
+                    }
+                }
+            }
+        } else {
+            if staged.take().is_some() {
+                Counters::bump(&self.counters.superseded);
+            }
+            match self.in_prod.try_push(frame) {
+                Ok(()) => self.solver.unpark(),
+                Err(f) => *staged = Some(f),
+            }
+        }
     }
 }
 

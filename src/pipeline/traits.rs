@@ -124,6 +124,21 @@ pub trait PacketSource {
     fn epoch(&self) -> u64 {
         0
     }
+
+    /// Like [`PacketSource::next_packet`], but waits at most `wait` (under a millisecond: a
+    /// non-blocking look at what has arrived). The reader's reorder window uses it while a
+    /// frame waits for the gap before it ([`super::Config::reorder_window`]), only when
+    /// [`PacketSource::can_poll`] says so. The default has nothing to poll: `Timeout` at once.
+    fn poll_packet(&mut self, buf: &mut [u8], wait: std::time::Duration) -> Result<Received, SourceError> {
+        let _ = (buf, wait);
+        Err(SourceError::Timeout)
+    }
+
+    /// Whether [`PacketSource::poll_packet`] really polls (the live NatNet source and wrappers
+    /// of it); without it the reader holds no frame back.
+    fn can_poll(&self) -> bool {
+        false
+    }
 }
 
 impl<T: PacketSource + ?Sized> PacketSource for Box<T> {
@@ -132,6 +147,12 @@ impl<T: PacketSource + ?Sized> PacketSource for Box<T> {
     }
     fn epoch(&self) -> u64 {
         (**self).epoch()
+    }
+    fn poll_packet(&mut self, buf: &mut [u8], wait: std::time::Duration) -> Result<Received, SourceError> {
+        (**self).poll_packet(buf, wait)
+    }
+    fn can_poll(&self) -> bool {
+        (**self).can_poll()
     }
 }
 

@@ -19,6 +19,18 @@ pub fn read_jsonl(p: &Path) -> BTreeMap<u32, serde_json::Value> {
         .collect()
 }
 
+/// Frame numbers in the order the sink wrote them.
+pub fn frame_order(p: &Path) -> Vec<u32> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["frame"].as_u64().unwrap() as u32
+        })
+        .collect()
+}
+
 /// A `[x, y, z]` array of a frame object.
 pub fn json_vec3(v: &serde_json::Value) -> Vec3 {
     let f = |i: usize| v[i].as_f64().unwrap() as f32;
