@@ -1,6 +1,7 @@
 //! `facebridge doctor` on loopback only: no server (the verdict says nobody answered), the
 //! simulator streaming by multicast (frames arrive on lo, the flags say --multicast), and by
-//! unicast (the fallback is found), plus the binary's exit codes.
+//! unicast (the fallback is found), a data port held by another program (a conflict), plus the
+//! binary's exit codes.
 
 use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
 use std::process::Command;
@@ -120,4 +121,26 @@ fn the_binary_exits_1_without_a_server_and_prints_the_verdict() {
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--wait"));
+}
+
+/// The port check: a data port held exclusively by another program (bound without
+/// SO_REUSEADDR: multicast frames cannot be received there) is a conflict, and the verdict
+/// says so; the same port once released is free.
+#[test]
+fn a_data_port_held_exclusively_is_a_conflict() {
+    let holder = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = holder.local_addr().unwrap().port();
+    let prefix = format!("data port {port}: ");
+    let r = diagnose(&config(free_port(), port));
+    let line = r
+        .lines
+        .iter()
+        .find(|l| l.starts_with(&prefix))
+        .unwrap_or_else(|| panic!("no port line in {:#?}", r.lines));
+    assert!(line.contains("CONFLICT"), "{line}");
+    assert!(!r.ok);
+    drop(holder);
+    let r = diagnose(&config(free_port(), port));
+    let line = r.lines.iter().find(|l| l.starts_with(&prefix)).unwrap();
+    assert_eq!(line, &format!("{prefix}free"), "{:#?}", r.lines);
 }

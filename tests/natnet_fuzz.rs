@@ -3,7 +3,8 @@
 //! point inside the datagram; and whatever a frame or model-definition parse accepts must
 //! re-emit to the very same bytes (so a successful parse never silently dropped anything).
 
-// The version list and the error-offset rule are the stable fuzz campaign's (examples/fuzz).
+// The properties, the version list and the error-offset rule are the stable fuzz campaign's
+// (examples/fuzz).
 #[path = "../examples/fuzz/harness.rs"]
 mod harness;
 
@@ -25,54 +26,10 @@ fn captures() -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// The stable campaign's NatNet properties (round trip, error offsets, counted iteration, the
+/// partial decoders) on one input.
 fn exercise(bytes: &[u8]) -> Result<(), TestCaseError> {
-    for v in VERSIONS {
-        match Packet::parse(bytes, v) {
-            Ok(p) => {
-                let known = v <= NEWEST_KNOWN;
-                let message = p.to_message();
-                let mut out = vec![0u8; message.buffer_len()];
-                let emitted = message.emit(&mut out);
-                match &message {
-                    // A 2.6 NaN timestamp may be quieted by the f32 → f64 widening.
-                    Message::FrameOfData(f)
-                        if known && !f.suffix.timestamp.is_some_and(f64::is_nan) =>
-                    {
-                        prop_assert_eq!(emitted, Ok(bytes.len()));
-                        prop_assert_eq!(&out[..], bytes);
-                    }
-                    Message::ModelDef(_) if known => {
-                        prop_assert_eq!(emitted, Ok(bytes.len()));
-                        prop_assert_eq!(&out[..], bytes);
-                    }
-                    _ => {}
-                }
-                if let Packet::FrameOfData(f) = p {
-                    // Iterating a validated view yields exactly the counted items.
-                    let info = f.section(Section::LabeledMarkers);
-                    let expected = if info.state == SectionState::Parsed {
-                        info.count
-                    } else {
-                        0
-                    };
-                    prop_assert_eq!(f.labeled_markers().count(), expected);
-                }
-            }
-            Err(e) => {
-                prop_assert!(
-                    offsets_in_range(&e, bytes.len()),
-                    "{:?} outside {} bytes",
-                    e,
-                    bytes.len()
-                );
-                prop_assert!(!e.to_string().is_empty());
-            }
-        }
-        let _ = FrameOfData::peek_params(bytes, v);
-        let _ =
-            FrameOfData::parse_with(bytes, v, Sections::RIGID_BODIES | Sections::LABELED_MARKERS);
-    }
-    Ok(())
+    harness::natnet_packet(bytes).map_err(|f| TestCaseError::fail(f.what))
 }
 
 #[derive(Debug, Clone)]

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use common::jsonl::{json_vec3, read_jsonl};
+use common::jsonl::{frame_order, json_vec3, read_jsonl};
 use common::serial_sim::spawn_serial_sim;
 use common::text::count_before;
 use facebridge::bridge::config::shipped_rig;
@@ -251,6 +251,73 @@ fn binaries_sim_serial_into_run_serial_with_faults_counted() {
     assert!(lines.len() >= 30, "{} lines\n{out}", lines.len());
     let (_, first) = lines.iter().next().unwrap();
     assert_eq!(first["points"].as_object().unwrap().len(), 33);
+}
+
+/// A serial device unplugged and replugged at the same path while the bridge runs (#13). The
+/// device is a pty behind a symlink (a pty master cannot be reopened: `serial_pty.rs`); the
+/// replugged device has been power-cycled, so its sequence numbers start from 0 again. Its
+/// frames must reach the sink as a new order — not be dropped as stale behind the first
+/// device's higher numbers — and within each device session no frame comes twice or goes back.
+#[test]
+fn a_device_replugged_at_the_same_path_streams_on_through_the_bridge() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("ttyFACE0");
+    let jsonl = dir.path().join("replug.jsonl");
+    let (mut master1, slave1) = TTYPort::pair().unwrap();
+    master1.set_timeout(Duration::from_millis(10)).unwrap();
+    std::os::unix::fs::symlink(slave1.name().unwrap(), &link).unwrap();
+    let cfg = serial_config(link.to_str().unwrap(), &jsonl);
+    let mut pipe = pipeline_config(&cfg);
+    pipe.deadline = Deadline::Fixed(2_000_000_000);
+    let mut bridge = Bridge::start_serial_with(&cfg, pipe, |s| s).unwrap();
+    let counters = bridge.counters.serial.clone().unwrap();
+    let frames = 240; // 1 s at 240 Hz per device session
+    let session = |master: &mut TTYPort| {
+        let stop = AtomicBool::new(false);
+        let mut sim = SerialSim::new(performance(), Faults::default()).unwrap();
+        serial::stream(&mut sim, master, RATE, None, Some(frames), &stop).unwrap();
+        // Let the reader take the last frames.
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    session(&mut master1);
+    let first = bridge.pipeline.stats().emitted;
+
+    // Unplug: the device hangs up and its node goes away.
+    drop((master1, slave1));
+    std::fs::remove_file(&link).unwrap();
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while counters.link.disconnects.load(Ordering::Relaxed) == 0 {
+        assert!(std::time::Instant::now() < end, "the unplug was not seen");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Plug a device in again at the same path; it numbers its frames from 0.
+    let (mut master2, slave2) = TTYPort::pair().unwrap();
+    master2.set_timeout(Duration::from_millis(10)).unwrap();
+    std::os::unix::fs::symlink(slave2.name().unwrap(), &link).unwrap();
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while counters.link.state() != facebridge::io::serial::LinkState::Connected {
+        assert!(std::time::Instant::now() < end, "the replugged device was not opened");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    session(&mut master2);
+    let stats = bridge.stop().unwrap();
+    drop((master2, slave2));
+
+    assert_eq!(stats.received, stats.accounted(), "{stats}");
+    assert!(first >= u64::from(frames) / 2, "first device: {stats}");
+    assert!(stats.epochs >= 1, "the replug started no new order: {stats}");
+    let order = frame_order(&jsonl);
+    let back: Vec<usize> = (1..order.len())
+        .filter(|&i| order[i] <= order[i - 1])
+        .collect();
+    assert_eq!(back.len(), 1, "one step back, at the replug: {order:?}");
+    let (one, two) = order.split_at(back[0]);
+    assert!(one.len() as u64 >= u64::from(frames) / 2, "{stats}");
+    assert!(
+        two.len() as u64 >= u64::from(frames) / 2,
+        "the replugged device's frames were dropped: {stats}"
+    );
+    assert!(two[0] < 60, "the second device's first frames: {:?}", &two[..5]);
 }
 
 #[test]

@@ -31,7 +31,9 @@ use facebridge::natnet_client::{Client, ClientConfig, Datagram, Transport};
 use facebridge::pipeline::{FrameDecoder, MarkerFrame, PacketKind, Received};
 use facebridge::rig::Rig;
 use facebridge::sim::rng::{mix64, SplitMix64};
-use facebridge::wire::natnet::{Error, Message, Packet, Version, NEWEST_KNOWN};
+use facebridge::wire::natnet::{
+    Error, FrameOfData, Message, Packet, Section, SectionState, Sections, Version, NEWEST_KNOWN,
+};
 use facebridge::wire::serial::{Accumulator, FeedResult, FrameRepr, MarkerRecord};
 
 /// Every bitstream version the decoder supports, and one newer 4.x.
@@ -280,7 +282,7 @@ pub fn offsets_in_range(e: &Error, len: usize) -> bool {
     }
 }
 
-/// The NatNet packet properties on one input.
+/// The NatNet packet properties on one input (also `tests/natnet_fuzz.rs`'s proptests).
 pub fn natnet_packet(bytes: &[u8]) -> Result<(), Finding> {
     for v in VERSIONS {
         match Packet::parse(bytes, v) {
@@ -302,6 +304,21 @@ pub fn natnet_packet(bytes: &[u8]) -> Result<(), Finding> {
                         bytes.len()
                     ));
                 }
+                if let Packet::FrameOfData(f) = p {
+                    // Iterating a validated view yields exactly the counted items.
+                    let info = f.section(Section::LabeledMarkers);
+                    let expected = if info.state == SectionState::Parsed {
+                        info.count
+                    } else {
+                        0
+                    };
+                    let got = f.labeled_markers().count();
+                    if got != expected {
+                        return finding(format!(
+                            "{v}: {got} labeled markers iterated, {expected} counted"
+                        ));
+                    }
+                }
             }
             Err(e) => {
                 if !offsets_in_range(&e, bytes.len()) {
@@ -312,6 +329,10 @@ pub fn natnet_packet(bytes: &[u8]) -> Result<(), Finding> {
                 }
             }
         }
+        // The partial decoders must not panic either.
+        let _ = FrameOfData::peek_params(bytes, v);
+        let _ =
+            FrameOfData::parse_with(bytes, v, Sections::RIGID_BODIES | Sections::LABELED_MARKERS);
     }
     Ok(())
 }
