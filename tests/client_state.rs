@@ -389,7 +389,10 @@ fn unicast_frames_stopping_connects_again_at_once() {
     while now < last + Duration::from_millis(1500) {
         let Some(t) = c.poll_timeout() else { break };
         wakeups += 1;
-        assert!(wakeups < 20, "a timeout that never moves on: the driver would spin");
+        assert!(
+            wakeups < 20,
+            "a timeout that never moves on: the driver would spin"
+        );
         now = t.max(now + Duration::from_millis(1));
         c.handle_timeout(now);
         for id in sent(&mut c, now) {

@@ -135,15 +135,18 @@ fn the_reorder_window_puts_a_reordered_pair_back_in_order() {
         1, 2, 4, 3, 5, // a swapped pair
         7, 8, // 6 lost: 7 waits, 8 lets it go
         11, 9, 10, // a gap of two, filled in turn
-        13, 13, 12, // the held frame duplicated, then its predecessor (too late: stale)
-        15, // 14 lost, and the source ends: 15 goes on
+        13, 13, 12, // the held frame duplicated (still held), then its predecessor
+        15, 15, // 14 lost, the held frame duplicated, and the source ends: 15 goes on
     ]));
     source.pollable = true;
     let (got, s) = run_with(config.clone(), source);
-    assert_eq!(got, vec![1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 13, 15], "{s}");
-    assert_eq!((s.stale, s.duplicate), (1, 1), "{s}");
+    assert_eq!(got, vec![1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12, 13, 15], "{s}");
+    assert_eq!((s.stale, s.duplicate), (0, 2), "{s}");
     // The same stream without the window: 3, 9 and 10 are stale.
-    let (got, s) = run_with(config, EpochSource::new(&epoch0(&[1, 2, 4, 3, 5, 11, 9, 10])));
+    let (got, s) = run_with(
+        config,
+        EpochSource::new(&epoch0(&[1, 2, 4, 3, 5, 11, 9, 10])),
+    );
     assert_eq!(got, vec![1, 2, 4, 5, 11], "{s}");
     assert_eq!(s.stale, 3, "{s}");
 }

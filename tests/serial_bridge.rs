@@ -271,7 +271,7 @@ fn a_device_replugged_at_the_same_path_streams_on_through_the_bridge() {
     pipe.deadline = Deadline::Fixed(2_000_000_000);
     let mut bridge = Bridge::start_serial_with(&cfg, pipe, |s| s).unwrap();
     let counters = bridge.counters.serial.clone().unwrap();
-    let frames = 240; // 1 s at 240 Hz per device session
+    let frames: u64 = 240; // 1 s at 240 Hz per device session
     let session = |master: &mut TTYPort| {
         let stop = AtomicBool::new(false);
         let mut sim = SerialSim::new(performance(), Faults::default()).unwrap();
@@ -296,7 +296,10 @@ fn a_device_replugged_at_the_same_path_streams_on_through_the_bridge() {
     std::os::unix::fs::symlink(slave2.name().unwrap(), &link).unwrap();
     let end = std::time::Instant::now() + Duration::from_secs(10);
     while counters.link.state() != facebridge::io::serial::LinkState::Connected {
-        assert!(std::time::Instant::now() < end, "the replugged device was not opened");
+        assert!(
+            std::time::Instant::now() < end,
+            "the replugged device was not opened"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     session(&mut master2);
@@ -304,20 +307,27 @@ fn a_device_replugged_at_the_same_path_streams_on_through_the_bridge() {
     drop((master2, slave2));
 
     assert_eq!(stats.received, stats.accounted(), "{stats}");
-    assert!(first >= u64::from(frames) / 2, "first device: {stats}");
-    assert!(stats.epochs >= 1, "the replug started no new order: {stats}");
+    assert!(first >= frames / 2, "first device: {stats}");
+    assert!(
+        stats.epochs >= 1,
+        "the replug started no new order: {stats}"
+    );
     let order = frame_order(&jsonl);
     let back: Vec<usize> = (1..order.len())
         .filter(|&i| order[i] <= order[i - 1])
         .collect();
     assert_eq!(back.len(), 1, "one step back, at the replug: {order:?}");
     let (one, two) = order.split_at(back[0]);
-    assert!(one.len() as u64 >= u64::from(frames) / 2, "{stats}");
+    assert!(one.len() as u64 >= frames / 2, "{stats}");
     assert!(
-        two.len() as u64 >= u64::from(frames) / 2,
+        two.len() as u64 >= frames / 2,
         "the replugged device's frames were dropped: {stats}"
     );
-    assert!(two[0] < 60, "the second device's first frames: {:?}", &two[..5]);
+    assert!(
+        two[0] < 60,
+        "the second device's first frames: {:?}",
+        &two[..5]
+    );
 }
 
 #[test]

@@ -368,9 +368,9 @@ impl Client {
             self.next_resubscribe,
             silence,
         ]
-            .into_iter()
-            .flatten()
-            .min()
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     /// Runs the timers: connect retries, model-definition retries, keep-alives, silence.

@@ -851,7 +851,10 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             if self.flags.stop.load(Ordering::Acquire) {
                 break;
             }
-            if held.as_ref().is_some_and(|h| h.filled) && staged.is_none() && self.in_prod.is_empty() {
+            if held.as_ref().is_some_and(|h| h.filled)
+                && staged.is_none()
+                && self.in_prod.is_empty()
+            {
                 if let Some(h) = held.take() {
                     self.pass(&mut order, &mut period, &mut staged, h, true);
                 }
@@ -954,6 +957,12 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                         filled: false,
                     };
                     if let Some(h) = held.take() {
+                        if epoch == h.epoch && frame.frame == h.frame.frame {
+                            // A duplicate of the held frame: it keeps waiting for the gap.
+                            Counters::bump(&self.counters.duplicate);
+                            held = Some(h);
+                            continue;
+                        }
                         if order.fills_gap(epoch, frame.frame, h.frame.frame) {
                             // The reordered frame the held one waited for (or one of them).
                             self.pass(&mut order, &mut period, &mut staged, this, false);

@@ -129,7 +129,11 @@ pub trait PacketSource {
     /// non-blocking look at what has arrived). The reader's reorder window uses it while a
     /// frame waits for the gap before it ([`super::Config::reorder_window`]), only when
     /// [`PacketSource::can_poll`] says so. The default has nothing to poll: `Timeout` at once.
-    fn poll_packet(&mut self, buf: &mut [u8], wait: std::time::Duration) -> Result<Received, SourceError> {
+    fn poll_packet(
+        &mut self,
+        buf: &mut [u8],
+        wait: std::time::Duration,
+    ) -> Result<Received, SourceError> {
         let _ = (buf, wait);
         Err(SourceError::Timeout)
     }
@@ -148,7 +152,11 @@ impl<T: PacketSource + ?Sized> PacketSource for Box<T> {
     fn epoch(&self) -> u64 {
         (**self).epoch()
     }
-    fn poll_packet(&mut self, buf: &mut [u8], wait: std::time::Duration) -> Result<Received, SourceError> {
+    fn poll_packet(
+        &mut self,
+        buf: &mut [u8],
+        wait: std::time::Duration,
+    ) -> Result<Received, SourceError> {
         (**self).poll_packet(buf, wait)
     }
     fn can_poll(&self) -> bool {
