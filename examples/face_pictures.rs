@@ -10,8 +10,12 @@
 //!
 //! Back faces (a triangle folded over, or the inside of the mouth seen through it) are drawn dark.
 //!
+//! With a second argument `reference`, the "before" rows are the score's reference setting
+//! (`facebridge::score::takes::reference_method`, issue 10's simple reference) and the files are
+//! named `reference-*.png`.
+//!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img
+//! cargo run --release --example face_pictures -- docs/img [reference]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -56,11 +60,22 @@ const EXPRESSIONS: [(&str, &[(&str, f32)]); 6] = [
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() != 2 {
-        eprintln!("usage: face_pictures <output folder>");
+    let before = match args.get(2).map(String::as_str) {
+        None => ("deform", ClusterOptions::UNIFORM_2),
+        Some("reference") => (
+            "reference",
+            facebridge::score::takes::reference_method().cluster,
+        ),
+        Some(_) => {
+            eprintln!("usage: face_pictures <output folder> [reference]");
+            return ExitCode::from(2);
+        }
+    };
+    if args.len() < 2 || args.len() > 3 {
+        eprintln!("usage: face_pictures <output folder> [reference]");
         return ExitCode::from(2);
     }
-    match run(Path::new(&args[1])) {
+    match run(Path::new(&args[1]), before) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
@@ -69,7 +84,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(out: &Path) -> Result<(), String> {
+fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), String> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let load = |name: &str| {
         Rig::load(&root.join(format!("configs/rigs/{name}.toml"))).map_err(|e| e.to_string())
@@ -88,7 +103,7 @@ fn run(out: &Path) -> Result<(), String> {
     }
     for name in ["ict", "mediapipe", "lee_perry_smith"] {
         let avatar = load(name)?;
-        let before = metrics::drive(&ict, &shapes, &weights, &avatar, ClusterOptions::UNIFORM_2)
+        let before = metrics::drive(&ict, &shapes, &weights, &avatar, before_opts)
             .map_err(|e| e.to_string())?;
         let after = metrics::drive(&ict, &shapes, &weights, &avatar, ClusterOptions::default())
             .map_err(|e| e.to_string())?;
@@ -108,7 +123,10 @@ fn run(out: &Path) -> Result<(), String> {
                 .iter()
                 .map(|m| render(&avatar.mesh.triangles, m, mouth, 300))
                 .collect();
-            write_png(&out.join("deform-ict-mouth.png"), &Image::row(&panels))?;
+            write_png(
+                &out.join(format!("{prefix}-ict-mouth.png")),
+                &Image::row(&panels),
+            )?;
             rows.push(truth);
         }
         rows.push(before.frames);
@@ -125,7 +143,7 @@ fn run(out: &Path) -> Result<(), String> {
             })
             .collect();
         write_png(
-            &out.join(format!("deform-{name}.png")),
+            &out.join(format!("{prefix}-{name}.png")),
             &Image::column(&sheet),
         )?;
     }

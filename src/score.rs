@@ -168,6 +168,9 @@ impl Method {
                 s
             }
             Falloff::Normalised { radius_scale } => format!("quadratic Σw=1 ×{radius_scale}"),
+            Falloff::Relative { radius_scale } => {
+                format!("quadratic Σw=1 ×{radius_scale} of the vertex's nearest")
+            }
         }
     }
 

@@ -341,6 +341,15 @@ fn lip_and_lid_regions_measure_the_truth() {
     println!("lip gap: neutral {shut} m; opening at jawOpen {open} m, smile {smile}, brow {brow}");
     assert!(open > 0.02, "{open}");
     assert!(brow.abs() < 1e-3, "{brow}");
+    // The lips touch at the neutral (their clearance well under the 2 mm of "glued") along a
+    // contact line in front of the inner rims, and part at jawOpen.
+    assert!(regions.contact.len() >= 20, "{}", regions.contact.len());
+    let touch = regions.clearance(&neutral).unwrap();
+    let apart = regions.clearance(&mask_of("jawOpen")).unwrap();
+    println!("clearance: neutral {touch} m, jawOpen {apart} m");
+    assert!(touch < 1.5e-3, "{touch}");
+    assert!(apart > 0.02, "{apart}");
+    assert!(regions.front_opening(&mask_of("jawOpen")).unwrap() > 0.02);
     let blink = mask_of("eyeBlink_L");
     let f = LipLidFrame::measure(&regions, &neutral, &blink, &neutral);
     assert!(f.blink() && !f.jaw_open(), "{f:?}");
@@ -378,6 +387,7 @@ fn generalisation_table_on_small_takes() {
         TakeKind::Random,
         TakeKind::HeadNoise,
         TakeKind::Warped,
+        TakeKind::Performance,
     ];
     for kind in kinds {
         let refs: Vec<_> = g.row(kind, "reference").collect();
@@ -404,6 +414,11 @@ fn generalisation_table_on_small_takes() {
     assert!(d.stats.lips_lids.jaw_open >= 1, "{:?}", d.stats.lips_lids);
     assert!(d.stats.lips_lids.blinks >= 2, "{:?}", d.stats.lips_lids);
     assert!(d.stats.lips_lids.gap_error.is_finite());
+    // On the simulator's own performance the default's lips part whenever the truth's do
+    // (the reference, whose lip supports stop short of the lower lip's inner surface, glues).
+    let perf = g.row(TakeKind::Performance, "default").next().unwrap();
+    assert!(perf.stats.lips_lids.jaw_open >= 2, "{:?}", perf.stats.lips_lids);
+    assert_eq!(perf.stats.lips_lids.glued, 0, "{:?}", perf.stats.lips_lids);
     // The warped performer with the rig as its actor (no calibration) is what a new user met:
     // worse than the same method on the rig's own face by a wide margin.
     let warped_rig = g

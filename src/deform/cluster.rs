@@ -103,6 +103,11 @@ pub enum Falloff {
     /// normalised to sum 1 (`w_i = φ_i / Σ_j φ_j`) wherever any `φ > 0`; vertices beyond every
     /// support stay still.
     Normalised { radius_scale: f32 },
+    /// Another reading of the reference's words, kept to compare with it: every mask vertex's
+    /// `k` nearest feature points with the quadratic `φ_i = (1 − d_i/R)²` over `R =
+    /// radius_scale ×` *the vertex's* distance to its nearest feature point, normalised to sum 1
+    /// — a partition of unity (every mask vertex moves), local like the reference.
+    Relative { radius_scale: f32 },
 }
 
 impl Falloff {
@@ -110,6 +115,17 @@ impl Falloff {
     pub fn radius_scale(self) -> Option<f32> {
         match self {
             Falloff::Partition => None,
+            Falloff::Compact { radius_scale }
+            | Falloff::Normalised { radius_scale }
+            | Falloff::Relative { radius_scale } => Some(radius_scale),
+        }
+    }
+
+    /// The scale of a support radius each feature point carries (compact and normalised), which
+    /// bounds its search; `None` when the weights depend on every vertex's nearest ones.
+    fn per_fp_scale(self) -> Option<f32> {
+        match self {
+            Falloff::Partition | Falloff::Relative { .. } => None,
             Falloff::Compact { radius_scale } | Falloff::Normalised { radius_scale } => {
                 Some(radius_scale)
             }
@@ -613,7 +629,7 @@ fn cluster_with(
         Falloff::Compact { .. } => opts.reach.of(ftag(fp)) as f64,
         _ => 1.0,
     };
-    if let Some(radius_scale) = opts.falloff.radius_scale() {
+    if let Some(radius_scale) = opts.falloff.per_fp_scale() {
         for fp in 0..nfp {
             if !spacing[fp].is_finite() {
                 continue;
@@ -674,7 +690,7 @@ fn cluster_with(
     // The vertices whose `dist` the current feature point set (all others are infinite).
     let mut reached: Vec<u32> = Vec::new();
     let mut radii = vec![0f32; nfp];
-    let compact = opts.falloff.radius_scale().is_some();
+    let compact = opts.falloff.per_fp_scale().is_some();
     let grid =
         (search == Search::Bounded && compact && adjacency.is_none()).then(|| Grid::new(&mask_pos));
     for fp in 0..nfp {
@@ -684,7 +700,7 @@ fn cluster_with(
         // point (`compact_weights` skips it, and it can only displace other such candidates
         // from a row), so with a finite spacing the search stops there. The weights are
         // identical to the unbounded search's (`tests::bounded_search_is_exact`).
-        let limit = match opts.falloff.radius_scale() {
+        let limit = match opts.falloff.per_fp_scale() {
             Some(_) if search == Search::Bounded && spacing[fp].is_finite() => Some(radius[fp]),
             _ => None,
         };
@@ -733,7 +749,7 @@ fn cluster_with(
                 .fold(0.0, f64::max)
                 .max(f64::MIN_POSITIVE);
         }
-        let r = match opts.falloff.radius_scale() {
+        let r = match opts.falloff.per_fp_scale() {
             None => 1.0,
             Some(radius_scale) => {
                 let r = if radius[fp].is_finite() {
@@ -784,6 +800,9 @@ fn cluster_with(
                 compact_weights(&row[..n], opts.shepard_power as f64, &mut w)
             }
             Falloff::Normalised { .. } => normalised_weights(&row[..n], &mut w),
+            Falloff::Relative { radius_scale } => {
+                relative_weights(&row[..n], radius_scale as f64, &mut w)
+            }
         }
         for j in 0..k {
             if j < n && w[j] > 0.0 {
@@ -840,6 +859,30 @@ fn normalised_weights(row: &[Cand], w: &mut [f64]) {
     for (j, c) in row.iter().enumerate() {
         if c.key < 1.0 {
             let t = 1.0 - c.key;
+            w[j] = t * t;
+            total += w[j];
+        }
+    }
+    if total > 0.0 {
+        w.iter_mut().for_each(|x| *x /= total);
+    }
+}
+
+/// The per-vertex reading of the reference: `φ = (1 − d/R)²` with `R = scale ×` the nearest
+/// candidate's distance, normalised to sum 1 (`row` sorted by distance).
+fn relative_weights(row: &[Cand], scale: f64, w: &mut [f64]) {
+    let Some(first) = row.first() else {
+        return;
+    };
+    if first.dist == 0.0 {
+        w[0] = 1.0;
+        return;
+    }
+    let r = scale * first.dist;
+    let mut total = 0.0;
+    for (j, c) in row.iter().enumerate() {
+        if c.dist < r {
+            let t = 1.0 - c.dist / r;
             w[j] = t * t;
             total += w[j];
         }
@@ -1187,6 +1230,36 @@ mod tests {
             let a = cluster_with(one, opts, Search::Bounded).unwrap();
             assert_eq!(a, cluster_with(one, opts, Search::Unbounded).unwrap());
             assert!(a.weights().iter().filter(|&&w| w > 0.0).count() > 1000);
+        }
+    }
+
+    /// The per-vertex reading of the reference is a partition of unity: every mask vertex's
+    /// weights sum to 1 and a feature point's own vertex follows it alone.
+    #[test]
+    fn relative_falloff_moves_every_mask_vertex() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ClusterInput {
+            mesh: &rig.mesh,
+            fp_vertices: &fpv,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        };
+        let opts = ClusterOptions {
+            variant: ClusterVariant::Geodesic,
+            falloff: Falloff::Relative { radius_scale: 1.5 },
+            ..ClusterOptions::default()
+        };
+        let w = cluster(input, opts).unwrap();
+        let k = w.k();
+        for (i, row) in w.weights().chunks(k).enumerate() {
+            let sum: f32 = row.iter().sum();
+            assert!((sum - 1.0).abs() < 1e-5, "vertex {}: {row:?}", w.mask()[i]);
+        }
+        for (fp, &v) in fpv.iter().enumerate() {
+            let (idx, wt) = w.of_vertex(v).unwrap();
+            assert_eq!((idx[0], wt[0]), (fp as u32, 1.0), "feature point {fp}");
         }
     }
 

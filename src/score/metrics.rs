@@ -7,18 +7,30 @@
 //! [`crate::deform::Lbs::deform_mask_into`] writes) and allocate nothing.
 //!
 //! # Definitions
-//! * **Inner-lip rim**: the mouth opening's boundary loop in the mask (the boundary component —
-//!   edges of exactly one triangle whose three vertices are all in the mask — with the most
-//!   `upper_lip` / `lower_lip`-tagged vertices), split at its leftmost and rightmost vertex (the
-//!   corners) into an upper and a lower rim. Only the central half of the mouth's width counts
-//!   (the corners stay closed in every expression).
-//! * **Lip gap**: the distance between the centroid of the central upper rim and that of the
-//!   central lower rim. **Opening**: the gap minus the neutral mesh's (ICT's inner rims are
-//!   11 mm apart at the neutral although the lips meet in front of them).
-//! * **Jaw-open frame**: the truth's opening exceeds [`JAW_OPEN_GAP`] (5 mm).
-//! * **Glued**: at a jaw-open frame, the deformed opening is below [`GLUED_FRACTION`] (30 %) of
-//!   the truth's.
-//! * **Lip-gap error**: `|opening_deformed − opening_truth|` at jaw-open frames.
+//! * **Lip contact line** (what a viewer sees part): the pairs of an upper-lip vertex and its
+//!   nearest lower-lip vertex (mask vertices tagged `upper_lip` but not `lower_lip`, and the
+//!   reverse) that touch at the neutral — closer than [`CONTACT`] (1.5 mm) — in the central half
+//!   of the mouth's width (the corners stay closed in every expression). On ICT the lips meet in
+//!   front of the mask's inner rims, which sit 11 mm apart behind them.
+//! * **Lip gap**: the mean distance over the contact pairs; **opening**: the gap minus the
+//!   neutral's (a few tenths of a millimetre).
+//! * **Clearance**: how close the upper lip comes to the lower lip — the smallest distance
+//!   from a vertex of the upper lip to one of the lower lip, over the lips' tagged mask vertices
+//!   (tagged `upper_lip` and not `lower_lip`, or the reverse) in the central half of their width.
+//!   About 0.6 mm at ICT's neutral (the lips touch).
+//! * **Jaw-open frame**: the truth's clearance exceeds [`JAW_OPEN_GAP`] (5 mm): the lips have
+//!   parted all along the middle of the mouth.
+//! * **Glued**: at a jaw-open frame, the deformed lips still touch somewhere in the middle of the
+//!   mouth: their clearance is below [`GLUED_GAP`] (2 mm). This is what a person sees as lips
+//!   that stay together — the inner rims drawn down onto the lower lip, or the lower lip left
+//!   behind. (Before session 4 the score called a frame glued when the *inner rims' centroids*
+//!   opened less than 30 % as far as the truth's: that counted a setting whose rims do not move
+//!   at all — the reference: they are outside every support and stay 11 mm apart as at rest,
+//!   while the lips in front of them part — as glued on 100 % of the frames.)
+//! * **Lip-gap error**: `|opening_deformed − opening_truth|` at jaw-open frames, on the contact
+//!   line (front) and on the inner rims (the mask's boundary loop around the mouth, split at its
+//!   corners into upper and lower, central half; ICT's inner rims roll inward and spike when
+//!   they lag behind the lips).
 //! * **Eyelid vertices**: mask vertices tagged `upper_lid` or `lower_lid`. **Blink frame**: the
 //!   truth moves them by more than [`BLINK_MOTION`] (1 mm) on average from the neutral.
 //!   **Blink ratio**: the lid vertices' mean error over blink frames divided by their mean error
@@ -28,11 +40,13 @@ use glam::Vec3;
 
 use crate::rig::{Mesh, Tags};
 
-/// A frame is jaw-open when the truth's lips are open this far beyond the neutral (metres).
+/// A frame is jaw-open when the truth's lips' clearance exceeds this (metres).
 pub const JAW_OPEN_GAP: f64 = 5e-3;
-/// At a jaw-open frame the lips are glued when the deformed opening is below this share of the
-/// truth's.
-pub const GLUED_FRACTION: f64 = 0.3;
+/// At a jaw-open frame the lips are glued when the deformed lips' clearance is below this
+/// (metres): they still touch.
+pub const GLUED_GAP: f64 = 2e-3;
+/// Upper and lower lip vertices closer than this at the neutral touch (metres).
+pub const CONTACT: f32 = 1.5e-3;
 /// A frame is a blink frame when the truth moves the eyelid vertices this far on average
 /// (metres).
 pub const BLINK_MOTION: f64 = 1e-3;
@@ -49,6 +63,14 @@ pub struct FaceRegions {
     /// The rims' distance on the neutral mesh (metres): ICT's neutral mouth is slightly open
     /// at the inner rim (11 mm) although the lips meet in front of it.
     pub neutral_gap: f64,
+    /// The lip contact line: pairs (upper, lower) of mask positions that touch at the neutral.
+    pub contact: Vec<(u32, u32)>,
+    /// The contact pairs' mean distance on the neutral mesh (metres).
+    pub neutral_contact: f64,
+    /// The central upper and lower lip vertices the clearance is measured between (mask
+    /// positions).
+    pub upper_lip: Vec<u32>,
+    pub lower_lip: Vec<u32>,
 }
 
 impl FaceRegions {
@@ -74,15 +96,65 @@ impl FaceRegions {
             lips.0.iter().map(|&v| local[v as usize]).collect(),
             lips.1.iter().map(|&v| local[v as usize]).collect(),
         );
+        let contact = contact_pairs(mesh, mask, &tag);
+        let (upper_lip, lower_lip) = central_lips(mesh, mask, &tag);
         let mut r = FaceRegions {
+            upper_lip,
+            lower_lip,
             upper_rim,
             lower_rim,
             lids,
             neutral_gap: 0.0,
+            contact,
+            neutral_contact: 0.0,
         };
         let neutral: Vec<Vec3> = mask.iter().map(|&v| mesh.positions[v as usize]).collect();
         r.neutral_gap = r.lip_gap(&neutral).unwrap_or(0.0);
+        r.neutral_contact = r.contact_gap(&neutral).unwrap_or(0.0);
         r
+    }
+
+    /// The lips' clearance of mask-ordered positions (metres, see module docs); `None` without
+    /// lip vertices or when a position is missing. No allocation.
+    pub fn clearance(&self, mask_positions: &[Vec3]) -> Option<f64> {
+        if self.upper_lip.is_empty() || self.lower_lip.is_empty() {
+            return None;
+        }
+        let mut best = f32::INFINITY;
+        for &u in &self.upper_lip {
+            let p = *mask_positions.get(u as usize)?;
+            for &l in &self.lower_lip {
+                best = best.min(p.distance_squared(*mask_positions.get(l as usize)?));
+            }
+        }
+        Some(f64::from(best).sqrt())
+    }
+
+    /// Whether the lips' contact line was found.
+    pub fn has_contact(&self) -> bool {
+        !self.contact.is_empty()
+    }
+
+    /// The mean distance over the contact pairs of mask-ordered positions (metres); `None`
+    /// without a contact line or when a position is missing. No allocation.
+    pub fn contact_gap(&self, mask_positions: &[Vec3]) -> Option<f64> {
+        if self.contact.is_empty() {
+            return None;
+        }
+        let mut sum = 0.0;
+        for &(u, l) in &self.contact {
+            sum += mask_positions
+                .get(u as usize)?
+                .as_dvec3()
+                .distance(mask_positions.get(l as usize)?.as_dvec3());
+        }
+        Some(sum / self.contact.len() as f64)
+    }
+
+    /// How far the visible lips are open beyond the neutral: [`FaceRegions::contact_gap`]
+    /// minus [`FaceRegions::neutral_contact`] (metres).
+    pub fn front_opening(&self, mask_positions: &[Vec3]) -> Option<f64> {
+        Some(self.contact_gap(mask_positions)? - self.neutral_contact)
     }
 
     /// Whether both lip rims were found.
@@ -127,6 +199,67 @@ impl FaceRegions {
         }
         Some(sum / self.lids.len() as f64)
     }
+}
+
+/// The lip contact line (see module docs), as mask positions: each upper-lip vertex with its
+/// nearest lower-lip vertex when they are closer than [`CONTACT`], in the central half of the
+/// lips' width.
+fn contact_pairs(mesh: &Mesh, mask: &[u32], tag: &dyn Fn(u32) -> Tags) -> Vec<(u32, u32)> {
+    let (upper, lower) = lip_sides(mesh, mask, tag);
+    let (mid, quarter) = central_band(&upper, &lower);
+    upper
+        .iter()
+        .filter(|(_, p)| (p.x - mid).abs() <= quarter)
+        .filter_map(|&(u, p)| {
+            let (d, l) = lower
+                .iter()
+                .map(|&(l, q)| (p.distance(q), l))
+                .min_by(|a, b| a.0.total_cmp(&b.0))?;
+            (d < CONTACT).then_some((u, l))
+        })
+        .collect()
+}
+
+/// The mask vertices (mask position, rest position) of the upper lip only and of the lower lip
+/// only.
+type LipSide = Vec<(u32, Vec3)>;
+fn lip_sides(mesh: &Mesh, mask: &[u32], tag: &dyn Fn(u32) -> Tags) -> (LipSide, LipSide) {
+    let only = |v: u32, a: Tags, b: Tags| tag(v).contains(a) && !tag(v).contains(b);
+    let side = |a: Tags, b: Tags| -> LipSide {
+        mask.iter()
+            .enumerate()
+            .filter(|&(_, &v)| only(v, a, b))
+            .map(|(i, &v)| (i as u32, mesh.positions[v as usize]))
+            .collect()
+    };
+    (
+        side(Tags::UPPER_LIP, Tags::LOWER_LIP),
+        side(Tags::LOWER_LIP, Tags::UPPER_LIP),
+    )
+}
+
+/// The centre and a quarter of the lips' width (x).
+fn central_band(upper: &LipSide, lower: &LipSide) -> (f32, f32) {
+    let (lo, hi) = upper
+        .iter()
+        .chain(lower)
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), (_, p)| {
+            (lo.min(p.x), hi.max(p.x))
+        });
+    ((lo + hi) / 2.0, (hi - lo) / 4.0)
+}
+
+/// The upper and lower lips' vertices in the central half of their width (mask positions).
+fn central_lips(mesh: &Mesh, mask: &[u32], tag: &dyn Fn(u32) -> Tags) -> (Vec<u32>, Vec<u32>) {
+    let (upper, lower) = lip_sides(mesh, mask, tag);
+    let (mid, quarter) = central_band(&upper, &lower);
+    let central = |s: &LipSide| -> Vec<u32> {
+        s.iter()
+            .filter(|(_, p)| (p.x - mid).abs() <= quarter)
+            .map(|&(i, _)| i)
+            .collect()
+    };
+    (central(&upper), central(&lower))
 }
 
 /// The mouth opening's boundary loop of the mask split at its corners (leftmost and rightmost
@@ -237,10 +370,18 @@ fn mouth_rims(
 /// One frame's lip and lid measurements (metres), for [`LipLidStats::of`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LipLidFrame {
-    /// The truth's lip opening (gap beyond the neutral's).
+    /// The truth's opening of the lip contact line (gap beyond the neutral's).
     pub truth_gap: Option<f64>,
-    /// The deformed mesh's lip opening.
+    /// The deformed mesh's opening of the lip contact line.
     pub gap: Option<f64>,
+    /// The truth's inner-rim opening.
+    pub truth_rim: Option<f64>,
+    /// The deformed mesh's inner-rim opening.
+    pub rim: Option<f64>,
+    /// The truth's lip clearance.
+    pub truth_clearance: Option<f64>,
+    /// The deformed mesh's lip clearance.
+    pub clearance: Option<f64>,
     /// Mean eyelid-vertex motion of the truth from the neutral (= the error of not moving).
     pub lid_nothing: Option<f64>,
     /// Mean eyelid-vertex error of the deformed mesh.
@@ -256,8 +397,12 @@ impl LipLidFrame {
         deformed: &[Vec3],
     ) -> LipLidFrame {
         LipLidFrame {
-            truth_gap: regions.lip_opening(truth),
-            gap: regions.lip_opening(deformed),
+            truth_gap: regions.front_opening(truth),
+            gap: regions.front_opening(deformed),
+            truth_rim: regions.lip_opening(truth),
+            rim: regions.lip_opening(deformed),
+            truth_clearance: regions.clearance(truth),
+            clearance: regions.clearance(deformed),
             lid_nothing: regions.lid_distance(truth, neutral),
             lid_error: regions.lid_distance(truth, deformed),
         }
@@ -265,15 +410,12 @@ impl LipLidFrame {
 
     /// A jaw-open frame (see module docs).
     pub fn jaw_open(&self) -> bool {
-        self.truth_gap.is_some_and(|g| g > JAW_OPEN_GAP)
+        self.truth_clearance.is_some_and(|g| g > JAW_OPEN_GAP)
     }
 
     /// Lips glued at a jaw-open frame (see module docs).
     pub fn glued(&self) -> bool {
-        match (self.truth_gap, self.gap) {
-            (Some(t), Some(g)) => t > JAW_OPEN_GAP && g < GLUED_FRACTION * t,
-            _ => false,
-        }
+        self.jaw_open() && self.clearance.is_some_and(|c| c < GLUED_GAP)
     }
 
     /// A blink frame (see module docs).
@@ -289,8 +431,12 @@ pub struct LipLidStats {
     pub jaw_open: usize,
     /// Of those, frames with the lips glued.
     pub glued: usize,
-    /// Mean `|gap − truth gap|` over jaw-open frames (metres; NaN without any).
+    /// Mean `|gap − truth gap|` of the contact line over jaw-open frames (metres; NaN without
+    /// any).
     pub gap_error: f64,
+    /// Mean `|rim − truth rim|` of the inner rims over jaw-open frames (metres; NaN without
+    /// any).
+    pub rim_error: f64,
     /// Mean deformed gap / truth gap over jaw-open frames (NaN without any).
     pub gap_ratio: f64,
     /// Blink frames.
@@ -304,13 +450,19 @@ impl LipLidStats {
     pub fn of<'a>(frames: impl IntoIterator<Item = &'a LipLidFrame>) -> LipLidStats {
         let mut s = LipLidStats::default();
         let (mut gap_err, mut gap_ratio, mut lid_err, mut lid_nothing) = (0.0, 0.0, 0.0, 0.0);
+        let (mut rim_err, mut rims, mut fronts) = (0.0, 0, 0);
         for f in frames {
             if f.jaw_open() {
+                s.jaw_open += 1;
+                s.glued += usize::from(f.glued());
                 if let (Some(t), Some(g)) = (f.truth_gap, f.gap) {
-                    s.jaw_open += 1;
-                    s.glued += usize::from(f.glued());
+                    fronts += 1;
                     gap_err += (g - t).abs();
                     gap_ratio += g / t;
+                }
+                if let (Some(t), Some(g)) = (f.truth_rim, f.rim) {
+                    rims += 1;
+                    rim_err += (g - t).abs();
                 }
             }
             if f.blink() {
@@ -322,8 +474,9 @@ impl LipLidStats {
             }
         }
         let div = |a: f64, n: usize| if n > 0 { a / n as f64 } else { f64::NAN };
-        s.gap_error = div(gap_err, s.jaw_open);
-        s.gap_ratio = div(gap_ratio, s.jaw_open);
+        s.gap_error = div(gap_err, fronts);
+        s.rim_error = div(rim_err, rims);
+        s.gap_ratio = div(gap_ratio, fronts);
         s.blink_ratio = if s.blinks > 0 && lid_nothing > 0.0 {
             lid_err / lid_nothing
         } else {
@@ -412,9 +565,29 @@ mod tests {
             .collect();
         let o = r.lip_opening(&open).unwrap();
         assert!(o > 2.5e-3 && o < 3e-3, "{o}");
+        // The contact line: row 2's central vertices over row 3's, 1 mm apart at rest, 4 mm
+        // once the jaw opened.
+        let row = |v: u32| v / 9;
+        assert_eq!(r.contact.len(), 3, "{:?}", r.contact);
+        assert!(r
+            .contact
+            .iter()
+            .all(|&(u, l)| row(u) == 2 && row(l) == 3 && u % 9 == l % 9));
+        assert!(
+            (r.neutral_contact - 1e-3).abs() < 1e-6,
+            "{}",
+            r.neutral_contact
+        );
+        let f = r.front_opening(&open).unwrap();
+        assert!((f - 3e-3).abs() < 1e-6, "{f}");
+        // Clearance: the closest central upper-lip vertex (row 2) to a lower one (row 3).
+        let c0 = r.clearance(&mesh.positions).unwrap();
+        assert!((c0 - 1e-3).abs() < 1e-6, "{c0}");
+        let c1 = r.clearance(&open).unwrap();
+        assert!((c1 - 4e-3).abs() < 1e-6, "{c1}");
         // No tags: no lips, no lids.
         let none = FaceRegions::find(&mesh, &mask, &[]);
-        assert!(!none.has_lips() && none.lids.is_empty());
+        assert!(!none.has_lips() && none.lids.is_empty() && !none.has_contact());
         assert_eq!(none.lip_gap(&mesh.positions), None);
     }
 
@@ -423,15 +596,22 @@ mod tests {
         let f = |t: f64, g: f64| LipLidFrame {
             truth_gap: Some(t),
             gap: Some(g),
+            truth_rim: Some(t),
+            rim: Some(g / 2.0),
+            truth_clearance: Some(t),
+            clearance: Some(g),
             lid_nothing: Some(2e-3),
             lid_error: Some(1e-3),
         };
-        assert!(f(0.02, 0.005).glued());
-        assert!(!f(0.02, 0.007).glued());
+        // Glued: the lips still touch (< 2 mm apart) while the truth's parted > 5 mm.
+        assert!(f(0.02, 0.0015).glued());
+        assert!(!f(0.02, 0.003).glued());
+        assert!(f(0.006, 0.001).glued());
         assert!(!f(0.004, 0.0).glued() && !f(0.004, 0.0).jaw_open());
-        let s = LipLidStats::of(&[f(0.02, 0.005), f(0.02, 0.02), f(0.003, 0.0)]);
+        let s = LipLidStats::of(&[f(0.02, 0.001), f(0.02, 0.02), f(0.003, 0.0)]);
         assert_eq!((s.jaw_open, s.glued, s.blinks), (2, 1, 3));
-        assert!((s.gap_error - 0.0075).abs() < 1e-12, "{}", s.gap_error);
+        assert!((s.gap_error - 0.0095).abs() < 1e-12, "{}", s.gap_error);
+        assert!((s.rim_error - 0.01475).abs() < 1e-12, "{}", s.rim_error);
         assert!((s.glued_share() - 0.5).abs() < 1e-12);
         assert!((s.blink_ratio - 0.5).abs() < 1e-12);
         let empty = LipLidStats::of(&[]);

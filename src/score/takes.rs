@@ -27,7 +27,16 @@
 //! # Reference
 //! [`reference_method`]: geodesic k-NN clusters (k = 4), the quadratic falloff normalised to sum 1
 //! over 1.5× the nearest-marker spacing ([`Falloff::Normalised`]), affine RBF, the shipped head
-//! stabilisation. Every row's mean is also given as a ratio to the reference on the same frames.
+//! stabilisation. Every row's mean is also given as a ratio to the reference on the same frames,
+//! and to the other reading of the reference's words ([`reference_per_vertex`]: the radius is
+//! 1.5× each *vertex's* nearest-marker distance, so every mask vertex moves); the mean goal must
+//! hold against both. Neither reading reproduces issue 10's figures for its reference (0.43–0.46
+//! of doing nothing, lips glued in 10 % of the jaw-open frames): see `docs/quality.md`.
+//!
+//! # The simulator's performance
+//! [`performance_expressions`]: frames of what `facebridge-sim natnet` streams by default (the
+//! shipped shapes on their channels, seeded blinks), the kind of take issue 10's figures and the
+//! review pictures came from: most of its jaw-open frames are part-open.
 
 use std::collections::HashMap;
 use std::fmt::{self, Write};
@@ -70,6 +79,15 @@ pub fn reference_method() -> Method {
     }
 }
 
+/// The other reading of the reference's words ([`Falloff::Relative`]): the quadratic falloff
+/// over 1.5× each *vertex's* nearest-marker distance, normalised, so every mask vertex moves.
+/// Shown beside the reference so the two readings can be compared with issue 10's figures.
+pub fn reference_per_vertex() -> Method {
+    let mut m = reference_method();
+    m.cluster.falloff = Falloff::Relative { radius_scale: 1.5 };
+    m
+}
+
 /// Where the actor's neutral feature points S0 come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ActorNeutral {
@@ -104,6 +122,8 @@ pub enum TakeKind {
     HeadNoise,
     /// Another person's face.
     Warped,
+    /// Frames of the simulator's own performance (what `facebridge-sim natnet` streams).
+    Performance,
 }
 
 /// A scored take (see module docs).
@@ -199,8 +219,44 @@ pub fn random_expressions(shapes: &Blendshapes, n: usize, seed: u64) -> Vec<Expr
     out
 }
 
+/// `count` frames of the simulator's own performance of the shipped shapes (the defaults of
+/// `facebridge-sim natnet`: seed 1, every shape on its channel, seeded blinks), evenly spaced
+/// over its loop: the kind of take the review pictures and issue 10's figures were made from,
+/// where the jaw spends most of its time part-open.
+pub fn performance_expressions(
+    rig: &Rig,
+    shapes: &Blendshapes,
+    count: usize,
+) -> Result<Vec<Expression>, ScoreError> {
+    let perf = Performance::from_rig(
+        rig,
+        shapes.clone(),
+        PerformanceConfig {
+            rate_hz: TAKE_RATE_HZ,
+            ..PerformanceConfig::default()
+        },
+    )
+    .map_err(|e| ScoreError::Take(format!("simulator performance: {e}")))?;
+    let frames = perf.loop_frames();
+    Ok((0..count as u64)
+        .map(|i| {
+            let frame = i * frames / count.max(1) as u64;
+            let mut weights = vec![0.0f32; shapes.len()];
+            perf.weights_into(frame, &mut weights);
+            Expression {
+                name: format!("sim t={:.1} s", frame as f64 / TAKE_RATE_HZ),
+                weights,
+            }
+        })
+        .collect())
+}
+
 /// The standard takes (see module docs and `docs/quality.md`).
-pub fn standard_takes(shapes: &Blendshapes, size: TakeSize) -> Vec<Take> {
+pub fn standard_takes(
+    rig: &Rig,
+    shapes: &Blendshapes,
+    size: TakeSize,
+) -> Result<Vec<Take>, ScoreError> {
     let small = size == TakeSize::Small;
     let mixes: Vec<Expression> = super::standard_expressions(shapes)
         .into_iter()
@@ -236,6 +292,14 @@ pub fn standard_takes(shapes: &Blendshapes, size: TakeSize) -> Vec<Take> {
             )
         },
     ];
+    takes.push(Take {
+        noise_mm: 0.2,
+        ..plain(
+            "simulator performance, 0.2 mm noise",
+            TakeKind::Performance,
+            performance_expressions(rig, shapes, if small { 8 } else { 120 })?,
+        )
+    });
     let seeds: &[u64] = if small { &[1] } else { &[1, 2, 3] };
     for &seed in seeds {
         let mut ex = if small {
@@ -273,7 +337,7 @@ pub fn standard_takes(shapes: &Blendshapes, size: TakeSize) -> Vec<Take> {
             });
         }
     }
-    takes
+    Ok(takes)
 }
 
 /// One frame's result for one method.
@@ -666,7 +730,19 @@ impl GeneralisationOptions {
         GeneralisationOptions {
             size,
             candidates,
-            extra: Vec::new(),
+            extra: vec![
+                (
+                    "reference, per-vertex reading".into(),
+                    reference_per_vertex(),
+                ),
+                (
+                    "session-2 default (uniform ×2)".into(),
+                    Method {
+                        cluster: ClusterOptions::UNIFORM_2,
+                        ..default_method()
+                    },
+                ),
+            ],
         }
     }
 }
@@ -681,14 +757,17 @@ pub struct Row {
     pub stats: RowStats,
     /// Mean error / the reference's mean error on the same frames.
     pub vs_reference: f64,
+    /// Mean error / the mean error of the reference's other reading
+    /// ([`reference_per_vertex`]) on the same frames (NaN when it was not scored).
+    pub vs_other_reading: f64,
     /// The issue's goals apply to this row (shapes left out; the calibrated warped performer).
     pub judged: bool,
 }
 
 impl Row {
-    /// Mean ≤ 0.75× the reference.
+    /// Mean ≤ 0.75× the reference — under both readings of it (the stricter counts).
     pub fn meets_mean_goal(&self) -> bool {
-        self.vs_reference <= MEAN_GOAL
+        self.vs_reference <= MEAN_GOAL && !(self.vs_other_reading > MEAN_GOAL)
     }
     /// No jaw-open frame with glued lips.
     pub fn meets_lip_goal(&self) -> bool {
@@ -720,8 +799,8 @@ pub struct Generalisation {
     pub rows: Vec<Row>,
     pub shape_names: Vec<String>,
     pub mask_vertices: usize,
-    /// Lip-rim and eyelid vertices found (upper rim, lower rim, lids).
-    pub regions: (usize, usize, usize),
+    /// Lip-rim and eyelid vertices found (upper rim, lower rim, lids, lip contact pairs).
+    pub regions: (usize, usize, usize, usize),
 }
 
 /// Runs the standard takes: leave-one-shape-out on the shapes, then every other take with the
@@ -733,7 +812,7 @@ pub fn generalisation(
     calibrate: Option<Calibrate<'_>>,
 ) -> Result<Generalisation, ScoreError> {
     let mut scorer = Scorer::new(rig, shapes)?;
-    let takes = standard_takes(shapes, opts.size);
+    let takes = standard_takes(rig, shapes, opts.size)?;
     let reference = reference_method();
     let default = default_method();
     let mut candidates = opts.candidates.clone();
@@ -747,7 +826,14 @@ pub fn generalisation(
         .iter()
         .find(|t| t.kind == TakeKind::Shapes)
         .ok_or_else(|| ScoreError::Take("no shapes take".into()))?;
-    let shapes_score = scorer.score_take(shapes_take, &candidates, calibrate)?;
+    // The extra rows are scored on the shapes too, but never chosen.
+    let mut scored = candidates.clone();
+    for (_, m) in &opts.extra {
+        if !scored.contains(m) {
+            scored.push(*m);
+        }
+    }
+    let shapes_score = scorer.score_take(shapes_take, &scored, calibrate)?;
     let left_out = leave_one_shape_out(&shapes_score, &candidates);
     let chosen = candidates
         .iter()
@@ -793,6 +879,7 @@ pub fn generalisation(
         let Some(ref_stats) = stats_of(&reference) else {
             continue;
         };
+        let other_mean = stats_of(&reference_per_vertex()).map_or(f64::NAN, |st| st.mean);
         let judged_take =
             s.take.kind == TakeKind::Warped && s.take.actor == ActorNeutral::Calibrated;
         for (label, m) in &shown {
@@ -802,6 +889,7 @@ pub fn generalisation(
                     kind: s.take.kind,
                     setting: label.clone(),
                     vs_reference: st.mean / ref_stats.mean,
+                    vs_other_reading: st.mean / other_mean,
                     judged: judged_take && label == "default",
                     stats: st,
                 });
@@ -828,6 +916,8 @@ pub fn generalisation(
                 kind: s.take.kind,
                 setting: "chosen without the shape (left out)".into(),
                 vs_reference: st.mean / rs.mean,
+                // The left-out row covers every frame of the take, in order.
+                vs_other_reading: st.mean / other_mean,
                 judged: true,
                 stats: st,
             });
@@ -839,6 +929,7 @@ pub fn generalisation(
             regions.upper_rim.len(),
             regions.lower_rim.len(),
             regions.lids.len(),
+            regions.contact.len(),
         ),
         takes: scores,
         left_out,
@@ -894,13 +985,14 @@ impl Generalisation {
         };
         let _ = writeln!(
             s,
-            "{} mask vertices; lip rims {} upper + {} lower vertices (central half), {} eyelid vertices. \
-Jaw-open: truth lip gap > 5 mm; glued: deformed gap < 30 % of the truth's; blink: truth lids move > 1 mm.\n",
-            self.mask_vertices, self.regions.0, self.regions.1, self.regions.2
+            "{} mask vertices; lip contact line {} vertex pairs, inner rims {} upper + {} lower vertices (central half), {} eyelid vertices. \
+Jaw-open: the truth's lips are > 5 mm apart all along the middle of the mouth (clearance); glued: the deformed lips still touch there (clearance < 2 mm); \
+lip-gap err: |deformed − true opening| at jaw-open frames on the contact line (front) / on the inner rims; blink: truth lids move > 1 mm.\n",
+            self.mask_vertices, self.regions.3, self.regions.0, self.regions.1, self.regions.2
         );
         let _ = writeln!(
             s,
-            "| take | setting | frames | mean / nothing | p95 / nothing | mean / reference | worst expression | lip-gap err mm | glued | blink / nothing | goals |"
+            "| take | setting | frames | mean / nothing | p95 / nothing | mean / reference (other reading) | worst expression | lip-gap err mm (front / rim) | glued | blink / nothing | goals |"
         );
         let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---|---:|---:|---:|---|");
         for r in &self.rows {
@@ -917,16 +1009,18 @@ Jaw-open: truth lip gap > 5 mm; glued: deformed gap < 30 % of the truth's; blink
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {:.3} | {:.3} | {:.2} | {} {:.2} | {} | {}/{} ({}) | {} | {} |",
+                "| {} | {} | {} | {:.3} | {:.3} | {:.2} ({}) | {} {:.2} | {} / {} | {}/{} ({}) | {} | {} |",
                 r.take,
                 r.setting,
                 r.stats.frames,
                 r.stats.mean_ratio,
                 r.stats.p95_ratio,
                 r.vs_reference,
+                num(r.vs_other_reading),
                 r.stats.worst.0,
                 r.stats.worst.1,
                 num(mm(ll.gap_error)),
+                num(mm(ll.rim_error)),
                 ll.glued,
                 ll.jaw_open,
                 pct(ll.glued_share()),
@@ -990,6 +1084,7 @@ impl fmt::Display for TakeKind {
             TakeKind::Random => "random",
             TakeKind::HeadNoise => "head + noise",
             TakeKind::Warped => "warped",
+            TakeKind::Performance => "performance",
         })
     }
 }
