@@ -7,7 +7,8 @@ use facebridge::retarget::{HeadPose, RbfOptions, StabilizeOptions, Stabilizer};
 use facebridge::rig::{Blendshapes, Rig, Tags};
 use facebridge::score::metrics::{FaceRegions, LipLidFrame, LipLidStats};
 use facebridge::score::takes::{
-    generalisation, reference_method, ActorNeutral, GeneralisationOptions, TakeKind, TakeSize,
+    generalisation, product_calibration, reference_method, ActorNeutral, GeneralisationOptions,
+    TakeKind, TakeSize,
 };
 use facebridge::score::{
     cluster_rig, default_method, score, score_rig, standard_expressions, Method, ScoreRig,
@@ -377,7 +378,8 @@ fn generalisation_table_on_small_takes() {
             ..method(ClusterVariant::Geodesic, 1.5, RbfOptions::AFFINE)
         },
     ];
-    let g = generalisation(&rig, &shapes, &opts, None).unwrap();
+    let calibrate = product_calibration(&rig);
+    let g = generalisation(&rig, &shapes, &opts, Some(&calibrate)).unwrap();
     let table = g.to_markdown();
     println!("{table}");
     // The reference is a row of its own on every take, at exactly 1× itself.
@@ -417,7 +419,11 @@ fn generalisation_table_on_small_takes() {
     // On the simulator's own performance the default's lips part whenever the truth's do
     // (the reference, whose lip supports stop short of the lower lip's inner surface, glues).
     let perf = g.row(TakeKind::Performance, "default").next().unwrap();
-    assert!(perf.stats.lips_lids.jaw_open >= 2, "{:?}", perf.stats.lips_lids);
+    assert!(
+        perf.stats.lips_lids.jaw_open >= 2,
+        "{:?}",
+        perf.stats.lips_lids
+    );
     assert_eq!(perf.stats.lips_lids.glued, 0, "{:?}", perf.stats.lips_lids);
     // The warped performer with the rig as its actor (no calibration) is what a new user met:
     // worse than the same method on the rig's own face by a wide margin.
@@ -434,11 +440,26 @@ fn generalisation_table_on_small_takes() {
         warped_rig.stats.mean_ratio, own.stats.mean_ratio
     );
     assert!(warped_rig.stats.mean_ratio > 1.5 * own.stats.mean_ratio);
+    // Calibrated from its own neutral (the product's calibrate::fit), the warped performer is
+    // scored, judged, and far better than with the rig as its actor.
+    let warped_cal = g
+        .rows
+        .iter()
+        .find(|r| {
+            r.kind == TakeKind::Warped && r.setting == "default" && r.take.contains("calibrated")
+        })
+        .expect("the calibrated warped take is scored");
+    println!("warped, calibrated: {:?}", warped_cal.stats.mean_ratio);
+    assert!(warped_cal.judged);
+    assert!(warped_cal.stats.mean_ratio < 0.5 * warped_rig.stats.mean_ratio);
+    assert!(table.contains("| reference |"));
     // Without a calibration function the calibrated take says so instead of guessing.
+    opts.extra.clear();
+    opts.candidates = vec![default_method(), reference_method()];
+    let g = generalisation(&rig, &shapes, &opts, None).unwrap();
     assert!(g
         .takes
         .iter()
         .any(|t| t.take.actor == ActorNeutral::Calibrated && t.skipped.is_some()));
-    assert!(table.contains("not scored"));
-    assert!(table.contains("| reference |"));
+    assert!(g.to_markdown().contains("not scored"));
 }

@@ -13,7 +13,7 @@ use clap::Args;
 use super::{CliError, Globals};
 use crate::rig::{Blendshapes, Rig};
 use crate::score::gaps::{score_gaps, GapScoreConfig};
-use crate::score::takes::{generalisation, GeneralisationOptions, TakeSize};
+use crate::score::takes::{generalisation, product_calibration, GeneralisationOptions, TakeSize};
 use crate::score::{score_rig, standard_expressions, standard_methods};
 
 /// Raw flags of `facebridge score`.
@@ -117,11 +117,12 @@ pub fn run(config: ScoreConfig, _globals: Globals) -> Result<(), CliError> {
         )));
     }
     let runtime = |e| CliError::runtime(format!("{}: {e}", config.rig.display()));
+    let calibrate = product_calibration(&rig);
     let general = generalisation(
         &rig,
         &shapes,
         &GeneralisationOptions::standard(config.size),
-        None,
+        Some(&calibrate),
     )
     .map_err(runtime)?;
     let mut text = format!("### Generalisation\n\n{}", general.to_markdown());

@@ -45,9 +45,10 @@ use glam::Vec3;
 
 use super::metrics::{FaceRegions, LipLidFrame, LipLidStats};
 use super::{default_method, standard_methods, Expression, Method, ScoreError};
+use crate::calibrate::{CalibrateOptions, LabelledFrame};
 use crate::deform::{ClusterOptions, ClusterVariant, Falloff, Lbs, RegionReach};
 use crate::retarget::{RbfOptions, RetargetOutput, Retargeter, StabilizeOptions};
-use crate::rig::{Blendshapes, Rig};
+use crate::rig::{ActorRig, Blendshapes, Rig};
 use crate::sim::performance::{Performance, PerformanceConfig};
 use crate::sim::performer::Performer;
 use crate::sim::rng::{self, SplitMix64};
@@ -108,6 +109,25 @@ pub struct NeutralFrame {
 /// The calibration the score uses for [`ActorNeutral::Calibrated`] takes: neutral frames → the
 /// actor's neutral feature points S0 (rig order), or why not.
 pub type Calibrate<'a> = &'a dyn Fn(&[NeutralFrame]) -> Result<Vec<Vec3>, String>;
+
+/// The product's calibration — [`crate::calibrate::fit`] with its default options and the rig as
+/// template, what `facebridge calibrate` and `run --calibrate` do — as the score's
+/// [`Calibrate`] function.
+pub fn product_calibration(rig: &Rig) -> impl Fn(&[NeutralFrame]) -> Result<Vec<Vec3>, String> {
+    let template = ActorRig::from_rig(rig);
+    move |frames: &[NeutralFrame]| {
+        let labelled: Vec<LabelledFrame> = frames
+            .iter()
+            .map(|f| LabelledFrame {
+                time_s: f.time_s,
+                points: f.points.clone(),
+            })
+            .collect();
+        crate::calibrate::fit(&template, &labelled, &CalibrateOptions::default())
+            .map(|actor| actor.fp_positions())
+            .map_err(|e| e.to_string())
+    }
+}
 
 /// Which family a take belongs to (rows of the table are grouped by it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
