@@ -150,6 +150,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
             Falloff::Partition,
             Falloff::Compact { radius_scale: 1.0 },
             Falloff::Normalised { radius_scale: 1.5 },
+            Falloff::Relative { radius_scale: 1.5 },
         ] {
             for k in [1, 3, 5] {
                 let w = cluster(
@@ -183,7 +184,9 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                     let (_, ws) = slots.unwrap();
                     let sum: f32 = ws.iter().sum();
                     match falloff {
-                        Falloff::Partition => {
+                        // The paper's partition of unity, and the per-vertex reading of the
+                        // reference: every mask vertex moves fully.
+                        Falloff::Partition | Falloff::Relative { .. } => {
                             assert!(
                                 (sum - 1.0).abs() < 1e-5,
                                 "{variant:?} k={k} v={v}: Σw = {sum}"

@@ -787,7 +787,8 @@ pub struct Row {
 impl Row {
     /// Mean ≤ 0.75× the reference — under both readings of it (the stricter counts).
     pub fn meets_mean_goal(&self) -> bool {
-        self.vs_reference <= MEAN_GOAL && !(self.vs_other_reading > MEAN_GOAL)
+        self.vs_reference <= MEAN_GOAL
+            && (self.vs_other_reading.is_nan() || self.vs_other_reading <= MEAN_GOAL)
     }
     /// No jaw-open frame with glued lips.
     pub fn meets_lip_goal(&self) -> bool {
