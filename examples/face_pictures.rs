@@ -11,8 +11,9 @@
 //! Back faces (a triangle folded over, or the inside of the mouth seen through it) are drawn dark.
 //!
 //! With a second argument `reference`, the "before" rows are the score's reference setting
-//! (`facebridge::score::takes::reference_method`, issue 10's simple reference) and the files are
-//! named `reference-*.png`.
+//! (`facebridge::score::takes::reference_method`, issue 10's simple reference), a last row adds
+//! the default with a 12 mm skirt (`deform::with_skirt`: the mouth and eye sockets follow the
+//! rims), and the files are named `reference-*.png`.
 //!
 //! ```text
 //! cargo run --release --example face_pictures -- docs/img [reference]
@@ -107,6 +108,20 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
             .map_err(|e| e.to_string())?;
         let after = metrics::drive(&ict, &shapes, &weights, &avatar, ClusterOptions::default())
             .map_err(|e| e.to_string())?;
+        // In the reference comparison, a last row with the sockets following the rims.
+        let skirted = (prefix == "reference")
+            .then(|| {
+                metrics::drive_skirted(
+                    &ict,
+                    &shapes,
+                    &weights,
+                    &avatar,
+                    ClusterOptions::default(),
+                    0.012,
+                )
+            })
+            .transpose()
+            .map_err(|e| e.to_string())?;
         let mut rows = Vec::new();
         if name == "ict" {
             let truth: Vec<Vec<Vec3>> = weights
@@ -119,7 +134,11 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
                 .map_err(|e| e.to_string())?;
             // The mouth at jaw-open, larger.
             let mouth = mouth_view(&avatar);
-            let panels: Vec<Image> = [&truth[0], &before.frames[0], &after.frames[0]]
+            let mut shown = vec![&truth[0], &before.frames[0], &after.frames[0]];
+            if let Some(s) = &skirted {
+                shown.push(&s.frames[0]);
+            }
+            let panels: Vec<Image> = shown
                 .iter()
                 .map(|m| render(&avatar.mesh.triangles, m, mouth, 300))
                 .collect();
@@ -131,6 +150,9 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
         }
         rows.push(before.frames);
         rows.push(after.frames);
+        if let Some(s) = skirted {
+            rows.push(s.frames);
+        }
         let view = face_view(&avatar);
         let sheet: Vec<Image> = rows
             .iter()

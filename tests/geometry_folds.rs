@@ -20,6 +20,9 @@ use facebridge::rig::{Blendshapes, Rig};
 use facebridge::score::{standard_expressions, Expression};
 use glam::Vec3;
 
+/// The skirt depth the tests and pictures use (metres).
+const SKIRT: f32 = 0.012;
+
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -221,4 +224,51 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             "{name}: {inside} vs {inside_before} before"
         );
     }
+}
+
+/// The mask border: ICT's lip and lid rims meet its mouth and eye sockets, which no mask vertex
+/// drags along — at jaw-open the edges between them stretch 28× where the truth stretches them
+/// 1.2×. With the skirt (`deform::with_skirt`, 12 mm) the sockets follow the rims: the edges
+/// across the mask border, and those across the skirt's own border (where its falloff ends),
+/// stretch at most 0.3 beyond what the truth stretches them, on every frame.
+#[test]
+fn a_skirt_keeps_the_sockets_on_the_rims() {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    let plain = metrics::drive(&ict, &shapes, &w, &ict, ClusterOptions::default()).unwrap();
+    let skirted =
+        metrics::drive_skirted(&ict, &shapes, &w, &ict, ClusterOptions::default(), SKIRT).unwrap();
+    assert!(skirted.weights.mask().len() > plain.weights.mask().len() + 500);
+    // The rig mask's border edges (lip / lid rim to socket), and the skirt's.
+    let rim_edges = metrics::BorderEdges::new(&ict.mesh, &plain.weights).mask;
+    let skirt_edges = metrics::BorderEdges::new(&ict.mesh, &skirted.weights).mask;
+    let rest = &ict.mesh.positions;
+    let mut worst_before = 0.0f64;
+    let mut over = Vec::new();
+    for (i, e) in ex.iter().enumerate() {
+        let t = metrics::max_strain(&rim_edges, rest, &truth[i]);
+        let before = metrics::max_strain(&rim_edges, rest, &plain.frames[i]);
+        let after = metrics::max_strain(&rim_edges, rest, &skirted.frames[i]);
+        let edge = metrics::max_strain(&skirt_edges, rest, &skirted.frames[i]);
+        let edge_truth = metrics::max_strain(&skirt_edges, rest, &truth[i]);
+        eprintln!(
+            "{:16} mask-border strain: truth {t:.3}, no skirt {before:.3}, skirt {after:.3}; skirt border {edge:.3} (truth {edge_truth:.3})",
+            e.name
+        );
+        worst_before = worst_before.max(before - t);
+        over.push((e.name.clone(), after - t, edge - edge_truth));
+    }
+    eprintln!("{over:?}");
+    // Not yet at the truth everywhere (docs/quality.md): the smiles stretch a rim edge up to
+    // 0.28 beyond the truth's strain, the brows an edge of the outer outline (which no skirt
+    // extends) by 0.1–0.2; jaw-open is within the truth (1.0 vs 1.18). These bounds stop a
+    // regression.
+    for (name, a, b) in &over {
+        assert!(*a <= 0.3, "{name}: rim edges {a} over the truth");
+        assert!(*b <= 0.3, "{name}: skirt border {b} over the truth");
+    }
+    // Without the skirt the rims tear from the sockets.
+    assert!(worst_before > 5.0, "{worst_before}");
 }

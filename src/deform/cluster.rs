@@ -922,6 +922,124 @@ fn partition_weights(row: &[Cand], k: usize, n: usize, w: &mut [f64]) {
     }
 }
 
+/// Extends `weights` beyond the mask where the mask meets the mesh at its *inner* openings — the
+/// lip rims against the mouth socket, the lid rims against the eye sockets — so the mesh behind
+/// an opening follows the rim instead of being torn from it (the mask border of ICT stretched
+/// 27× at jaw-open). Every vertex outside the mask reachable from such a rim over the mesh's
+/// edges (through vertices outside the mask only) within `depth` metres gets the weights of its
+/// nearest rim vertex (by that path) times the smooth falloff `(1 − (d/depth)²)²`, so the socket
+/// follows the rim and fades to still at `depth`. The mask's outer outline (where the face meets
+/// the head that never moves) is not extended. Vertices in other connected pieces of the mesh
+/// (teeth, tongue, eyeballs, lashes) are not reached. `depth ≤ 0` returns the weights unchanged.
+///
+/// Set-up only (allocates). The result's [`ClusterWeights::mask`] is the mask plus the reached
+/// vertices (sorted), so the LBS deforms them too.
+pub fn with_skirt(mesh: &Mesh, weights: &ClusterWeights, depth: f32) -> ClusterWeights {
+    let nv = mesh.positions.len();
+    if depth.is_nan() || depth <= 0.0 || weights.vertex_count != nv {
+        return weights.clone();
+    }
+    let depth = f64::from(depth);
+    let mut local = vec![u32::MAX; nv];
+    for (i, &v) in weights.mask.iter().enumerate() {
+        local[v as usize] = i as u32;
+    }
+    let inside = |v: u32| local[v as usize] != u32::MAX;
+    let mut outer = vec![false; weights.mask.len()];
+    for l in outer_outline(mesh, &weights.mask, &local) {
+        outer[l as usize] = true;
+    }
+    // The mesh's edges, both ways, in compressed rows.
+    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
+    for t in &mesh.triangles {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            if a != b && (a as usize) < nv && (b as usize) < nv {
+                pairs.push((a, b));
+                pairs.push((b, a));
+            }
+        }
+    }
+    pairs.sort_unstable();
+    pairs.dedup();
+    let mut start = vec![0u32; nv + 1];
+    for &(a, _) in &pairs {
+        start[a as usize + 1] += 1;
+    }
+    for i in 0..nv {
+        start[i + 1] += start[i];
+    }
+    let pos = |v: u32| mesh.positions[v as usize].as_dvec3();
+    // Multi-source Dijkstra from the inner rims into the mesh outside the mask.
+    let mut dist = vec![f64::INFINITY; nv];
+    let mut src = vec![u32::MAX; nv];
+    let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+    for (l, &s) in weights.mask.iter().enumerate() {
+        if outer[l] {
+            continue;
+        }
+        for &(_, w) in &pairs[start[s as usize] as usize..start[s as usize + 1] as usize] {
+            if inside(w) {
+                continue;
+            }
+            let d = pos(s).distance(pos(w));
+            if d < dist[w as usize] && d < depth {
+                dist[w as usize] = d;
+                src[w as usize] = l as u32;
+                heap.push(Reverse((d.to_bits(), w)));
+            }
+        }
+    }
+    while let Some(Reverse((bits, v))) = heap.pop() {
+        let d = f64::from_bits(bits);
+        if d > dist[v as usize] {
+            continue;
+        }
+        for &(_, w) in &pairs[start[v as usize] as usize..start[v as usize + 1] as usize] {
+            if inside(w) {
+                continue;
+            }
+            let nd = d + pos(v).distance(pos(w));
+            if nd < dist[w as usize] && nd < depth {
+                dist[w as usize] = nd;
+                src[w as usize] = src[v as usize];
+                heap.push(Reverse((nd.to_bits(), w)));
+            }
+        }
+    }
+    let k = weights.k;
+    let mut mask = Vec::with_capacity(weights.mask.len());
+    let mut indices = Vec::with_capacity(weights.indices.len());
+    let mut out = Vec::with_capacity(weights.weights.len());
+    for v in 0..nv as u32 {
+        let (row, scale) = if inside(v) {
+            (local[v as usize] as usize, 1.0)
+        } else if src[v as usize] != u32::MAX {
+            let u = dist[v as usize] / depth;
+            let t = 1.0 - u * u;
+            (src[v as usize] as usize, (t * t) as f32)
+        } else {
+            continue;
+        };
+        mask.push(v);
+        indices.extend_from_slice(&weights.indices[row * k..(row + 1) * k]);
+        out.extend(
+            weights.weights[row * k..(row + 1) * k]
+                .iter()
+                .map(|&w| (w * scale).clamp(0.0, 1.0)),
+        );
+    }
+    ClusterWeights {
+        vertex_count: nv,
+        fp_count: weights.fp_count,
+        k,
+        mask,
+        indices,
+        weights: out,
+        radii: weights.radii.clone(),
+    }
+}
+
 /// Where the mask's outer outline meets mesh that never moves, in local (mask) numbering: the
 /// vertices of the largest connected chain of mask boundary edges (edges of exactly one triangle
 /// whose three vertices are all in the mask) that have an edge to a vertex outside the mask. The

@@ -311,6 +311,19 @@ pub fn drive(
     avatar: &Rig,
     opts: ClusterOptions,
 ) -> Result<Driven, DriveError> {
+    drive_skirted(actor, shapes, expressions, avatar, opts, 0.0)
+}
+
+/// [`drive`] with the weights extended beyond the mask's inner openings by
+/// [`super::with_skirt`] over `skirt` metres (0: none).
+pub fn drive_skirted(
+    actor: &Rig,
+    shapes: &Blendshapes,
+    expressions: &[Vec<f32>],
+    avatar: &Rig,
+    opts: ClusterOptions,
+    skirt: f32,
+) -> Result<Driven, DriveError> {
     let fpv = avatar.fp_vertices();
     let weights = cluster(
         ClusterInput {
@@ -323,6 +336,7 @@ pub fn drive(
         opts,
     )
     .map_err(DriveError::Cluster)?;
+    let weights = super::with_skirt(&avatar.mesh, &weights, skirt);
     let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(DriveError::Lbs)?;
     let order = actor
         .fp_names()
