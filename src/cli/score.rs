@@ -2,8 +2,9 @@
 //!
 //! Loads a rig and a blendshape set over its mesh, then runs [`crate::score`]: first the
 //! generalisation table ([`crate::score::takes`]: the shipped shapes left out one at a time,
-//! mixes, random combinations, head motion with noise, a warped performer; the reference row;
-//! lips and blinks; the goals), then the static grid of every clustering variant on the
+//! mixes, random combinations, head motion with noise, the simulator's own performance, warped
+//! performers with the rig as actor and calibrated by [`crate::calibrate::fit`]; the reference
+//! rows; lips and blinks; the goals), then the static grid of every clustering variant on the
 //! shipped shapes and a few mixes. Prints the Markdown that `docs/quality.md` holds.
 
 use std::path::PathBuf;
