@@ -247,6 +247,7 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
     let rest = &ict.mesh.positions;
     let mut worst_before = 0.0f64;
     let mut over = Vec::new();
+    let mut worst_flips = 0;
     for (i, e) in ex.iter().enumerate() {
         let t = metrics::max_strain(&rim_edges, rest, &truth[i]);
         let before = metrics::max_strain(&rim_edges, rest, &plain.frames[i]);
@@ -259,6 +260,21 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
         );
         worst_before = worst_before.max(before - t);
         over.push((e.name.clone(), after - t, edge - edge_truth));
+        let fp = FrameCheck::new(&ict.mesh, &plain.weights).frame(
+            rest,
+            &plain.frames[i],
+            Some(&truth[i]),
+        );
+        let fs = FrameCheck::new(&ict.mesh, &skirted.weights).frame(
+            rest,
+            &skirted.frames[i],
+            Some(&truth[i]),
+        );
+        eprintln!(
+            "   folded (not in the truth): no skirt {} (all at the mask border), skirt {}",
+            fp.flips, fs.flips
+        );
+        worst_flips = worst_flips.max(fs.flips);
     }
     eprintln!("{over:?}");
     // Not yet at the truth everywhere (docs/quality.md): the smiles stretch a rim edge up to
@@ -269,6 +285,15 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
         assert!(*a <= 0.3, "{name}: rim edges {a} over the truth");
         assert!(*b <= 0.3, "{name}: skirt border {b} over the truth");
     }
+    // Not fixed: the skirt folds triangles inside the mouth socket where the part that follows
+    // the upper lip meets the part that follows the lower lip (each socket vertex copies its
+    // nearest rim vertex's weights): 398 at jaw-open, 524 at jaw-open + smile (without the skirt
+    // 72 and 100, all on the torn rim). Invisible from the front, but counted; this bound stops
+    // a regression (docs/quality.md).
+    assert!(
+        worst_flips <= 524,
+        "{worst_flips} folded triangles with the skirt"
+    );
     // Without the skirt the rims tear from the sockets.
     assert!(worst_before > 5.0, "{worst_before}");
 }
