@@ -114,12 +114,14 @@ fn bench_completes_with_every_figure() {
             .iter()
             .map(|t| t["thread"].as_str().unwrap())
             .collect();
-        for role in ["reader", "solver", "emitter", "receiver", "simulator"] {
+        for role in ["reader", "solver", "receiver", "simulator"] {
             assert!(
                 roles.contains(&role),
                 "{phase}: no CPU for {role}: {roles:?}"
             );
         }
+        // Live phases run the sinks on the solver thread by default: no emitter thread.
+        assert!(!roles.contains(&"emitter"), "{phase}: {roles:?}");
         for t in p["threads"].as_array().unwrap() {
             assert!(num(t, &["cpu_us_per_frame"]) >= 0.0);
         }
@@ -142,7 +144,7 @@ fn bench_completes_with_every_figure() {
             "decode",
             "solve",
             "deform",
-            "to emitter",
+            "to sinks",
             "osc out"
         ]
     );
@@ -177,8 +179,24 @@ fn bench_completes_with_every_figure() {
             assert!(rms > 0.0 && rms <= max && p99 <= max && max < 50.0, "{r}");
         }
     }
+    // Both hand-offs measured; the sinks ran on the solver thread.
+    let h = &json["bridge"]["handoffs"];
+    assert_percentiles(&h["to_solver"], "bridge.handoffs.to_solver");
+    assert_percentiles(&h["to_sinks"], "bridge.handoffs.to_sinks");
+    assert_eq!(h["emitter_thread"], false, "{h}");
     let tp = &json["throughput"];
     assert!(num(tp, &["frames_per_second"]) > 0.0, "{tp}");
+    // The lossless throughput phase gives the sinks an emitter thread (SinkThread::Auto).
+    assert_eq!(tp["emitter_thread"], true, "{tp}");
+    let tp_roles: Vec<&str> = tp["threads"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["thread"].as_str().unwrap())
+        .collect();
+    for role in ["reader", "solver", "emitter"] {
+        assert!(tp_roles.contains(&role), "throughput: {tp_roles:?}");
+    }
     assert!(num(tp, &["packets_per_second"]) >= num(tp, &["frames_per_second"]) * 0.99);
     assert!(json["budget"]["p99_ratio_ok"].is_boolean());
     assert!(json["budget"]["no_deadline_misses"].is_boolean());

@@ -55,6 +55,8 @@ fn throughput_phase_replays_a_log_at_max_speed() {
         "{}",
         t.scheduling
     );
+    // Lossless: the sinks have an emitter thread of their own (SinkThread::Auto).
+    assert!(t.emitter_thread);
     let roles: Vec<&str> = t.threads.iter().map(|c| c.thread.as_str()).collect();
     for role in ["reader", "solver", "emitter"] {
         assert!(roles.contains(&role), "{roles:?}");

@@ -375,3 +375,56 @@ fn bad_config_is_rejected_naming_the_field() {
         "pipeline config: `input_ring` must be at least 1 frame"
     );
 }
+
+/// Records the name of the thread each frame's `emit` ran on.
+struct ThreadSink(Arc<Mutex<Vec<String>>>);
+
+impl facebridge::pipeline::Sink for ThreadSink {
+    fn emit(
+        &mut self,
+        _frame: &facebridge::pipeline::SolvedFrame,
+    ) -> Result<(), facebridge::pipeline::SinkError> {
+        let name = std::thread::current().name().unwrap_or("?").to_owned();
+        self.0.lock().unwrap().push(name);
+        Ok(())
+    }
+}
+
+/// `SinkThread::Auto` runs the sinks on the solver thread live (one hand-off a frame) and on
+/// an emitter thread of their own in a lossless run; `Solver` and `Emitter` force either.
+#[test]
+fn the_sinks_run_where_sink_thread_says() {
+    use facebridge::pipeline::SinkThread;
+    let cases = [
+        (SinkThread::Auto, false, "facebridge-solver"),
+        (SinkThread::Auto, true, "facebridge-emitter"),
+        (SinkThread::Solver, true, "facebridge-solver"),
+        (SinkThread::Emitter, false, "facebridge-emitter"),
+    ];
+    for (sink_thread, lossless, want) in cases {
+        let names = Arc::new(Mutex::new(Vec::new()));
+        let p = Pipeline::spawn(
+            Config {
+                deadline: Deadline::None,
+                lossless,
+                sink_thread,
+                ..Config::default()
+            },
+            PacedSource::new(20, Duration::from_millis(1)),
+            TestDecoder { markers: 3 },
+            TestSolver::new(LAYOUT, Behaviour::Fast),
+            vec![Box::new(ThreadSink(names.clone()))],
+        )
+        .unwrap();
+        assert_eq!(p.has_emitter_thread(), want == "facebridge-emitter");
+        let s = p.wait().unwrap();
+        balanced(&s);
+        let names = names.lock().unwrap();
+        assert!(!names.is_empty(), "{sink_thread:?}: nothing emitted: {s}");
+        assert_eq!(names.len() as u64, s.emitted);
+        assert!(
+            names.iter().all(|n| n == want),
+            "{sink_thread:?}, lossless {lossless}: {names:?}"
+        );
+    }
+}

@@ -41,6 +41,7 @@ fn index(role: Role) -> usize {
 static GRANTED_TIDS: [AtomicU32; 3] = [AtomicU32::new(0), AtomicU32::new(0), AtomicU32::new(0)];
 static REFUSED_TIDS: [AtomicU32; 3] = [AtomicU32::new(0), AtomicU32::new(0), AtomicU32::new(0)];
 static NORMAL_TIDS: [AtomicU32; 3] = [AtomicU32::new(0), AtomicU32::new(0), AtomicU32::new(0)];
+static LOSSLESS_TIDS: [AtomicU32; 3] = [AtomicU32::new(0), AtomicU32::new(0), AtomicU32::new(0)];
 
 fn granted_hook(role: Role) {
     GRANTED_TIDS[index(role)].store(tid(), Ordering::Release);
@@ -50,6 +51,9 @@ fn refused_hook(role: Role) {
 }
 fn normal_hook(role: Role) {
     NORMAL_TIDS[index(role)].store(tid(), Ordering::Release);
+}
+fn lossless_hook(role: Role) {
+    LOSSLESS_TIDS[index(role)].store(tid(), Ordering::Release);
 }
 
 /// `SCHED_FIFO` refused as an unprivileged process would be; the nice fallback is real.
@@ -83,8 +87,11 @@ fn run(
     )
     .expect("spawn");
     let status = p.realtime();
-    // `spawn` returned after every thread reported, and each ran its hook right after.
-    let sched: Vec<_> = tids
+    assert_eq!(status.emitter_thread, p.has_emitter_thread());
+    // `spawn` returned after every thread reported, and each ran its hook right after (the
+    // emitter only when the sinks have a thread of their own).
+    let threads = if p.has_emitter_thread() { 3 } else { 2 };
+    let sched: Vec<_> = tids[..threads]
         .iter()
         .map(|t| {
             let tid = t.load(Ordering::Acquire);
@@ -130,8 +137,9 @@ fn requested_fifo_is_in_effect_or_the_fallback_is_reported() {
     }
     let line = status.to_string();
     if status.in_effect() {
+        // Live: the sinks run on the solver thread, which has no emitter thread to report.
         assert!(
-            line.contains("SCHED_FIFO priority 7 on the reader, solver and emitter"),
+            line.contains("SCHED_FIFO priority 7 on the reader and solver threads"),
             "{line}"
         );
     } else {
@@ -164,6 +172,33 @@ fn refused_fifo_falls_back_to_nice_and_says_so() {
     assert!(line.contains("SCHED_FIFO 7 not permitted"), "{line}");
     assert!(line.contains("CAP_SYS_NICE"), "{line}");
     assert!(line.contains("ulimit -r 7"), "{line}");
+}
+
+/// A lossless run gives the sinks an emitter thread (`SinkThread::Auto`): three threads, each
+/// with the requested scheduling or the same reported fallback.
+#[test]
+fn a_lossless_run_has_three_threads_and_says_so() {
+    let config = Config {
+        lossless: true,
+        ..config(Some(Realtime::fifo(7)), lossless_hook)
+    };
+    let (status, sched) = run(config, &LOSSLESS_TIDS);
+    assert!(status.emitter_thread);
+    assert_eq!(sched.len(), 3);
+    for (outcome, s) in status.threads.iter().zip(&sched) {
+        if let SchedOutcome::Fifo(p) = *outcome {
+            assert_eq!((p, s.policy), (7, SCHED_FIFO), "{s:?}");
+        }
+    }
+    let line = status.to_string();
+    if status.in_effect() {
+        assert!(
+            line.contains("SCHED_FIFO priority 7 on the reader, solver and emitter threads"),
+            "{line}"
+        );
+    } else {
+        assert!(line.contains("instead"), "{line}");
+    }
 }
 
 #[test]

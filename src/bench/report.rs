@@ -18,7 +18,7 @@ pub const STAGES: [(&str, &str, &str); 6] = [
     ("decode", "bridge receive", "parsed"),
     ("solve", "parsed", "solved"),
     ("deform", "solved", "deformed"),
-    ("to emitter", "deformed", "OSC sent"),
+    ("to sinks", "deformed", "OSC sent"),
     ("osc out", "OSC sent", "received"),
 ];
 
@@ -152,6 +152,19 @@ impl PipelineCounts {
     }
 }
 
+/// What a frame waits for between the pipeline's threads, from the pipeline's own stamps.
+#[derive(Debug, Clone, Serialize)]
+pub struct Handoffs {
+    /// Reader → solver: decoded → solver pick-up (the wake-up of the solver thread, or the
+    /// previous solve it waited for).
+    pub to_solver: Percentiles,
+    /// Solver → sinks: solve done → sinks start (the emitter thread's wake-up with
+    /// `--emitter-thread`; next to nothing when the solver thread sends).
+    pub to_sinks: Percentiles,
+    /// Whether the sinks ran on an emitter thread of their own.
+    pub emitter_thread: bool,
+}
+
 /// One latency phase (null relay or bridge).
 #[derive(Debug, Clone, Serialize)]
 pub struct PhaseReport {
@@ -175,6 +188,8 @@ pub struct PhaseReport {
     pub internal: Percentiles,
     /// Per-stage figures (bridge only; empty for the null relay).
     pub stages: Vec<StageReport>,
+    /// The pipeline's hand-offs between threads (bridge only; empty for the null relay).
+    pub handoffs: Handoffs,
     /// The pipeline's accounting.
     pub pipeline: PipelineCounts,
     /// The receiver's counts.
@@ -214,6 +229,9 @@ pub struct ThroughputReport {
     pub scheduling: String,
     /// Whether all three pipeline threads ran under `SCHED_FIFO`.
     pub realtime: bool,
+    /// Whether the sinks ran on an emitter thread of their own (the default in this lossless
+    /// phase, `pipeline::SinkThread`).
+    pub emitter_thread: bool,
     /// CPU per thread.
     pub threads: Vec<ThreadCpu>,
 }
@@ -514,6 +532,17 @@ impl BenchReport {
                 &phase.internal,
                 is_bridge.then(|| phase.internal.ratio_to(&floor.internal)),
             );
+            if is_bridge {
+                let h = &phase.handoffs;
+                let (to_sinks, how) = if h.emitter_thread {
+                    ("hand-off solver→emitter", "emitter thread")
+                } else {
+                    ("hand-off solver→sinks", "sinks on the solver thread")
+                };
+                row(&mut s, "hand-off reader→solver", &h.to_solver, None);
+                row(&mut s, to_sinks, &h.to_sinks, None);
+                let _ = writeln!(s, "  ({how})");
+            }
             for t in &phase.threads {
                 let _ = writeln!(
                     s,
@@ -525,8 +554,13 @@ impl BenchReport {
         if let Some(t) = &self.throughput {
             let _ = writeln!(
                 s,
-                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}",
-                t.source, t.frames_per_second, t.packets_per_second, t.elapsed_s, t.scheduling
+                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}; sinks on {}",
+                t.source,
+                t.frames_per_second,
+                t.packets_per_second,
+                t.elapsed_s,
+                t.scheduling,
+                if t.emitter_thread { "an emitter thread" } else { "the solver thread" }
             );
             for th in &t.threads {
                 let _ = writeln!(

@@ -45,13 +45,15 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use hdrhistogram::Histogram;
+
 use super::cpu::{self, CpuSample};
 use super::load::Load;
 use super::machine::Machine;
 use super::receiver::{Receiver, ReceiverMode};
 use super::relay::relay;
 use super::report::{
-    analyze, BenchReport, BudgetCheck, PhaseReport, PipelineCounts, RunInfo, StageReport,
+    analyze, BenchReport, BudgetCheck, Handoffs, PhaseReport, PipelineCounts, RunInfo, StageReport,
     ThreadCpu, ThroughputReport, Window, STAGES,
 };
 use super::summary::Percentiles;
@@ -61,7 +63,7 @@ use crate::bridge::{Bridge, BridgeConfig, NatNetSource, RawConfig};
 use crate::io::replay::{LoadOptions, Replay, ReplayClock, ReplayLog, ReplayOptions, Speed};
 use crate::pipeline::{
     self, clock, Deadline, PacketKind, PacketSource, Pipeline, Realtime, RealtimeStatus, Received,
-    Role, SourceError, Stats,
+    Role, SinkThread, SourceError,
 };
 use crate::sim::natnet::{ServerConfig, ServerCore, SimConfig, SimHandle, SimServer};
 use crate::wire::natnet::Version;
@@ -106,6 +108,9 @@ pub struct BenchConfig {
     /// A recorded log (pcap/pcapng, e.g. from `facebridge record`) to replay as fast as
     /// possible in the throughput phase instead of the simulator's frames from memory.
     pub throughput_log: Option<PathBuf>,
+    /// Which thread runs the sinks in every phase (`--sinks-on`): by default the solver thread
+    /// in the live phases and an emitter thread in the (lossless) throughput phase.
+    pub sink_thread: SinkThread,
 }
 
 impl BenchConfig {
@@ -133,6 +138,7 @@ impl BenchConfig {
             renderer: None,
             realtime: None,
             throughput_log: None,
+            sink_thread: SinkThread::Auto,
         }
     }
 }
@@ -180,19 +186,26 @@ fn record_tid(role: Role) {
     PIPELINE_TIDS[i].store(cpu::current_tid().unwrap_or(0), Ordering::Release);
 }
 
-/// Waits until every pipeline thread has recorded its id, or until `until`.
-fn await_tids(until: Instant) {
-    while PIPELINE_TIDS.iter().any(|t| t.load(Ordering::Acquire) == 0) && Instant::now() < until {
+/// Waits until the pipeline's threads (reader and solver, and the emitter when `emitter`)
+/// have recorded their ids, or until `until`.
+fn await_tids(emitter: bool, until: Instant) {
+    let n = if emitter { 3 } else { 2 };
+    while PIPELINE_TIDS[..n]
+        .iter()
+        .any(|t| t.load(Ordering::Acquire) == 0)
+        && Instant::now() < until
+    {
         std::thread::sleep(Duration::from_millis(2));
     }
 }
 
-fn pipeline_config(deadline: Deadline, realtime: Option<Realtime>) -> pipeline::Config {
+fn pipeline_config(deadline: Deadline, config: &BenchConfig) -> pipeline::Config {
     pipeline::Config {
         deadline,
         stats_interval: Duration::from_millis(100),
         thread_hook: Some(record_tid),
-        realtime,
+        realtime: config.realtime,
+        sink_thread: config.sink_thread,
         ..pipeline::Config::default()
     }
 }
@@ -283,7 +296,7 @@ pub fn run(
             let (d, s, k) = relay(64, 65_536, socket, rx).map_err(|e| rt("relay")(&e))?;
             let k = k.fan_out(&fillers);
             Pipeline::spawn(
-                pipeline_config(relay_config.deadline, config.realtime),
+                pipeline_config(relay_config.deadline, config),
                 source,
                 d,
                 s,
@@ -312,12 +325,11 @@ pub fn run(
                 osc.push(format!("{r}={mode_name}"));
             }
             let c = bridge_config(&osc)?;
-            let b =
-                Bridge::start_natnet_with(&c, pipeline_config(c.deadline, config.realtime), |s| s)
-                    .map_err(|e| match e.is_config() {
-                        true => BenchError::Config(e.to_string()),
-                        false => rt("bridge")(&e),
-                    })?;
+            let b = Bridge::start_natnet_with(&c, pipeline_config(c.deadline, config), |s| s)
+                .map_err(|e| match e.is_config() {
+                    true => BenchError::Config(e.to_string()),
+                    false => rt("bridge")(&e),
+                })?;
             layout_info = (b.mask.len(), b.fp_names.len());
             Ok(b.pipeline)
         },
@@ -532,11 +544,11 @@ fn thread_report(
         .collect()
 }
 
-fn windowed(after: &Stats, before: &Stats) -> Percentiles {
-    let mut h = after.latency.clone();
-    match h.subtract(&before.latency) {
+fn windowed(after: &Histogram<u64>, before: &Histogram<u64>) -> Percentiles {
+    let mut h = after.clone();
+    match h.subtract(before) {
         Ok(()) => Percentiles::of(&h),
-        Err(_) => Percentiles::of(&after.latency),
+        Err(_) => Percentiles::of(after),
     }
 }
 
@@ -556,6 +568,7 @@ fn phase(
     let start_ns = clock::now_ns();
     let mut pipeline = start(receiver.addr())?;
     let realtime = pipeline.realtime();
+    let emitter_thread = pipeline.has_emitter_thread();
     let t0 = Instant::now();
     wait_while_running(&pipeline, config.warmup);
     let from_ns = clock::now_ns();
@@ -632,7 +645,12 @@ fn phase(
         drops: sent.saturating_sub(a.frames),
         deadline_misses: stats.late,
         end_to_end: Percentiles::of(&a.end_to_end),
-        internal: windowed(&stats1, &stats0),
+        internal: windowed(&stats1.latency, &stats0.latency),
+        handoffs: Handoffs {
+            to_solver: windowed(&stats1.to_solver, &stats0.to_solver),
+            to_sinks: windowed(&stats1.to_sinks, &stats0.to_sinks),
+            emitter_thread,
+        },
         stages,
         pipeline: PipelineCounts::of(&stats),
         receiver: counts,
@@ -778,7 +796,7 @@ fn throughput_phase(
     // source's. No deadline (lossless requires none).
     let pcfg = pipeline::Config {
         lossless: true,
-        ..pipeline_config(Deadline::None, config.realtime)
+        ..pipeline_config(Deadline::None, config)
     };
     for t in &PIPELINE_TIDS {
         t.store(0, Ordering::Release);
@@ -829,13 +847,14 @@ fn throughput_phase(
     // clustering the rigs takes longer than a short phase in a debug build on a busy machine).
     let started = Instant::now();
     let realtime = b.pipeline.realtime();
+    let emitter_thread = b.pipeline.has_emitter_thread();
     // Sample CPU once the threads have recorded their ids (after a tenth of the phase), and
     // again at nine tenths, before the source ends (afterwards the threads, and their /proc
     // entries, are gone).
     std::thread::sleep((duration / 10).saturating_sub(started.elapsed()));
     // On a loaded machine a pipeline thread may not have run (and recorded its id) yet: wait
     // for the ids, bounded, so the CPU rows are not silently missing.
-    await_tids(started + duration / 2);
+    await_tids(emitter_thread, started + duration / 2);
     let ids = threads(&receiver, None);
     let cpu0 = samples(&ids);
     let t0 = clock::now_ns();
@@ -861,6 +880,7 @@ fn throughput_phase(
         pipeline: PipelineCounts::of(&stats),
         scheduling: realtime.summary(),
         realtime: realtime.in_effect(),
+        emitter_thread,
         threads: thread_report(&ids, &cpu0, &cpu1, window_frames, t1.saturating_sub(t0)),
     })
 }

@@ -53,6 +53,11 @@ pub struct BenchArgs {
     #[arg(long, value_name = "PRIO", num_args = 0..=1, require_equals = true,
           default_missing_value = "10")]
     pub realtime: Option<u8>,
+    /// Which thread runs the bridge's sinks: `solver` (right after each solve, one hand-off a
+    /// frame), `emitter` (a thread of their own: reader → solver → emitter), or `auto` (the
+    /// solver in the live phases, an emitter thread in the lossless throughput phase).
+    #[arg(long, value_name = "auto|solver|emitter", default_value = "auto")]
+    pub sinks_on: String,
     /// NatNet bitstream version the simulator streams (3.0 or newer carries the transmit
     /// timestamp the end-to-end figures need).
     #[arg(long, default_value = "3.0")]
@@ -163,6 +168,8 @@ impl BenchArgs {
                 )));
             }
         }
+        let sink_thread = crate::pipeline::SinkThread::parse(&self.sinks_on)
+            .map_err(|e| CliError::usage(format!("--sinks-on: {e}")))?;
         if self.load > 64 {
             return Err(CliError::usage(format!(
                 "--load: expected at most 64 busy threads, got {}",
@@ -188,6 +195,7 @@ impl BenchArgs {
                 renderer: self.osc,
                 realtime,
                 throughput_log: self.throughput_log,
+                sink_thread,
             },
             json: self.json,
             plot: self.plot,

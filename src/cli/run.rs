@@ -179,9 +179,9 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
 
-    /// Run the reader, solver and emitter threads under SCHED_FIFO at PRIO (1-99, default 10)
-    /// when the process may (root, CAP_SYS_NICE or RLIMIT_RTPRIO ≥ PRIO); otherwise say so
-    /// once and run on. [pipeline.realtime]
+    /// Run the pipeline threads (reader, solver; a lossless run's emitter) under SCHED_FIFO at
+    /// PRIO (1-99, default 10) when the process may (root, CAP_SYS_NICE or RLIMIT_RTPRIO ≥
+    /// PRIO); otherwise say so once and run on. [pipeline.realtime]
     #[arg(long, value_name = "PRIO", num_args = 0..=1, require_equals = true,
           default_missing_value = "10")]
     pub realtime: Option<u8>,

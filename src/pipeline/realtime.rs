@@ -15,9 +15,9 @@
 //!
 //! # What
 //!
-//! With [`Realtime`] in [`super::Config::realtime`], each of the reader, solver and emitter
-//! threads puts *itself* under `SCHED_FIFO` at the requested priority first thing after it
-//! starts. When the kernel refuses (`EPERM`: the process is not root, has no `CAP_SYS_NICE` and
+//! With [`Realtime`] in [`super::Config::realtime`], each pipeline thread (reader, solver and,
+//! when the sinks have one, emitter) puts *itself* under `SCHED_FIFO` at the requested priority
+//! first thing after it starts. When the kernel refuses (`EPERM`: the process is not root, has no `CAP_SYS_NICE` and
 //! its `RLIMIT_RTPRIO` is below the priority), the thread falls back to a raised nice value
 //! ([`FALLBACK_NICE`], which needs `CAP_SYS_NICE` or `RLIMIT_NICE` as well) and, if that is
 //! refused too, runs on at normal priority. The run never fails for it: [`RealtimeStatus`]
@@ -152,8 +152,11 @@ impl fmt::Display for SchedOutcome {
 pub struct RealtimeStatus {
     /// The request (`None`: not requested).
     pub requested: Option<u8>,
-    /// Reader, solver, emitter.
+    /// Reader, solver, emitter (without an emitter thread the last is the solver's: the sinks
+    /// run there).
     pub threads: [SchedOutcome; 3],
+    /// Whether the sinks had a thread of their own ([`super::SinkThread`]).
+    pub emitter_thread: bool,
 }
 
 impl RealtimeStatus {
@@ -162,6 +165,7 @@ impl RealtimeStatus {
         RealtimeStatus {
             requested: None,
             threads: [SchedOutcome::NotRequested; 3],
+            emitter_thread: false,
         }
     }
 
@@ -184,10 +188,12 @@ impl RealtimeStatus {
     /// `"normal"`, or the three threads' policies when they differ.
     pub fn summary(&self) -> String {
         let [a, b, c] = self.threads;
-        if a == b && b == c {
+        if a == b && (b == c || !self.emitter_thread) {
             a.to_string()
-        } else {
+        } else if self.emitter_thread {
             format!("reader {a}, solver {b}, emitter {c}")
+        } else {
+            format!("reader {a}, solver {b}")
         }
     }
 }
@@ -199,9 +205,14 @@ impl fmt::Display for RealtimeStatus {
             return f.write_str("real-time scheduling: not requested");
         };
         if self.in_effect() {
+            let threads = if self.emitter_thread {
+                "the reader, solver and emitter threads"
+            } else {
+                "the reader and solver threads (the sinks run on the solver)"
+            };
             return write!(
                 f,
-                "real-time scheduling: SCHED_FIFO priority {prio} on the reader, solver and emitter threads"
+                "real-time scheduling: SCHED_FIFO priority {prio} on {threads}"
             );
         }
         let errno = self.refused_errno().unwrap_or(0);
@@ -361,6 +372,7 @@ mod tests {
         let status = RealtimeStatus {
             requested: Some(20),
             threads: [got; 3],
+            emitter_thread: true,
         };
         assert!(!status.in_effect());
         let text = status.to_string();
@@ -383,6 +395,7 @@ mod tests {
         let status = RealtimeStatus {
             requested: Some(20),
             threads: [SchedOutcome::Fifo(20), got, got],
+            emitter_thread: true,
         };
         assert_eq!(
             status.summary(),

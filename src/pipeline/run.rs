@@ -7,14 +7,13 @@ use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
-use hdrhistogram::Histogram;
 use ringbuf::traits::{Consumer, Observer, Producer, Split};
 use ringbuf::{HeapCons, HeapProd, HeapRb};
 
 use super::clock;
 use super::frame::{MarkerFrame, SolvedFrame};
 use super::realtime::{Realtime, RealtimeStatus, SchedOutcome};
-use super::stats::{new_histogram, Counters, ErrorText, Event, MalformedReason, RateLimit, Stats};
+use super::stats::{Counters, ErrorText, Event, Hists, MalformedReason, RateLimit, Stats};
 use super::traits::{
     Decoded, FrameDecoder, PacketSource, Rejected, Sink, SinkError, Solver, SourceError,
 };
@@ -154,6 +153,10 @@ pub struct Config {
     /// thread applies it to itself before its first frame, falling back without failing when
     /// the process may not ([`super::realtime`]); [`Pipeline::realtime`] says what each got.
     pub realtime: Option<Realtime>,
+    /// Which thread runs the sinks ([`SinkThread`]): by default the solver thread right after
+    /// each solve on the live path (one hand-off per frame), an emitter thread of their own in
+    /// lossless runs (the send of one frame overlaps the solve of the next).
+    pub sink_thread: SinkThread,
     /// A frame number more than this many frames below the newest one taken starts a new stream
     /// epoch (a server that restarted numbering from scratch) instead of counting as stale;
     /// smaller steps back are reordering. The NatNet client's rule, with its default (120).
@@ -193,8 +196,55 @@ impl Default for Config {
             lossless: false,
             clock: ClockMode::Live,
             realtime: None,
+            sink_thread: SinkThread::Auto,
             restart_jump: 120,
             reorder_window: Duration::ZERO,
+        }
+    }
+}
+
+/// Which thread runs the sinks ([`Config::sink_thread`]).
+///
+/// Every sink's `emit` is non-blocking (OSC sends are non-blocking, file sinks copy into a
+/// queue their own writer thread empties, so the disk never blocks), so on the live path a
+/// third thread only adds its wake-up to every frame: `facebridge bench` measured the
+/// solver → emitter hand-off at 16–18 µs p50 and the bridge's end-to-end p50 30–45 µs lower with
+/// the sinks on the solver thread, in points and mesh mode. A lossless run (a replay at
+/// `--speed max`, the bench's throughput phase) is paced by the pipeline itself, and there the
+/// emitter thread overlapping the send of frame N with the solve of N+1 was as fast or faster
+/// (points: 7,519 against 5,318 frames/s; mesh: 2,704 against 2,752). One run each on a shared
+/// 2-core machine; docs/latency.md.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SinkThread {
+    /// The solver thread when live, an emitter thread when [`Config::lossless`].
+    #[default]
+    Auto,
+    /// Always the solver thread, right after each solve (one hand-off per frame).
+    Solver,
+    /// Always an emitter thread behind a second ring (reader → solver → emitter: two
+    /// hand-offs, latest wins between solver and emitter too).
+    Emitter,
+}
+
+impl SinkThread {
+    /// Whether the sinks get a thread of their own in a pipeline that is `lossless` or not.
+    pub fn emitter_thread(self, lossless: bool) -> bool {
+        match self {
+            SinkThread::Auto => lossless,
+            SinkThread::Solver => false,
+            SinkThread::Emitter => true,
+        }
+    }
+
+    /// Parses `auto`, `solver` or `emitter` (a command-line value).
+    pub fn parse(s: &str) -> Result<SinkThread, String> {
+        match s {
+            "auto" => Ok(SinkThread::Auto),
+            "solver" => Ok(SinkThread::Solver),
+            "emitter" => Ok(SinkThread::Emitter),
+            other => Err(format!(
+                "`{other}`: expected auto (the solver thread live, an emitter thread when lossless), solver or emitter"
+            )),
         }
     }
 }
@@ -253,8 +303,6 @@ impl Stopper {
     }
 }
 
-type Hists = (Histogram<u64>, Histogram<u64>);
-
 /// A running pipeline.
 pub struct Pipeline {
     stop: Arc<AtomicBool>,
@@ -266,7 +314,7 @@ pub struct Pipeline {
     started: Instant,
     realtime: RealtimeStatus,
     reader: Option<JoinHandle<()>>,
-    solver: Option<JoinHandle<()>>,
+    solver: Option<JoinHandle<Option<Hists>>>,
     emitter: Option<JoinHandle<Hists>>,
 }
 
@@ -366,31 +414,41 @@ impl Pipeline {
         let (hist_tx, hist_rx) = bounded::<Hists>(2);
         let (hist_return, hist_blank) = bounded::<Hists>(2);
         for _ in 0..2 {
-            let _ = hist_return.try_send((new_histogram(), new_histogram()));
+            let _ = hist_return.try_send(Hists::new());
         }
 
         let spawn_err = |e: std::io::Error| PipelineError::Spawn(e.kind());
 
-        let emitter = {
+        let emit = Emit {
+            counters: counters.clone(),
+            events: event_tx.clone(),
+            limit: RateLimit::new(config.events_per_second),
+            sinks,
+            hist_tx,
+            hist_blank,
+            hists: Hists::new(),
+            clock: config.clock,
+            interval_ns: u64::try_from(config.stats_interval.as_nanos()).unwrap_or(u64::MAX),
+            last_publish_ns: clock::now_ns(),
+            started_ns: clock::now_ns(),
+        };
+        let emitter_thread = config.sink_thread.emitter_thread(config.lossless);
+        let (emitter, inline_emit) = if emitter_thread {
             let ctx = EmitterCtx {
                 flags: flags.clone(),
-                counters: counters.clone(),
-                events: event_tx.clone(),
-                limit: RateLimit::new(config.events_per_second),
                 out_cons,
                 free_prod,
-                sinks,
-                hist_tx,
-                hist_blank,
-                hists: (new_histogram(), new_histogram()),
+                emit,
                 sched: sched_tx.clone(),
                 config: config.clone(),
-                started_ns: clock::now_ns(),
             };
-            thread::Builder::new()
+            let h = thread::Builder::new()
                 .name("facebridge-emitter".into())
                 .spawn(move || ctx.run())
-                .map_err(spawn_err)?
+                .map_err(spawn_err)?;
+            (Some(h), None)
+        } else {
+            (None, Some(emit))
         };
         let solver_handle = {
             let ctx = SolverCtx {
@@ -402,7 +460,8 @@ impl Pipeline {
                 out_prod,
                 free_cons,
                 solver,
-                emitter: emitter.thread().clone(),
+                emitter: emitter.as_ref().map(|e| e.thread().clone()),
+                emit: inline_emit,
                 sched: sched_tx.clone(),
                 config: config.clone(),
             };
@@ -414,7 +473,9 @@ impl Pipeline {
                 Err(e) => {
                     flags.stop.store(true, Ordering::Release);
                     flags.solver_done.store(true, Ordering::Release);
-                    let _ = emitter.join();
+                    if let Some(em) = emitter {
+                        let _ = em.join();
+                    }
                     return Err(spawn_err(e));
                 }
             }
@@ -443,7 +504,9 @@ impl Pipeline {
                     flags.reader_done.store(true, Ordering::Release);
                     solver_handle.thread().unpark();
                     let _ = solver_handle.join();
-                    let _ = emitter.join();
+                    if let Some(em) = emitter {
+                        let _ = em.join();
+                    }
                     return Err(spawn_err(e));
                 }
             }
@@ -453,11 +516,17 @@ impl Pipeline {
         // so the caller can print it once before the first statistics line.
         let mut realtime = RealtimeStatus::not_requested();
         realtime.requested = config_realtime.map(|r| r.priority);
-        for _ in 0..3 {
+        realtime.emitter_thread = emitter_thread;
+        let threads = if emitter.is_some() { 3 } else { 2 };
+        for _ in 0..threads {
             match sched_rx.recv_timeout(Duration::from_secs(2)) {
                 Ok((role, outcome)) => realtime.threads[role.index()] = outcome,
                 Err(_) => break,
             }
+        }
+        if emitter.is_none() {
+            // The sinks run on the solver thread: they have its scheduling.
+            realtime.threads[Role::Emitter.index()] = realtime.threads[Role::Solver.index()];
         }
         Ok(Pipeline {
             stop,
@@ -470,8 +539,13 @@ impl Pipeline {
             realtime,
             reader: Some(reader),
             solver: Some(solver_handle),
-            emitter: Some(emitter),
+            emitter,
         })
+    }
+
+    /// Whether the sinks run on an emitter thread of their own ([`Config::sink_thread`]).
+    pub fn has_emitter_thread(&self) -> bool {
+        self.emitter.is_some()
     }
 
     /// The scheduling each pipeline thread got ([`Config::realtime`]); its `Display` is the
@@ -509,11 +583,11 @@ impl Pipeline {
                 let _ = self.hist_return.try_send(old);
             }
         }
-        let (lat, solve) = match &self.latest {
-            Some((l, s)) => (l.clone(), s.clone()),
-            None => (new_histogram(), new_histogram()),
+        let hists = match &self.latest {
+            Some(h) => h.clone(),
+            None => Hists::new(),
         };
-        self.counters.snapshot(self.elapsed_ns(), lat, solve)
+        self.counters.snapshot(self.elapsed_ns(), hists)
     }
 
     fn elapsed_ns(&self) -> u64 {
@@ -536,33 +610,34 @@ impl Pipeline {
                 result = Err(PipelineError::Panicked(Role::Reader));
             }
         }
+        let mut hists = None;
         if let Some(h) = self.solver.take() {
-            if h.join().is_err() && result.is_ok() {
-                result = Err(PipelineError::Panicked(Role::Solver));
+            match h.join() {
+                Ok(h) => hists = h,
+                Err(_) if result.is_ok() => result = Err(PipelineError::Panicked(Role::Solver)),
+                Err(_) => {}
             }
         }
-        let hists = match self.emitter.take().map(|h| h.join()) {
-            Some(Ok(h)) => h,
-            Some(Err(_)) => {
-                if result.is_ok() {
-                    result = Err(PipelineError::Panicked(Role::Emitter));
-                }
-                (new_histogram(), new_histogram())
+        if let Some(h) = self.emitter.take() {
+            match h.join() {
+                Ok(h) => hists = Some(h),
+                Err(_) if result.is_ok() => result = Err(PipelineError::Panicked(Role::Emitter)),
+                Err(_) => {}
             }
-            None => (new_histogram(), new_histogram()),
-        };
+        }
         result?;
-        Ok(self.counters.snapshot(self.elapsed_ns(), hists.0, hists.1))
+        let hists = hists.unwrap_or_else(Hists::new);
+        Ok(self.counters.snapshot(self.elapsed_ns(), hists))
     }
 }
 
 impl Drop for Pipeline {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Release);
-        for h in [self.reader.take(), self.solver.take()]
-            .into_iter()
-            .flatten()
-        {
+        if let Some(h) = self.reader.take() {
+            let _ = h.join();
+        }
+        if let Some(h) = self.solver.take() {
             let _ = h.join();
         }
         if let Some(h) = self.emitter.take() {
@@ -1100,12 +1175,20 @@ struct SolverCtx<V> {
     out_prod: HeapProd<SolvedFrame>,
     free_cons: HeapCons<SolvedFrame>,
     solver: V,
-    emitter: Thread,
+    /// The emitter thread (`None`: the sinks run here, in `emit`).
+    emitter: Option<Thread>,
+    emit: Option<Emit>,
     sched: Sender<(Role, SchedOutcome)>,
     config: Config,
 }
 
 impl<V: Solver> SolverCtx<V> {
+    fn wake_emitter(&self) {
+        if let Some(t) = &self.emitter {
+            t.unpark();
+        }
+    }
+
     fn deadline_ns(&self) -> u64 {
         match self.config.deadline {
             Deadline::None => u64::MAX,
@@ -1114,7 +1197,7 @@ impl<V: Solver> SolverCtx<V> {
         }
     }
 
-    fn run(mut self) {
+    fn run(mut self) -> Option<Hists> {
         thread_start(&self.config, Role::Solver, &self.sched);
         let mut slot: Option<SolvedFrame> = self.free_cons.try_pop();
         // `pending`: `slot` holds a solved frame the forward ring had no room for yet.
@@ -1130,7 +1213,7 @@ impl<V: Solver> SolverCtx<V> {
                     match self.out_prod.try_push(s) {
                         Ok(()) => {
                             pending = false;
-                            self.emitter.unpark();
+                            self.wake_emitter();
                             slot = self.free_cons.try_pop();
                         }
                         Err(s) => slot = Some(s),
@@ -1144,7 +1227,7 @@ impl<V: Solver> SolverCtx<V> {
                     slot = self.free_cons.try_pop();
                 }
                 if pending || slot.is_none() {
-                    self.emitter.unpark();
+                    self.wake_emitter();
                     back_off(&mut spins);
                     continue;
                 }
@@ -1167,10 +1250,13 @@ impl<V: Solver> SolverCtx<V> {
                     if !pending {
                         break;
                     }
-                    self.emitter.unpark();
+                    self.wake_emitter();
                     back_off(&mut spins);
                 } else {
                     thread::park_timeout(self.config.idle_park);
+                    if let Some(e) = self.emit.as_mut() {
+                        e.idle();
+                    }
                 }
                 continue;
             };
@@ -1257,37 +1343,66 @@ impl<V: Solver> SolverCtx<V> {
                         p => took.min(p.saturating_mul(2)),
                     };
                     predicted_ns = ewma(predicted_ns, sample);
-                    pending = true;
+                    match self.emit.as_mut() {
+                        // Sent where it was solved: no hand-off, the slot stays here.
+                        Some(e) => e.frame(out),
+                        None => pending = true,
+                    }
                 }
             }
         }
         self.flags.solver_done.store(true, Ordering::Release);
-        self.emitter.unpark();
+        self.wake_emitter();
+        self.emit.take().map(Emit::finish)
     }
 }
 
-struct EmitterCtx {
-    flags: Arc<Flags>,
+/// The sinks' side of the pipeline: the sinks, the latency histograms and the periodic
+/// hand-over of histogram copies (control side) and counts (sinks). Runs on the emitter thread
+/// ([`Config::sink_thread`]) or on the solver thread right after each solve.
+struct Emit {
     counters: Arc<Counters>,
     events: Sender<Event>,
     limit: RateLimit,
-    out_cons: HeapCons<SolvedFrame>,
-    free_prod: HeapProd<SolvedFrame>,
     sinks: Vec<Box<dyn Sink + Send>>,
     hist_tx: Sender<Hists>,
     hist_blank: Receiver<Hists>,
     hists: Hists,
-    sched: Sender<(Role, SchedOutcome)>,
-    config: Config,
+    clock: ClockMode,
+    interval_ns: u64,
+    last_publish_ns: u64,
     /// [`clock::now_ns`] at spawn, for [`super::Counts::elapsed_ns`].
     started_ns: u64,
 }
 
-impl EmitterCtx {
-    fn recycle(&mut self, f: SolvedFrame) {
-        // The return ring holds every slot, so this cannot fail; a failure would only shrink the
-        // pool (the solver then counts frames it has no slot for).
-        let _ = self.free_prod.try_push(f);
+impl Emit {
+    /// Stamps `frame` sent, hands it to every sink, counts it and records its latencies.
+    fn frame(&mut self, frame: &mut SolvedFrame) {
+        frame.sent_ns = self.clock.stamp(frame.recv_ns);
+        for (i, sink) in self.sinks.iter_mut().enumerate() {
+            if let Err(error) = sink.emit(frame) {
+                let (events, limit) = (&self.events, &mut self.limit);
+                sink_failed(events, limit, &self.counters, i, frame.frame, error);
+            }
+        }
+        let done = clock::now_ns();
+        Counters::bump(&self.counters.emitted);
+        if self.clock == ClockMode::Live {
+            let h = &mut self.hists;
+            let rec = |hist: &mut hdrhistogram::Histogram<u64>, to: u64, from: u64| {
+                hist.saturating_record(to.saturating_sub(from).max(1));
+            };
+            rec(&mut h.latency, done, frame.recv_ns);
+            rec(&mut h.solve, frame.deformed_ns, frame.solve_start_ns);
+            rec(&mut h.to_solver, frame.solve_start_ns, frame.parsed_ns);
+            rec(&mut h.to_sinks, frame.sent_ns, frame.deformed_ns);
+        }
+        self.publish(done);
+    }
+
+    /// Nothing to send: still publish on time.
+    fn idle(&mut self) {
+        self.publish(clock::now_ns());
     }
 
     /// Hands the counters to every sink ([`Sink::stats`]).
@@ -1305,28 +1420,54 @@ impl EmitterCtx {
     /// Every stats interval: the histogram copy for the control side and, on the live clock,
     /// the counters for the sinks (a fixed-clock replay sends them once, at the end, so its
     /// output does not depend on timing).
-    fn publish(&mut self, now: u64, last: &mut u64, interval_ns: u64) {
-        if now.saturating_sub(*last) < interval_ns {
+    fn publish(&mut self, now: u64) {
+        if now.saturating_sub(self.last_publish_ns) < self.interval_ns {
             return;
         }
-        *last = now;
-        if let Ok((mut l, mut s)) = self.hist_blank.try_recv() {
-            l.reset();
-            s.reset();
-            // Equal bounds: `add` sums counts element-wise, no resize, cannot fail.
-            let _ = l.add(&self.hists.0);
-            let _ = s.add(&self.hists.1);
-            let _ = self.hist_tx.try_send((l, s));
+        self.last_publish_ns = now;
+        if let Ok(mut copy) = self.hist_blank.try_recv() {
+            copy.copy_from(&self.hists);
+            let _ = self.hist_tx.try_send(copy);
         }
-        if self.config.clock == ClockMode::Live {
+        if self.clock == ClockMode::Live {
             self.send_stats();
         }
     }
 
+    /// The final counters to the sinks (every packet settled: the reader and solver are done),
+    /// then each sink's `finish`.
+    fn finish(mut self) -> Hists {
+        self.send_stats();
+        for (i, sink) in self.sinks.iter_mut().enumerate() {
+            if let Err(error) = sink.finish() {
+                let (events, limit) = (&self.events, &mut self.limit);
+                sink_failed(events, limit, &self.counters, i, 0, error);
+            }
+        }
+        self.hists
+    }
+}
+
+/// The emitter thread of [`Config::sink_thread`]: takes the newest solved frame from the
+/// forward ring, runs the sinks on it and returns the slot.
+struct EmitterCtx {
+    flags: Arc<Flags>,
+    out_cons: HeapCons<SolvedFrame>,
+    free_prod: HeapProd<SolvedFrame>,
+    emit: Emit,
+    sched: Sender<(Role, SchedOutcome)>,
+    config: Config,
+}
+
+impl EmitterCtx {
+    fn recycle(&mut self, f: SolvedFrame) {
+        // The return ring holds every slot, so this cannot fail; a failure would only shrink the
+        // pool (the solver then counts frames it has no slot for).
+        let _ = self.free_prod.try_push(f);
+    }
+
     fn run(mut self) -> Hists {
         thread_start(&self.config, Role::Emitter, &self.sched);
-        let interval_ns = u64::try_from(self.config.stats_interval.as_nanos()).unwrap_or(u64::MAX);
-        let mut last_publish = clock::now_ns();
         loop {
             let mut newest: Option<SolvedFrame> = None;
             if self.config.lossless {
@@ -1334,7 +1475,7 @@ impl EmitterCtx {
             } else {
                 while let Some(f) = self.out_cons.try_pop() {
                     if let Some(old) = newest.replace(f) {
-                        Counters::bump(&self.counters.superseded);
+                        Counters::bump(&self.emit.counters.superseded);
                         self.recycle(old);
                     }
                 }
@@ -1344,45 +1485,13 @@ impl EmitterCtx {
                     break;
                 }
                 thread::park_timeout(self.config.idle_park);
-                self.publish(clock::now_ns(), &mut last_publish, interval_ns);
+                self.emit.idle();
                 continue;
             };
-            frame.sent_ns = self.config.clock.stamp(frame.recv_ns);
-            for (i, sink) in self.sinks.iter_mut().enumerate() {
-                if let Err(error) = sink.emit(&frame) {
-                    let (events, limit) = (&self.events, &mut self.limit);
-                    sink_failed(events, limit, &self.counters, i, frame.frame, error);
-                }
-            }
-            let done = clock::now_ns();
-            Counters::bump(&self.counters.emitted);
-            if self.config.clock == ClockMode::Live {
-                let (latency, solve) = &mut self.hists;
-                latency.saturating_record(done.saturating_sub(frame.recv_ns).max(1));
-                solve.saturating_record(
-                    frame
-                        .deformed_ns
-                        .saturating_sub(frame.solve_start_ns)
-                        .max(1),
-                );
-            }
+            self.emit.frame(&mut frame);
             self.recycle(frame);
-            self.publish(done, &mut last_publish, interval_ns);
         }
-        // The final counters: every packet settled (the reader and solver are done).
-        self.send_stats();
-        for (i, sink) in self.sinks.iter_mut().enumerate() {
-            if let Err(error) = sink.finish() {
-                Counters::bump(&self.counters.sink_errors);
-                let ev = Event::SinkFailed {
-                    sink: i,
-                    frame: 0,
-                    error,
-                };
-                report(&self.events, &mut self.limit, &self.counters, ev);
-            }
-        }
-        self.hists
+        self.emit.finish()
     }
 }
 

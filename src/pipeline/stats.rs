@@ -161,17 +161,50 @@ impl Counters {
         }
     }
 
-    /// Reads all counters into a snapshot (histograms are filled in by the caller).
-    pub(crate) fn snapshot(
-        &self,
-        elapsed_ns: u64,
-        latency: Histogram<u64>,
-        solve: Histogram<u64>,
-    ) -> Stats {
+    /// Reads all counters into a snapshot with the given histograms.
+    pub(crate) fn snapshot(&self, elapsed_ns: u64, hists: Hists) -> Stats {
         Stats {
             counts: self.counts(elapsed_ns),
-            latency,
-            solve,
+            latency: hists.latency,
+            solve: hists.solve,
+            to_solver: hists.to_solver,
+            to_sinks: hists.to_sinks,
+        }
+    }
+}
+
+/// The histograms the emitting side records per frame (ns); copied to the control side at a
+/// low rate into recycled sets (no allocation).
+#[derive(Debug, Clone)]
+pub(crate) struct Hists {
+    pub(crate) latency: Histogram<u64>,
+    pub(crate) solve: Histogram<u64>,
+    pub(crate) to_solver: Histogram<u64>,
+    pub(crate) to_sinks: Histogram<u64>,
+}
+
+impl Hists {
+    /// Allocates a set (set-up only).
+    pub(crate) fn new() -> Self {
+        Hists {
+            latency: new_histogram(),
+            solve: new_histogram(),
+            to_solver: new_histogram(),
+            to_sinks: new_histogram(),
+        }
+    }
+
+    /// Makes `self` a copy of `other` without allocating (equal bounds: `add` sums counts
+    /// element-wise, no resize, cannot fail).
+    pub(crate) fn copy_from(&mut self, other: &Hists) {
+        for (to, from) in [
+            (&mut self.latency, &other.latency),
+            (&mut self.solve, &other.solve),
+            (&mut self.to_solver, &other.to_solver),
+            (&mut self.to_sinks, &other.to_sinks),
+        ] {
+            to.reset();
+            let _ = to.add(from);
         }
     }
 }
@@ -246,6 +279,11 @@ pub struct Stats {
     pub latency: Histogram<u64>,
     /// Solver pick-up → solve done, ns.
     pub solve: Histogram<u64>,
+    /// The reader → solver hand-off: decoded → solver pick-up, ns.
+    pub to_solver: Histogram<u64>,
+    /// The solver → sinks hand-off: solve done → sinks start, ns (a wake-up of the emitter
+    /// thread with [`super::Config::sink_thread`], else next to nothing).
+    pub to_sinks: Histogram<u64>,
 }
 
 impl std::ops::Deref for Stats {
@@ -357,7 +395,12 @@ impl fmt::Display for Stats {
         if self.epochs > 0 {
             write!(f, ", stream restarts {}", self.epochs)?;
         }
-        for (name, h) in [("latency", &self.latency), ("solve", &self.solve)] {
+        for (name, h) in [
+            ("latency", &self.latency),
+            ("solve", &self.solve),
+            ("to solver", &self.to_solver),
+            ("to sinks", &self.to_sinks),
+        ] {
             if !h.is_empty() {
                 write!(
                     f,
@@ -541,7 +584,7 @@ mod tests {
         let c = Counters::default();
         Counters::bump(&c.received);
         Counters::bump(&c.emitted);
-        let s = c.snapshot(1, new_histogram(), new_histogram());
+        let s = c.snapshot(1, Hists::new());
         assert_eq!(s.accounted(), s.received);
         let text = s.to_string();
         for word in [
@@ -565,7 +608,7 @@ mod tests {
         }
         Counters::bump(&c.received);
         Counters::bump(&c.malformed);
-        let s = c.snapshot(1, new_histogram(), new_histogram());
+        let s = c.snapshot(1, Hists::new());
         assert_eq!((s.unlabeled, s.malformed, s.in_flight), (3, 1, 0));
         assert_eq!(s.accounted(), s.received);
         let text = s.to_string();
