@@ -56,6 +56,51 @@ fn speed_max_replays_every_frame_to_a_draining_receiver() {
     assert!(!st.latency.is_empty(), "{st}");
 }
 
+/// Every OSC mode keeps its frames at `--speed max` (issue 12: ≥ 95 % emitted in points, mesh
+/// and mesh16). The bridge's count is what is asserted: on loopback the kernel drops datagrams
+/// a receiver has no room for (mesh frames are 41 or 82 datagrams), and the sink counts the
+/// sends its socket refuses; the receiver here (the bench's, reading GSO runs whole) only has to
+/// decode what it got and see whole frames arrive in order.
+#[test]
+fn speed_max_emits_every_frame_in_every_mode() {
+    use facebridge::bench::receiver::{Receiver, ReceiverMode};
+    const N: u64 = 400;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("take.pcapng");
+    sim_take(&log, N);
+    for mode in ["points", "mesh16", "mesh"] {
+        let rx = Receiver::spawn(
+            ReceiverMode::Osc {
+                prefix: "/facebridge".into(),
+                mode: mode.into(),
+            },
+            0,
+            N as usize + 16,
+        )
+        .unwrap();
+        let config = args(&log, format!("{}={mode}", rx.addr()), None);
+        assert!(config.lossless, "{mode}");
+        let s = replay(&config, true, &|| false).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let (records, counts) = rx.stop();
+        let st = &s.stats;
+        assert_eq!(st.accounted(), st.received, "{mode}: {st}");
+        assert_eq!((st.late, st.superseded), (0, 0), "{mode}: {st}");
+        assert!(
+            st.emitted * 100 >= N * 95,
+            "{mode}: emitted {} of {N}: {st}",
+            st.emitted
+        );
+        assert_eq!(counts.malformed, 0, "{mode}: {counts:?}");
+        assert!(counts.frames > 0, "{mode}: nothing arrived: {counts:?}");
+        assert!(counts.frames <= st.emitted, "{mode}: {counts:?} {st}");
+        assert!(
+            records.windows(2).all(|w| w[1].frame > w[0].frame),
+            "{mode}: frames out of order"
+        );
+    }
+}
+
 #[test]
 fn an_explicit_deadline_keeps_the_live_policy() {
     let dir = tempfile::tempdir().unwrap();
