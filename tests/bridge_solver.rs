@@ -254,3 +254,70 @@ fn different_feature_point_names_name_both_files() {
     assert!(msg.contains("missing on the avatar: Chin"), "{msg}");
     assert!(msg.contains("missing on the actor: Chinny"), "{msg}");
 }
+
+/// Without the LBS (`set_deform(false)`: a bridge whose outputs are points only) the solve gives
+/// the same feature points and head pose and leaves the vertices untouched; the bridge turns it
+/// off exactly when no output reads the vertices.
+#[test]
+fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
+    let rig = ict();
+    let mut full = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    let mut lean = BridgeSolver::new(&rig, &rig, SolverOptions::default()).unwrap();
+    assert!(full.deforms());
+    lean.set_deform(false);
+    assert!(!lean.deforms());
+    let (mut a, mut b) = (
+        SolvedFrame::new(full.layout()),
+        SolvedFrame::new(lean.layout()),
+    );
+    b.vertices.fill(Vec3::splat(7.0));
+    let rot = Quat::from_rotation_y(0.2);
+    let t = Vec3::new(0.0, 1.6, 0.1);
+    // An expression: the neutral face with the feature points moved a few millimetres.
+    let moved: Vec<Vec3> = rig
+        .fp_positions()
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| rot * (p + Vec3::new(0.0, 0.001 * (i % 5) as f32, 0.0)) + t)
+        .collect();
+    full.solve_into(&frame_of(&moved, &[]), &mut a).unwrap();
+    lean.solve_into(&frame_of(&moved, &[]), &mut b).unwrap();
+    assert_eq!(a.points, b.points);
+    assert_eq!(a.confidence, b.confidence);
+    assert_eq!(
+        (a.head.translation, a.head.rotation),
+        (b.head.translation, b.head.rotation)
+    );
+    assert!(b.vertices.iter().all(|&v| v == Vec3::splat(7.0)));
+    let neutral = full.avatar_neutral_mesh();
+    let moved_vertices = a
+        .vertices
+        .iter()
+        .zip(full.mask())
+        .filter(|(v, &id)| !close(**v, neutral[id as usize], 1e-5))
+        .count();
+    assert!(
+        moved_vertices > 100,
+        "the full solve deforms: {moved_vertices}"
+    );
+
+    use facebridge::bridge::config::parse_osc;
+    use facebridge::bridge::{FileOutput, RawConfig};
+    let mut c = RawConfig::default().validate().unwrap();
+    c.osc = vec![parse_osc("127.0.0.1:9000=points").unwrap()];
+    assert!(!c.needs_vertices(), "points mode: the renderer skins");
+    c.osc.push(parse_osc("127.0.0.1:9001=fp").unwrap());
+    c.files = vec![FileOutput::Jsonl("f.jsonl".into())];
+    assert!(!c.needs_vertices(), "fp and JSON lines carry no vertices");
+    for mesh in ["mesh", "mesh16"] {
+        let mut m = c.clone();
+        m.osc
+            .push(parse_osc(&format!("127.0.0.1:9002={mesh}")).unwrap());
+        assert!(m.needs_vertices(), "{mesh}");
+    }
+    let mut o = c.clone();
+    o.files.push(FileOutput::Obj("objs".into()));
+    assert!(o.needs_vertices(), "OBJ files");
+    c.always_deform = true;
+    assert!(c.needs_vertices(), "preview's capture");
+}

@@ -232,6 +232,9 @@ pub struct ThroughputReport {
     /// Whether the sinks ran on an emitter thread of their own (the default in this lossless
     /// phase, `pipeline::SinkThread`).
     pub emitter_thread: bool,
+    /// Whether the solver deformed the mask (not in points / fp mode: no output reads the
+    /// vertices, `BridgeConfig::needs_vertices`).
+    pub deform: bool,
     /// CPU per thread.
     pub threads: Vec<ThreadCpu>,
 }
@@ -554,9 +557,10 @@ impl BenchReport {
         if let Some(t) = &self.throughput {
             let _ = writeln!(
                 s,
-                "\nthroughput ({}): {:.0} frames/s through decode+solve+deform+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}; sinks on {}",
+                "\nthroughput ({}): {:.0} frames/s through decode+solve{}+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}; sinks on {}",
                 t.source,
                 t.frames_per_second,
+                if t.deform { "+deform" } else { " (no LBS: points only)" },
                 t.packets_per_second,
                 t.elapsed_s,
                 t.scheduling,

@@ -791,6 +791,7 @@ fn throughput_phase(
         crate::bridge::config::parse_osc(&format!("{}={mode_name}", receiver.addr()))
             .map_err(BenchError::Runtime)?,
     ];
+    let deform = c.needs_vertices();
     // Lossless: back-pressure instead of latest-wins, so every frame the source hands out is
     // decoded, solved, deformed, encoded and sent — the rate is the pipeline's, not the
     // source's. No deadline (lossless requires none).
@@ -881,6 +882,7 @@ fn throughput_phase(
         scheduling: realtime.summary(),
         realtime: realtime.in_effect(),
         emitter_thread,
+        deform,
         threads: thread_report(&ids, &cpu0, &cpu1, window_frames, t1.saturating_sub(t0)),
     })
 }

@@ -266,6 +266,27 @@ pub struct BridgeConfig {
     /// Window of a re-calibration while running (`run.recalibrate_s`; default: `calibrate`,
     /// else 2 s).
     pub recalibrate: Duration,
+    /// Deform the avatar mask even when no sink reads the vertices (set by callers whose
+    /// solver wrapper does: `facebridge preview`). Otherwise a bridge whose outputs are only
+    /// `points` / `fp` OSC destinations and JSON lines skips the LBS ([`Self::needs_vertices`]).
+    pub always_deform: bool,
+}
+
+impl BridgeConfig {
+    /// Whether anything downstream reads the deformed mask vertices: a `mesh` or `mesh16` OSC
+    /// destination, an OBJ file output, or [`Self::always_deform`]. `points` and `fp`
+    /// destinations send the solved feature points (the renderer skins), and the JSON lines
+    /// hold the points and the head pose, so without such an output the solver skips the LBS.
+    pub fn needs_vertices(&self) -> bool {
+        self.always_deform
+            || self.osc.iter().any(|d| {
+                matches!(
+                    d.mode,
+                    crate::wire::osc::OscMode::Mesh | crate::wire::osc::OscMode::Mesh16
+                )
+            })
+            || self.files.iter().any(|f| matches!(f, FileOutput::Obj(_)))
+    }
 }
 
 /// Parses `ADDR:PORT[=MODE][,retime=MS][,retime_max=MS]` (the `--osc` flag and
@@ -777,6 +798,7 @@ impl RawConfig {
             calibrate,
             calibrate_out: r.calibrate_out.clone(),
             recalibrate,
+            always_deform: false,
         })
     }
 }

@@ -161,8 +161,10 @@ pub fn load_rigs(config: &BridgeConfig) -> Result<(ActorRig, Rig), StartError> {
 /// instead of dropping; OSC `sent_unix_ns` from the log's clock).
 fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, StartError> {
     let (actor, avatar) = load_rigs(config)?;
-    let solver =
+    let mut solver =
         BridgeSolver::with_actor(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
+    // Points-only outputs (the renderer skins): no LBS on the frame path.
+    solver.set_deform(config.needs_vertices());
     let (decoder, serial_unmapped) = match &config.serial {
         None => (
             BridgeDecoder::NatNet(NatNetDecoder::for_actor(

@@ -291,6 +291,8 @@ pub struct BridgeSolver {
     /// For [`BridgeSolver::fitter`].
     rbf_options: RbfOptions,
     avatar_file: PathBuf,
+    /// Run the LBS ([`BridgeSolver::set_deform`]); off, `out.vertices` is left untouched.
+    deform: bool,
 }
 
 /// What the actor contributes to a [`BridgeSolver`]: the head stabiliser and the RBF fitted on
@@ -483,6 +485,7 @@ impl BridgeSolver {
             actor,
             rbf_options: opts.rbf,
             avatar_file: avatar.file.clone(),
+            deform: true,
             raw: vec![Vec3::NAN; n],
             stabilized: vec![Vec3::ZERO; n],
             displacements: vec![Vec3::ZERO; n],
@@ -514,6 +517,20 @@ impl BridgeSolver {
     /// The avatar's neutral feature points T0 (actor order).
     pub fn avatar_neutral(&self) -> &[Vec3] {
         &self.avatar_neutral
+    }
+
+    /// Whether each solve deforms the avatar mask (LBS into `out.vertices`; on by default).
+    /// Off, the solve stops at the feature points and the head pose and leaves `out.vertices`
+    /// as they were: for a bridge whose outputs never read the vertices (points-mode OSC,
+    /// where the renderer skins; [`crate::bridge::BridgeConfig::needs_vertices`]). Set-up,
+    /// not per frame.
+    pub fn set_deform(&mut self, on: bool) {
+        self.deform = on;
+    }
+
+    /// See [`BridgeSolver::set_deform`].
+    pub fn deforms(&self) -> bool {
+        self.deform
     }
 
     /// Shared counters (gap filling, held poses).
@@ -652,8 +669,10 @@ impl Solver for BridgeSolver {
             translation: pose.translation,
         };
         out.solved_ns = clock::now_ns();
-        self.lbs
-            .deform_mask_into(&self.displacements, &mut out.vertices)?;
+        if self.deform {
+            self.lbs
+                .deform_mask_into(&self.displacements, &mut out.vertices)?;
+        }
         self.counters.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }

@@ -311,7 +311,10 @@ impl PreviewArgs {
                     channel: self.channel,
                     bridge: self.bridge,
                 };
-                PreviewSource::Log(Box::new(replay.into_config()?))
+                let mut replay = replay.into_config()?;
+                // The capture renders the deformed mask, whatever the outputs.
+                replay.bridge.always_deform = true;
+                PreviewSource::Log(Box::new(replay))
             }
             None => {
                 if spans_take && self.bridge.duration.is_none() {
@@ -320,7 +323,9 @@ impl PreviewArgs {
                         if self.sheet.is_some() { "sheet" } else { "animate" }
                     )));
                 }
-                PreviewSource::Live(Box::new(self.bridge.into_config()?))
+                let mut bridge = self.bridge.into_config()?;
+                bridge.always_deform = true;
+                PreviewSource::Live(Box::new(bridge))
             }
         };
         Ok(PreviewConfig {
