@@ -159,7 +159,7 @@ pub struct Handoffs {
     /// previous solve it waited for).
     pub to_solver: Percentiles,
     /// Solver → sinks: solve done → sinks start (the emitter thread's wake-up with
-    /// `--emitter-thread`; next to nothing when the solver thread sends).
+    /// `--sinks-on emitter`; next to nothing when the solver thread sends).
     pub to_sinks: Percentiles,
     /// Whether the sinks ran on an emitter thread of their own.
     pub emitter_thread: bool,

@@ -679,7 +679,11 @@ mod tests {
             .unwrap();
             assert_eq!(runs.iter().sum::<usize>(), total);
             if vertices == 9_409 && max == 1472 {
-                assert_eq!(runs, [1, 44, 36], "ICT frame: 81 datagrams in 3 runs");
+                assert_eq!(
+                    runs,
+                    [1, 44, 36],
+                    "ICT frame without P/confidence: 81 datagrams in 3 runs (82 with it)"
+                );
                 assert_eq!(p.full_chunk_datagram(), 1468);
             }
         }
