@@ -493,6 +493,7 @@ impl Pipeline {
                 solver: solver_handle.thread().clone(),
                 sched: sched_tx,
                 config,
+                pushed: 0,
             };
             let spawned = thread::Builder::new()
                 .name("facebridge-reader".into())
@@ -880,10 +881,15 @@ struct Held {
     epoch: u64,
     /// When it goes on even if the gap before it stays open.
     until: Instant,
-    /// The gap before it is filled: it goes on as soon as the solver has taken the frames
-    /// before it (pushed together, the solver's latest-wins would supersede the older one).
+    /// The gap before it is filled: it goes on as soon as the frames before it are settled
+    /// (solved and sent, or dropped): pushed together, the solver's and the emitter's
+    /// latest-wins would supersede the older one.
     filled: bool,
 }
+
+/// How long a held frame whose gap was filled waits at most for the frames before it to be
+/// settled (a solver or emitter not scheduled for longer on a loaded machine: it goes on).
+const FILLED_WAIT: Duration = Duration::from_millis(2);
 
 struct ReaderCtx<S, D> {
     flags: Arc<Flags>,
@@ -897,6 +903,8 @@ struct ReaderCtx<S, D> {
     solver: Thread,
     sched: Sender<(Role, SchedOutcome)>,
     config: Config,
+    /// Frames handed on to the ring (or its stage) so far.
+    pushed: u64,
 }
 
 impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
@@ -928,7 +936,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             }
             if held.as_ref().is_some_and(|h| h.filled)
                 && staged.is_none()
-                && self.in_prod.is_empty()
+                && self.settled_downstream() >= self.pushed
             {
                 if let Some(h) = held.take() {
                     self.pass(&mut order, &mut period, &mut staged, h, true);
@@ -1041,8 +1049,14 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                         if order.fills_gap(epoch, frame.frame, h.frame.frame) {
                             // The reordered frame the held one waited for (or one of them).
                             self.pass(&mut order, &mut period, &mut staged, this, false);
+                            let filled = order.is_next(h.frame.frame);
                             held = Some(Held {
-                                filled: order.is_next(h.frame.frame),
+                                filled,
+                                until: if filled {
+                                    h.until.max(now + FILLED_WAIT)
+                                } else {
+                                    h.until
+                                },
                                 ..h
                             });
                             continue;
@@ -1093,6 +1107,15 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
         self.solver.unpark();
     }
 
+    /// Frames the solver and emitter have settled: superseded, late, failed, withheld or
+    /// emitted (with what the reader itself superseded from its stage). Equal to
+    /// [`ReaderCtx::pushed`] when nothing the reader handed on is in flight.
+    fn settled_downstream(&self) -> u64 {
+        let c = &self.counters;
+        let get = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Acquire);
+        get(&c.superseded) + get(&c.late) + get(&c.failed) + get(&c.withheld) + get(&c.emitted)
+    }
+
     /// The frame period from receive times, and the automatic deadline with it.
     fn note_period(&self, period: &mut PeriodWindow, recv_ns: u64) {
         if let Some(period_ns) = period.push(recv_ns) {
@@ -1130,6 +1153,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             }
         }
         frame.parsed_ns = self.config.clock.stamp(frame.recv_ns);
+        self.pushed += 1;
         if !period_noted {
             self.note_period(period, frame.recv_ns);
         }
