@@ -15,7 +15,8 @@
 //! * **counters consistent**: every packet received is in exactly one outcome bucket
 //!   (`accounted == received`), at every sample and at the end, and no more datagrams counted
 //!   malformed than the simulator sent malformed;
-//! * **it recovers**: frames reached the renderer after every server restart. (How many of the
+//! * **it recovers**: frames reached the renderer after every server restart (one in the run's
+//!   last two seconds has no time to: not judged). (How many of the
 //!   frames sent are delivered is reported, not checked: on a loaded machine a debug build
 //!   supersedes many at 360 Hz in mesh mode, which is the latest-wins policy doing its job.)
 //!
@@ -300,6 +301,8 @@ pub fn soak(config: &SoakConfig, progress: &dyn Fn(&str)) -> Result<SoakReport, 
     let mut restarts_seen = 0u64;
     let mut emitted_per_period: Vec<u64> = Vec::new();
     let mut emitted_at_restart = 0u64;
+    // When the last restart period began (s into the run).
+    let mut last_period_from = 0.0f64;
     let mut bad_accounting = 0usize;
     while start.elapsed() < config.duration {
         std::thread::sleep(
@@ -333,6 +336,7 @@ pub fn soak(config: &SoakConfig, progress: &dyn Fn(&str)) -> Result<SoakReport, 
             restarts_seen = disconnects;
             emitted_per_period.push(st.emitted - emitted_at_restart);
             emitted_at_restart = st.emitted;
+            last_period_from = at.as_secs_f64();
         }
         if at >= next_progress {
             next_progress += Duration::from_secs(10);
@@ -398,7 +402,14 @@ pub fn soak(config: &SoakConfig, progress: &dyn Fn(&str)) -> Result<SoakReport, 
             stats.accounted()
         ));
     }
-    if sim_stats.faults.restarts > 0 && emitted_per_period.contains(&0) {
+    // A restart in the run's last two seconds (the restarts fall on multiples of the period, so
+    // one may coincide with the end) leaves the last period no time to deliver: not judged.
+    let judged = if config.duration.as_secs_f64() - last_period_from < 2.0 {
+        &emitted_per_period[..emitted_per_period.len() - 1]
+    } else {
+        &emitted_per_period[..]
+    };
+    if sim_stats.faults.restarts > 0 && judged.contains(&0) {
         failures.push(format!(
             "a restart period delivered no frame: {emitted_per_period:?}"
         ));
