@@ -467,13 +467,7 @@ fn live(config: &CalibrateConfig, globals: Globals) -> Result<ActorRig, CliError
         }
         CalibrateSource::Log { .. } => unreachable!("a log is calibrated by from_log"),
     };
-    let mut bridge = started.map_err(|e| {
-        if e.is_config() {
-            CliError::usage(e.to_string())
-        } else {
-            CliError::runtime(e.to_string())
-        }
-    })?;
+    let mut bridge = started.map_err(CliError::from)?;
     let handle = handle.ok_or_else(|| CliError::runtime("the calibrator did not start"))?;
     if tty {
         for n in (1..=3).rev() {

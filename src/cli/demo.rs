@@ -155,13 +155,7 @@ pub fn run(config: DemoConfig, globals: Globals) -> Result<(), CliError> {
         receiver.local_addr(),
         config.duration.as_secs_f64()
     );
-    let mut bridge = Bridge::start(&bridge_cfg).map_err(|e| {
-        if e.is_config() {
-            CliError::usage(e.to_string())
-        } else {
-            CliError::runtime(e.to_string())
-        }
-    })?;
+    let mut bridge = Bridge::start(&bridge_cfg).map_err(CliError::from)?;
     let rc = receiver.counters();
     let status = || {
         format!(

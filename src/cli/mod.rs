@@ -121,6 +121,18 @@ impl CliError {
     }
 }
 
+/// A bridge that did not start: a usage error when what the user asked for is wrong (files,
+/// rigs, values), a runtime failure otherwise (sockets, devices).
+impl From<crate::bridge::run::StartError> for CliError {
+    fn from(e: crate::bridge::run::StartError) -> Self {
+        if e.is_config() {
+            CliError::usage(e.to_string())
+        } else {
+            CliError::runtime(e.to_string())
+        }
+    }
+}
+
 impl fmt::Display for CliError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

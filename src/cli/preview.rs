@@ -774,13 +774,7 @@ pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, Cl
             } else {
                 Bridge::start_natnet_with(bridge, pipeline, wrap)
             };
-            let b = started.map_err(|e| {
-                if e.is_config() {
-                    CliError::usage(e.to_string())
-                } else {
-                    CliError::runtime(e.to_string())
-                }
-            })?;
+            let b = started.map_err(CliError::from)?;
             install_signal_handler();
             // The span plus time to connect; a single frame waits until it comes or Ctrl-C.
             let limit = bridge.duration.map(|d| d + Duration::from_secs(10));

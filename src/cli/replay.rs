@@ -416,13 +416,7 @@ where
     if let Some(p) = &temp_actor {
         let _ = std::fs::remove_file(p);
     }
-    let mut bridge = started.map_err(|e| {
-        if e.is_config() {
-            CliError::usage(e.to_string())
-        } else {
-            CliError::runtime(e.to_string())
-        }
-    })?;
+    let mut bridge = started.map_err(CliError::from)?;
     let handle = handle.ok_or_else(|| CliError::runtime("the calibrator did not start"))?;
     let mut watch = super::run::CalibrationWatch::default();
     let mut control = || watch.poll(&handle, &requests, &bridge_config, quiet);

@@ -547,13 +547,7 @@ pub fn run_with(
             Bridge::start_natnet_with(&config, pipeline_config(&config), wrap).map(|b| (b, None))
         }
     };
-    let (mut bridge, record_counters) = started.map_err(|e| {
-        if e.is_config() {
-            CliError::usage(e.to_string())
-        } else {
-            CliError::runtime(e.to_string())
-        }
-    })?;
+    let (mut bridge, record_counters) = started.map_err(CliError::from)?;
     let from = match &config.serial {
         Some(s) => format!("serial {} at {} baud", s.device, s.baud),
         None => format!("NatNet {}", config.natnet.server),
