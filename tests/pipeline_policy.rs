@@ -138,23 +138,37 @@ fn full_ring_never_loses_the_newest_frame() {
 /// arrived meanwhile, is solved and sent in time.
 #[test]
 fn frame_slowed_past_its_deadline_is_dropped_and_the_next_goes_out() {
+    // Driven by the solver's progress, not by a paced clock, so a loaded machine cannot make
+    // the frames around the slow one late: frame 10 takes 250 ms against a 100 ms deadline;
+    // frame 11 is sent only once frame 10's solve has finished, so it has the whole deadline.
     let solver = TestSolver::new(
         LAYOUT,
-        Behaviour::SlowOn(vec![10], Duration::from_millis(25)),
+        Behaviour::SlowOn(vec![10], Duration::from_millis(250)),
     );
+    let solved = solver.solved.clone();
     let (sink, emitted) = record_sink();
     let config = Config {
-        deadline: Deadline::Fixed(18_000_000),
+        deadline: Deadline::Fixed(100_000_000),
         ..Config::default()
     };
+    let (tx, rx) = unbounded();
     let p = Pipeline::spawn(
         config,
-        PacedSource::new(20, Duration::from_millis(20)),
+        ChannelSource(rx),
         TestDecoder { markers: 4 },
         solver,
         vec![sink],
     )
     .unwrap();
+    let solved_has = |f: u32| solved.lock().unwrap().contains(&f);
+    for f in 1..=11 {
+        tx.send(packet(f).to_vec()).unwrap();
+        wait_until(&format!("frame {f} solved"), || solved_has(f));
+    }
+    for f in 12..=20 {
+        tx.send(packet(f).to_vec()).unwrap();
+    }
+    drop(tx);
     let s = p.wait().unwrap();
     let emitted = emitted.lock().unwrap().clone();
     assert!(!emitted.contains(&10), "{emitted:?}");
