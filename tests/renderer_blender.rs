@@ -485,3 +485,64 @@ fn the_add_on_zip_installs_receives_through_its_operators_and_bakes_the_take() {
         "the add-on's baked take ends {worst} m off the bridge's frame {frame}"
     );
 }
+
+/// Blender slower than the stream: the add-on's receiver polled `latest_only` (what its timer does
+/// when not recording) only after the whole take has arrived decodes just each face's two newest
+/// frames — the newest shown is the take's last — and counts every other frame as skipped,
+/// instead of working through a backlog seconds deep (seen in Blender's GUI on this 2-core
+/// machine: 69 of 2,137 mesh frames shown in 10 s, 5.1 s behind).
+#[test]
+fn a_live_view_behind_the_stream_shows_the_newest_frame_and_counts_the_rest_skipped() {
+    let Some(b) = blender() else { return };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // Few enough mesh frames for the receiver's socket buffer (4 × 82 datagrams).
+    for (mode, frames) in [("points", 120u64), ("mesh", 4)] {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("take.pcapng");
+        sim_take_with(&log, frames, |c| c.performance.loop_seconds = 4.0);
+        let go = dir.path().join("go");
+        let report = dir.path().join("report.json");
+        let (mut child, port, lines) = start_blender(
+            &b,
+            &root.join("tests/blender/latest_check.py"),
+            &[
+                root.join("renderers/blender").display().to_string(),
+                go.display().to_string(),
+                report.display().to_string(),
+            ],
+            None,
+        );
+        let obj = dir.path().join("obj");
+        let mut replay = start_replay(&log, port, mode, &obj);
+        assert!(wait(&mut replay, Duration::from_secs(60), "replay").success());
+        std::fs::write(&go, b"").unwrap();
+        let status = wait(&mut child, Duration::from_secs(60), "Blender");
+        assert!(
+            status.success(),
+            "Blender failed: {:?}",
+            lines.lock().unwrap()
+        );
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let sent = read_jsonl(&obj.join("frames.jsonl"));
+        let last = *sent.keys().max().unwrap();
+        let shown: Vec<u32> = doc["shown"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_u64().unwrap() as u32)
+            .collect();
+        let stats = &doc["stats"];
+        assert_eq!(doc["mode"], mode);
+        assert_eq!(shown.len(), 2, "{mode}: {doc}");
+        assert_eq!(*shown.last().unwrap(), last, "{mode}: {doc}");
+        assert_eq!(
+            stats["skipped"].as_u64().unwrap() as usize,
+            sent.len() - 2,
+            "{mode}: {} frames sent, {doc}",
+            sent.len()
+        );
+        assert_eq!(stats["incomplete"], 0, "{mode}: {doc}");
+        assert_eq!(stats["no_description"], 0, "{mode}: {doc}");
+    }
+}

@@ -64,7 +64,9 @@ def draw():
 
 
 running_labels = draw()
-assert any(l.startswith("State: receiving, mode: points") for l in running_labels), running_labels
+assert "State: receiving" in running_labels, running_labels
+assert any(l.startswith("Mode points, frame ") for l in running_labels), running_labels
+assert any(l.startswith("Skipped ") for l in running_labels), running_labels
 assert any("Hz, latency" in l for l in running_labels), running_labels
 target = fb.RT.targets[stream.prefix]
 recorded = len(target.take)

@@ -82,7 +82,9 @@ def _tick():
         scene = bpy.context.scene
         s = scene.facebridge
         latest = {}
-        for stream, frame in rx.poll():
+        # Live, the view shows each face's newest frame however slow Blender is (frames passed
+        # over are counted as skipped); while recording every frame is decoded, in order.
+        for stream, frame in rx.poll(latest_only=not s.record):
             t = RT.targets.get(stream.prefix)
             if t is None or not t.bind(stream):
                 continue
@@ -227,8 +229,8 @@ class FACEBRIDGE_PT_panel(bpy.types.Panel):
             lay.label(text=RT.error, icon="ERROR")
         if running:
             rx = RT.receiver
-            lay.label(text="Listening on %s:%d, %d datagrams (%d malformed)"
-                      % (s.host, rx.port, rx.datagrams, rx.malformed))
+            lay.label(text="Listening on port %d" % rx.port)
+            lay.label(text="%d datagrams, %d malformed" % (rx.datagrams, rx.malformed))
         for i, f in enumerate(s.faces):
             box = lay.box()
             row = box.row()
@@ -248,16 +250,19 @@ class FACEBRIDGE_PT_panel(bpy.types.Panel):
                 box.label(text=t.error, icon="ERROR")
             state = "receiving" if stream.last_frame is not None else (
                 "waiting for description" if not stream.described else "waiting for frames")
-            box.label(text="State: %s, mode: %s" % (state, stream.mode or "?"))
+            box.label(text="State: %s" % state)
             last = stream.last_frame
-            box.label(text="Frame %s at %.1f Hz, latency %s" % (
-                last.number if last else "-", stream.rate_hz(),
-                "%.1f ms" % (last.latency_s() * 1e3) if last else "-"))
-            box.label(text="Complete %d, dropped incomplete %d, before description %d, "
-                           "malformed %d" % (st["complete"], st["incomplete"],
-                                             st["no_description"], st["malformed"]))
+            box.label(text="Mode %s, frame %s" % (stream.mode or "?", last.number if last else "-"))
+            box.label(text="%.1f Hz, latency %s" % (
+                stream.rate_hz(), "%.1f ms" % (last.latency_s() * 1e3) if last else "-"))
+            col = box.column(align=True)
+            col.label(text="Complete %d" % st["complete"])
+            col.label(text="Skipped %d (behind)" % st["skipped"])
+            col.label(text="Incomplete %d, malformed %d" % (st["incomplete"], st["malformed"]))
+            col.label(text="Before the description %d" % st["no_description"])
             if t is not None and t.take:
-                box.label(text="Recorded %d frames (baked on Stop)" % len(t.take))
+                box.label(text="Recorded %d frames" % len(t.take))
+                box.label(text="(baked on Stop)")
         row = lay.row(align=True)
         row.operator("facebridge.import_avatar", icon="IMPORT")
         row.operator("facebridge.add_face", icon="ADD", text="")

@@ -55,7 +55,7 @@ class FaceStream:
     def __init__(self, prefix="/facebridge"):
         prefix = "/" + prefix.strip("/") if prefix.strip("/") else ""
         self.prefix = prefix
-        self.stats = dict(complete=0, incomplete=0, no_description=0, malformed=0, stale=0,
+        self.stats = dict(complete=0, incomplete=0, no_description=0, malformed=0, stale=0, skipped=0,
                           descriptions=0)
         self.reset_description()
         self._pending = None
@@ -295,29 +295,88 @@ class Receiver:
                 return s
         return None
 
-    def poll(self, max_datagrams=4096, max_seconds=0.02):
+    def poll(self, max_datagrams=4096, max_seconds=0.02, latest_only=False):
+        """The frames completed since the last call, oldest first.
+
+        By default every datagram is decoded in arrival order, at most `max_datagrams` or
+        `max_seconds` of them a call (the rest stay in the kernel for the next call): nothing
+        is skipped, but a caller slower than the stream falls behind by as much as the socket
+        buffer holds (seconds of mesh frames).
+
+        With `latest_only` the call first reads everything the kernel holds (up to
+        4 × `max_datagrams`, without decoding) and then decodes only each face's two newest
+        frames and any description: a live view that shows the newest frame however slow the
+        caller is. The frames passed over are counted per face as ``skipped``.
+        """
         done = []
         for s in self.streams:
             s.completed = done
         start = time.monotonic()
-        for _ in range(max_datagrams):
+        if not latest_only:
+            for _ in range(max_datagrams):
+                try:
+                    data = self.sock.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                self._decode(data)
+                if time.monotonic() - start > max_seconds:
+                    break
+            return done
+        batch = []
+        for _ in range(4 * max_datagrams):
             try:
-                data = self.sock.recv(65536)
+                batch.append(self.sock.recv(65536))
             except (BlockingIOError, InterruptedError):
                 break
-            self.datagrams += 1
-            now_ns = time.time_ns()
-            try:
-                messages = parse_datagram(data)
-            except OscError:
-                self.malformed += 1
-                continue
-            for address, args in messages:
-                s = self._route(address)
-                if s is None:
-                    self.unrouted += 1
-                else:
-                    s.handle(address, args, now_ns)
-            if time.monotonic() - start > max_seconds:
-                break
+        for data in self._newest(batch):
+            self._decode(data)
         return done
+
+    def _decode(self, data):
+        self.datagrams += 1
+        now_ns = time.time_ns()
+        try:
+            messages = parse_datagram(data)
+        except OscError:
+            self.malformed += 1
+            return
+        for address, args in messages:
+            s = self._route(address)
+            if s is None:
+                self.unrouted += 1
+            else:
+                s.handle(address, args, now_ns)
+
+    def _newest(self, batch):
+        """The datagrams of `batch` worth decoding: per face, from the start of its
+        second-newest frame on, plus every description datagram. Every datagram is one bundle
+        whose messages share their face's prefix, so the first message's address (at byte 20,
+        after `#bundle`, the timetag and the element size) tells the face."""
+        owner = [None] * len(batch)
+        starts = {s.prefix: [] for s in self.streams}
+        for i, data in enumerate(batch):
+            head = data[20:276]
+            for s in self.streams:
+                p = s.prefix.encode() + b"/"
+                if head.startswith(p):
+                    owner[i] = s
+                    if head.startswith(p + b"frame\x00"):
+                        starts[s.prefix].append(i)
+                    break
+        keep_from = {}
+        for s in self.streams:
+            st = starts[s.prefix]
+            if len(st) > 2:
+                keep_from[s.prefix] = st[-2]
+                s.stats["skipped"] += len(st) - 2
+                if s._pending is not None:  # its remaining chunks are among those passed over
+                    s._pending = None
+                    s.stats["skipped"] += 1
+        out = []
+        for i, data in enumerate(batch):
+            s = owner[i]
+            if s is None or i >= keep_from.get(s.prefix, 0) or b"/desc" in data[20:276]:
+                out.append(data)
+            else:
+                self.datagrams += 1  # read, not decoded
+        return out
