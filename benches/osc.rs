@@ -54,6 +54,8 @@ fn bench(c: &mut Criterion) {
         (OscMode::Mesh, 1_000),
         (OscMode::Mesh, 10_000),
         (OscMode::Mesh, 26_719),
+        (OscMode::Mesh, 9_409),
+        (OscMode::Mesh16, 9_409),
     ] {
         let vertices: Vec<Vec3> = (0..n).map(|i| Vec3::new(i as f32, 1.0, 2.0)).collect();
         for max in [1472usize, 4000] {
@@ -63,6 +65,11 @@ fn bench(c: &mut Criterion) {
                 ..PackerConfig::default()
             };
             let mut packer = FramePacker::new(cfg, &names).unwrap();
+            if mode == OscMode::Mesh16 {
+                // Rest at a small offset of each vertex, so the offsets are a few steps.
+                let rest: Vec<Vec3> = vertices.iter().map(|v| *v - Vec3::splat(1e-4)).collect();
+                packer.set_rest(&rest, Some(4.4e-6)).unwrap();
+            }
             let f = frame(&points, &vertices);
             g.throughput(Throughput::Elements(n.max(1) as u64));
             g.bench_with_input(BenchmarkId::new(format!("{mode}/{max}"), n), &f, |b, f| {

@@ -263,11 +263,15 @@ pub fn encode_message(buf: &mut [u8], addr: &str, args: &[Arg<'_>]) -> Result<us
             }
             Arg::Vec3Blob(p) => {
                 o.bytes(&((p.len() * 12) as u32).to_be_bytes());
-                for v in p {
-                    o.bytes(&v.x.to_le_bytes());
-                    o.bytes(&v.y.to_le_bytes());
-                    o.bytes(&v.z.to_le_bytes());
+                // One bounds check for the blob, then 12 bytes a point (a mesh frame's bulk).
+                let blob = &mut o.buf[o.pos..o.pos + 12 * p.len()];
+                for (b, v) in blob.chunks_exact_mut(12).zip(p) {
+                    let (x, y, z) = (v.x.to_le_bytes(), v.y.to_le_bytes(), v.z.to_le_bytes());
+                    b[0..4].copy_from_slice(&x);
+                    b[4..8].copy_from_slice(&y);
+                    b[8..12].copy_from_slice(&z);
                 }
+                o.pos += 12 * p.len();
             }
             Arg::U32Blob(v) => {
                 o.bytes(&((v.len() * 4) as u32).to_be_bytes());
@@ -1242,22 +1246,45 @@ impl Quantizer {
 
     /// Writes the offsets of `vertices` (same length as the rest) into `out` (6 bytes each: x, y,
     /// z as LE i16) and returns how many coordinates were clamped or not finite.
+    ///
+    /// Four vertices at a time as 12 independent coordinates (the offset is per coordinate, so
+    /// the x/y/z layout does not matter), each [`quantize`]d without a branch or a libm call:
+    /// `f32::round` is a call to `roundf` on the x86-64 baseline (no SSE4.1), and a
+    /// saturating `as i32` is a compare-and-select per value; together they made this loop 6×
+    /// the cost of encoding the same vertices as f32 (`cargo bench --bench osc -- mesh16`).
     pub fn quantize_into(&self, vertices: &[Vec3], out: &mut [u8]) -> u32 {
-        let max = f32::from(MESH16_MAX);
+        let n = vertices.len().min(self.rest.len()).min(out.len() / 6);
+        let (vertices, rest, out) = (&vertices[..n], &self.rest[..n], &mut out[..6 * n]);
         let mut saturated = 0u32;
-        for ((v, r), o) in vertices.iter().zip(&self.rest).zip(out.chunks_exact_mut(6)) {
+        let blocks = vertices
+            .chunks_exact(4)
+            .zip(rest.chunks_exact(4))
+            .zip(out.chunks_exact_mut(24));
+        for ((v, r), o) in blocks {
+            let mut d = [0f32; 12];
+            for j in 0..4 {
+                let (v, r) = (v[j].to_array(), r[j].to_array());
+                for c in 0..3 {
+                    d[3 * j + c] = (v[c] - r[c]) * self.inv;
+                }
+            }
+            for (c, o) in d.into_iter().zip(o.chunks_exact_mut(2)) {
+                let (q, s) = quantize(c);
+                saturated += u32::from(s);
+                o.copy_from_slice(&q.to_le_bytes());
+            }
+        }
+        let done = n - n % 4;
+        for ((v, r), o) in vertices[done..]
+            .iter()
+            .zip(&rest[done..])
+            .zip(out[6 * done..].chunks_exact_mut(6))
+        {
             let d = (*v - *r) * self.inv;
-            for (c, b) in d.to_array().into_iter().zip(o.chunks_exact_mut(2)) {
-                let q = if c.is_nan() {
-                    saturated += 1;
-                    0.0
-                } else if c.abs() > max {
-                    saturated += 1;
-                    c.clamp(-max, max)
-                } else {
-                    c.round()
-                };
-                b.copy_from_slice(&(q as i16).to_le_bytes());
+            for (c, o) in d.to_array().into_iter().zip(o.chunks_exact_mut(2)) {
+                let (q, s) = quantize(c);
+                saturated += u32::from(s);
+                o.copy_from_slice(&q.to_le_bytes());
             }
         }
         saturated
@@ -1289,6 +1316,27 @@ impl Quantizer {
         }
         Some(count)
     }
+}
+
+/// One coordinate's offset in steps, `c`, as `mesh16` sends it, and whether it had to be
+/// clamped or was not finite: `clamp(round(c), −32767, 32767)` with halves rounded away from
+/// zero (as `f32::round`), NaN as 0 — without a branch, a libm call or a float → int
+/// conversion, so the loop over a frame vectorises. After the clamp `|c| ≤ 32767 < 2²²`, so
+/// adding 1.5 · 2²³ rounds `c` to the nearest integer (ties to even) in the float's low
+/// mantissa bits, exactly; the remainder `c − n` (also exact) is ±½ only on a tie, which is then
+/// moved away from zero.
+#[inline(always)]
+pub fn quantize(c: f32) -> (i16, bool) {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
+    let max = f32::from(MESH16_MAX);
+    let saturated = !(c.abs() <= max);
+    let c = if c.is_nan() { 0.0 } else { c.clamp(-max, max) };
+    let m = c + MAGIC;
+    let n = m - MAGIC;
+    let r = c - n;
+    let q = (m.to_bits() as i32 - MAGIC.to_bits() as i32) + i32::from((r == 0.5) & (c > 0.0))
+        - i32::from((r == -0.5) & (c < 0.0));
+    (q as i16, saturated)
 }
 
 /// A `mesh16` coordinate triple decoded: `rest + q · step`.
@@ -1418,5 +1466,69 @@ mod tests {
         let err = FramePacker::new(small, &["a"]).unwrap_err();
         assert!(err.to_string().contains("`max_datagram` is 64"), "{err}");
         assert_eq!(sanitize_name("lip upper/L"), "lip_upper_L");
+    }
+
+    /// The branch-free rounding is `clamp(f32::round(c))` for every input, halves, the edges of
+    /// the range, infinities and NaN included.
+    #[test]
+    fn quantize_is_round_and_clamp() {
+        let reference = |c: f32| -> (i16, bool) {
+            let max = f32::from(MESH16_MAX);
+            if c.is_nan() {
+                (0, true)
+            } else if c.abs() > max {
+                (c.clamp(-max, max) as i16, true)
+            } else {
+                (c.round() as i16, false)
+            }
+        };
+        let mut special = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            0.49999997,
+            -0.49999997,
+            0.50000006,
+            1.5,
+            -1.5,
+            2.5,
+            -2.5,
+            32766.5,
+            -32766.5,
+            32767.0,
+            -32767.0,
+            32767.5,
+            -32767.5,
+            32768.0,
+            -32768.0,
+            1e9,
+            -1e9,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+        ];
+        // Every half-integer and its two neighbouring floats over the whole range, plus a sweep.
+        for k in -32769i32..=32769 {
+            let h = k as f32 + 0.5;
+            special.extend([
+                h,
+                f32::from_bits(h.to_bits() + 1),
+                f32::from_bits(h.to_bits() - 1),
+            ]);
+        }
+        let mut x = 0x1234_5678u32;
+        for _ in 0..200_000 {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            special.push((x as f32 / u32::MAX as f32 - 0.5) * 70_000.0);
+        }
+        for c in special {
+            assert_eq!(quantize(c), reference(c), "{c:e} ({:#x})", c.to_bits());
+        }
     }
 }
