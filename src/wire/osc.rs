@@ -1329,7 +1329,7 @@ impl Quantizer {
 pub fn quantize(c: f32) -> (i16, bool) {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
     let max = f32::from(MESH16_MAX);
-    let saturated = !(c.abs() <= max);
+    let saturated = c.is_nan() | (c.abs() > max);
     let c = if c.is_nan() { 0.0 } else { c.clamp(-max, max) };
     let m = c + MAGIC;
     let n = m - MAGIC;
