@@ -1,6 +1,8 @@
 //! `facebridge run` configuration errors: exit code 2 and a message naming the file or flag, the
 //! key and what was expected.
 
+mod common;
+
 use std::process::Command;
 
 fn facebridge(args: &[&str]) -> (i32, String) {
@@ -58,6 +60,63 @@ fn a_missing_rig_file_is_a_config_error() {
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("/nonexistent/rig.toml"), "{err}");
+    assert!(err.contains("no such file"), "{err}");
+}
+
+/// `--actor`/`--avatar` take a shipped rig's name like `demo`, `export` and `bench` do, and a
+/// word that is neither a shipped rig nor a .toml file is a usage error saying what was expected.
+#[test]
+fn rig_flags_take_shipped_names_and_say_what_else_they_expect() {
+    for cmd in [&["run"][..], &["replay", "take.pcapng"][..]] {
+        let mut args = cmd.to_vec();
+        args.extend(["--avatar", "cube"]);
+        let (code, err) = facebridge(&args);
+        assert_eq!(code, 2, "{cmd:?}: {err}");
+        assert!(
+            err.contains(
+                "--avatar: expected a shipped rig name (ict, mediapipe, lee_perry_smith) or a \
+                 rig file ending in .toml, got \"cube\""
+            ),
+            "{cmd:?}: {err}"
+        );
+    }
+    let (code, err) = facebridge(&["bench", "--actor", "ict.tom"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--actor: expected a shipped rig name"),
+        "{err}"
+    );
+
+    // Shipped names on the command line and in a config file's [rigs]: the replay runs.
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("take.pcapng");
+    common::sim_log::sim_take(&log, 20);
+    let cfg = dir.path().join("bridge.toml");
+    std::fs::write(
+        &cfg,
+        "[rigs]\nactor = \"ict\"\navatar = \"lee_perry_smith\"\n",
+    )
+    .unwrap();
+    for extra in [
+        &["--actor", "ict", "--avatar", "mediapipe"][..],
+        &["--config", cfg.to_str().unwrap()][..],
+    ] {
+        let jsonl = dir.path().join("frames.jsonl");
+        let out = format!("jsonl:{}", jsonl.display());
+        let mut args = vec![
+            "replay",
+            log.to_str().unwrap(),
+            "--speed",
+            "max",
+            "--out",
+            &out,
+        ];
+        args.extend_from_slice(extra);
+        let (code, err) = facebridge(&args);
+        assert_eq!(code, 0, "{args:?}: {err}");
+        let frames = std::fs::read_to_string(&jsonl).unwrap().lines().count();
+        assert!(frames > 10, "{args:?}: {frames} frames");
+    }
 }
 
 #[test]

@@ -391,6 +391,26 @@ pub fn shipped_rig(name: &str) -> PathBuf {
         .join(format!("{name}.toml"))
 }
 
+/// The names [`rig_ref`] resolves to shipped rigs.
+pub const SHIPPED_RIGS: [&str; 3] = ["ict", "mediapipe", "lee_perry_smith"];
+
+/// A rig as a user names it (a flag or a `[rigs]` value): a path when it ends in `.toml` or
+/// has a folder part, else one of the [`SHIPPED_RIGS`]; otherwise an error saying what was
+/// expected.
+pub fn rig_ref(value: &str) -> Result<PathBuf, String> {
+    let p = Path::new(value);
+    if value.ends_with(".toml") || p.components().count() > 1 {
+        return Ok(p.to_path_buf());
+    }
+    if SHIPPED_RIGS.contains(&value) {
+        return Ok(shipped_rig(value));
+    }
+    Err(format!(
+        "expected a shipped rig name ({}) or a rig file ending in .toml, got {value:?}",
+        SHIPPED_RIGS.join(", ")
+    ))
+}
+
 impl RawConfig {
     /// Reads and parses a TOML config file (unknown keys are errors).
     pub fn load(path: &Path) -> Result<RawConfig, ConfigError> {
@@ -410,9 +430,14 @@ impl RawConfig {
                 }
             }
         };
-        fix(&mut raw.rigs.actor);
+        // A shipped rig may be named (`avatar = "mediapipe"`); other rig values are paths.
+        let fix_rig = |p: &mut Option<PathBuf>| match p.as_deref().and_then(Path::to_str) {
+            Some(name) if SHIPPED_RIGS.contains(&name) => *p = Some(shipped_rig(name)),
+            _ => fix(p),
+        };
+        fix_rig(&mut raw.rigs.actor);
         fix(&mut raw.serial.ids);
-        fix(&mut raw.rigs.avatar);
+        fix_rig(&mut raw.rigs.avatar);
         fix(&mut raw.run.calibrate_out);
         if let Some(files) = raw.output.files.as_mut() {
             for f in files.iter_mut() {

@@ -111,23 +111,6 @@ fn seconds(flag: &str, v: f64, allow_zero: bool) -> Result<Duration, CliError> {
     }
 }
 
-fn rig_path(flag: &str, s: &str) -> Result<PathBuf, CliError> {
-    let p = Path::new(s);
-    let path = if p.extension().is_some() || s.contains('/') {
-        p.to_path_buf()
-    } else {
-        crate::bridge::config::shipped_rig(s)
-    };
-    if path.is_file() {
-        Ok(path)
-    } else {
-        Err(CliError::usage(format!(
-            "--{flag}: expected a shipped rig name (ict, mediapipe, lee_perry_smith) or a rig TOML file, got {s:?} ({} does not exist)",
-            path.display()
-        )))
-    }
-}
-
 impl BenchArgs {
     /// Flags → validated configuration.
     pub fn into_config(self) -> Result<Config, CliError> {
@@ -181,8 +164,8 @@ impl BenchArgs {
                 duration,
                 warmup,
                 rate_hz: self.rate,
-                actor: rig_path("actor", &self.actor)?,
-                avatar: rig_path("rig", &self.rig)?,
+                actor: super::rig_flag("--actor", &self.actor)?,
+                avatar: super::rig_flag("--rig", &self.rig)?,
                 mode,
                 load: self.load,
                 throughput: (!throughput.is_zero()).then_some(throughput),

@@ -192,19 +192,12 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
-/// Resolves a rig flag (`--avatar`, …): a `.toml` path as given, else the name of a shipped rig
-/// (ict, mediapipe, lee_perry_smith); a usage error naming the flag otherwise.
+/// Resolves a rig flag (`--avatar`, …): a path as given when it ends in `.toml` or names a
+/// folder, else the name of a shipped rig (ict, mediapipe, lee_perry_smith); a usage error naming
+/// the flag otherwise. (Whether a given path can be read is the rig loader's error, which names
+/// the file.)
 pub(crate) fn rig_flag(flag: &str, value: &str) -> Result<std::path::PathBuf, CliError> {
-    if value.ends_with(".toml") {
-        return Ok(std::path::PathBuf::from(value));
-    }
-    let p = crate::bridge::config::shipped_rig(value);
-    if !p.exists() {
-        return Err(CliError::usage(format!(
-            "{flag}: no shipped rig {value:?} (ict, mediapipe, lee_perry_smith) and not a .toml file"
-        )));
-    }
-    Ok(p)
+    crate::bridge::config::rig_ref(value).map_err(|e| CliError::usage(format!("{flag}: {e}")))
 }
 
 /// Parses a `--natnet-version X.Y` flag: `None` when absent, a usage error naming the flag when the

@@ -97,13 +97,16 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE", conflicts_with_all = NATNET_FLAGS)]
     pub serial_ids: Option<PathBuf>,
 
-    /// Actor rig file: the performer's marker labels and neutral face. [rigs.actor]
-    #[arg(long, value_name = "FILE")]
-    pub actor: Option<PathBuf>,
+    /// Actor rig: the performer's marker labels and neutral face — a shipped rig name (ict,
+    /// mediapipe, lee_perry_smith) or a rig file (.toml, e.g. one `facebridge calibrate` wrote).
+    /// [rigs.actor]
+    #[arg(long, value_name = "RIG")]
+    pub actor: Option<String>,
 
-    /// Avatar rig file: the face that is driven. [rigs.avatar]
-    #[arg(long, value_name = "FILE")]
-    pub avatar: Option<PathBuf>,
+    /// Avatar rig: the face that is driven — a shipped rig name (ict, mediapipe,
+    /// lee_perry_smith) or a rig file (.toml). [rigs.avatar]
+    #[arg(long, value_name = "RIG")]
+    pub avatar: Option<String>,
 
     /// Clustering variant: paper, geodesic or geodesic_regions. [solver.cluster]
     #[arg(long, value_name = "VARIANT")]
@@ -231,8 +234,12 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
     set(&mut n.data_port, a.data_port);
     set(&mut n.version, a.natnet_version);
     set(&mut n.marker_set, a.marker_set);
-    set(&mut raw.rigs.actor, a.actor);
-    set(&mut raw.rigs.avatar, a.avatar);
+    if let Some(r) = a.actor {
+        raw.rigs.actor = Some(super::rig_flag("--actor", &r)?);
+    }
+    if let Some(r) = a.avatar {
+        raw.rigs.avatar = Some(super::rig_flag("--avatar", &r)?);
+    }
     set(&mut raw.solver.cluster, a.cluster);
     set(&mut raw.solver.rbf, a.rbf);
     set(&mut raw.solver.regularization, a.regularization);

@@ -64,7 +64,13 @@ pub enum RigErrorKind {
 impl fmt::Display for RigErrorKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            RigErrorKind::Io(k) => write!(f, "cannot read the rig file ({k})"),
+            RigErrorKind::Io(k) => match k {
+                std::io::ErrorKind::NotFound => write!(f, "cannot read the rig file: no such file"),
+                std::io::ErrorKind::PermissionDenied => {
+                    write!(f, "cannot read the rig file: permission denied")
+                }
+                k => write!(f, "cannot read the rig file ({k})"),
+            },
             RigErrorKind::Toml(m) => write!(f, "{}", m.trim_end()),
             RigErrorKind::Mesh(e) => write!(f, "cannot load the mesh: {e}"),
             RigErrorKind::VertexOutOfRange { index, count } => write!(
