@@ -233,6 +233,7 @@ pub fn standard_methods() -> Vec<Method> {
                         falloff,
                         reach: RegionReach::UNIFORM,
                         shepard_power: 2.0,
+                        smoothing: 0.0,
                     },
                     rbf,
                     stabilize: None,

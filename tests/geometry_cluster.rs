@@ -81,6 +81,7 @@ fn lower_lip_motion(mesh: &Mesh, variant: ClusterVariant, falloff: Falloff) -> f
             falloff,
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
+            smoothing: 0.0,
         },
     )
     .unwrap();
@@ -167,6 +168,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                         falloff,
                         reach: RegionReach::UNIFORM,
                         shepard_power: 2.0,
+                        smoothing: 0.0,
                     },
                 )
                 .unwrap();
@@ -252,6 +254,7 @@ fn compact_falloff_leaves_far_vertices_still() {
             falloff: Falloff::Compact { radius_scale: 1.5 },
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
+            smoothing: 0.0,
         },
     )
     .unwrap();
@@ -280,6 +283,7 @@ fn bad_inputs_name_what_is_wrong() {
                 falloff: Falloff::Partition,
                 reach: RegionReach::UNIFORM,
                 shepard_power: 2.0,
+                smoothing: 0.0,
             },
         )
     };

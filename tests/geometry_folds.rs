@@ -213,11 +213,13 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             );
         }
         eprintln!("{name}: {inside} folded triangles inside the mask over all frames, before {inside_before}");
-        // Not yet zero (docs/quality.md, "Folds and seams"): MediaPipe's coarse lower lip-chin
-        // strip (8.5 mm tall) folds 2 triangles at jaw-open (31 before); Lee Perry-Smith, a
-        // closed-mouth scan whose mask ends 1 cm under the chin, folds 167 over all frames, at
-        // the lip crease and under the chin (324 before). These bounds stop a regression.
-        let allowed = if name == "mediapipe" { 2 } else { 167 };
+        // The weight field is smoothed over 16 mm (ClusterOptions::SMOOTHING, docs/method.md §3):
+        // MediaPipe folds nothing (2 before the smoothing: its coarse lower lip–chin strip, 8.5 mm
+        // tall, at jaw-open; 31 with the session-2 default); Lee Perry-Smith folds 7 over all
+        // frames (167 before, 324 with the session-2 default), at jaw-open: its lower lip drops
+        // 57 mm (the RBF maps ICT's 35 mm into its longer lower face) where its chin drops 37, and
+        // its mask ends 1 cm under the chin. These bounds stop a regression.
+        let allowed = if name == "mediapipe" { 0 } else { 7 };
         assert!(inside <= allowed, "{name}: {inside} folded triangles");
         assert!(
             inside < inside_before,
@@ -278,20 +280,20 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
     }
     eprintln!("{over:?}");
     // Not yet at the truth everywhere (docs/quality.md): the smiles stretch a rim edge up to
-    // 0.28 beyond the truth's strain, the brows an edge of the outer outline (which no skirt
-    // extends) by 0.1–0.2; jaw-open is within the truth (1.0 vs 1.18). These bounds stop a
-    // regression.
+    // 0.29 beyond the truth's strain and smirk + brow 0.36 (0.28 before the default smoothed its
+    // weights), the brows an edge of the outer outline (which no skirt extends) by 0.1–0.2;
+    // jaw-open is within the truth (0.78 vs 1.18). These bounds stop a regression.
     for (name, a, b) in &over {
-        assert!(*a <= 0.3, "{name}: rim edges {a} over the truth");
+        assert!(*a <= 0.37, "{name}: rim edges {a} over the truth");
         assert!(*b <= 0.3, "{name}: skirt border {b} over the truth");
     }
     // Not fixed: the skirt folds triangles inside the mouth socket where the part that follows
     // the upper lip meets the part that follows the lower lip (each socket vertex copies its
-    // nearest rim vertex's weights): 398 at jaw-open, 524 at jaw-open + smile (without the skirt
-    // 72 and 100, all on the torn rim). Invisible from the front, but counted; this bound stops
+    // nearest rim vertex's weights): 400 at jaw-open, 528 at jaw-open + smile (without the skirt
+    // 72 and 110, all on the torn rim). Invisible from the front, but counted; this bound stops
     // a regression (docs/quality.md).
     assert!(
-        worst_flips <= 524,
+        worst_flips <= 528,
         "{worst_flips} folded triangles with the skirt"
     );
     // Without the skirt the rims tear from the sockets.

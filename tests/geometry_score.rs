@@ -32,6 +32,7 @@ fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions) -> Method
             falloff: Falloff::Compact { radius_scale },
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
+            smoothing: 0.0,
         },
         rbf,
         stabilize: None,
@@ -293,6 +294,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         falloff: Falloff::Partition,
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
+        smoothing: 0.0,
     });
     assert!(euclid > 1e-3, "Euclidean clusters glue the lips: {euclid}");
     // Under the paper's partition of unity too, geodesic + regions keep the lower lip still.
@@ -302,6 +304,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         falloff: Falloff::Partition,
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
+        smoothing: 0.0,
     });
     assert_eq!(regions_partition, 0.0);
 }

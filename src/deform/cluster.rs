@@ -193,6 +193,11 @@ pub struct ClusterOptions {
     /// `Partition`): 2 is classic Shepard; lower spreads a marker's share more evenly between its
     /// neighbours, which keeps steep weight changes (folds) out of the mouth corners.
     pub shepard_power: f32,
+    /// Radius (metres, geodesic over the mask) of the smoothing of the weight field after the
+    /// falloff ([`smooth_weights`]); 0 = none. A weight that changes faster than the skin can
+    /// stretch folds it over where neighbouring markers move by different amounts (docs/method.md
+    /// §3, "Smoothing").
+    pub smoothing: f32,
 }
 
 impl ClusterOptions {
@@ -204,12 +209,18 @@ impl ClusterOptions {
         falloff: Falloff::Compact { radius_scale: 2.0 },
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
+        smoothing: 0.0,
     };
+
+    /// The default smoothing radius (metres): see [`ClusterOptions::default`].
+    pub const SMOOTHING: f32 = 0.016;
 }
 
 impl Default for ClusterOptions {
     /// Geodesic + regions, compact ×1.5 of the feature-point spacing with the lips' support ×2.5
-    /// and the chin's ×4 ([`RegionReach::default`]), k = 4. Chosen on held-out expressions
+    /// and the chin's ×4 ([`RegionReach::default`]), k = 4, the weight field smoothed over 16 mm
+    /// ([`ClusterOptions::SMOOTHING`]: no triangle folds on MediaPipe, 167 → 7 on Lee Perry-Smith,
+    /// docs/quality.md). Chosen on held-out expressions
     /// (docs/quality.md): the lips part at jaw-open, the chin's motion fades down the neck instead
     /// of folding the skin under it, and a blink's lid motion stays below the brow.
     fn default() -> Self {
@@ -219,6 +230,7 @@ impl Default for ClusterOptions {
             falloff: Falloff::Compact { radius_scale: 1.5 },
             reach: RegionReach::default(),
             shepard_power: 1.5,
+            smoothing: ClusterOptions::SMOOTHING,
         }
     }
 }
@@ -231,7 +243,7 @@ pub enum ClusterError {
     /// `k` is 0 or larger than the number of feature points.
     BadK { k: usize, feature_points: usize },
     /// The compact radius scale or a region's reach is not a positive finite number, or the
-    /// Shepard power is negative or not finite.
+    /// Shepard power or the smoothing radius is negative or not finite.
     BadRadiusScale,
     /// Feature point `fp` names vertex `vertex`, which the mesh does not have.
     FeaturePointOutOfRange { fp: usize, vertex: u32 },
@@ -518,6 +530,9 @@ fn cluster_with(
             k: opts.k,
             feature_points: nfp,
         });
+    }
+    if !(opts.smoothing.is_finite() && opts.smoothing >= 0.0) {
+        return Err(ClusterError::BadRadiusScale);
     }
     if let Some(radius_scale) = opts.falloff.radius_scale() {
         let p = opts.shepard_power;
@@ -811,6 +826,23 @@ fn cluster_with(
             }
         }
     }
+    if opts.smoothing > 0.0 {
+        let graph = match adjacency {
+            Some(g) => g,
+            None => MaskGraph::new(mesh, &local, &mask_pos)?,
+        };
+        let conflicts = |f: usize, v: usize| regions && ftag(f).conflicts(vtag(v));
+        let smooth = Smoothing {
+            mesh,
+            mask: input.mask,
+            local: &local,
+            graph: &graph,
+            k,
+            fp_count: nfp,
+            radius: opts.smoothing as f64,
+        };
+        (indices, weights) = smooth.run(&indices, &weights, conflicts);
+    }
     Ok(ClusterWeights {
         vertex_count: nv,
         fp_count: nfp,
@@ -820,6 +852,175 @@ fn cluster_with(
         weights,
         radii,
     })
+}
+
+/// The most mask vertices one vertex's smoothing averages over (the nearest by path length):
+/// bounds the set-up cost on dense meshes, where the smoothing radius shrinks to the ball of
+/// this many vertices (ICT's 16 mm ball holds a few hundred).
+const SMOOTHING_BALL: usize = 1024;
+
+/// The weight-field smoothing of [`ClusterOptions::smoothing`] (docs/method.md §3): every mask
+/// vertex's weights become the area-weighted average of the weights within `radius` (path length
+/// over the mask's edges, so openings are not crossed), with the kernel `(1 − (d/r)²)²`, per
+/// feature point; a feature point's share is tapered to 0 towards the vertices whose tags forbid
+/// it (`smoothstep(d_forbidden / r)`, so it does not jump to 0 at a region border); then the `k`
+/// largest are kept, less the (k+1)-th (continuous where the set of the k largest changes), and
+/// scaled to the vertex's weight sum before smoothing (a partition of unity stays one, the
+/// falloff's envelope to still skin stays as it was).
+struct Smoothing<'a> {
+    mesh: &'a Mesh,
+    mask: &'a [u32],
+    local: &'a [u32],
+    graph: &'a MaskGraph,
+    k: usize,
+    fp_count: usize,
+    radius: f64,
+}
+
+impl Smoothing<'_> {
+    fn run(
+        &self,
+        indices: &[u32],
+        weights: &[f32],
+        conflicts: impl Fn(usize, usize) -> bool,
+    ) -> (Vec<u32>, Vec<f32>) {
+        let (k, nfp, r) = (self.k, self.fp_count, self.radius);
+        let nm = self.mask.len();
+        // A third of each incident triangle's area per mask vertex.
+        let mut area = vec![0f64; nm];
+        for t in &self.mesh.triangles {
+            let p = t.map(|v| self.mesh.positions[v as usize].as_dvec3());
+            let a = (p[1] - p[0]).cross(p[2] - p[0]).length() / 6.0;
+            for &v in t {
+                if let Some(&l) = self.local.get(v as usize) {
+                    if l != u32::MAX {
+                        area[l as usize] += a;
+                    }
+                }
+            }
+        }
+        // The feature points each vertex's tags forbid, per distinct tag set.
+        let mut forbid_of: Vec<u32> = vec![0; nm];
+        let mut forbid: Vec<Vec<u32>> = vec![Vec::new()];
+        let mut seen: Vec<(Vec<u32>, u32)> = vec![(Vec::new(), 0)];
+        for (l, &v) in self.mask.iter().enumerate() {
+            let list: Vec<u32> = (0..nfp)
+                .filter(|&f| conflicts(f, v as usize))
+                .map(|f| f as u32)
+                .collect();
+            let id = match seen.iter().find(|(s, _)| *s == list) {
+                Some(&(_, id)) => id,
+                None => {
+                    let id = forbid.len() as u32;
+                    forbid.push(list.clone());
+                    seen.push((list, id));
+                    id
+                }
+            };
+            forbid_of[l] = id;
+        }
+        let mut dist = vec![f64::INFINITY; nm];
+        let mut reached: Vec<u32> = Vec::new();
+        let mut dirty: Vec<u32> = Vec::new();
+        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+        let mut acc = vec![0f64; nfp];
+        let mut blocked_at = vec![f64::INFINITY; nfp];
+        let mut touched: Vec<u32> = Vec::new();
+        let mut out_i = vec![0u32; nm * k];
+        let mut out_w = vec![0f32; nm * k];
+        let mut top: Vec<(f64, u32)> = Vec::new();
+        for v in 0..nm {
+            for &i in &dirty {
+                dist[i as usize] = f64::INFINITY;
+            }
+            dirty.clear();
+            reached.clear();
+            heap.clear();
+            dist[v] = 0.0;
+            dirty.push(v as u32);
+            heap.push(Reverse((0f64.to_bits(), v as u32)));
+            // Dijkstra within `r`: the settled vertices, nearest first, at most SMOOTHING_BALL.
+            while let Some(Reverse((bits, u))) = heap.pop() {
+                let d = f64::from_bits(bits);
+                if d > dist[u as usize] {
+                    continue;
+                }
+                if reached.len() == SMOOTHING_BALL {
+                    break;
+                }
+                reached.push(u);
+                let g = self.graph;
+                let (s, e) = (
+                    g.start[u as usize] as usize,
+                    g.start[u as usize + 1] as usize,
+                );
+                for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
+                    let nd = d + len;
+                    if nd < r && nd < dist[x as usize] {
+                        if dist[x as usize] == f64::INFINITY {
+                            dirty.push(x);
+                        }
+                        dist[x as usize] = nd;
+                        heap.push(Reverse((nd.to_bits(), x)));
+                    }
+                }
+            }
+            let mut total = 0.0;
+            for &u in &reached {
+                let u = u as usize;
+                let q = dist[u] / r;
+                let t = 1.0 - q * q;
+                let phi = t * t * area[u].max(f64::MIN_POSITIVE);
+                total += phi;
+                for j in 0..k {
+                    let w = weights[u * k + j];
+                    if w > 0.0 {
+                        let f = indices[u * k + j] as usize;
+                        if acc[f] == 0.0 {
+                            touched.push(f as u32);
+                        }
+                        acc[f] += phi * w as f64;
+                    }
+                }
+                for &f in &forbid[forbid_of[u] as usize] {
+                    let b = &mut blocked_at[f as usize];
+                    *b = b.min(dist[u]);
+                }
+            }
+            let sum: f64 = weights[v * k..(v + 1) * k].iter().map(|&w| w as f64).sum();
+            top.clear();
+            for &f in &touched {
+                let f = f as usize;
+                let x = (blocked_at[f] / r).min(1.0);
+                let w = acc[f] / total * x * x * (3.0 - 2.0 * x);
+                if w > 0.0 {
+                    top.push((w, f as u32));
+                }
+            }
+            for &f in &touched {
+                acc[f as usize] = 0.0;
+            }
+            touched.clear();
+            // A handful of distinct tag sets: resetting every list is cheap.
+            for &f in forbid.iter().flatten() {
+                blocked_at[f as usize] = f64::INFINITY;
+            }
+            top.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let cut = top.get(k).map_or(0.0, |c| c.0);
+            let kept: f64 = top.iter().take(k).map(|c| c.0 - cut).sum();
+            if kept > 0.0 && sum > 0.0 {
+                let scale = sum / kept;
+                for (j, c) in top.iter().take(k).enumerate() {
+                    let w = ((c.0 - cut) * scale) as f32;
+                    if w > 0.0 {
+                        out_i[v * k + j] = c.1;
+                        out_w[v * k + j] = w.clamp(0.0, 1.0);
+                    }
+                }
+            }
+        }
+        (out_i, out_w)
+    }
 }
 
 /// Compact falloff: Shepard weights `φ_i / d_i^p` (normalised, so `w = 1` at a feature point's
@@ -1323,6 +1524,7 @@ mod tests {
                         variant,
                         k,
                         falloff,
+                        smoothing: 0.0,
                         ..ClusterOptions::default()
                     };
                     let a = cluster_with(input, opts, Search::Bounded).unwrap();
@@ -1343,6 +1545,7 @@ mod tests {
                 variant,
                 k: 1,
                 falloff: Falloff::Compact { radius_scale: 2.0 },
+                smoothing: 0.0,
                 ..ClusterOptions::default()
             };
             let a = cluster_with(one, opts, Search::Bounded).unwrap();
@@ -1367,6 +1570,7 @@ mod tests {
         let opts = ClusterOptions {
             variant: ClusterVariant::Geodesic,
             falloff: Falloff::Relative { radius_scale: 1.5 },
+            smoothing: 0.0,
             ..ClusterOptions::default()
         };
         let w = cluster(input, opts).unwrap();
@@ -1379,6 +1583,84 @@ mod tests {
             let (idx, wt) = w.of_vertex(v).unwrap();
             assert_eq!((idx[0], wt[0]), (fp as u32, 1.0), "feature point {fp}");
         }
+    }
+
+    /// The default smoothing keeps each vertex's weight sum (a partition of unity stays one),
+    /// never gives a vertex the weight of a feature point its tags forbid, and flattens the
+    /// steepest weight change across a mask edge.
+    #[test]
+    fn smoothing_keeps_sums_and_regions_and_flattens_the_weights() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ClusterInput {
+            mesh: &rig.mesh,
+            fp_vertices: &fpv,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        };
+        let smooth = cluster(input, ClusterOptions::default()).unwrap();
+        let raw = cluster(
+            input,
+            ClusterOptions {
+                smoothing: 0.0,
+                ..ClusterOptions::default()
+            },
+        )
+        .unwrap();
+        assert_ne!(smooth, raw);
+        let k = raw.k();
+        let dense = |w: &ClusterWeights, v: u32| {
+            let mut d = vec![0f32; w.fp_count()];
+            let (i, x) = w.of_vertex(v).unwrap();
+            for (&i, &x) in i.iter().zip(x) {
+                d[i as usize] += x;
+            }
+            d
+        };
+        for (j, &v) in raw.mask().iter().enumerate() {
+            let s0: f32 = raw.weights()[j * k..(j + 1) * k].iter().sum();
+            let s1: f32 = smooth.weights()[j * k..(j + 1) * k].iter().sum();
+            assert!((s0 - s1).abs() < 1e-5, "vertex {v}: {s0} vs {s1}");
+            for (f, &x) in dense(&smooth, v).iter().enumerate() {
+                if rig.fp_tags[f].conflicts(rig.vertex_tags[v as usize]) {
+                    assert_eq!(x, 0.0, "vertex {v} has forbidden feature point {f}");
+                }
+            }
+        }
+        // The mask edges along which some weight changes by more than `per_m` per metre.
+        let steep = |w: &ClusterWeights, per_m: f32| {
+            let mut n = 0usize;
+            for t in &rig.mesh.triangles {
+                for e in 0..3 {
+                    let (a, b) = (t[e], t[(e + 1) % 3]);
+                    if !(rig.in_mask[a as usize] && rig.in_mask[b as usize]) {
+                        continue;
+                    }
+                    let len =
+                        rig.mesh.positions[a as usize].distance(rig.mesh.positions[b as usize]);
+                    if len < 1e-4 {
+                        continue;
+                    }
+                    let (da, db) = (dense(w, a), dense(w, b));
+                    if da.iter().zip(&db).any(|(x, y)| (x - y).abs() / len > per_m) {
+                        n += 1;
+                    }
+                }
+            }
+            n
+        };
+        // ICT: 354 (smoothed) vs 1466 (raw) at 1 per cm; 5516 vs 8520 at 1 per 2 cm.
+        let (s, r) = (steep(&smooth, 100.0), steep(&raw, 100.0));
+        assert!(
+            s * 3 < r,
+            "edges steeper than 1 per cm: smoothed {s}, raw {r}"
+        );
+        let (s, r) = (steep(&smooth, 50.0), steep(&raw, 50.0));
+        assert!(
+            s * 3 < r * 2,
+            "edges steeper than 1 per 2 cm: smoothed {s}, raw {r}"
+        );
     }
 
     #[test]

@@ -74,6 +74,7 @@ pub fn reference_method() -> Method {
             falloff: Falloff::Normalised { radius_scale: 1.5 },
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
+            smoothing: 0.0,
         },
         rbf: RbfOptions::AFFINE,
         stabilize: Some(StabilizeOptions::default()),
