@@ -165,6 +165,9 @@ impl Method {
                 if self.cluster.shepard_power != 2.0 {
                     s += &format!(", 1/d^{}", self.cluster.shepard_power);
                 }
+                if self.cluster.smoothing > 0.0 {
+                    s += &format!(", smoothed {:.0} mm", self.cluster.smoothing * 1e3);
+                }
                 s
             }
             Falloff::Normalised { radius_scale } => format!("quadratic Σw=1 ×{radius_scale}"),

@@ -88,13 +88,22 @@ fn an_expression_is_reproduced_and_occluded_points_hold() {
     for (p, q) in out.points.iter().zip(&expr) {
         assert!(close(*p, *q, 5e-4), "{p} vs {q}");
     }
-    // A feature point's own vertex follows it exactly (compact falloff: w = 1 there).
+    // A feature point's own vertex follows it: with the default smoothing of the weights
+    // (docs/method.md §3) by most of its motion, along it (without smoothing exactly: w = 1).
     let j = solver
         .mask()
         .iter()
         .position(|&v| v == rig.feature_points[chin].vertex)
         .unwrap();
-    assert!(close(out.vertices[j], out.points[chin], 1e-5));
+    let rest = rig.feature_points[chin].position;
+    let (dv, dp) = (out.vertices[j] - rest, out.points[chin] - rest);
+    let along = dv.dot(dp) / dp.length_squared();
+    eprintln!("chin vertex: {along:.3} of the chin's motion along it");
+    assert!((0.7..=1.0001).contains(&along), "{along}");
+    assert!(
+        (dv - dp * along).length() < 0.1 * dp.length(),
+        "{dv} vs {dp}"
+    );
     let opened = out.points[chin];
 
     // Chin occluded on the next, neutral frame: it holds its last (open) value.
