@@ -170,7 +170,12 @@ impl Method {
                 }
                 s
             }
-            Falloff::Normalised { radius_scale } => format!("quadratic Σw=1 ×{radius_scale}"),
+            Falloff::Normalised { radius_scale } => {
+                format!("quadratic Σw=1 ×{radius_scale} of the point's spacing")
+            }
+            Falloff::NormalisedMean { radius_scale } => {
+                format!("quadratic Σw=1 ×{radius_scale} of the mean spacing")
+            }
             Falloff::Relative { radius_scale } => {
                 format!("quadratic Σw=1 ×{radius_scale} of the vertex's nearest")
             }

@@ -151,6 +151,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
             Falloff::Partition,
             Falloff::Compact { radius_scale: 1.0 },
             Falloff::Normalised { radius_scale: 1.5 },
+            Falloff::NormalisedMean { radius_scale: 1.5 },
             Falloff::Relative { radius_scale: 1.5 },
         ] {
             for k in [1, 3, 5] {
@@ -195,14 +196,18 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                             )
                         }
                         Falloff::Compact { .. } => assert!(sum <= 1.0 + 1e-5),
-                        // The reference setting: Σw = 1 wherever a support reaches.
-                        Falloff::Normalised { .. } => assert!(
+                        // The reference setting (and its per-point reading): Σw = 1 wherever a
+                        // support reaches.
+                        Falloff::Normalised { .. } | Falloff::NormalisedMean { .. } => assert!(
                             sum == 0.0 || (sum - 1.0).abs() < 1e-5,
                             "{variant:?} k={k} v={v}: Σw = {sum}"
                         ),
                     }
                 }
-                if matches!(falloff, Falloff::Normalised { .. }) {
+                if matches!(
+                    falloff,
+                    Falloff::Normalised { .. } | Falloff::NormalisedMean { .. }
+                ) {
                     // Normalised over every support that reaches it, a feature point's own
                     // vertex is not its alone; but it is its largest share.
                     for (fp, &v) in fpv.iter().enumerate() {

@@ -419,8 +419,24 @@ fn generalisation_table_on_small_takes() {
     assert!(d.stats.lips_lids.jaw_open >= 1, "{:?}", d.stats.lips_lids);
     assert!(d.stats.lips_lids.blinks >= 2, "{:?}", d.stats.lips_lids);
     assert!(d.stats.lips_lids.gap_error.is_finite());
-    // On the simulator's own performance the default's lips part whenever the truth's do
-    // (the reference, whose lip supports stop short of the lower lip's inner surface, glues).
+    // The reference is the reading of issue 10's words nearest its figures: one radius, 1.5×
+    // the mean marker spacing (0.482 of doing nothing on the full shapes take, the issue 0.46),
+    // lips never glued. The session-4 reading (each point's own spacing) scored 0.63 there and
+    // glued every jaw-open frame: its lip supports stop short of the lower lip's inner surface.
+    let r = g.row(TakeKind::Shapes, "reference").next().unwrap();
+    println!("reference on the shapes: {:.3}", r.stats.mean_ratio);
+    assert!(r.stats.mean_ratio < 0.55, "{r:?}");
+    assert_eq!(r.stats.lips_lids.glued, 0, "{:?}", r.stats.lips_lids);
+    let old = g
+        .row(
+            TakeKind::Shapes,
+            "reference, per-point radius (session-4 reading)",
+        )
+        .next()
+        .unwrap();
+    assert!(old.stats.mean_ratio > r.stats.mean_ratio + 0.05, "{old:?}");
+    assert_eq!(old.stats.lips_lids.glued, old.stats.lips_lids.jaw_open);
+    // On the simulator's own performance the default's lips part whenever the truth's do.
     let perf = g.row(TakeKind::Performance, "default").next().unwrap();
     assert!(
         perf.stats.lips_lids.jaw_open >= 2,
@@ -465,4 +481,31 @@ fn generalisation_table_on_small_takes() {
         .iter()
         .any(|t| t.take.actor == ActorNeutral::Calibrated && t.skipped.is_some()));
     assert!(g.to_markdown().contains("not scored"));
+}
+
+/// Weights built outside `cluster` (experiments: the readings of the reference in
+/// docs/quality.md) are scored by the same live path as the methods themselves.
+#[test]
+fn a_take_scored_with_given_weights_matches_the_method() {
+    use facebridge::score::takes::{standard_takes, Scorer};
+    let (rig, shapes) = ict();
+    let take = standard_takes(&rig, &shapes, TakeSize::Small)
+        .unwrap()
+        .into_iter()
+        .find(|t| t.kind == TakeKind::Shapes)
+        .unwrap();
+    let m = default_method();
+    let mut scorer = Scorer::new(&rig, &shapes).unwrap();
+    let by_method = scorer.score_take(&take, &[m], None).unwrap();
+    let lbs = scorer.lbs(m.cluster).unwrap().clone();
+    let (nothing, given) = scorer.score_take_with(&take, &[(m, &lbs)], None).unwrap();
+    assert_eq!(nothing, by_method.nothing);
+    assert_eq!(given[0], by_method.frames(&m).unwrap());
+    // A calibrated take needs the calibration function.
+    let warped = standard_takes(&rig, &shapes, TakeSize::Small)
+        .unwrap()
+        .into_iter()
+        .find(|t| t.actor == ActorNeutral::Calibrated)
+        .unwrap();
+    assert!(scorer.score_take_with(&warped, &[(m, &lbs)], None).is_err());
 }

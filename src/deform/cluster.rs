@@ -27,9 +27,11 @@
 //!   point's own vertex follows it exactly) times a coverage envelope that is 1 where the supports
 //!   overlap enough (between feature points) and falls smoothly to 0 away from all of them, so a
 //!   vertex far from every marker stays still instead of copying the nearest marker's motion.
-//!   `Normalised` is the simple reference setting `docs/quality.md` compares against: the
-//!   quadratic kernel `φ_i(d) = (1 − d/R_i)²` over the same support radii, and
-//!   `w_i = φ_i / Σ_j φ_j` — weights summing to 1 wherever any support reaches, 0 beyond.
+//!   `NormalisedMean` is the simple reference setting `docs/quality.md` compares against: the
+//!   quadratic kernel `φ_i(d) = (1 − d/R)²` over one radius `R = radius_scale ×` the mean
+//!   spacing of the feature points, and `w_i = φ_i / Σ_j φ_j` over each vertex's `k` nearest —
+//!   weights summing to 1 wherever any support reaches, 0 beyond. `Normalised` is the same over
+//!   each feature point's own spacing radius (an earlier reading of the reference's words).
 //!   The Shepard power is [`ClusterOptions::shepard_power`] (`φ_i / d_i^p`, default 1.5), and a
 //!   feature point's radius is multiplied by its region's [`RegionReach`] (lips ×2.5 so a lip's
 //!   inner rim follows the lip's own markers, chin ×4 so its motion fades down the neck instead
@@ -98,11 +100,19 @@ pub enum Falloff {
     /// Compact support of `radius_scale ×` the feature point's nearest-neighbour spacing;
     /// normalised only where the kernels sum above 1.
     Compact { radius_scale: f32 },
-    /// The simple reference setting of `docs/quality.md`: a quadratic falloff
-    /// `φ_i = (1 − d_i/R_i)²` over `R_i = radius_scale ×` the nearest-marker spacing, weights
+    /// An earlier reading of the reference's words (session 4): a quadratic falloff
+    /// `φ_i = (1 − d_i/R_i)²` over `R_i = radius_scale ×` the feature point's own nearest-marker
+    /// spacing, weights
     /// normalised to sum 1 (`w_i = φ_i / Σ_j φ_j`) wherever any `φ > 0`; vertices beyond every
     /// support stay still.
     Normalised { radius_scale: f32 },
+    /// The simple reference setting of `docs/quality.md` (issue 10's words as read in session 5,
+    /// the reading that reproduces the issue's figures best): one support radius for every
+    /// feature point, `R = radius_scale ×` the *mean* nearest-marker spacing of the feature
+    /// points; each vertex's `k` nearest feature points with the quadratic `φ_i = (1 − d_i/R)²`,
+    /// normalised to sum 1 (`w_i = φ_i / Σ_j φ_j`) wherever any `φ > 0`; vertices farther than
+    /// `R` from every feature point stay still.
+    NormalisedMean { radius_scale: f32 },
     /// Another reading of the reference's words, kept to compare with it: every mask vertex's
     /// `k` nearest feature points with the quadratic `φ_i = (1 − d_i/R)²` over `R =
     /// radius_scale ×` *the vertex's* distance to its nearest feature point, normalised to sum 1
@@ -117,6 +127,7 @@ impl Falloff {
             Falloff::Partition => None,
             Falloff::Compact { radius_scale }
             | Falloff::Normalised { radius_scale }
+            | Falloff::NormalisedMean { radius_scale }
             | Falloff::Relative { radius_scale } => Some(radius_scale),
         }
     }
@@ -126,9 +137,9 @@ impl Falloff {
     fn per_fp_scale(self) -> Option<f32> {
         match self {
             Falloff::Partition | Falloff::Relative { .. } => None,
-            Falloff::Compact { radius_scale } | Falloff::Normalised { radius_scale } => {
-                Some(radius_scale)
-            }
+            Falloff::Compact { radius_scale }
+            | Falloff::Normalised { radius_scale }
+            | Falloff::NormalisedMean { radius_scale } => Some(radius_scale),
         }
     }
 }
@@ -644,7 +655,14 @@ fn cluster_with(
         Falloff::Compact { .. } => opts.reach.of(ftag(fp)) as f64,
         _ => 1.0,
     };
-    if let Some(radius_scale) = opts.falloff.per_fp_scale() {
+    if let Falloff::NormalisedMean { radius_scale } = opts.falloff {
+        // One radius for all: the mean spacing of the feature points that have a neighbour.
+        let finite: Vec<f64> = spacing.iter().copied().filter(|s| s.is_finite()).collect();
+        if !finite.is_empty() {
+            let r = radius_scale as f64 * finite.iter().sum::<f64>() / finite.len() as f64;
+            radius.iter_mut().for_each(|x| *x = r);
+        }
+    } else if let Some(radius_scale) = opts.falloff.per_fp_scale() {
         for fp in 0..nfp {
             if !spacing[fp].is_finite() {
                 continue;
@@ -814,7 +832,9 @@ fn cluster_with(
             Falloff::Compact { .. } => {
                 compact_weights(&row[..n], opts.shepard_power as f64, &mut w)
             }
-            Falloff::Normalised { .. } => normalised_weights(&row[..n], &mut w),
+            Falloff::Normalised { .. } | Falloff::NormalisedMean { .. } => {
+                normalised_weights(&row[..n], &mut w)
+            }
             Falloff::Relative { radius_scale } => {
                 relative_weights(&row[..n], radius_scale as f64, &mut w)
             }
@@ -1498,25 +1518,31 @@ mod tests {
     use super::*;
     use crate::rig::Rig;
 
+    /// The clustering input of a rig (the whole mask and its tags).
+    fn ict_input<'a>(rig: &'a Rig, fpv: &'a [u32]) -> ClusterInput<'a> {
+        ClusterInput {
+            mesh: &rig.mesh,
+            fp_vertices: fpv,
+            mask: &rig.mask,
+            vertex_tags: &rig.vertex_tags,
+            fp_tags: &rig.fp_tags,
+        }
+    }
+
     /// The bounded searches (grid ball queries, Dijkstra stopped at the support radius) must give
     /// bit-identical weights to visiting every mask vertex from every feature point.
     #[test]
     fn bounded_search_is_exact() {
         let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
         let fpv = rig.fp_vertices();
-        let input = ClusterInput {
-            mesh: &rig.mesh,
-            fp_vertices: &fpv,
-            mask: &rig.mask,
-            vertex_tags: &rig.vertex_tags,
-            fp_tags: &rig.fp_tags,
-        };
+        let input = ict_input(&rig, &fpv);
         for variant in ClusterVariant::ALL {
             for falloff in [
                 Falloff::Compact { radius_scale: 1.0 },
                 Falloff::Compact { radius_scale: 2.0 },
                 Falloff::Compact { radius_scale: 5.0 },
                 Falloff::Normalised { radius_scale: 1.5 },
+                Falloff::NormalisedMean { radius_scale: 1.5 },
                 Falloff::Partition,
             ] {
                 for k in [1, 4] {
@@ -1560,13 +1586,7 @@ mod tests {
     fn relative_falloff_moves_every_mask_vertex() {
         let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
         let fpv = rig.fp_vertices();
-        let input = ClusterInput {
-            mesh: &rig.mesh,
-            fp_vertices: &fpv,
-            mask: &rig.mask,
-            vertex_tags: &rig.vertex_tags,
-            fp_tags: &rig.fp_tags,
-        };
+        let input = ict_input(&rig, &fpv);
         let opts = ClusterOptions {
             variant: ClusterVariant::Geodesic,
             falloff: Falloff::Relative { radius_scale: 1.5 },
@@ -1660,6 +1680,67 @@ mod tests {
         assert!(
             s * 3 < r * 2,
             "edges steeper than 1 per 2 cm: smoothed {s}, raw {r}"
+        );
+    }
+
+    /// The reference's falloff gives every feature point one radius, 1.5× the mean of their
+    /// nearest-neighbour spacings, and each vertex within it of its nearest feature point moves
+    /// fully (Σw = 1); beyond every support nothing moves.
+    #[test]
+    fn normalised_mean_has_one_radius_from_the_mean_spacing() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ict_input(&rig, &fpv);
+        let p = |v: u32| rig.mesh.positions[v as usize];
+        let mean = fpv
+            .iter()
+            .map(|&a| {
+                fpv.iter()
+                    .filter(|&&b| b != a)
+                    .map(|&b| p(a).distance(p(b)))
+                    .fold(f32::INFINITY, f32::min)
+            })
+            .sum::<f32>()
+            / fpv.len() as f32;
+        let opts = ClusterOptions {
+            variant: ClusterVariant::Geodesic,
+            falloff: Falloff::NormalisedMean { radius_scale: 1.5 },
+            reach: RegionReach::UNIFORM,
+            smoothing: 0.0,
+            ..ClusterOptions::default()
+        };
+        let w = cluster(input, opts).unwrap();
+        assert_eq!(w.radii().len(), fpv.len());
+        for &r in w.radii() {
+            assert!((r - 1.5 * mean).abs() < 1e-6, "{r} vs {}", 1.5 * mean);
+        }
+        let (mut moved, mut still) = (0, 0);
+        for (i, row) in w.weights().chunks(w.k()).enumerate() {
+            let sum: f32 = row.iter().sum();
+            let v = w.mask()[i];
+            let near = fpv
+                .iter()
+                .map(|&f| p(f).distance(p(v)))
+                .fold(f32::INFINITY, f32::min);
+            if sum > 0.0 {
+                assert!((sum - 1.0).abs() < 1e-5, "vertex {v}: {row:?}");
+                moved += 1;
+            } else {
+                // Geodesic distance is at least the Euclidean one.
+                assert!(near > 0.0 && sum == 0.0);
+                still += 1;
+            }
+            if near < 0.2 * mean {
+                assert!(
+                    sum > 0.0,
+                    "vertex {v} next to a feature point does not move"
+                );
+            }
+        }
+        // On ICT 6607 of the 9409 mask vertices are within 35 mm of a feature point.
+        assert!(
+            moved > 2 * still && still > 0,
+            "{moved} moved, {still} still"
         );
     }
 

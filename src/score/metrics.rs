@@ -272,32 +272,11 @@ fn mouth_rims(
     tag: &dyn Fn(u32) -> Tags,
 ) -> Option<(Vec<u32>, Vec<u32>)> {
     let in_mask = |v: u32| local.get(v as usize).is_some_and(|&l| l != u32::MAX);
-    let mut edges: Vec<(u32, u32)> = Vec::new();
-    for t in &mesh.triangles {
-        if !t.iter().all(|&v| in_mask(v)) {
-            continue;
-        }
-        for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
-            if a != b {
-                edges.push((a.min(b), a.max(b)));
-            }
-        }
-    }
-    edges.sort_unstable();
-    // Boundary edges: used by exactly one triangle.
+    // The mask's boundary edges (one routine with the clustering's outer outline).
     let mut next: std::collections::HashMap<u32, Vec<u32>> = std::collections::HashMap::new();
-    let mut i = 0;
-    while i < edges.len() {
-        let mut j = i + 1;
-        while j < edges.len() && edges[j] == edges[i] {
-            j += 1;
-        }
-        if j - i == 1 {
-            let (a, b) = edges[i];
-            next.entry(a).or_default().push(b);
-            next.entry(b).or_default().push(a);
-        }
-        i = j;
+    for [a, b] in crate::deform::cluster::boundary_edges(mesh, in_mask) {
+        next.entry(a).or_default().push(b);
+        next.entry(b).or_default().push(a);
     }
     // Connected components of the boundary; keep the one with the most lip-tagged vertices.
     let lip = |v: u32| tag(v).contains(Tags::UPPER_LIP) || tag(v).contains(Tags::LOWER_LIP);

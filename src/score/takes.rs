@@ -25,13 +25,15 @@
 //! scored on every other take.
 //!
 //! # Reference
-//! [`reference_method`]: geodesic k-NN clusters (k = 4), the quadratic falloff normalised to sum 1
-//! over 1.5× the nearest-marker spacing ([`Falloff::Normalised`]), affine RBF, the shipped head
-//! stabilisation. Every row's mean is also given as a ratio to the reference on the same frames,
-//! and to the other reading of the reference's words ([`reference_per_vertex`]: the radius is
-//! 1.5× each *vertex's* nearest-marker distance, so every mask vertex moves); the mean goal must
-//! hold against both. Neither reading reproduces issue 10's figures for its reference (0.43–0.46
-//! of doing nothing, lips glued in 10 % of the jaw-open frames): see `docs/quality.md`.
+//! [`reference_method`]: geodesic k-NN clusters (each vertex's k = 4 nearest feature points), the
+//! quadratic falloff `(1 − d/R)²` normalised to sum 1 over one radius, 1.5× the mean
+//! nearest-marker spacing ([`Falloff::NormalisedMean`]), affine RBF, the shipped head
+//! stabilisation: of the readings of issue 10's words tried (`docs/quality.md`, session 5) the
+//! one nearest its figures (0.482 of doing nothing on the shipped shapes where the issue says
+//! 0.46; the readings with a radius per feature point or per vertex score 0.61–0.64). Every row's
+//! mean is also given as a ratio to the reference's on the same frames; the mean goal is judged
+//! on it. [`reference_per_point`] (the session-4 reading: each feature point's own spacing) is a
+//! row of its own.
 //!
 //! # The simulator's performance
 //! [`performance_expressions`]: frames of what `facebridge-sim natnet` streams by default (the
@@ -71,7 +73,7 @@ pub fn reference_method() -> Method {
         cluster: ClusterOptions {
             variant: ClusterVariant::Geodesic,
             k: 4,
-            falloff: Falloff::Normalised { radius_scale: 1.5 },
+            falloff: Falloff::NormalisedMean { radius_scale: 1.5 },
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
             smoothing: 0.0,
@@ -81,12 +83,13 @@ pub fn reference_method() -> Method {
     }
 }
 
-/// The other reading of the reference's words ([`Falloff::Relative`]): the quadratic falloff
-/// over 1.5× each *vertex's* nearest-marker distance, normalised, so every mask vertex moves.
-/// Shown beside the reference so the two readings can be compared with issue 10's figures.
-pub fn reference_per_vertex() -> Method {
+/// The session-4 reading of the reference's words ([`Falloff::Normalised`]): the same falloff
+/// over 1.5× *each feature point's own* nearest-marker spacing. Its lip supports (11 mm) stop
+/// short of the lower lip's inner surface, so it glues the lips at every jaw-open frame; shown
+/// beside the reference because it was the reference before.
+pub fn reference_per_point() -> Method {
     let mut m = reference_method();
-    m.cluster.falloff = Falloff::Relative { radius_scale: 1.5 };
+    m.cluster.falloff = Falloff::Normalised { radius_scale: 1.5 };
     m
 }
 
@@ -371,6 +374,9 @@ pub struct FrameScore {
     pub lips_lids: LipLidFrame,
 }
 
+/// A take's frames, doing nothing's scores, and S0 or why there is none.
+type OpenTake = (TakeFrames, Vec<FrameScore>, Result<Vec<Vec3>, String>);
+
 /// A take's frames: markers, truth, and the do-nothing error.
 #[derive(Debug, Clone)]
 struct TakeFrames {
@@ -443,6 +449,13 @@ impl<'a> Scorer<'a> {
     /// The lip rims and lids found on the avatar.
     pub fn regions(&self) -> &FaceRegions {
         &self.regions
+    }
+
+    /// The LBS of the avatar clustered with `opts` (clustered once, cached): what
+    /// [`Scorer::score_take`] deforms with.
+    pub fn lbs(&mut self, opts: ClusterOptions) -> Result<&Lbs, ScoreError> {
+        self.prepare(opts)?;
+        Ok(&self.lbs[&format!("{opts:?}")])
     }
 
     /// Clusters the avatar for `opts` once (cached).
@@ -546,6 +559,29 @@ impl<'a> Scorer<'a> {
         }
     }
 
+    /// A take's frames, doing nothing's scores, and the actor's neutral S0 — or why there is
+    /// none (a calibrated take without `calibrate`, or whose calibration failed).
+    fn open_take(
+        &self,
+        take: &Take,
+        calibrate: Option<Calibrate<'_>>,
+    ) -> Result<OpenTake, ScoreError> {
+        let frames = self.frames(take)?;
+        let nothing = frames
+            .truth_mask
+            .iter()
+            .map(|t| self.frame_score(t, &self.mask_neutral))
+            .collect();
+        let s0 = match (take.actor, calibrate) {
+            (ActorNeutral::Rig, _) => Ok(self.t0.clone()),
+            (ActorNeutral::Calibrated, None) => Err("no calibration function given".to_string()),
+            (ActorNeutral::Calibrated, Some(c)) => {
+                c(&frames.neutral).map_err(|e| format!("calibration failed: {e}"))
+            }
+        };
+        Ok((frames, nothing, s0))
+    }
+
     /// Scores one take with every method. A calibrated take without `calibrate`, or whose
     /// calibration fails, is returned with [`TakeScore::skipped`] set.
     pub fn score_take(
@@ -554,59 +590,75 @@ impl<'a> Scorer<'a> {
         methods: &[Method],
         calibrate: Option<Calibrate<'_>>,
     ) -> Result<TakeScore, ScoreError> {
-        let frames = self.frames(take)?;
-        let nothing = frames
-            .truth_mask
-            .iter()
-            .map(|t| self.frame_score(t, &self.mask_neutral))
-            .collect();
+        let (frames, nothing, s0) = self.open_take(take, calibrate)?;
         let mut score = TakeScore {
             take: take.clone(),
             skipped: None,
             nothing,
             methods: Vec::with_capacity(methods.len()),
         };
-        let s0 = match take.actor {
-            ActorNeutral::Rig => self.t0.clone(),
-            ActorNeutral::Calibrated => match calibrate {
-                None => {
-                    score.skipped = Some("no calibration function given".into());
-                    return Ok(score);
-                }
-                Some(c) => match c(&frames.neutral) {
-                    Ok(s0) => s0,
-                    Err(e) => {
-                        score.skipped = Some(format!("calibration failed: {e}"));
-                        return Ok(score);
-                    }
-                },
-            },
+        let s0 = match s0 {
+            Ok(s0) => s0,
+            Err(why) => {
+                score.skipped = Some(why);
+                return Ok(score);
+            }
         };
         for m in methods {
             self.prepare(m.cluster)?;
         }
-        let n = self.t0.len();
-        let mut out = RetargetOutput::new(n);
-        let mut deformed = vec![Vec3::ZERO; self.rig.mask.len()];
         for m in methods {
-            let mut r = Retargeter::with_options(
-                &s0,
-                &self.t0,
-                &self.rig.stable,
-                m.stabilize.unwrap_or_default(),
-                m.rbf,
-            )
-            .map_err(ScoreError::Retarget)?;
             let lbs = &self.lbs[&format!("{:?}", m.cluster)];
-            let mut per_frame = Vec::with_capacity(frames.markers.len());
-            for (mk, tm) in frames.markers.iter().zip(&frames.truth_mask) {
-                r.solve_into(mk, &mut out)?;
-                lbs.deform_mask_into(&out.displacements, &mut deformed)?;
-                per_frame.push(self.frame_score(tm, &deformed));
-            }
+            let per_frame = self.run_frames(&frames, &s0, m, lbs)?;
             score.methods.push((*m, per_frame));
         }
         Ok(score)
+    }
+
+    /// Scores one take with weights the caller built (experiments with weights no
+    /// [`ClusterOptions`] describes): per entry, the RBF and stabilisation of `method` (its
+    /// clustering is ignored) and the LBS of those weights. Returns doing nothing's frames and
+    /// each entry's; a calibrated take whose calibration is unavailable or fails is an error.
+    pub fn score_take_with(
+        &mut self,
+        take: &Take,
+        methods: &[(Method, &Lbs)],
+        calibrate: Option<Calibrate<'_>>,
+    ) -> Result<(Vec<FrameScore>, Vec<Vec<FrameScore>>), ScoreError> {
+        let (frames, nothing, s0) = self.open_take(take, calibrate)?;
+        let s0 = s0.map_err(|why| ScoreError::Take(format!("{}: {why}", take.name)))?;
+        let mut out = Vec::with_capacity(methods.len());
+        for (m, lbs) in methods {
+            out.push(self.run_frames(&frames, &s0, m, lbs)?);
+        }
+        Ok((nothing, out))
+    }
+
+    /// The live path over a take's frames with one method and LBS.
+    fn run_frames(
+        &self,
+        frames: &TakeFrames,
+        s0: &[Vec3],
+        m: &Method,
+        lbs: &Lbs,
+    ) -> Result<Vec<FrameScore>, ScoreError> {
+        let mut out = RetargetOutput::new(self.t0.len());
+        let mut deformed = vec![Vec3::ZERO; self.rig.mask.len()];
+        let mut r = Retargeter::with_options(
+            s0,
+            &self.t0,
+            &self.rig.stable,
+            m.stabilize.unwrap_or_default(),
+            m.rbf,
+        )
+        .map_err(ScoreError::Retarget)?;
+        let mut per_frame = Vec::with_capacity(frames.markers.len());
+        for (mk, tm) in frames.markers.iter().zip(&frames.truth_mask) {
+            r.solve_into(mk, &mut out)?;
+            lbs.deform_mask_into(&out.displacements, &mut deformed)?;
+            per_frame.push(self.frame_score(tm, &deformed));
+        }
+        Ok(per_frame)
     }
 }
 
@@ -753,8 +805,8 @@ impl GeneralisationOptions {
             candidates,
             extra: vec![
                 (
-                    "reference, per-vertex reading".into(),
-                    reference_per_vertex(),
+                    "reference, per-point radius (session-4 reading)".into(),
+                    reference_per_point(),
                 ),
                 (
                     "session-2 default (uniform ×2)".into(),
@@ -778,18 +830,14 @@ pub struct Row {
     pub stats: RowStats,
     /// Mean error / the reference's mean error on the same frames.
     pub vs_reference: f64,
-    /// Mean error / the mean error of the reference's other reading
-    /// ([`reference_per_vertex`]) on the same frames (NaN when it was not scored).
-    pub vs_other_reading: f64,
     /// The issue's goals apply to this row (shapes left out; the calibrated warped performer).
     pub judged: bool,
 }
 
 impl Row {
-    /// Mean ≤ 0.75× the reference — under both readings of it (the stricter counts).
+    /// Mean ≤ 0.75× the reference's on the same frames.
     pub fn meets_mean_goal(&self) -> bool {
         self.vs_reference <= MEAN_GOAL
-            && (self.vs_other_reading.is_nan() || self.vs_other_reading <= MEAN_GOAL)
     }
     /// No jaw-open frame with glued lips.
     pub fn meets_lip_goal(&self) -> bool {
@@ -901,7 +949,6 @@ pub fn generalisation(
         let Some(ref_stats) = stats_of(&reference) else {
             continue;
         };
-        let other_mean = stats_of(&reference_per_vertex()).map_or(f64::NAN, |st| st.mean);
         let judged_take =
             s.take.kind == TakeKind::Warped && s.take.actor == ActorNeutral::Calibrated;
         for (label, m) in &shown {
@@ -911,7 +958,6 @@ pub fn generalisation(
                     kind: s.take.kind,
                     setting: label.clone(),
                     vs_reference: st.mean / ref_stats.mean,
-                    vs_other_reading: st.mean / other_mean,
                     judged: judged_take && label == "default",
                     stats: st,
                 });
@@ -938,8 +984,6 @@ pub fn generalisation(
                 kind: s.take.kind,
                 setting: "chosen without the shape (left out)".into(),
                 vs_reference: st.mean / rs.mean,
-                // The left-out row covers every frame of the take, in order.
-                vs_other_reading: st.mean / other_mean,
                 judged: true,
                 stats: st,
             });
@@ -1014,7 +1058,7 @@ lip-gap err: |deformed − true opening| at jaw-open frames on the contact line 
         );
         let _ = writeln!(
             s,
-            "| take | setting | frames | mean / nothing | p95 / nothing | mean / reference (other reading) | worst expression | lip-gap err mm (front / rim) | glued | blink / nothing | goals |"
+            "| take | setting | frames | mean / nothing | p95 / nothing | mean / reference | worst expression | lip-gap err mm (front / rim) | glued | blink / nothing | goals |"
         );
         let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---|---:|---:|---:|---|");
         for r in &self.rows {
@@ -1031,14 +1075,13 @@ lip-gap err: |deformed − true opening| at jaw-open frames on the contact line 
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {:.3} | {:.3} | {:.2} ({}) | {} {:.2} | {} / {} | {}/{} ({}) | {} | {} |",
+                "| {} | {} | {} | {:.3} | {:.3} | {:.2} | {} {:.2} | {} / {} | {}/{} ({}) | {} | {} |",
                 r.take,
                 r.setting,
                 r.stats.frames,
                 r.stats.mean_ratio,
                 r.stats.p95_ratio,
                 r.vs_reference,
-                num(r.vs_other_reading),
                 r.stats.worst.0,
                 r.stats.worst.1,
                 num(mm(ll.gap_error)),
