@@ -127,6 +127,7 @@ fn send(c: &mut Criterion) {
         vertex_count: 26_719,
         mask: (0..vertices as u32).collect(),
         rest: vec![Vec3::ZERO; vertices],
+        ..Default::default()
     });
     let mut frame = SolvedFrame::new(SolvedLayout {
         points: 33,

@@ -318,12 +318,15 @@ fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
     c.osc.push(parse_osc("127.0.0.1:9001=fp").unwrap());
     c.files = vec![FileOutput::Jsonl("f.jsonl".into())];
     assert!(!c.needs_vertices(), "fp and JSON lines carry no vertices");
-    for mesh in ["mesh", "mesh16"] {
-        let mut m = c.clone();
-        m.osc
-            .push(parse_osc(&format!("127.0.0.1:9002={mesh}")).unwrap());
-        assert!(m.needs_vertices(), "{mesh}");
-    }
+    let mut m = c.clone();
+    m.osc.push(parse_osc("127.0.0.1:9002=mesh").unwrap());
+    assert!(m.needs_vertices(), "mesh");
+    let mut m16 = c.clone();
+    m16.osc.push(parse_osc("127.0.0.1:9002=mesh16").unwrap());
+    assert!(
+        !m16.needs_vertices(),
+        "mesh16 blends its offsets from the feature points"
+    );
     let mut o = c.clone();
     o.files.push(FileOutput::Obj("objs".into()));
     assert!(o.needs_vertices(), "OBJ files");

@@ -44,6 +44,7 @@ fn layout(points: usize, vertices: usize) -> Arc<AvatarLayout> {
         vertex_count: (vertices * 2) as u32,
         mask: (0..vertices as u32).map(|i| i * 2 + 1).collect(),
         rest: vec![Vec3::ZERO; vertices],
+        ..Default::default()
     })
 }
 

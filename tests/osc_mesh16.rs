@@ -380,6 +380,7 @@ fn a_frame_that_does_not_fit_the_rest_mesh_is_an_error() {
         vertex_count: 20,
         mask: (0..10).collect(),
         rest: rest[..5].to_vec(),
+        ..Default::default()
     });
     let dest = "127.0.0.1:9".parse().unwrap();
     let e = OscSink::new(OscSinkConfig::new(dest, OscMode::Mesh16), layout)
@@ -425,6 +426,7 @@ fn packing_and_sending_mesh16_allocates_nothing_per_frame() {
         vertex_count: 30_000,
         mask: (0..9_409).collect(),
         rest: rest.clone(),
+        ..Default::default()
     });
     let mut cfg = OscSinkConfig::new(rx.local_addr().unwrap(), OscMode::Mesh16);
     cfg.description_interval = Duration::from_nanos(1);
@@ -460,4 +462,141 @@ fn packing_and_sending_mesh16_allocates_nothing_per_frame() {
     assert_eq!(s.descriptions, 21);
     assert_eq!(s.saturated, 0);
     assert!(got > 0 && s.datagrams >= got, "{got} received, {s:?}");
+}
+
+/// The bridge's `mesh16` destination (its layout carries the avatar's LBS offsets, as
+/// `bridge::run` builds it) sends only the ICT mask vertices that move — those with a non-zero
+/// weight — and blends their offsets from the frame's feature points without reading the
+/// frame's vertices: decoded through the description alone, they match what the f32 `mesh`
+/// mode sends (the LBS output) within the documented bound, every vertex left out stays exactly
+/// at rest in that output, and a frame allocates nothing.
+#[test]
+fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
+    use facebridge::bridge::solver::{avatar_deformer, SolverOptions};
+    use facebridge::rig::Rig;
+    let avatar =
+        Rig::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml"))
+            .unwrap();
+    let order: Vec<usize> = (0..avatar.feature_points.len()).collect();
+    let lbs = avatar_deformer(&avatar, &order, SolverOptions::default().cluster)
+        .unwrap()
+        .lbs;
+    let neutral = lbs.neutral();
+    let mask = lbs.mask().to_vec();
+    let moving = lbs.moving();
+    let fp_neutral: Vec<Vec3> = avatar.feature_points.iter().map(|f| f.position).collect();
+    let layout = Arc::new(AvatarLayout {
+        feature_points: avatar
+            .feature_points
+            .iter()
+            .map(|f| f.name.clone())
+            .collect(),
+        vertex_count: neutral.len() as u32,
+        mask: mask.clone(),
+        rest: mask.iter().map(|&i| neutral[i as usize]).collect(),
+        fp_neutral: fp_neutral.clone(),
+        offsets: Some(Arc::new(lbs.offsets(&moving))),
+    });
+    // An expression: every feature point moved by up to 1 cm.
+    let mut r = Rng(99);
+    let displacements: Vec<Vec3> = fp_neutral.iter().map(|_| r.vec(0.01)).collect();
+    let mut solved = SolvedFrame::new(SolvedLayout {
+        points: fp_neutral.len(),
+        vertices: mask.len(),
+    });
+    for ((p, n), d) in solved
+        .points
+        .iter_mut()
+        .zip(&fp_neutral)
+        .zip(&displacements)
+    {
+        *p = *n + *d;
+    }
+    let mut truth = vec![Vec3::ZERO; mask.len()];
+    lbs.deform_mask_into(&displacements, &mut truth).unwrap();
+    // The sink must not read the frame's vertices.
+    solved.vertices.fill(Vec3::NAN);
+    solved.frame = 77;
+    solved.sent_ns = 1;
+
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    // A description and a frame are ~160 datagrams (~190 kB of payload), more than a default
+    // loopback socket buffer holds: ask for more (the kernel caps it at `rmem_max`), send the
+    // description with every frame and emit until one arrives whole.
+    let _ = socket2::SockRef::from(&rx).set_recv_buffer_size(4 << 20);
+    let mut cfg = OscSinkConfig::new(rx.local_addr().unwrap(), OscMode::Mesh16);
+    cfg.description_interval = Duration::from_nanos(1);
+    let mut sink = OscSink::new(cfg, layout).unwrap();
+    let counters = sink.counters();
+    let mut buf = vec![0u8; 2048];
+    let mut datagrams = Vec::new();
+    for attempt in 0..50u64 {
+        let before = counters.snapshot();
+        solved.sent_ns = 1 + attempt;
+        sink.emit(&solved).unwrap();
+        datagrams.clear();
+        while let Ok(n) = rx.recv(&mut buf) {
+            datagrams.push(buf[..n].to_vec());
+        }
+        let after = counters.snapshot();
+        let sent = after.datagrams - before.datagrams;
+        if after.would_block == before.would_block && datagrams.len() as u64 == sent {
+            break;
+        }
+    }
+    let msgs = decode_all(&datagrams, 1472);
+    let learned = learn(&msgs);
+    let moving_ids: Vec<u32> = moving.iter().map(|&j| mask[j as usize]).collect();
+    assert_eq!(
+        learned.mask, moving_ids,
+        "P/desc/mask lists the moving vertices"
+    );
+    assert!(
+        moving.len() < mask.len(),
+        "ICT has mask vertices without weight"
+    );
+    let (got, saturated) = decode_frame(&msgs, &learned);
+    assert_eq!(saturated, 0);
+    assert_eq!(got.len(), moving.len());
+    let q = &learned.quantizer;
+    for (g, &j) in got.iter().zip(&moving) {
+        let (t, rest) = (truth[j as usize], neutral[mask[j as usize] as usize]);
+        for k in 0..3 {
+            let err = (g[k] - t[k]).abs();
+            assert!(err <= q.error_bound(t[k], rest[k]), "vertex {j}: {err}");
+        }
+    }
+    let mut sent = vec![false; mask.len()];
+    for &j in &moving {
+        sent[j as usize] = true;
+    }
+    for (j, _) in sent.iter().enumerate().filter(|(_, &s)| !s) {
+        assert_eq!(
+            truth[j], neutral[mask[j] as usize],
+            "vertex {j} never moves"
+        );
+    }
+    // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones.
+    let first = datagrams
+        .iter()
+        .position(|d| {
+            decode_all(std::slice::from_ref(d), 1472)
+                .iter()
+                .any(|(a, _)| a == "/facebridge/frame")
+        })
+        .unwrap();
+    let frame_datagrams = datagrams.len() - first;
+    assert!(frame_datagrams <= 39, "{frame_datagrams} datagrams");
+
+    let ((), allocs) = alloc::on_this_thread(|| {
+        for i in 0..10u32 {
+            solved.frame = 100 + i;
+            solved.sent_ns = 2 + u64::from(i);
+            let _ = sink.emit(&solved);
+        }
+    });
+    assert_eq!(allocs, 0, "sink allocations");
+    assert_eq!(counters.snapshot().saturated, 0);
 }

@@ -22,6 +22,7 @@ fn layout(points: usize, vertices: usize) -> Arc<AvatarLayout> {
         vertex_count: vertices as u32,
         mask: (0..vertices as u32).collect(),
         rest: vec![Vec3::ZERO; vertices],
+        ..Default::default()
     })
 }
 

@@ -24,6 +24,7 @@ fn layout(vertices: usize) -> Arc<AvatarLayout> {
         vertex_count: (vertices * 2) as u32,
         mask: (0..vertices as u32).map(|i| i * 2).collect(),
         rest: vec![Vec3::ZERO; vertices],
+        ..Default::default()
     })
 }
 

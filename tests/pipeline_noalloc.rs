@@ -72,6 +72,7 @@ fn per_frame_path_does_not_allocate() {
         rest: (0..2_000)
             .map(|i| glam::Vec3::splat(i as f32 * 1e-4))
             .collect(),
+        ..Default::default()
     });
     let quiet = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let dead = std::net::UdpSocket::bind("127.0.0.1:0")

@@ -413,9 +413,23 @@ fn floor_fillers(config: &BenchConfig) -> Result<Vec<usize>, BenchError> {
     let mut packer = FramePacker::new(cfg, &names).map_err(|e| rt("floor")(&e))?;
     // A solved frame of the bridge's layout through the sink's own mapping: the floor carries
     // whatever a bridge frame carries (the per-point confidence shares the first datagram).
+    // `mesh16` sends only the mask vertices that move (a non-zero weight), so it needs the
+    // clustering the bridge does (default options, as the bench's bridge phase).
+    let vertices = match config.mode {
+        OscMode::Mesh16 => {
+            let order: Vec<usize> = (0..rig.fp_count()).collect();
+            let cluster = crate::bridge::solver::SolverOptions::default().cluster;
+            crate::bridge::solver::avatar_deformer(&rig, &order, cluster)
+                .map_err(|e| BenchError::Config(e.to_string()))?
+                .lbs
+                .moving()
+                .len()
+        }
+        _ => rig.mask.len(),
+    };
     let solved = crate::pipeline::SolvedFrame::new(crate::pipeline::SolvedLayout {
         points: rig.fp_count(),
-        vertices: rig.mask.len(),
+        vertices,
     });
     packer
         .set_rest(&solved.vertices, None)
@@ -957,7 +971,9 @@ mod tests {
     use super::*;
 
     /// The floor has as many datagrams as a bridge frame of the ICT rig in each mode (mesh mode:
-    /// the 82 `tests/osc_gso.rs` counts on the wire; mesh16: about half, 41).
+    /// the 82 `tests/osc_gso.rs` counts on the wire; mesh16: about half, and fewer than the 41
+    /// of every mask vertex, as it sends only those that move — how many depends on the
+    /// clustering defaults).
     #[test]
     fn the_floor_carries_a_bridge_frames_datagrams() {
         let count = |mode| {
@@ -969,6 +985,7 @@ mod tests {
         };
         assert_eq!(count(OscMode::Points), 1);
         assert_eq!(count(OscMode::Mesh), 82);
-        assert_eq!(count(OscMode::Mesh16), 41);
+        let m16 = count(OscMode::Mesh16);
+        assert!((30..41).contains(&m16), "{m16}");
     }
 }

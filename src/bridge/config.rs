@@ -273,18 +273,19 @@ pub struct BridgeConfig {
 }
 
 impl BridgeConfig {
-    /// Whether anything downstream reads the deformed mask vertices: a `mesh` or `mesh16` OSC
-    /// destination, an OBJ file output, or [`Self::always_deform`]. `points` and `fp`
-    /// destinations send the solved feature points (the renderer skins), and the JSON lines
-    /// hold the points and the head pose, so without such an output the solver skips the LBS.
+    /// Whether anything downstream reads the deformed mask vertices: a `mesh` OSC destination,
+    /// an OBJ file output, or [`Self::always_deform`]. `points` and `fp` destinations send the
+    /// solved feature points (the renderer skins), `mesh16` destinations blend their own
+    /// offsets from them, and the JSON lines hold the points and the head pose, so without
+    /// such an output the solver skips the LBS.
     pub fn needs_vertices(&self) -> bool {
+        // `mesh16` destinations blend their offsets from the feature points themselves
+        // (`AvatarLayout::offsets`), fused with the quantisation: they read no vertices.
         self.always_deform
-            || self.osc.iter().any(|d| {
-                matches!(
-                    d.mode,
-                    crate::wire::osc::OscMode::Mesh | crate::wire::osc::OscMode::Mesh16
-                )
-            })
+            || self
+                .osc
+                .iter()
+                .any(|d| d.mode == crate::wire::osc::OscMode::Mesh)
             || self.files.iter().any(|f| matches!(f, FileOutput::Obj(_)))
     }
 }

@@ -197,6 +197,8 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
                 .map(|&i| neutral.get(i as usize).copied().unwrap_or(glam::Vec3::ZERO))
                 .collect()
         },
+        fp_neutral: solver.avatar_neutral().to_vec(),
+        offsets: Some(Arc::new(solver.moving_offsets())),
     });
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);

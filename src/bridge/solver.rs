@@ -519,6 +519,13 @@ impl BridgeSolver {
         &self.avatar_neutral
     }
 
+    /// The LBS offsets of the mask vertices that move (at least one non-zero weight), for
+    /// `mesh16` destinations that compute them from the solved feature points
+    /// ([`crate::io::osc::AvatarLayout::offsets`]). Set-up only (copies their weights).
+    pub fn moving_offsets(&self) -> crate::deform::MaskOffsets {
+        self.lbs.offsets(&self.lbs.moving())
+    }
+
     /// Whether each solve deforms the avatar mask (LBS into `out.vertices`; on by default).
     /// Off, the solve stops at the feature points and the head pose and leaves `out.vertices`
     /// as they were: for a bridge whose outputs never read the vertices (points-mode OSC,

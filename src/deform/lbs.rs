@@ -336,6 +336,171 @@ impl Lbs {
     }
 }
 
+/// The displacements `Σ wᵢ dᵢ` of a subset of mask vertices from their neutral positions (paper
+/// Eq. 5 without the `v₀`), for an encoder that sends offsets from rest (OSC `mesh16`): it
+/// needs neither the neutral positions nor the deformed ones, so it reads 12 B per vertex
+/// (k = 4, `u8` indices) instead of the 24 B of [`Lbs::deform_mask_into`] plus the 12 B written
+/// and read back, and a frame's offsets are computed where they are encoded. Built once from an
+/// [`Lbs`] ([`Lbs::offsets`]); [`MaskOffsets::for_each_block`] runs per frame with no
+/// allocation, no lock, no system call.
+///
+/// Each offset is exactly the sum [`Lbs::deform_mask_into`] adds to the neutral position (same
+/// weights, table and order of additions), so `neutral + offset` is that function's output bit
+/// for bit; the offset itself is free of the rounding of adding and then subtracting `v₀`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MaskOffsets {
+    /// Mask positions of the vertices, strictly increasing.
+    select: Vec<u32>,
+    k: usize,
+    /// `k` feature-point indices per selected vertex (`u16` for every width: the table path
+    /// below is taken when they are all < 256).
+    indices: Vec<u16>,
+    weights: Vec<u16>,
+    fp_count: usize,
+}
+
+impl Lbs {
+    /// Mask positions of the vertices with at least one non-zero weight: the only ones that
+    /// ever move (the others stay at their neutral position in every frame).
+    pub fn moving(&self) -> Vec<u32> {
+        (0..self.mask.len() as u32)
+            .filter(|&j| {
+                let j = j as usize;
+                self.weights[j * self.k..(j + 1) * self.k]
+                    .iter()
+                    .any(|&w| w != 0)
+            })
+            .collect()
+    }
+
+    /// The offset computation for the mask positions `select` (e.g. [`Lbs::moving`]); positions
+    /// past the mask or out of order are left out.
+    pub fn offsets(&self, select: &[u32]) -> MaskOffsets {
+        let mut kept = Vec::with_capacity(select.len());
+        for &j in select {
+            if (j as usize) < self.mask.len() && kept.last().is_none_or(|&l| j > l) {
+                kept.push(j);
+            }
+        }
+        let k = self.k;
+        let mut indices = Vec::with_capacity(kept.len() * k);
+        let mut weights = Vec::with_capacity(kept.len() * k);
+        for &j in &kept {
+            let r = j as usize * k..(j as usize + 1) * k;
+            match &self.indices {
+                Indices::Small(i) => indices.extend(i[r.clone()].iter().map(|&i| u16::from(i))),
+                Indices::Wide(i) => indices.extend_from_slice(&i[r.clone()]),
+            }
+            weights.extend_from_slice(&self.weights[r]);
+        }
+        MaskOffsets {
+            select: kept,
+            k,
+            indices,
+            weights,
+            fp_count: self.fp_count,
+        }
+    }
+}
+
+impl MaskOffsets {
+    /// Mask positions of the vertices, in the order of the offsets.
+    pub fn select(&self) -> &[u32] {
+        &self.select
+    }
+
+    /// Number of vertices.
+    pub fn len(&self) -> usize {
+        self.select.len()
+    }
+
+    /// `true` without vertices.
+    pub fn is_empty(&self) -> bool {
+        self.select.is_empty()
+    }
+
+    /// Feature points the weights refer to (the length `displacements` must have).
+    pub fn fp_count(&self) -> usize {
+        self.fp_count
+    }
+
+    /// Computes the offsets four vertices at a time and calls `f(b, xyz)` for block `b`
+    /// (vertices `4b … 4b+3`) with their 12 coordinates `x₀ y₀ z₀ x₁ …`; the last block is padded
+    /// with zeros past [`MaskOffsets::len`]. Four vertices are twelve independent coordinates,
+    /// which lets the caller's per-coordinate work (quantisation) vectorise.
+    #[inline]
+    pub fn for_each_block(
+        &self,
+        displacements: &[Vec3],
+        mut f: impl FnMut(usize, &[f32; 12]),
+    ) -> Result<(), LengthMismatch> {
+        LengthMismatch::check("LBS displacements", self.fp_count, displacements.len())?;
+        let k = self.k;
+        let n = self.select.len();
+        let mut block = [0f32; 12];
+        if self.fp_count <= 256 && k == 4 {
+            let t = table(displacements);
+            // Indices < fp_count ≤ 256 (checked at set-up): `& 255` only spares the bounds check.
+            let g = |i: u16, w: u16| t[usize::from(i) & 255] * f32::from(w);
+            let rows = self
+                .indices
+                .chunks_exact(4)
+                .zip(self.weights.chunks_exact(4));
+            for (v, (i, w)) in rows.enumerate() {
+                let s = (g(i[0], w[0]) + g(i[1], w[1])) + (g(i[2], w[2]) + g(i[3], w[3]));
+                let at = 3 * (v % 4);
+                block[at..at + 3].copy_from_slice(&s.to_array());
+                if v % 4 == 3 {
+                    f(v / 4, &block);
+                }
+            }
+        } else if self.fp_count <= 256 {
+            let t = table(displacements);
+            let rows = self
+                .indices
+                .chunks_exact(k)
+                .zip(self.weights.chunks_exact(k));
+            for (v, (i, w)) in rows.enumerate() {
+                let mut s = Vec3A::ZERO;
+                for (&i, &w) in i.iter().zip(w) {
+                    s += t[usize::from(i) & 255] * f32::from(w);
+                }
+                let at = 3 * (v % 4);
+                block[at..at + 3].copy_from_slice(&s.to_array());
+                if v % 4 == 3 {
+                    f(v / 4, &block);
+                }
+            }
+        } else {
+            let rows = self
+                .indices
+                .chunks_exact(k)
+                .zip(self.weights.chunks_exact(k));
+            for (v, (i, w)) in rows.enumerate() {
+                let mut s = Vec3::ZERO;
+                for (&i, &w) in i.iter().zip(w) {
+                    // As in `Lbs::blend_wide`: indices were checked against fp_count at set-up.
+                    s += displacements
+                        .get(usize::from(i))
+                        .copied()
+                        .unwrap_or(Vec3::ZERO)
+                        * f32::from(w);
+                }
+                let at = 3 * (v % 4);
+                block[at..at + 3].copy_from_slice(&(s * WEIGHT_SCALE).to_array());
+                if v % 4 == 3 {
+                    f(v / 4, &block);
+                }
+            }
+        }
+        if n % 4 != 0 {
+            block[3 * (n % 4)..].fill(0.0);
+            f(n / 4, &block);
+        }
+        Ok(())
+    }
+}
+
 /// Largest-remainder quantisation of one vertex's weights to units of 2⁻¹⁵ (module docs):
 /// `Σ out = round(2¹⁵ Σ w)`, zeros stay zero, every `|out_j − 2¹⁵ w_j| < 1`.
 fn quantise(w: &[f32], out: &mut [u16]) {
@@ -417,6 +582,66 @@ mod tests {
         lbs.deform_mask_into(&d, &mut m).unwrap();
         for (j, &v) in lbs.mask().iter().enumerate() {
             assert!((full[v as usize] - m[j]).length() < 1e-6);
+        }
+    }
+
+    /// The offsets of the moving vertices plus their neutral positions are
+    /// `deform_mask_into`'s output bit for bit (k = 4 and another k, `u8` and `u16` indices),
+    /// and a vertex whose weights are all zero is not among the moving ones.
+    #[test]
+    fn offsets_are_the_blend_without_the_neutral() {
+        for (k, fps) in [(4usize, 5usize), (3, 5), (4, 300)] {
+            let n = 61;
+            let neutral: Vec<Vec3> = (0..n)
+                .map(|i| Vec3::new(i as f32 * 0.013, 1.6 - i as f32 * 0.007, 0.1))
+                .collect();
+            let mask: Vec<u32> = (0..n as u32).filter(|i| i % 3 != 1).collect();
+            let m = mask.len();
+            let idx: Vec<u32> = (0..m * k).map(|i| (i * 7 % fps) as u32).collect();
+            // Every fifth mask vertex has only zero weights: it never moves.
+            let wts: Vec<f32> = (0..m * k)
+                .map(|i| {
+                    if (i / k) % 5 == 2 {
+                        0.0
+                    } else {
+                        (i % 4) as f32 * 0.1 + 0.05
+                    }
+                })
+                .collect();
+            let w = ClusterWeights::from_parts(n, fps, k, mask, idx, wts).unwrap();
+            let lbs = Lbs::new(&neutral, &w).unwrap();
+            let d: Vec<Vec3> = (0..fps)
+                .map(|i| Vec3::new(i as f32 * 1e-3, 2e-3, -(i as f32) * 7e-4))
+                .collect();
+            let mut deformed = vec![Vec3::ZERO; m];
+            lbs.deform_mask_into(&d, &mut deformed).unwrap();
+            let moving = lbs.moving();
+            assert_eq!(moving.len(), m - (0..m).filter(|j| j % 5 == 2).count());
+            assert!(moving.iter().all(|&j| j % 5 != 2));
+            let o = lbs.offsets(&moving);
+            assert_eq!(o.select(), &moving[..]);
+            let mut got = Vec::new();
+            o.for_each_block(&d, |b, xyz| {
+                assert_eq!(b, got.len() / 4);
+                got.extend(xyz.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])));
+            })
+            .unwrap();
+            assert_eq!(got.len(), moving.len().div_ceil(4) * 4);
+            assert!(
+                got[moving.len()..].iter().all(|&v| v == Vec3::ZERO),
+                "padding"
+            );
+            for (&j, off) in moving.iter().zip(&got) {
+                let j = j as usize;
+                let v0 = neutral[lbs.mask()[j] as usize];
+                assert_eq!(
+                    Vec3::from(Vec3A::from(v0) + Vec3A::from(*off)),
+                    deformed[j],
+                    "k={k}"
+                );
+            }
+            assert!(o.for_each_block(&d[..fps - 1], |_, _| {}).is_err());
+            assert_eq!(lbs.offsets(&[3, 2, 9999]).select(), &[3]);
         }
     }
 

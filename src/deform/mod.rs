@@ -14,4 +14,4 @@ pub use cluster::{
     cluster, with_skirt, ClusterError, ClusterInput, ClusterOptions, ClusterVariant,
     ClusterWeights, Falloff, RegionReach, WeightsError,
 };
-pub use lbs::{Lbs, LbsError, WEIGHT_ONE};
+pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};

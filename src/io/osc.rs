@@ -61,12 +61,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use crate::deform::MaskOffsets;
 use crate::pipeline::{
     ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame, SolvedLayout,
 };
 use crate::retarget::retime::{RetimeOptions, Retimer};
 use crate::wire::osc::{
-    Datagrams, Description, FrameData, FramePacker, OscError, PackerConfig, PackerError,
+    quantize_block, Datagrams, Description, FrameData, FramePacker, OscError, PackerConfig,
+    PackerError,
 };
 
 pub use crate::wire::osc::OscMode;
@@ -166,6 +168,16 @@ pub struct AvatarLayout {
     /// destinations send offsets from (and describe in `…/desc/rest`). Must be as long as
     /// `mask` for a `mesh16` destination; unused by the other modes.
     pub rest: Vec<glam::Vec3>,
+    /// The avatar's feature points at rest, in `feature_points` order: a frame's displacement
+    /// of point `i` is `points[i] − fp_neutral[i]`, what [`AvatarLayout::offsets`] blends.
+    pub fp_neutral: Vec<glam::Vec3>,
+    /// The avatar's deformation restricted to the mask vertices that move (at least one
+    /// non-zero weight; `Lbs::offsets(&Lbs::moving())`). With it (and `fp_neutral`) a `mesh16`
+    /// destination sends **only those vertices** and computes their offsets from the frame's
+    /// feature points itself, fused with the quantisation — it reads no frame vertices, so the
+    /// solver need not deform for it. `None`: every mask vertex, quantised from the frame's
+    /// vertices.
+    pub offsets: Option<Arc<MaskOffsets>>,
 }
 
 /// Set-up failures of an OSC sink.
@@ -291,6 +303,16 @@ pub struct OscSink {
     clock: ClockMode,
     /// Retiming: the predictor and the frame it predicts into (allocated at set-up).
     retime: Option<(Retimer, SolvedFrame)>,
+    /// `mesh16` from the feature points ([`AvatarLayout::offsets`]): the avatar vertex ids sent
+    /// (`…/desc/mask`), and the frame's displacements (allocated at set-up).
+    fused: Option<Fused>,
+}
+
+/// A `mesh16` destination that computes its offsets from the feature points.
+struct Fused {
+    offsets: Arc<MaskOffsets>,
+    mask: Vec<u32>,
+    displacements: Vec<glam::Vec3>,
 }
 
 /// Failed datagrams of one frame: how many, and the first error's kind.
@@ -467,6 +489,7 @@ impl OscSink {
         let names: Vec<&str> = layout.feature_points.iter().map(String::as_str).collect();
         let mut packer =
             FramePacker::new(config.packer.clone(), &names).map_err(OscSinkError::Config)?;
+        let mut fused = None;
         if config.packer.mode == OscMode::Mesh16 {
             if layout.rest.len() != layout.mask.len() {
                 return Err(OscSinkError::Rest {
@@ -474,9 +497,30 @@ impl OscSink {
                     mask: layout.mask.len(),
                 });
             }
-            packer
-                .set_rest(&layout.rest, None)
-                .map_err(OscSinkError::Config)?;
+            let fp = layout.feature_points.len();
+            match &layout.offsets {
+                Some(o) if o.fp_count() == fp && layout.fp_neutral.len() == fp => {
+                    // Only the vertices that move; their rest positions and avatar ids.
+                    let rest: Vec<glam::Vec3> = o
+                        .select()
+                        .iter()
+                        .map(|&j| layout.rest[j as usize])
+                        .collect();
+                    packer.set_rest(&rest, None).map_err(OscSinkError::Config)?;
+                    fused = Some(Fused {
+                        offsets: o.clone(),
+                        mask: o
+                            .select()
+                            .iter()
+                            .map(|&j| layout.mask[j as usize])
+                            .collect(),
+                        displacements: vec![glam::Vec3::ZERO; fp],
+                    });
+                }
+                _ => packer
+                    .set_rest(&layout.rest, None)
+                    .map_err(OscSinkError::Config)?,
+            }
         }
         let sock_err = |error| OscSinkError::Socket {
             destination: config.destination,
@@ -504,7 +548,9 @@ impl OscSink {
         }
         let retime = config.retime.map(|o| {
             let points = layout.feature_points.len();
+            // A fused mesh16 destination deforms the predicted feature points instead.
             let vertices = match config.packer.mode {
+                OscMode::Mesh16 if fused.is_some() => 0,
                 OscMode::Mesh | OscMode::Mesh16 => layout.mask.len(),
                 OscMode::Points | OscMode::FeaturePoints => 0,
             };
@@ -521,6 +567,7 @@ impl OscSink {
             interval_ns: u64::try_from(config.description_interval.as_nanos()).unwrap_or(u64::MAX),
             last_description_ns: None,
             clock: config.clock,
+            fused,
         })
     }
 
@@ -545,7 +592,7 @@ impl OscSink {
         let sender = &mut self.sender;
         let d = Description {
             vertex_count: self.layout.vertex_count,
-            mask: &self.layout.mask,
+            mask: self.fused.as_ref().map_or(&self.layout.mask, |f| &f.mask),
         };
         let r = self
             .packer
@@ -606,9 +653,34 @@ impl Sink for OscSink {
         }
         let mut failed = (0u32, None);
         let sender = &mut self.sender;
-        let r = self
-            .packer
-            .pack_frame_batches(&data, &mut |b| sender.send_batch(b, &mut failed));
+        let r = match &mut self.fused {
+            Some(fused) => {
+                for ((d, p), n) in fused
+                    .displacements
+                    .iter_mut()
+                    .zip(data.points)
+                    .zip(&self.layout.fp_neutral)
+                {
+                    *d = *p - *n;
+                }
+                let (offsets, displacements) = (&fused.offsets, &fused.displacements);
+                let mut fill = |buf: &mut [u8], inv: f32| {
+                    let mut saturated = 0u32;
+                    // Lengths were matched at set-up, so this cannot fail.
+                    let _ = offsets.for_each_block(displacements, |b, xyz| {
+                        let at = (24 * b).min(buf.len());
+                        let end = (at + 24).min(buf.len());
+                        saturated += quantize_block(xyz, inv, &mut buf[at..end]);
+                    });
+                    saturated
+                };
+                self.packer
+                    .pack_frame16_with(&data, &mut fill, &mut |b| sender.send_batch(b, &mut failed))
+            }
+            None => self
+                .packer
+                .pack_frame_batches(&data, &mut |b| sender.send_batch(b, &mut failed)),
+        };
         sender.counters.frames.fetch_add(1, Ordering::Relaxed);
         if self.packer.config().mode == OscMode::Mesh16 {
             let n = self.packer.last_saturated();

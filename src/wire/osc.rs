@@ -761,7 +761,7 @@ impl FramePacker {
         };
         let points = vec![Vec3::ZERO; feature_points.len()];
         let mut largest = [
-            message_len(&addr.frame, &frame_args(&dummy_frame(&points), true)),
+            message_len(&addr.frame, &frame_args(&dummy_frame(&points), 0)),
             message_len(&addr.head, &head_args(&dummy_frame(&points))),
             mesh_chunk_fixed(&addr.mesh) + 12 * 16,
             message_len(&addr.desc, &[Arg::Int(0); 3]),
@@ -892,8 +892,7 @@ impl FramePacker {
         f: &FrameData<'_>,
         out: &mut dyn FnMut(Datagrams<'_>),
     ) -> Result<u32, OscError> {
-        let mode = self.config.mode;
-        if mode == OscMode::Mesh16 {
+        if self.config.mode == OscMode::Mesh16 {
             let q = self.quantizer.as_ref().ok_or(OscError::RestMismatch {
                 rest: 0,
                 vertices: f.vertices.len(),
@@ -906,9 +905,50 @@ impl FramePacker {
             }
             self.saturated = q.quantize_into(f.vertices, &mut self.offsets);
         }
+        self.pack_encoded(f, out)
+    }
+
+    /// `mesh16` mode: packs a frame whose offsets `fill` writes straight into the packer's
+    /// offset buffer — `fill(buffer, 1 / step)` gets 6 bytes per rest vertex (LE i16 x, y, z,
+    /// as [`Quantizer::quantize_into`] writes them) and returns how many coordinates it clamped
+    /// — instead of quantising `f.vertices`, which is not read (the vertex count sent is the
+    /// rest mesh's). The OSC sink computes the offsets from the feature points this way
+    /// ([`crate::deform::MaskOffsets`]), so the solver need not deform for a `mesh16`
+    /// destination. Not allowed in the other modes.
+    pub fn pack_frame16_with(
+        &mut self,
+        f: &FrameData<'_>,
+        fill: &mut dyn FnMut(&mut [u8], f32) -> u32,
+        out: &mut dyn FnMut(Datagrams<'_>),
+    ) -> Result<u32, OscError> {
+        let q = match (&self.quantizer, self.config.mode) {
+            (Some(q), OscMode::Mesh16) => q,
+            _ => {
+                return Err(OscError::RestMismatch {
+                    rest: 0,
+                    vertices: f.vertices.len(),
+                })
+            }
+        };
+        self.saturated = fill(&mut self.offsets, q.inv);
+        self.pack_encoded(f, out)
+    }
+
+    /// The frame's datagrams, the `mesh16` offsets already in `self.offsets`.
+    fn pack_encoded(
+        &mut self,
+        f: &FrameData<'_>,
+        out: &mut dyn FnMut(Datagrams<'_>),
+    ) -> Result<u32, OscError> {
+        let mode = self.config.mode;
         let addr = &self.addr;
         let offsets = &self.offsets;
         let saturated = self.saturated;
+        let sent_vertices = match mode {
+            OscMode::Mesh => f.vertices.len(),
+            OscMode::Mesh16 => offsets.len() / 6,
+            OscMode::Points | OscMode::FeaturePoints => 0,
+        };
         // A clone of the packer has an empty `ends` without capacity: restore it once.
         self.ends
             .reserve((self.buf.len() / MIN_DATAGRAM + 1).saturating_sub(self.ends.len()));
@@ -919,10 +959,7 @@ impl FramePacker {
             self.config.timetag,
             out,
         );
-        b.push(
-            &addr.frame,
-            &frame_args(f, matches!(mode, OscMode::Mesh | OscMode::Mesh16)),
-        )?;
+        b.push(&addr.frame, &frame_args(f, sent_vertices))?;
         b.push(&addr.head, &head_args(f))?;
         match mode {
             OscMode::Points | OscMode::Mesh | OscMode::Mesh16 => {
@@ -979,7 +1016,7 @@ impl FramePacker {
             )?;
         }
         if mode == OscMode::Mesh16 {
-            let total = f.vertices.len();
+            let total = sent_vertices;
             let fixed = mesh_chunk_fixed(&addr.mesh16);
             let chunks = push_chunks(&mut b, fixed, total, fit16, |b, at, n| {
                 b.push(
@@ -1265,14 +1302,10 @@ impl Quantizer {
             for j in 0..4 {
                 let (v, r) = (v[j].to_array(), r[j].to_array());
                 for c in 0..3 {
-                    d[3 * j + c] = (v[c] - r[c]) * self.inv;
+                    d[3 * j + c] = v[c] - r[c];
                 }
             }
-            for (c, o) in d.into_iter().zip(o.chunks_exact_mut(2)) {
-                let (q, s) = quantize(c);
-                saturated += u32::from(s);
-                o.copy_from_slice(&q.to_le_bytes());
-            }
+            saturated += quantize_block(&d, self.inv, o);
         }
         let done = n - n % 4;
         for ((v, r), o) in vertices[done..]
@@ -1316,6 +1349,29 @@ impl Quantizer {
         }
         Some(count)
     }
+}
+
+/// Quantises up to 12 offsets (rig units; four vertices' x, y, z) scaled by `inv` (1 / step)
+/// into `out` as LE i16 — `out.len() / 2` of them, at most 12 — and returns how many were
+/// clamped or not finite ([`quantize`] each). A fixed block of 12 independent coordinates is
+/// what the compiler vectorises.
+#[inline(always)]
+pub fn quantize_block(d: &[f32; 12], inv: f32, out: &mut [u8]) -> u32 {
+    let mut saturated = 0u32;
+    if out.len() >= 24 {
+        for (&c, o) in d.iter().zip(out[..24].chunks_exact_mut(2)) {
+            let (q, s) = quantize(c * inv);
+            saturated += u32::from(s);
+            o.copy_from_slice(&q.to_le_bytes());
+        }
+    } else {
+        for (&c, o) in d.iter().zip(out.chunks_exact_mut(2)) {
+            let (q, s) = quantize(c * inv);
+            saturated += u32::from(s);
+            o.copy_from_slice(&q.to_le_bytes());
+        }
+    }
+    saturated
 }
 
 /// One coordinate's offset in steps, `c`, as `mesh16` sends it, and whether it had to be
@@ -1382,7 +1438,7 @@ fn ns(v: u64) -> Arg<'static> {
 
 /// `…/frame` arguments, in the order docs/osc.md lists them; the vertex count is the number of
 /// mesh vertices that follow, so 0 unless `mesh` or `mesh16` (liblo's oscdump showed 9409 in fp mode).
-fn frame_args(f: &FrameData<'_>, mesh: bool) -> [Arg<'static>; 13] {
+fn frame_args(f: &FrameData<'_>, vertices: usize) -> [Arg<'static>; 13] {
     [
         Arg::Int(f.frame as i32),
         Arg::Int(f.model_generation as i32),
@@ -1396,7 +1452,7 @@ fn frame_args(f: &FrameData<'_>, mesh: bool) -> [Arg<'static>; 13] {
         ns(f.deformed_ns),
         ns(f.sent_ns),
         ns(f.sent_unix_ns),
-        Arg::Int(if mesh { f.vertices.len() as i32 } else { 0 }),
+        Arg::Int(vertices as i32),
     ]
 }
 
