@@ -442,17 +442,27 @@ impl MaskOffsets {
             let t = table(displacements);
             // Indices < fp_count ≤ 256 (checked at set-up): `& 255` only spares the bounds check.
             let g = |i: u16, w: u16| t[usize::from(i) & 255] * f32::from(w);
-            let rows = self
+            let blend = |i: &[u16], w: &[u16]| {
+                ((g(i[0], w[0]) + g(i[1], w[1])) + (g(i[2], w[2]) + g(i[3], w[3]))).to_array()
+            };
+            let quads = self
                 .indices
+                .chunks_exact(16)
+                .zip(self.weights.chunks_exact(16));
+            for (b, (i, w)) in quads.enumerate() {
+                let (a, c) = (blend(&i[0..4], &w[0..4]), blend(&i[4..8], &w[4..8]));
+                let (e, h) = (blend(&i[8..12], &w[8..12]), blend(&i[12..16], &w[12..16]));
+                let xyz = [
+                    a[0], a[1], a[2], c[0], c[1], c[2], e[0], e[1], e[2], h[0], h[1], h[2],
+                ];
+                f(b, &xyz);
+            }
+            let done = n - n % 4;
+            let rest = self.indices[4 * done..]
                 .chunks_exact(4)
-                .zip(self.weights.chunks_exact(4));
-            for (v, (i, w)) in rows.enumerate() {
-                let s = (g(i[0], w[0]) + g(i[1], w[1])) + (g(i[2], w[2]) + g(i[3], w[3]));
-                let at = 3 * (v % 4);
-                block[at..at + 3].copy_from_slice(&s.to_array());
-                if v % 4 == 3 {
-                    f(v / 4, &block);
-                }
+                .zip(self.weights[4 * done..].chunks_exact(4));
+            for (v, (i, w)) in rest.enumerate() {
+                block[3 * v..3 * v + 3].copy_from_slice(&blend(i, w));
             }
         } else if self.fp_count <= 256 {
             let t = table(displacements);

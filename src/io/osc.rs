@@ -39,8 +39,11 @@
 //!
 //! A `mesh16` destination sends the mask vertices as 16-bit offsets from their rest positions
 //! ([`AvatarLayout::rest`], see [`crate::wire::osc::Quantizer`]): about 6 instead of 12 bytes a
-//! vertex, so an ICT frame is 41 datagrams instead of 82, through the same GSO path. Clamped
-//! coordinates are counted in [`OscCounters::saturated`].
+//! vertex, through the same GSO path. Clamped coordinates are counted in
+//! [`OscCounters::saturated`]. With [`AvatarLayout::offsets`] (the bridge always sets it) it
+//! sends only the vertices that move (a non-zero LBS weight; ICT: 8,808 of 9,409, 39 datagrams
+//! instead of `mesh`'s 82) and blends their offsets from the frame's feature points straight
+//! into the quantiser ([`crate::deform::MaskOffsets`]), reading no frame vertices.
 //!
 //! # Retiming
 //!
