@@ -6,6 +6,8 @@
 //! * `deform-ict.png` — rows: truth (the blended ICT mesh), before (`ClusterOptions::UNIFORM_2`),
 //!   after (the default); columns: the expressions below.
 //! * `deform-ict-mouth.png` — the mouth and chin at jaw-open, truth / before / after.
+//! * (`reference` only) `reference-ict-blink.png` — the left eye at the blink, truth / reference /
+//!   default / default with the skirt and the lid followers.
 //! * `deform-mediapipe.png`, `deform-lee_perry_smith.png` — rows: before, after (no truth).
 //!
 //! Back faces (a triangle folded over, or the inside of the mouth seen through it) are drawn dark.
@@ -13,7 +15,8 @@
 //! With a second argument `reference`, the "before" rows are the score's reference setting
 //! (`facebridge::score::takes::reference_method`, issue 10's simple reference), a last row adds
 //! the default with a 12 mm skirt (`deform::with_skirt`: the mouth and eye sockets follow the
-//! rims), and the files are named `reference-*.png`.
+//! rims) and the lid shells and lashes following the lids (`deform::with_lid_followers`), and
+//! the files are named `reference-*.png`.
 //!
 //! ```text
 //! cargo run --release --example face_pictures -- docs/img [reference]
@@ -111,13 +114,14 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
         // In the reference comparison, a last row with the sockets following the rims.
         let skirted = (prefix == "reference")
             .then(|| {
-                metrics::drive_skirted(
+                metrics::drive_extended(
                     &ict,
                     &shapes,
                     &weights,
                     &avatar,
                     ClusterOptions::default(),
                     0.012,
+                    true,
                 )
             })
             .transpose()
@@ -146,6 +150,19 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
                 &out.join(format!("{prefix}-ict-mouth.png")),
                 &Image::row(&panels),
             )?;
+            // The blink, the left eye, larger: truth, before, after (and the last row's).
+            if let Some(s) = &skirted {
+                let eye = eye_view(&avatar);
+                let panels: Vec<Image> =
+                    [&truth[3], &before.frames[3], &after.frames[3], &s.frames[3]]
+                        .iter()
+                        .map(|m| render(&avatar.mesh.triangles, m, eye, 300))
+                        .collect();
+                write_png(
+                    &out.join(format!("{prefix}-ict-blink.png")),
+                    &Image::row(&panels),
+                )?;
+            }
             rows.push(truth);
         }
         rows.push(before.frames);
@@ -221,6 +238,18 @@ fn mouth_view(rig: &Rig) -> View {
         x1: b.x1 + 0.45 * w,
         y0: b.y0 - 0.6 * h,
         y1: b.y1 + 0.1 * h,
+    }
+}
+
+fn eye_view(rig: &Rig) -> View {
+    let b = fp_box(rig, &["UpperLidL", "LowerLidL", "BrowMidL"]);
+    let h = b.y1 - b.y0;
+    let (cx, cy) = (0.5 * (b.x0 + b.x1), b.y0 + 0.3 * h);
+    View {
+        x0: cx - 0.9 * h,
+        x1: cx + 0.9 * h,
+        y0: cy - 0.55 * h,
+        y1: cy + 0.55 * h,
     }
 }
 

@@ -1261,6 +1261,138 @@ pub fn with_skirt(mesh: &Mesh, weights: &ClusterWeights, depth: f32) -> ClusterW
     }
 }
 
+/// How close (metres) a loose piece of the mesh must come to an eyelid vertex of the mask to
+/// follow it ([`with_lid_followers`]).
+pub const LID_TOUCH: f32 = 0.0005;
+
+/// Extends `weights` to the loose geometry that closes the eye: every connected piece of the mesh
+/// that has no weighted vertex, is open (has boundary edges — eyeballs are closed and stay
+/// still) and comes within [`LID_TOUCH`] of a mask vertex tagged `upper_lid` or `lower_lid`
+/// (ICT's eye-occlusion and tear-line shells and its lashes) follows the lids: each of its
+/// vertices takes the weights of the nearest lid vertex the piece touches, so the piece moves
+/// with the lid margin it sits on. `vertex_tags` are the rig's per-vertex tags (empty: nothing
+/// follows). On a mesh without such pieces (MediaPipe, Lee Perry-Smith) the weights are
+/// unchanged.
+///
+/// Set-up only (allocates). The result's [`ClusterWeights::mask`] is the mask plus the
+/// followers (sorted), so the LBS moves them too.
+pub fn with_lid_followers(
+    mesh: &Mesh,
+    weights: &ClusterWeights,
+    vertex_tags: &[Tags],
+) -> ClusterWeights {
+    let nv = mesh.positions.len();
+    if weights.vertex_count != nv || vertex_tags.len() != nv {
+        return weights.clone();
+    }
+    let mut row = vec![u32::MAX; nv];
+    for (i, &v) in weights.mask.iter().enumerate() {
+        row[v as usize] = i as u32;
+    }
+    let lid = Tags::UPPER_LID.union(Tags::LOWER_LID);
+    let lids: Vec<u32> = weights
+        .mask
+        .iter()
+        .copied()
+        .filter(|&v| vertex_tags[v as usize].0 & lid.0 != 0)
+        .collect();
+    if lids.is_empty() {
+        return weights.clone();
+    }
+    // Connected pieces (union-find over the triangles' edges).
+    let mut parent: Vec<u32> = (0..nv as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    let valid = |t: &[u32; 3]| t.iter().all(|&v| (v as usize) < nv);
+    for t in mesh.triangles.iter().filter(|t| valid(t)) {
+        for e in 0..3 {
+            let (a, b) = (find(&mut parent, t[e]), find(&mut parent, t[(e + 1) % 3]));
+            if a != b {
+                parent[a as usize] = b;
+            }
+        }
+    }
+    let piece: Vec<u32> = (0..nv as u32).map(|v| find(&mut parent, v)).collect();
+    let mut weighted = vec![false; nv];
+    for &v in &weights.mask {
+        weighted[piece[v as usize] as usize] = true;
+    }
+    let mut open = vec![false; nv];
+    let all = |v: u32| (v as usize) < nv;
+    for [a, _] in boundary_edges(mesh, all) {
+        open[piece[a as usize] as usize] = true;
+    }
+    // The candidate pieces' vertices, by piece.
+    let mut members: Vec<(u32, u32)> = (0..nv as u32)
+        .filter(|&v| {
+            let p = piece[v as usize] as usize;
+            open[p] && !weighted[p]
+        })
+        .map(|v| (piece[v as usize], v))
+        .collect();
+    members.sort_unstable();
+    let pos = |v: u32| mesh.positions[v as usize];
+    let mut source = vec![u32::MAX; nv];
+    for group in members.chunk_by(|a, b| a.0 == b.0) {
+        let contact: Vec<u32> = lids
+            .iter()
+            .copied()
+            .filter(|&l| {
+                group
+                    .iter()
+                    .any(|&(_, v)| pos(v).distance(pos(l)) <= LID_TOUCH)
+            })
+            .collect();
+        if contact.is_empty() {
+            continue;
+        }
+        for &(_, v) in group {
+            let nearest = contact
+                .iter()
+                .copied()
+                .min_by(|&a, &b| {
+                    pos(v)
+                        .distance_squared(pos(a))
+                        .total_cmp(&pos(v).distance_squared(pos(b)))
+                })
+                .unwrap_or(contact[0]);
+            source[v as usize] = row[nearest as usize];
+        }
+    }
+    let k = weights.k;
+    let mut mask = Vec::new();
+    let mut indices = Vec::new();
+    let mut out = Vec::new();
+    for v in 0..nv {
+        let r = if row[v] != u32::MAX {
+            row[v]
+        } else {
+            source[v]
+        };
+        if r == u32::MAX {
+            continue;
+        }
+        let r = r as usize;
+        mask.push(v as u32);
+        indices.extend_from_slice(&weights.indices[r * k..(r + 1) * k]);
+        out.extend_from_slice(&weights.weights[r * k..(r + 1) * k]);
+    }
+    ClusterWeights {
+        vertex_count: nv,
+        fp_count: weights.fp_count,
+        k,
+        mask,
+        indices,
+        weights: out,
+        radii: weights.radii.clone(),
+    }
+}
+
 /// Where the mask's outer outline meets mesh that never moves, in local (mask) numbering: the
 /// vertices of the largest connected chain of mask boundary edges (edges of exactly one triangle
 /// whose three vertices are all in the mask) that have an edge to a vertex outside the mask. The

@@ -324,6 +324,20 @@ pub fn drive_skirted(
     opts: ClusterOptions,
     skirt: f32,
 ) -> Result<Driven, DriveError> {
+    drive_extended(actor, shapes, expressions, avatar, opts, skirt, false)
+}
+
+/// [`drive_skirted`], and with `lid_followers` the loose pieces on the eyelids (ICT's shells and
+/// lashes) following them ([`super::with_lid_followers`]).
+pub fn drive_extended(
+    actor: &Rig,
+    shapes: &Blendshapes,
+    expressions: &[Vec<f32>],
+    avatar: &Rig,
+    opts: ClusterOptions,
+    skirt: f32,
+    lid_followers: bool,
+) -> Result<Driven, DriveError> {
     let fpv = avatar.fp_vertices();
     let weights = cluster(
         ClusterInput {
@@ -336,7 +350,10 @@ pub fn drive_skirted(
         opts,
     )
     .map_err(DriveError::Cluster)?;
-    let weights = super::with_skirt(&avatar.mesh, &weights, skirt);
+    let mut weights = super::with_skirt(&avatar.mesh, &weights, skirt);
+    if lid_followers {
+        weights = super::with_lid_followers(&avatar.mesh, &weights, &avatar.vertex_tags);
+    }
     let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(DriveError::Lbs)?;
     let order = actor
         .fp_names()

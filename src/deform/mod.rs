@@ -11,7 +11,7 @@ pub mod metrics;
 
 pub use crate::retarget::LengthMismatch;
 pub use cluster::{
-    cluster, with_skirt, ClusterError, ClusterInput, ClusterOptions, ClusterVariant,
-    ClusterWeights, Falloff, RegionReach, WeightsError,
+    cluster, with_lid_followers, with_skirt, ClusterError, ClusterInput, ClusterOptions,
+    ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
