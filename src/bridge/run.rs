@@ -163,7 +163,8 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
     let (actor, avatar) = load_rigs(config)?;
     let mut solver =
         BridgeSolver::with_actor(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
-    // Points-only outputs (the renderer skins): no LBS on the frame path.
+    // Points-only outputs (the renderer skins) and mesh16 (its sink blends the offsets from
+    // the feature points): no LBS on the solver.
     solver.set_deform(config.needs_vertices());
     let (decoder, serial_unmapped) = match &config.serial {
         None => (
