@@ -170,7 +170,9 @@ impl Relay {
             while !s.load(Ordering::Relaxed) {
                 let Ok(n) = sock.recv(&mut buf) else { continue };
                 let dg = &buf[..n];
-                if dg.windows(17).any(|w| w == b"/facebridge/mesh\0") {
+                if dg.windows(17).any(|w| w == b"/facebridge/mesh\0")
+                    || dg.windows(19).any(|w| w == b"/facebridge/mesh16\0")
+                {
                     mesh += 1;
                     if mesh % drop_every == drop_every / 2 {
                         d.fetch_add(1, Ordering::Relaxed);
@@ -352,6 +354,16 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
     let glb = export(dir.path());
     let dump = dir.path().join("dump.json");
     let blend = dir.path().join("take.blend");
+    // mesh16 decodes within half a quantisation step, at most the face's size / (4 × 32767)
+    // (docs/osc.md: the step is half the mask's largest extent over 32767).
+    let tolerance = |size: f32| {
+        TOLERANCE * size
+            + if mode == "mesh16" {
+                size / (4.0 * 32767.0)
+            } else {
+                0.0
+            }
+    };
     let (child, port, lines) = start_blender(
         blender,
         &script(),
@@ -389,10 +401,10 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
         "the compared frame barely moved ({moved} m): the check would be vacuous"
     );
     assert!(
-        worst <= TOLERANCE * size,
+        worst <= tolerance(size),
         "{mode}: Blender's mesh is {worst} m off the bridge's OBJ of frame {frame} \
          (tolerance {} m)",
-        TOLERANCE * size
+        tolerance(size)
     );
     assert!(doc["stats"]["complete"].as_u64().unwrap() >= frames as u64);
     assert_eq!(doc["stats"]["malformed"].as_u64(), Some(0));
@@ -426,7 +438,7 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
     let (bdoc, bgot) = dumped(&baked);
     let (worst, _) = compare(&bgot, &want);
     assert!(
-        worst <= TOLERANCE * size,
+        worst <= tolerance(size),
         "{mode}: the baked take's last frame (scene frame {}) is {worst} m off frame {frame}",
         bdoc["scene_frame"]
     );
@@ -436,6 +448,14 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
 fn mesh_mode_in_blender_matches_the_bridges_obj_and_drops_incomplete_frames() {
     let Some(b) = blender() else { return };
     run_mode(&b, "mesh", 60, Some(150));
+}
+
+/// The compact mode: the add-on decodes `P/mesh16` offsets with the description's rest positions
+/// and step, drops frames with a lost chunk, and matches the OBJ within the quantisation bound.
+#[test]
+fn mesh16_mode_in_blender_matches_the_bridges_obj_within_its_step() {
+    let Some(b) = blender() else { return };
+    run_mode(&b, "mesh16", 60, Some(80));
 }
 
 #[test]

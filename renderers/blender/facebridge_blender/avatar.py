@@ -112,7 +112,7 @@ class Target:
 
     def _bind(self, stream):
         if self.mesh_obj is None:
-            if stream.mode != "mesh":
+            if stream.mode == "points":
                 raise RuntimeError("points mode drives an armature: import facebridge "
                                    "export's .glb and pick its mesh or armature")
             self.mesh_obj = new_point_mesh("facebridge %s" % stream.prefix, stream.vertex_count)
@@ -121,8 +121,8 @@ class Target:
         self.top.rotation_mode = "QUATERNION"
         self.rest_matrix = self.top.matrix_world.copy()
         me = self.mesh_obj.data
-        self.mode = stream.mode
-        if stream.mode == "mesh":
+        self.mode = "points" if stream.mode == "points" else "mesh"  # mesh16 decodes to mesh
+        if self.mode == "mesh":
             if len(me.vertices) != stream.vertex_count:
                 raise RuntimeError(
                     "%s has %d vertices, the stream's avatar %d (import the avatar the bridge "

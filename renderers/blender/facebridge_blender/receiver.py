@@ -11,6 +11,9 @@ numpy). The schema is docs/osc.md:
   chunks received for its frame number cover ``0 … M−1``; a frame that is not complete by then,
   or is superseded by the next frame number before its end, is dropped and counted
   (``incomplete``). A points-mode frame is complete at ``P/points``.
+* ``mesh16`` (16-bit offsets from rest): ``P/desc/mesh16`` gives the quantisation step and
+  ``P/desc/rest`` the rest positions of the vertices sent; ``P/mesh16`` chunks decode to
+  ``rest + q · step`` and a frame completes at ``P/mesh16/end`` like a mesh frame.
 * Every value from the wire is checked (counts against the description, blob lengths against
   counts, offsets against M); a violation is counted as ``malformed`` and never raises.
 """
@@ -72,6 +75,9 @@ class FaceStream:
         self.mask = None  # np.uint32, avatar vertex index of each mask position
         self._desc_fp_seen = None
         self._desc_mask_cov = None
+        self.step = None  # mesh16: metres per count
+        self.rest = None  # mesh16: float32 (M, 3) rest positions of the vertices sent
+        self._desc_rest_cov = None
         self.described = False
 
     @property
@@ -79,7 +85,9 @@ class FaceStream:
         """``mesh``, ``points`` or None before a description."""
         if not self.described:
             return None
-        return "mesh" if self.mask_count else "points"
+        if not self.mask_count:
+            return "points"
+        return "mesh16" if self.step is not None else "mesh"
 
     def _desc(self, args):
         vc, m, n = args
@@ -93,6 +101,28 @@ class FaceStream:
         # A repeated description re-validates coverage (fresh names/mask chunks follow).
         self._desc_fp_seen = [False] * n
         self._desc_mask_cov = np.zeros(m, dtype=bool)
+        self._desc_rest_cov = None
+
+    def _desc_mesh16(self, args):
+        m, step = args
+        if self._desc_mask_cov is None or m != self.mask_count:
+            raise ValueError("P/desc/mesh16 for %r vertices, the description has %r"
+                             % (m, self.mask_count))
+        if not (step > 0.0 and step < 1.0):
+            raise ValueError("mesh16 step %r" % step)
+        self.step = np.float32(step)
+        if self.rest is None or len(self.rest) != m:
+            self.rest = np.zeros((m, 3), dtype=np.float32)
+        self._desc_rest_cov = np.zeros(m, dtype=bool)
+
+    def _desc_rest(self, args):
+        off, n, blob = args
+        if self._desc_rest_cov is None or n < 0 or off < 0 or off + n > self.mask_count:
+            raise ValueError("rest chunk %d+%d outside the description" % (off, n))
+        if len(blob) != 12 * n:
+            raise ValueError("rest chunk blob of %d bytes for %d vertices" % (len(blob), n))
+        self.rest[off:off + n] = np.frombuffer(blob, dtype="<f4").reshape(n, 3)
+        self._desc_rest_cov[off:off + n] = True
 
     def _desc_fp(self, args):
         i, name = args
@@ -114,9 +144,16 @@ class FaceStream:
         self._desc_mask_cov[off:off + n] = True
 
     def _desc_end(self, args):
-        m, _chunks = args
+        m = args[0]
         if self._desc_fp_seen is None or m != self.mask_count:
             raise ValueError("description end for %r mask vertices" % m)
+        if len(args) == 3:  # mesh16: the rest positions must have arrived too
+            if self._desc_rest_cov is None or not bool(self._desc_rest_cov.all()):
+                return
+        elif len(args) == 2:
+            self.step = self.rest = None
+        else:
+            raise ValueError("P/desc/end has %d arguments" % len(args))
         if all(self._desc_fp_seen) and bool(self._desc_mask_cov.all()):
             if not self.described:
                 self.stats["descriptions"] += 1
@@ -183,8 +220,23 @@ class FaceStream:
         p.covered[off:off + n] = True
         p.chunks += 1
 
+    def _mesh16(self, args):
+        number, off, n, blob = args
+        if not self.described or self.step is None:
+            return
+        if n < 0 or off < 0 or off + n > self.mask_count or len(blob) != 6 * n:
+            raise ValueError("P/mesh16 chunk %d+%d (%d bytes) outside the %d vertices sent"
+                             % (off, n, len(blob), self.mask_count))
+        p = self._for_frame(number)
+        if p is None:
+            return
+        q = np.frombuffer(blob, dtype="<i2").reshape(n, 3).astype(np.float32)
+        p.mesh[off:off + n] = self.rest[off:off + n] + q * self.step
+        p.covered[off:off + n] = True
+        p.chunks += 1
+
     def _mesh_end(self, args, now_ns):
-        number, total, _chunks = args
+        number, total = args[0], args[1]
         if not self.described or not self.mask_count:
             return
         p = self._pending
@@ -245,7 +297,15 @@ class FaceStream:
             elif sub == "/mesh":
                 self._mesh(args)
             elif sub == "/mesh/end":
+                self._mesh_end(args[:3], now_ns)
+            elif sub == "/mesh16":
+                self._mesh16(args)
+            elif sub == "/mesh16/end":
                 self._mesh_end(args, now_ns)
+            elif sub == "/desc/mesh16":
+                self._desc_mesh16(args)
+            elif sub == "/desc/rest":
+                self._desc_rest(args)
             elif sub == "/desc":
                 self._desc(args)
             elif sub == "/desc/fp":
