@@ -874,10 +874,16 @@ fn cluster_with(
     })
 }
 
-/// The most mask vertices one vertex's smoothing averages over (the nearest by path length):
-/// bounds the set-up cost on dense meshes, where the smoothing radius shrinks to the ball of
-/// this many vertices (ICT's 16 mm ball holds a few hundred).
+/// The most mask vertices one vertex's smoothing averages over (the nearest by path length;
+/// ICT's 16 mm ball holds a few hundred).
 const SMOOTHING_BALL: usize = 1024;
+
+/// The set-up budget of the smoothing, in vertices visited over the whole mask: a mask of `n`
+/// vertices averages each vertex over at most `SMOOTHING_WORK / n` (clamped to 32 ..=
+/// [`SMOOTHING_BALL`]) nearest vertices, so on meshes much denser than the shipped ones (above
+/// ~16k mask vertices) the smoothing covers less than its radius and the set-up stays at about a
+/// second (docs/method.md §3). Every shipped rig is below the budget.
+const SMOOTHING_WORK: usize = 16_000_000;
 
 /// The weight-field smoothing of [`ClusterOptions::smoothing`] (docs/method.md §3): every mask
 /// vertex's weights become the area-weighted average of the weights within `radius` (path length
@@ -949,6 +955,7 @@ impl Smoothing<'_> {
         let mut out_i = vec![0u32; nm * k];
         let mut out_w = vec![0f32; nm * k];
         let mut top: Vec<(f64, u32)> = Vec::new();
+        let ball = (SMOOTHING_WORK / nm.max(1)).clamp(32, SMOOTHING_BALL);
         for v in 0..nm {
             for &i in &dirty {
                 dist[i as usize] = f64::INFINITY;
@@ -959,13 +966,13 @@ impl Smoothing<'_> {
             dist[v] = 0.0;
             dirty.push(v as u32);
             heap.push(Reverse((0f64.to_bits(), v as u32)));
-            // Dijkstra within `r`: the settled vertices, nearest first, at most SMOOTHING_BALL.
+            // Dijkstra within `r`: the settled vertices, nearest first, at most `ball`.
             while let Some(Reverse((bits, u))) = heap.pop() {
                 let d = f64::from_bits(bits);
                 if d > dist[u as usize] {
                     continue;
                 }
-                if reached.len() == SMOOTHING_BALL {
+                if reached.len() == ball {
                     break;
                 }
                 reached.push(u);
