@@ -201,14 +201,8 @@ struct LbsSetup {
 fn lbs_setups() -> &'static [LbsSetup] {
     static SETUPS: OnceLock<Vec<LbsSetup>> = OnceLock::new();
     SETUPS.get_or_init(|| {
-        // `cargo test --benches` (CI) runs each benchmark once without `--bench`: the two largest
-        // sizes are left out there, since clustering them with the default weight smoothing
-        // takes minutes (2.4 min for the million-vertex grid on this 2-core machine) to measure
-        // nothing.
-        let measuring = std::env::args().any(|a| a == "--bench");
         [1_000usize, 10_000, 26_719, 100_000, 1_000_000]
             .into_iter()
-            .filter(|&n| measuring || n <= 26_719)
             .map(|n| {
                 let (mesh, mask, fp) = grid_face(n);
                 let input = ClusterInput {
