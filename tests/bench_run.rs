@@ -197,7 +197,13 @@ fn bench_completes_with_every_figure() {
     for role in ["reader", "solver", "emitter"] {
         assert!(tp_roles.contains(&role), "throughput: {tp_roles:?}");
     }
-    assert!(num(tp, &["packets_per_second"]) >= num(tp, &["frames_per_second"]) * 0.99);
+    // Lossless: back-pressure, no deadline, so no frame of the phase is superseded or late.
+    // (Not a comparison of the window's two rates: frames in flight at the window's start are
+    // emitted inside it, which on a loaded machine put frames/s above packets/s.)
+    let counts = &tp["pipeline"];
+    assert_eq!(num(counts, &["superseded"]), 0.0, "{counts}");
+    assert_eq!(num(counts, &["late"]), 0.0, "{counts}");
+    assert!(num(tp, &["packets_per_second"]) > 0.0, "{tp}");
     assert!(json["budget"]["p99_ratio_ok"].is_boolean());
     assert!(json["budget"]["no_deadline_misses"].is_boolean());
     assert_eq!(
