@@ -91,6 +91,9 @@ pub struct RawSolver {
     pub k: Option<usize>,
     pub falloff: Option<String>,
     pub radius_scale: Option<f32>,
+    /// Millimetres of surface the weight field is smoothed over (0 = off;
+    /// `ClusterOptions::smoothing`).
+    pub weight_smoothing_mm: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
     /// `"fill"` (default) or `"hold"`: occluded markers (src/retarget/gaps.rs).
@@ -696,6 +699,15 @@ impl RawConfig {
                 ))
             }
         };
+        if let Some(mm) = s.weight_smoothing_mm {
+            if !(mm.is_finite() && (0.0..=200.0).contains(&mm)) {
+                return Err(self.err(
+                    "solver.weight_smoothing_mm",
+                    format!("expected millimetres from 0 (off) to 200, got {mm}"),
+                ));
+            }
+            cluster.smoothing = mm * 1e-3;
+        }
         let mut rbf = RbfOptions::default();
         match s.rbf.as_deref() {
             None => {}
@@ -906,6 +918,26 @@ mod tests {
         );
         let e = load("[solver]\nsmoothing = \"kalman\"\n").unwrap_err();
         assert!(e.to_string().contains("solver.smoothing"), "{e}");
+    }
+
+    /// `solver.weight_smoothing_mm` sets the weight field's smoothing (shipped rigs' names in
+    /// `[rigs]` resolve too), and a bad value names the key and the range.
+    #[test]
+    fn weight_smoothing_and_shipped_rig_names() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.solver.cluster.smoothing, ClusterOptions::SMOOTHING);
+        let c =
+            load("[solver]\nweight_smoothing_mm = 0\n[rigs]\navatar = \"mediapipe\"\n").unwrap();
+        assert_eq!(c.solver.cluster.smoothing, 0.0);
+        assert_eq!(c.avatar, shipped_rig("mediapipe"));
+        let c = load("[solver]\nweight_smoothing_mm = 8\n").unwrap();
+        assert!((c.solver.cluster.smoothing - 0.008).abs() < 1e-9);
+        let e = load("[solver]\nweight_smoothing_mm = -1\n").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("b.toml: solver.weight_smoothing_mm: expected millimetres from 0"),
+            "{e}"
+        );
     }
 
     #[test]
