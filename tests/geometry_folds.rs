@@ -240,8 +240,16 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
     let truth = ict_truth(&ict, &shapes, &ex);
     let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
     let plain = metrics::drive(&ict, &shapes, &w, &ict, ClusterOptions::default()).unwrap();
-    let skirted =
-        metrics::drive_skirted(&ict, &shapes, &w, &ict, ClusterOptions::default(), SKIRT).unwrap();
+    let skirted = metrics::drive_extended(
+        &ict,
+        &shapes,
+        &w,
+        &ict,
+        ClusterOptions::default(),
+        SKIRT,
+        false,
+    )
+    .unwrap();
     assert!(skirted.weights.mask().len() > plain.weights.mask().len() + 500);
     // The rig mask's border edges (lip / lid rim to socket), and the skirt's.
     let rim_edges = metrics::BorderEdges::new(&ict.mesh, &plain.weights).mask;

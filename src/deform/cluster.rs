@@ -1235,21 +1235,37 @@ pub fn with_skirt(mesh: &Mesh, weights: &ClusterWeights, depth: f32) -> ClusterW
             }
         }
     }
+    extend_rows(weights, nv, |v| {
+        let v = v as u32;
+        if inside(v) {
+            Some((local[v as usize] as usize, 1.0))
+        } else if src[v as usize] != u32::MAX {
+            let u = dist[v as usize] / depth;
+            let t = 1.0 - u * u;
+            Some((src[v as usize] as usize, (t * t) as f32))
+        } else {
+            None
+        }
+    })
+}
+
+/// The weights of [`with_skirt`] and [`with_lid_followers`]: for each mesh vertex `v` in order,
+/// `row_of(v)` names the row of `weights` it takes and a factor on that row's weights (clamped
+/// to 0..=1), or `None` to leave `v` out; the mask is the vertices taken.
+fn extend_rows(
+    weights: &ClusterWeights,
+    nv: usize,
+    row_of: impl Fn(usize) -> Option<(usize, f32)>,
+) -> ClusterWeights {
     let k = weights.k;
     let mut mask = Vec::with_capacity(weights.mask.len());
     let mut indices = Vec::with_capacity(weights.indices.len());
     let mut out = Vec::with_capacity(weights.weights.len());
-    for v in 0..nv as u32 {
-        let (row, scale) = if inside(v) {
-            (local[v as usize] as usize, 1.0)
-        } else if src[v as usize] != u32::MAX {
-            let u = dist[v as usize] / depth;
-            let t = 1.0 - u * u;
-            (src[v as usize] as usize, (t * t) as f32)
-        } else {
+    for v in 0..nv {
+        let Some((row, scale)) = row_of(v) else {
             continue;
         };
-        mask.push(v);
+        mask.push(v as u32);
         indices.extend_from_slice(&weights.indices[row * k..(row + 1) * k]);
         out.extend(
             weights.weights[row * k..(row + 1) * k]
@@ -1371,33 +1387,14 @@ pub fn with_lid_followers(
             source[v as usize] = row[nearest as usize];
         }
     }
-    let k = weights.k;
-    let mut mask = Vec::new();
-    let mut indices = Vec::new();
-    let mut out = Vec::new();
-    for v in 0..nv {
+    extend_rows(weights, nv, |v| {
         let r = if row[v] != u32::MAX {
             row[v]
         } else {
             source[v]
         };
-        if r == u32::MAX {
-            continue;
-        }
-        let r = r as usize;
-        mask.push(v as u32);
-        indices.extend_from_slice(&weights.indices[r * k..(r + 1) * k]);
-        out.extend_from_slice(&weights.weights[r * k..(r + 1) * k]);
-    }
-    ClusterWeights {
-        vertex_count: nv,
-        fp_count: weights.fp_count,
-        k,
-        mask,
-        indices,
-        weights: out,
-        radii: weights.radii.clone(),
-    }
+        (r != u32::MAX).then_some((r as usize, 1.0))
+    })
 }
 
 /// Where the mask's outer outline meets mesh that never moves, in local (mask) numbering: the

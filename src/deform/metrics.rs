@@ -311,24 +311,12 @@ pub fn drive(
     avatar: &Rig,
     opts: ClusterOptions,
 ) -> Result<Driven, DriveError> {
-    drive_skirted(actor, shapes, expressions, avatar, opts, 0.0)
+    drive_extended(actor, shapes, expressions, avatar, opts, 0.0, false)
 }
 
 /// [`drive`] with the weights extended beyond the mask's inner openings by
-/// [`super::with_skirt`] over `skirt` metres (0: none).
-pub fn drive_skirted(
-    actor: &Rig,
-    shapes: &Blendshapes,
-    expressions: &[Vec<f32>],
-    avatar: &Rig,
-    opts: ClusterOptions,
-    skirt: f32,
-) -> Result<Driven, DriveError> {
-    drive_extended(actor, shapes, expressions, avatar, opts, skirt, false)
-}
-
-/// [`drive_skirted`], and with `lid_followers` the loose pieces on the eyelids (ICT's shells and
-/// lashes) following them ([`super::with_lid_followers`]).
+/// [`super::with_skirt`] over `skirt` metres (0: none), and with `lid_followers` the loose pieces
+/// on the eyelids (ICT's shells and lashes) following them ([`super::with_lid_followers`]).
 pub fn drive_extended(
     actor: &Rig,
     shapes: &Blendshapes,
