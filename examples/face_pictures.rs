@@ -10,7 +10,9 @@
 //!   default / default with the skirt and the lid followers.
 //! * `deform-mediapipe.png`, `deform-lee_perry_smith.png` — rows: before, after (no truth).
 //!
-//! Back faces (a triangle folded over, or the inside of the mouth seen through it) are drawn dark.
+//! Drawn with the project's rasteriser (`facebridge::render`, what `facebridge preview` uses): front
+//! orthographic, flat-shaded grey on white; back faces (a triangle folded over, or the inside of
+//! the mouth seen through it) are drawn dark grey (`RenderOptions::back_face`).
 //!
 //! With a second argument `reference`, the "before" rows are the score's reference setting
 //! (`facebridge::score::takes::reference_method`, issue 10's simple reference), a last row adds
@@ -27,6 +29,9 @@ use std::process::ExitCode;
 
 use facebridge::deform::metrics;
 use facebridge::deform::ClusterOptions;
+use facebridge::render::{
+    png, Camera, Image, Projection, RenderOptions, Renderer, Rgb, Shading, View as CameraView,
+};
 use facebridge::rig::{Blendshapes, Rig};
 use glam::Vec3;
 
@@ -142,26 +147,19 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
             if let Some(s) = &skirted {
                 shown.push(&s.frames[0]);
             }
-            let panels: Vec<Image> = shown
+            let panels = shown
                 .iter()
                 .map(|m| render(&avatar.mesh.triangles, m, mouth, 300))
-                .collect();
-            write_png(
-                &out.join(format!("{prefix}-ict-mouth.png")),
-                &Image::row(&panels),
-            )?;
+                .collect::<Result<Vec<_>, _>>()?;
+            write_png(&out.join(format!("{prefix}-ict-mouth.png")), &row(&panels))?;
             // The blink, the left eye, larger: truth, before, after (and the last row's).
             if let Some(s) = &skirted {
                 let eye = eye_view(&avatar);
-                let panels: Vec<Image> =
-                    [&truth[3], &before.frames[3], &after.frames[3], &s.frames[3]]
-                        .iter()
-                        .map(|m| render(&avatar.mesh.triangles, m, eye, 300))
-                        .collect();
-                write_png(
-                    &out.join(format!("{prefix}-ict-blink.png")),
-                    &Image::row(&panels),
-                )?;
+                let panels = [&truth[3], &before.frames[3], &after.frames[3], &s.frames[3]]
+                    .iter()
+                    .map(|m| render(&avatar.mesh.triangles, m, eye, 300))
+                    .collect::<Result<Vec<_>, _>>()?;
+                write_png(&out.join(format!("{prefix}-ict-blink.png")), &row(&panels))?;
             }
             rows.push(truth);
         }
@@ -171,20 +169,17 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
             rows.push(s.frames);
         }
         let view = face_view(&avatar);
-        let sheet: Vec<Image> = rows
+        let sheet = rows
             .iter()
             .map(|frames| {
-                let panels: Vec<Image> = frames
+                frames
                     .iter()
                     .map(|m| render(&avatar.mesh.triangles, m, view, 170))
-                    .collect();
-                Image::row(&panels)
+                    .collect::<Result<Vec<_>, _>>()
+                    .map(|panels| row(&panels))
             })
-            .collect();
-        write_png(
-            &out.join(format!("{prefix}-{name}.png")),
-            &Image::column(&sheet),
-        )?;
+            .collect::<Result<Vec<_>, _>>()?;
+        write_png(&out.join(format!("{prefix}-{name}.png")), &column(&sheet))?;
     }
     Ok(())
 }
@@ -253,247 +248,65 @@ fn eye_view(rig: &Rig) -> View {
     }
 }
 
-/// A grey image.
-struct Image {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
+/// Panels side by side (top-aligned, white where a panel is shorter).
+fn row(parts: &[Image]) -> Image {
+    let h = parts.iter().map(|p| p.height).max().unwrap_or(0);
+    let w = parts.iter().map(|p| p.width).sum();
+    let mut out = Image::new(w, h, WHITE);
+    let mut x = 0;
+    for p in parts {
+        out.blit(p, i64::from(x), 0);
+        x += p.width;
+    }
+    out
 }
 
-impl Image {
-    fn row(parts: &[Image]) -> Image {
-        let h = parts.iter().map(|p| p.h).max().unwrap_or(0);
-        let w: usize = parts.iter().map(|p| p.w).sum();
-        let mut px = vec![255u8; w * h];
-        let mut x0 = 0;
-        for p in parts {
-            for y in 0..p.h {
-                px[y * w + x0..y * w + x0 + p.w].copy_from_slice(&p.px[y * p.w..(y + 1) * p.w]);
-            }
-            x0 += p.w;
-        }
-        Image { w, h, px }
+/// Rows one under the other (left-aligned).
+fn column(parts: &[Image]) -> Image {
+    let w = parts.iter().map(|p| p.width).max().unwrap_or(0);
+    let h = parts.iter().map(|p| p.height).sum();
+    let mut out = Image::new(w, h, WHITE);
+    let mut y = 0;
+    for p in parts {
+        out.blit(p, 0, i64::from(y));
+        y += p.height;
     }
-
-    fn column(parts: &[Image]) -> Image {
-        let w = parts.iter().map(|p| p.w).max().unwrap_or(0);
-        let mut px = Vec::new();
-        let mut h = 0;
-        for p in parts {
-            for y in 0..p.h {
-                px.extend_from_slice(&p.px[y * p.w..(y + 1) * p.w]);
-                px.resize(px.len() + w - p.w, 255);
-            }
-            h += p.h;
-        }
-        Image { w, h, px }
-    }
+    out
 }
 
-/// Front orthographic view (looking down −Z, Y up), flat Lambert shading from a light above the
-/// viewer, z-buffer; back faces dark grey.
-fn render(triangles: &[[u32; 3]], p: &[Vec3], v: View, width: usize) -> Image {
-    let scale = width as f32 / (v.x1 - v.x0);
-    let height = ((v.y1 - v.y0) * scale).round() as usize;
-    let mut img = Image {
-        w: width,
-        h: height,
-        px: vec![255; width * height],
+const WHITE: Rgb = [255; 3];
+
+/// Front orthographic view of the window `v` (looking down −Z, Y up), `width` pixels wide, with
+/// the project's rasteriser (`facebridge::render`, as `facebridge preview` draws): flat Lambert
+/// shading in grey from a light above the viewer, on white; back faces (folds, the mouth's
+/// inside) dark grey.
+fn render(triangles: &[[u32; 3]], p: &[Vec3], v: View, width: u32) -> Result<Image, String> {
+    let height = ((v.y1 - v.y0) * width as f32 / (v.x1 - v.x0)).round() as u32;
+    let window = [Vec3::new(v.x0, v.y0, 0.0), Vec3::new(v.x1, v.y1, 0.0)];
+    let camera = Camera::framing(
+        &window,
+        p,
+        CameraView::Front,
+        Projection::Orthographic,
+        width,
+        height,
+        0.0,
+    )
+    .map_err(|e| e.to_string())?;
+    let options = RenderOptions {
+        shading: Shading::Flat,
+        color: [250; 3],
+        background: WHITE,
+        light: Vec3::new(0.25, 0.45, 1.0),
+        ambient: 0.16,
+        back_face: Some([45; 3]),
     };
-    let mut depth = vec![f32::NEG_INFINITY; width * height];
-    let light = Vec3::new(0.25, 0.45, 1.0).normalize();
-    for t in triangles {
-        let [a, b, c] = t.map(|i| p[i as usize]);
-        let n = (b - a).cross(c - a);
-        if !n.is_finite() || n.length_squared() == 0.0 {
-            continue;
-        }
-        let n = n.normalize();
-        let shade = if n.z >= 0.0 {
-            (40.0 + 210.0 * n.dot(light).max(0.0)) as u8
-        } else {
-            45
-        };
-        let s = [a, b, c].map(|q| ((q.x - v.x0) * scale, (v.y1 - q.y) * scale, q.z));
-        // The pixel span of one screen axis, clipped to the image.
-        let span = |axis: fn(&(f32, f32, f32)) -> f32, size: usize| {
-            let lo = s.iter().map(axis).fold(f32::INFINITY, f32::min);
-            let hi = s.iter().map(axis).fold(f32::NEG_INFINITY, f32::max);
-            (
-                lo.floor().max(0.0) as usize,
-                hi.ceil().min(size as f32 - 1.0),
-            )
-        };
-        let (xmin, xmax) = span(|q| q.0, width);
-        let (ymin, ymax) = span(|q| q.1, height);
-        if xmax < 0.0 || ymax < 0.0 {
-            continue;
-        }
-        let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[2].0 - s[0].0) * (s[1].1 - s[0].1);
-        if area.abs() < 1e-12 {
-            continue;
-        }
-        for y in ymin..=ymax as usize {
-            for x in xmin..=xmax as usize {
-                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-                let edge = |i: usize, j: usize| {
-                    ((s[j].0 - s[i].0) * (py - s[i].1) - (px - s[i].0) * (s[j].1 - s[i].1)) / area
-                };
-                let (l0, l1, l2) = (edge(1, 2), edge(2, 0), edge(0, 1));
-                if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
-                    continue;
-                }
-                let z = l0 * s[0].2 + l1 * s[1].2 + l2 * s[2].2;
-                let at = y * width + x;
-                if z > depth[at] {
-                    depth[at] = z;
-                    img.px[at] = shade;
-                }
-            }
-        }
-    }
-    img
+    let mut img = Image::new(width, height, WHITE);
+    Renderer::new().render_into(&camera, p, triangles, &options, &mut img);
+    Ok(img)
 }
 
-/// An 8-bit greyscale PNG: rows filtered by "up" (flat shading repeats rows), zlib stream of
-/// fixed-Huffman deflate blocks with a simple LZ77 (one hash candidate per position).
 fn write_png(path: &Path, img: &Image) -> Result<(), String> {
-    let mut raw = Vec::with_capacity((img.w + 1) * img.h);
-    for y in 0..img.h {
-        raw.push(2u8); // filter: up
-        for x in 0..img.w {
-            let above = if y == 0 {
-                0
-            } else {
-                img.px[(y - 1) * img.w + x]
-            };
-            raw.push(img.px[y * img.w + x].wrapping_sub(above));
-        }
-    }
-    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
-    let chunk = |out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]| {
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let mut d = crc.digest();
-        d.update(kind);
-        d.update(data);
-        out.extend_from_slice(kind);
-        out.extend_from_slice(data);
-        out.extend_from_slice(&d.finalize().to_be_bytes());
-    };
-    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    let mut ihdr = Vec::new();
-    ihdr.extend_from_slice(&(img.w as u32).to_be_bytes());
-    ihdr.extend_from_slice(&(img.h as u32).to_be_bytes());
-    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]); // 8-bit grey
-    chunk(&mut png, b"IHDR", &ihdr);
-    chunk(&mut png, b"IDAT", &zlib(&raw));
-    chunk(&mut png, b"IEND", &[]);
-    std::fs::write(path, png).map_err(|e| format!("{}: {e}", path.display()))
-}
-
-/// Bits written least significant first, as deflate wants.
-struct Bits {
-    out: Vec<u8>,
-    acc: u64,
-    n: u32,
-}
-
-impl Bits {
-    fn put(&mut self, value: u32, bits: u32) {
-        self.acc |= (value as u64) << self.n;
-        self.n += bits;
-        while self.n >= 8 {
-            self.out.push(self.acc as u8);
-            self.acc >>= 8;
-            self.n -= 8;
-        }
-    }
-    /// A Huffman code, most significant bit first.
-    fn code(&mut self, code: u32, len: u32) {
-        self.put(code.reverse_bits() >> (32 - len), len);
-    }
-    fn literal(&mut self, sym: u32) {
-        match sym {
-            0..=143 => self.code(0x30 + sym, 8),
-            144..=255 => self.code(0x190 + sym - 144, 9),
-            256..=279 => self.code(sym - 256, 7),
-            _ => self.code(0xC0 + sym - 280, 8),
-        }
-    }
-}
-
-const LEN_BASE: [u32; 29] = [
-    3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131,
-    163, 195, 227, 258,
-];
-const LEN_EXTRA: [u32; 29] = [
-    0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0,
-];
-const DIST_BASE: [u32; 30] = [
-    1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49, 65, 97, 129, 193, 257, 385, 513, 769, 1025, 1537,
-    2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577,
-];
-const DIST_EXTRA: [u32; 30] = [
-    0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13,
-    13,
-];
-
-fn zlib(data: &[u8]) -> Vec<u8> {
-    let mut b = Bits {
-        out: vec![0x78, 0x01],
-        acc: 0,
-        n: 0,
-    };
-    b.put(1, 1); // final block
-    b.put(1, 2); // fixed Huffman
-    let mut head = vec![usize::MAX; 1 << 15];
-    let hash = |i: usize| {
-        (((data[i] as usize) << 10) ^ ((data[i + 1] as usize) << 5) ^ (data[i + 2] as usize))
-            & 0x7fff
-    };
-    let mut i = 0;
-    while i < data.len() {
-        let mut best = (0usize, 0usize);
-        if i + 3 <= data.len() {
-            let h = hash(i);
-            let cand = head[h];
-            head[h] = i;
-            if cand != usize::MAX && i - cand <= 32768 {
-                let max = (data.len() - i).min(258);
-                let len = (0..max)
-                    .take_while(|&k| data[cand + k] == data[i + k])
-                    .count();
-                if len >= 3 {
-                    best = (len, i - cand);
-                }
-            }
-        }
-        if best.0 >= 3 {
-            let (len, dist) = (best.0 as u32, best.1 as u32);
-            let li = LEN_BASE.iter().rposition(|&x| x <= len).unwrap_or(0);
-            b.literal(257 + li as u32);
-            b.put(len - LEN_BASE[li], LEN_EXTRA[li]);
-            let di = DIST_BASE.iter().rposition(|&x| x <= dist).unwrap_or(0);
-            b.code(di as u32, 5);
-            b.put(dist - DIST_BASE[di], DIST_EXTRA[di]);
-            for k in i + 1..(i + len as usize).min(data.len().saturating_sub(2)) {
-                head[hash(k)] = k;
-            }
-            i += len as usize;
-        } else {
-            b.literal(data[i] as u32);
-            i += 1;
-        }
-    }
-    b.literal(256);
-    if b.n > 0 {
-        b.put(0, 8 - b.n);
-    }
-    let (mut s1, mut s2) = (1u32, 0u32);
-    for &x in data {
-        s1 = (s1 + x as u32) % 65521;
-        s2 = (s2 + s1) % 65521;
-    }
-    b.out.extend_from_slice(&((s2 << 16) | s1).to_be_bytes());
-    b.out
+    let bytes = png::encode_png(img).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(path, bytes).map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -346,3 +346,33 @@ fn a_live_source_gives_a_frame_and_a_sheet() {
     assert_eq!((d.width, d.height), (3 * 40 + 2 * 2, 48));
     sim.stop().unwrap();
 }
+
+#[test]
+fn back_faces_are_marked_only_where_the_surface_is_seen_from_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = take(dir.path());
+    let args = ["--at", "0.5", "--size", "200x200", "--view", "front"];
+    let (_, lit) = run(dir.path(), &log, "lit.png", &args);
+    let mut marked_args = args.to_vec();
+    marked_args.push("--back-faces");
+    let (_, marked) = run(dir.path(), &log, "marked.png", &marked_args);
+    let (lit, marked) = (decode(&lit), decode(&marked));
+    let red: &[u8] = &[150, 24, 24];
+    let mut changed = 0;
+    for (a, b) in lit.frames[0]
+        .chunks_exact(3)
+        .zip(marked.frames[0].chunks_exact(3))
+    {
+        if a != b {
+            assert_eq!(
+                b, red,
+                "a pixel changed to something else than the back-face colour"
+            );
+            changed += 1;
+        }
+    }
+    let face = covered(&lit.frames[0]);
+    eprintln!("{changed} of {face} face pixels seen from behind");
+    assert!(changed > 0);
+    assert!(changed * 50 < face, "{changed} of {face}");
+}

@@ -133,6 +133,12 @@ pub struct PreviewArgs {
     #[arg(long, value_name = "KIND", default_value = "smooth")]
     pub shading: ShadingArg,
 
+    /// Draw triangles seen from behind in dark red instead of lighting them: a fold (a triangle
+    /// the deformation turned over) shows as a red patch in the skin. The inside of the mouth
+    /// seen through parted lips is seen from behind too.
+    #[arg(long)]
+    pub back_faces: bool,
+
     /// Which packets of a log holding both NatNet and serial packets to use (as replay).
     #[arg(long, value_name = "CHANNEL", requires = "log")]
     pub channel: Option<super::replay::ChannelArg>,
@@ -184,6 +190,8 @@ pub struct PreviewConfig {
     pub view: View,
     pub projection: Projection,
     pub shading: Shading,
+    /// `--back-faces`: the colour of triangles seen from behind.
+    pub back_face: Option<Rgb>,
 }
 
 impl PreviewConfig {
@@ -348,6 +356,7 @@ impl PreviewArgs {
                 ShadingArg::Smooth => Shading::Smooth,
                 ShadingArg::Flat => Shading::Flat,
             },
+            back_face: self.back_faces.then_some(BACK_FACE),
         })
     }
 }
@@ -544,6 +553,8 @@ pub struct Scene {
 
 /// Colours of the marker panel.
 const MARKER: Rgb = [255, 150, 40];
+/// `--back-faces`.
+const BACK_FACE: Rgb = [150, 24, 24];
 const NEUTRAL: Rgb = [120, 126, 134];
 const LABEL: Rgb = [235, 235, 235];
 const GAP: Rgb = [20, 22, 26];
@@ -591,6 +602,7 @@ impl Scene {
             camera,
             options: RenderOptions {
                 shading: config.shading,
+                back_face: config.back_face,
                 ..RenderOptions::default()
             },
             actor,

@@ -30,6 +30,12 @@
 //! nothing is black only because of its winding. The intensity is quantised to 1/4096 per
 //! vertex (or triangle) before interpolation.
 //!
+//! With [`RenderOptions::back_face`] set, a triangle whose winding faces away from the eye (its
+//! geometric normal `(b − a) × (c − a)` points away from the eye at its centroid) is instead
+//! drawn unlit in that colour: a fold — a triangle the deformation turned over — then shows as
+//! a dark patch in the lit skin, as does the inside of a surface seen through an opening (the
+//! mouth socket through parted lips).
+//!
 //! # Determinism
 //! The same mesh, camera and options give the same bytes on every run and machine: the only
 //! floating-point operations are IEEE `+ − × ÷ √` (correctly rounded everywhere; Rust never
@@ -400,6 +406,9 @@ pub struct RenderOptions {
     pub light: Vec3,
     /// Ambient share of the intensity, 0..=1.
     pub ambient: f32,
+    /// Draw triangles seen from behind unlit in this colour (folds show); `None`: light them
+    /// from whichever side faces the eye. See the module docs.
+    pub back_face: Option<Rgb>,
 }
 
 impl Default for RenderOptions {
@@ -410,6 +419,7 @@ impl Default for RenderOptions {
             background: [38, 42, 48],
             light: Vec3::new(-0.45, 0.55, 1.0),
             ambient: 0.18,
+            back_face: None,
         }
     }
 }
@@ -505,24 +515,22 @@ impl Renderer {
                 stats.triangles_skipped += 1;
                 continue;
             };
-            let shade = match opts.shading {
-                Shading::Smooth => [
-                    self.intensity[t[0] as usize],
-                    self.intensity[t[1] as usize],
-                    self.intensity[t[2] as usize],
-                ],
-                Shading::Flat => {
-                    let [pa, pb, pc] = t.map(|i| positions[i as usize]);
-                    let n = (pb - pa).cross(pc - pa).normalize_or_zero();
-                    let centroid = (pa + pb + pc) / 3.0;
-                    let i = lambert(n, camera.toward_eye(centroid));
-                    [i, i, i]
-                }
+            let facing_away = opts.back_face.is_some() && {
+                let [pa, pb, pc] = t.map(|i| positions[i as usize]);
+                let n = (pb - pa).cross(pc - pa);
+                n.dot(camera.toward_eye((pa + pb + pc) / 3.0)) < 0.0
+            };
+            let (shade, color) = match (opts.back_face, facing_away) {
+                (Some(back), true) => ([INTENSITY_ONE; 3], back),
+                _ => (
+                    self.shade(t, positions, camera, opts.shading, &lambert),
+                    opts.color,
+                ),
             };
             let covered = raster_triangle(
                 [a, b, c],
                 shade,
-                opts.color,
+                color,
                 &mut self.depth,
                 out,
                 &mut stats.pixels_covered,
@@ -532,6 +540,31 @@ impl Renderer {
             }
         }
         stats
+    }
+
+    /// The triangle's three vertex intensities (smooth: from the per-vertex pass; flat: one).
+    fn shade(
+        &self,
+        t: &[u32; 3],
+        positions: &[Vec3],
+        camera: &Camera,
+        shading: Shading,
+        lambert: &impl Fn(Vec3, Vec3) -> i64,
+    ) -> [i64; 3] {
+        match shading {
+            Shading::Smooth => [
+                self.intensity[t[0] as usize],
+                self.intensity[t[1] as usize],
+                self.intensity[t[2] as usize],
+            ],
+            Shading::Flat => {
+                let [pa, pb, pc] = t.map(|i| positions[i as usize]);
+                let n = (pb - pa).cross(pc - pa).normalize_or_zero();
+                let centroid = (pa + pb + pc) / 3.0;
+                let i = lambert(n, camera.toward_eye(centroid));
+                [i, i, i]
+            }
+        }
     }
 }
 
@@ -670,6 +703,45 @@ mod tests {
                 assert_eq!(s.triangles_drawn, 2);
                 // Outside the near triangle the far one shows.
                 assert_eq!(img.get(32, 54), Some(far), "{projection:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_triangle_seen_from_behind_takes_the_back_face_colour_only_when_asked() {
+        // The same triangle wound toward the eye (counter-clockwise seen from +Z) and away.
+        let positions = [
+            Vec3::new(-0.8, -0.8, 0.0),
+            Vec3::new(0.8, -0.8, 0.0),
+            Vec3::new(0.0, 0.8, 0.0),
+        ];
+        let back = [200, 0, 0];
+        for projection in [Projection::Orthographic, Projection::Perspective] {
+            let cam = camera(32, 32, projection);
+            let mut r = Renderer::new();
+            let mut img = Image::new(1, 1, [0; 3]);
+            for shading in [Shading::Flat, Shading::Smooth] {
+                let lit = RenderOptions {
+                    shading,
+                    ..RenderOptions::default()
+                };
+                let marked = RenderOptions {
+                    back_face: Some(back),
+                    ..lit
+                };
+                r.render_into(&cam, &positions, &[[0, 1, 2]], &lit, &mut img);
+                let front = img.get(16, 16).unwrap();
+                assert_ne!(front, lit.background);
+                r.render_into(&cam, &positions, &[[0, 2, 1]], &lit, &mut img);
+                assert_eq!(
+                    img.get(16, 16),
+                    Some(front),
+                    "lit from the side facing the eye"
+                );
+                r.render_into(&cam, &positions, &[[0, 1, 2]], &marked, &mut img);
+                assert_eq!(img.get(16, 16), Some(front), "a front face is unchanged");
+                r.render_into(&cam, &positions, &[[0, 2, 1]], &marked, &mut img);
+                assert_eq!(img.get(16, 16), Some(back), "{projection:?} {shading:?}");
             }
         }
     }
