@@ -560,7 +560,7 @@ impl BenchReport {
                 "\nthroughput ({}): {:.0} frames/s through decode+solve{}+encode+send ({:.0} packets/s decoded) over {:.1} s; scheduling {}; sinks on {}",
                 t.source,
                 t.frames_per_second,
-                if t.deform { "+deform" } else { " (no LBS pass on the solver: points, or mesh16 blending in its sink)" },
+                if t.deform { "+deform" } else { " (no LBS pass: points, or mesh16 offsets blended on the solver with an emitter thread, else in the sink)" },
                 t.packets_per_second,
                 t.elapsed_s,
                 t.scheduling,

@@ -327,6 +327,10 @@ impl Solver for CalibratingSolver {
         self.inner.layout()
     }
 
+    fn offsets_len(&self) -> usize {
+        self.inner.offsets_len()
+    }
+
     fn solve_into(
         &mut self,
         input: &MarkerFrame,

@@ -201,6 +201,17 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         fp_neutral: solver.avatar_neutral().to_vec(),
         offsets: Some(Arc::new(solver.moving_offsets())),
     });
+    // With an emitter thread (lossless replays, the bench's throughput phase) the solver
+    // blends the mesh16 offsets and the emitter only quantises and sends them: blended in the
+    // sink, the emitter did ~85 µs of a frame's work while the solver waited (docs/latency.md).
+    // On the solver thread the sink's fused blend + quantisation is cheaper.
+    let emitter_thread = pipeline.sink_thread.emitter_thread(pipeline.lossless);
+    let blend_for = |d: &crate::bridge::config::OscDestination| {
+        d.mode == crate::wire::osc::OscMode::Mesh16 && d.retime.is_none()
+    };
+    if emitter_thread && config.osc.iter().any(blend_for) {
+        solver.set_offsets(avatar_layout.offsets.clone());
+    }
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);
         c.clock = pipeline.clock;

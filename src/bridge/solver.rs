@@ -58,7 +58,7 @@ use std::sync::Arc;
 use glam::Vec3;
 
 use crate::deform::{
-    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Lbs, LbsError,
+    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Lbs, LbsError, MaskOffsets,
 };
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
@@ -293,6 +293,8 @@ pub struct BridgeSolver {
     avatar_file: PathBuf,
     /// Run the LBS ([`BridgeSolver::set_deform`]); off, `out.vertices` is left untouched.
     deform: bool,
+    /// Blend the `mesh16` offsets into `out.offsets` ([`BridgeSolver::set_offsets`]).
+    offsets: Option<Arc<MaskOffsets>>,
 }
 
 /// What the actor contributes to a [`BridgeSolver`]: the head stabiliser and the RBF fitted on
@@ -486,6 +488,7 @@ impl BridgeSolver {
             rbf_options: opts.rbf,
             avatar_file: avatar.file.clone(),
             deform: true,
+            offsets: None,
             raw: vec![Vec3::NAN; n],
             stabilized: vec![Vec3::ZERO; n],
             displacements: vec![Vec3::ZERO; n],
@@ -538,6 +541,17 @@ impl BridgeSolver {
     /// See [`BridgeSolver::set_deform`].
     pub fn deforms(&self) -> bool {
         self.deform
+    }
+
+    /// Blend `offsets` (the avatar's [`BridgeSolver::moving_offsets`], as the bridge's `mesh16`
+    /// destinations have them) into [`SolvedFrame::offsets`] on every solve, so those sinks
+    /// only quantise and send. The bridge turns it on when the sinks run on an emitter thread
+    /// of their own (lossless replays, the bench's throughput phase): there the blend on the
+    /// sink's thread left the solver idle while the emitter did most of the work. With the
+    /// sinks on the solver thread (the live default) the sink blends, fused with its
+    /// quantisation, as before. Set-up, not per frame; `None` turns it off.
+    pub fn set_offsets(&mut self, offsets: Option<Arc<MaskOffsets>>) {
+        self.offsets = offsets;
     }
 
     /// Shared counters (gap filling, held poses).
@@ -608,6 +622,11 @@ impl BridgeSolver {
     }
 }
 
+/// `f32`s of [`SolvedFrame::offsets`] for `o`: 12 per block of four vertices.
+fn offsets_len(o: &MaskOffsets) -> usize {
+    12 * o.len().div_ceil(4)
+}
+
 impl Solver for BridgeSolver {
     type Error = SolveError;
 
@@ -616,6 +635,10 @@ impl Solver for BridgeSolver {
             points: self.names.len(),
             vertices: self.lbs.mask().len(),
         }
+    }
+
+    fn offsets_len(&self) -> usize {
+        self.offsets.as_deref().map_or(0, offsets_len)
     }
 
     fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame) -> Result<(), SolveError> {
@@ -679,6 +702,16 @@ impl Solver for BridgeSolver {
         if self.deform {
             self.lbs
                 .deform_mask_into(&self.displacements, &mut out.vertices)?;
+        }
+        if let Some(o) = &self.offsets {
+            LengthMismatch::check("mesh16 offsets", offsets_len(o), out.offsets.len())?;
+            let dst = &mut out.offsets;
+            o.for_each_block(&self.displacements, |b, xyz| {
+                // The length was checked above: every block has its 12 places.
+                if let Some(d) = dst.get_mut(12 * b..12 * b + 12) {
+                    d.copy_from_slice(xyz);
+                }
+            })?;
         }
         self.counters.frames.fetch_add(1, Ordering::Relaxed);
         Ok(())

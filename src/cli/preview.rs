@@ -492,6 +492,10 @@ impl<S: Solver> Solver for Capture<S> {
         self.inner.layout()
     }
 
+    fn offsets_len(&self) -> usize {
+        self.inner.offsets_len()
+    }
+
     fn solve_into(&mut self, input: &MarkerFrame, out: &mut SolvedFrame) -> Result<(), S::Error> {
         self.inner.solve_into(input, out)?;
         let start = *self.start_ns.get_or_insert(out.recv_ns);

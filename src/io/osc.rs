@@ -43,7 +43,10 @@
 //! [`OscCounters::saturated`]. With [`AvatarLayout::offsets`] (the bridge always sets it) it
 //! sends only the vertices that move (a non-zero LBS weight; ICT: 8,808 of 9,409, 39 datagrams
 //! instead of `mesh`'s 82) and blends their offsets from the frame's feature points straight
-//! into the quantiser ([`crate::deform::MaskOffsets`]), reading no frame vertices.
+//! into the quantiser ([`crate::deform::MaskOffsets`]), reading no frame vertices — unless the
+//! frame brings them blended ([`SolvedFrame::offsets`]: the bridge's solver does it when the
+//! sinks have an emitter thread of their own), when it only quantises them
+//! ([`OscCounters::blended`] / [`OscCounters::preblended`] count which).
 //!
 //! # Retiming
 //!
@@ -247,6 +250,12 @@ pub struct OscCounters {
     pub saturated: AtomicU64,
     /// Frames sent predicted ahead (retiming on; the first frame and gaps are not).
     pub retimed: AtomicU64,
+    /// `mesh16` frames whose offsets this sink blended from the feature points itself
+    /// ([`AvatarLayout::offsets`], fused with the quantisation: the sinks on the solver thread).
+    pub blended: AtomicU64,
+    /// `mesh16` frames whose offsets came blended with the frame ([`SolvedFrame::offsets`]:
+    /// the solver's, when the sinks run on an emitter thread); the sink only quantised them.
+    pub preblended: AtomicU64,
 }
 
 /// A plain copy of [`OscCounters`].
@@ -274,6 +283,10 @@ pub struct OscStats {
     pub saturated: u64,
     /// Frames sent predicted ahead.
     pub retimed: u64,
+    /// `mesh16` frames whose offsets the sink blended.
+    pub blended: u64,
+    /// `mesh16` frames whose offsets came blended with the frame.
+    pub preblended: u64,
 }
 
 impl OscCounters {
@@ -292,6 +305,8 @@ impl OscCounters {
             descriptions: g(&self.descriptions),
             saturated: g(&self.saturated),
             retimed: g(&self.retimed),
+            blended: g(&self.blended),
+            preblended: g(&self.preblended),
         }
     }
 }
@@ -642,11 +657,14 @@ impl Sink for OscSink {
         }
         let unix = self.clock.unix_ns(frame.sent_ns);
         let mut data = frame_data(frame, unix);
+        // The solver's offsets are those of `frame.points`: not of a prediction.
+        let mut preblended = Some(&frame.offsets[..]);
         if let Some((retimer, predicted)) = &mut self.retime {
             if let Some(r) = retimer.predict_into(frame, predicted) {
                 if r.predicted {
                     self.sender.counters.retimed.fetch_add(1, Ordering::Relaxed);
                 }
+                preblended = None;
                 data = frame_data(predicted, unix);
                 if predicted.vertices.is_empty() {
                     // Points-only destinations: the vertex count as without retiming.
@@ -658,23 +676,45 @@ impl Sink for OscSink {
         let sender = &mut self.sender;
         let r = match &mut self.fused {
             Some(fused) => {
-                for ((d, p), n) in fused
-                    .displacements
-                    .iter_mut()
-                    .zip(data.points)
-                    .zip(&self.layout.fp_neutral)
-                {
-                    *d = *p - *n;
+                // Blended by the solver (12 coordinates a block of four vertices), or here.
+                let blocks = fused.offsets.len().div_ceil(4);
+                let preblended = preblended.filter(|o| o.len() == 12 * blocks);
+                let c = &sender.counters;
+                match preblended {
+                    Some(_) => c.preblended.fetch_add(1, Ordering::Relaxed),
+                    None => c.blended.fetch_add(1, Ordering::Relaxed),
+                };
+                if preblended.is_none() {
+                    for ((d, p), n) in fused
+                        .displacements
+                        .iter_mut()
+                        .zip(data.points)
+                        .zip(&self.layout.fp_neutral)
+                    {
+                        *d = *p - *n;
+                    }
                 }
                 let (offsets, displacements) = (&fused.offsets, &fused.displacements);
                 let mut fill = |buf: &mut [u8], inv: f32| {
                     let mut saturated = 0u32;
-                    // Lengths were matched at set-up, so this cannot fail.
-                    let _ = offsets.for_each_block(displacements, |b, xyz| {
+                    let mut block = |b: usize, xyz: &[f32; 12]| {
                         let at = (24 * b).min(buf.len());
                         let end = (at + 24).min(buf.len());
                         saturated += quantize_block(xyz, inv, &mut buf[at..end]);
-                    });
+                    };
+                    match preblended {
+                        Some(o) => {
+                            for (b, xyz) in o.chunks_exact(12).enumerate() {
+                                if let Ok(xyz) = xyz.try_into() {
+                                    block(b, xyz);
+                                }
+                            }
+                        }
+                        // Lengths were matched at set-up, so this cannot fail.
+                        None => {
+                            let _ = offsets.for_each_block(displacements, block);
+                        }
+                    }
                     saturated
                 };
                 self.packer

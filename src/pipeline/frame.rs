@@ -207,6 +207,12 @@ pub struct SolvedFrame {
     pub confidence: Vec<f32>,
     /// Deformed positions of the masked vertices, in mask order.
     pub vertices: Vec<Vec3>,
+    /// The `mesh16` offsets from rest of the mask vertices that move, blended by the solver
+    /// ([`crate::deform::MaskOffsets::for_each_block`]: 12 coordinates per block of four
+    /// vertices, the last block padded with zeros), when it computes them for the sinks
+    /// ([`crate::pipeline::Solver::offsets_len`]); empty otherwise. Not part of the
+    /// [`SolvedLayout`]: the pipeline sizes it once per slot at set-up.
+    pub offsets: Vec<f32>,
 }
 
 impl SolvedFrame {
@@ -226,6 +232,7 @@ impl SolvedFrame {
             points: vec![Vec3::ZERO; layout.points],
             confidence: vec![1.0; layout.points],
             vertices: vec![Vec3::ZERO; layout.vertices],
+            offsets: Vec::new(),
         }
     }
 

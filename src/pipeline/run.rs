@@ -407,8 +407,11 @@ impl Pipeline {
         let slots = config.output_ring + 3;
         let (mut free_prod, free_cons) = HeapRb::<SolvedFrame>::new(slots).split();
         let layout = solver.layout();
+        let offsets_len = solver.offsets_len();
         for _ in 0..slots {
-            let _ = free_prod.try_push(SolvedFrame::new(layout));
+            let mut slot = SolvedFrame::new(layout);
+            slot.offsets = vec![0.0; offsets_len];
+            let _ = free_prod.try_push(slot);
         }
 
         let (hist_tx, hist_rx) = bounded::<Hists>(2);
@@ -1322,6 +1325,7 @@ impl<V: Solver> SolverCtx<V> {
             out.deformed_ns = 0;
             out.sent_ns = 0;
             let layout = out.layout();
+            let offsets_len = out.offsets.len();
             let result = self.solver.solve_into(&input, out);
             let done = clock::now_ns();
             out.deformed_ns = done;
@@ -1343,7 +1347,7 @@ impl<V: Solver> SolverCtx<V> {
                     };
                     report(&self.events, &mut self.limit, &self.counters, ev);
                 }
-                Ok(()) if out.layout() != layout => {
+                Ok(()) if out.layout() != layout || out.offsets.len() != offsets_len => {
                     Counters::bump(&self.counters.failed);
                     let error = ErrorText::of(&"solver resized the output frame");
                     let ev = Event::SolveFailed {
@@ -1354,6 +1358,7 @@ impl<V: Solver> SolverCtx<V> {
                     // Never reuse a slot with the wrong size: give it back its layout.
                     out.points.resize(layout.points, glam::Vec3::ZERO);
                     out.vertices.resize(layout.vertices, glam::Vec3::ZERO);
+                    out.offsets.resize(offsets_len, 0.0);
                 }
                 Ok(()) if done > deadline => Counters::bump(&self.counters.late),
                 Ok(()) => {

@@ -240,6 +240,14 @@ pub trait Solver {
         let _ = error;
         false
     }
+
+    /// How many `f32`s of [`SolvedFrame::offsets`] the solver fills per frame (the bridge's
+    /// `mesh16` offsets when the sinks run on an emitter thread of their own; default 0: none).
+    /// The pipeline allocates them once per slot at set-up; like the layout, the solver must
+    /// not resize them.
+    fn offsets_len(&self) -> usize {
+        0
+    }
 }
 
 impl<T: Solver + ?Sized> Solver for Box<T> {
@@ -256,6 +264,9 @@ impl<T: Solver + ?Sized> Solver for Box<T> {
     }
     fn withheld(&self, error: &Self::Error) -> bool {
         (**self).withheld(error)
+    }
+    fn offsets_len(&self) -> usize {
+        (**self).offsets_len()
     }
 }
 
