@@ -116,7 +116,7 @@ fn the_solvers_offsets_send_the_sinks_bytes() {
     let mut solver = BridgeSolver::new(&ict, &ict, SolverOptions::default()).unwrap();
     let offsets = Arc::new(solver.moving_offsets());
     solver.set_deform(false);
-    solver.set_offsets(Some(offsets.clone()));
+    assert!(solver.set_offsets(Some(offsets.clone())));
     let names = solver.fp_names().to_vec();
     let mask = solver.mask().to_vec();
     let neutral = solver.avatar_neutral_mesh();

@@ -210,7 +210,8 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         d.mode == crate::wire::osc::OscMode::Mesh16 && d.retime.is_none()
     };
     if emitter_thread && config.osc.iter().any(blend_for) {
-        solver.set_offsets(avatar_layout.offsets.clone());
+        // Offsets over other displacements than the feature points' stay the sink's to blend.
+        let _ = solver.set_offsets(avatar_layout.offsets.clone());
     }
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);

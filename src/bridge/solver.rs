@@ -550,8 +550,17 @@ impl BridgeSolver {
     /// sink's thread left the solver idle while the emitter did most of the work. With the
     /// sinks on the solver thread (the live default) the sink blends, fused with its
     /// quantisation, as before. Set-up, not per frame; `None` turns it off.
-    pub fn set_offsets(&mut self, offsets: Option<Arc<MaskOffsets>>) {
+    /// `offsets` must blend this solver's feature-point displacements (one per feature point);
+    /// returns whether it was taken (else nothing changes).
+    pub fn set_offsets(&mut self, offsets: Option<Arc<MaskOffsets>>) -> bool {
+        if offsets
+            .as_ref()
+            .is_some_and(|o| o.fp_count() != self.displacements.len())
+        {
+            return false;
+        }
         self.offsets = offsets;
+        true
     }
 
     /// Shared counters (gap filling, held poses).
