@@ -97,6 +97,50 @@ fn lossless_delivers_every_frame_in_order_under_a_slow_solver_and_sink() {
     assert_eq!(stats.emitted, u64::from(count));
 }
 
+/// Lossless back-pressure parks instead of polling: a solver slower than the source (2 ms a
+/// frame, a one-frame ring) keeps the reader waiting for room on nearly every frame; each wait
+/// spins for at most `Config::wait_spin`, then parks until the solver takes a frame and
+/// unparks it — about one park a wait (the wait before slept 50 µs at a time and polled ~40
+/// times in 2 ms). The park timeout is long here, so a missed wake-up would show as a test
+/// that takes seconds, and the counts as more parks.
+#[test]
+fn back_pressure_waits_park_until_the_other_side_makes_room() {
+    let config = Config {
+        deadline: Deadline::None,
+        lossless: true,
+        input_ring: 1,
+        output_ring: 1,
+        idle_park: Duration::from_millis(500),
+        ..Config::default()
+    };
+    let count = 60u32;
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let started = std::time::Instant::now();
+    let p = Pipeline::spawn(
+        config,
+        Burst { next: 1, count },
+        TestDecoder { markers: 3 },
+        TestSolver::new(
+            layout(),
+            Behaviour::SlowOn((1..=count).collect(), Duration::from_millis(2)),
+        ),
+        vec![Box::new(Stamps(seen.clone()))],
+    )
+    .unwrap();
+    let stats = p.wait().unwrap();
+    assert_eq!(stats.emitted, u64::from(count), "{stats}");
+    assert!(stats.waits >= u64::from(count) / 2, "{stats:?}");
+    assert!(
+        stats.wait_parks <= 3 * stats.waits,
+        "{} parks in {} waits",
+        stats.wait_parks,
+        stats.waits
+    );
+    // Generous: 60 frames of 2 ms and a 5 ms sink pause; a wake-up missed on every frame would
+    // cost 60 × 500 ms.
+    assert!(started.elapsed() < Duration::from_secs(20));
+}
+
 #[test]
 fn latest_wins_without_lossless_supersedes_under_the_same_load() {
     // The contrast that shows why replay needs the lossless mode.

@@ -92,7 +92,7 @@ pub use frame::{
 pub use realtime::{Realtime, RealtimeStatus, SchedOutcome};
 pub use run::{
     ClockMode, Config, Deadline, Pipeline, PipelineError, Role, SinkThread, Stopper,
-    LIVE_REORDER_WINDOW,
+    LIVE_REORDER_WINDOW, WAIT_SPIN,
 };
 pub use stats::{Counts, ErrorText, Event, MalformedReason, Stats, BUCKETS, ERROR_TEXT_LEN};
 pub use traits::{

@@ -1,8 +1,8 @@
 //! The three threads, their rings, the deadline policy and shutdown.
 
 use std::fmt;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{fence, AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
@@ -42,7 +42,8 @@ impl Role {
 /// First thing on each pipeline thread: the requested scheduling, then the caller's hook
 /// (which so sees the final policy), then the report to [`Pipeline::spawn`] (which so returns
 /// only after every hook has run).
-fn thread_start(config: &Config, role: Role, sched: &Sender<(Role, SchedOutcome)>) {
+fn thread_start(config: &Config, flags: &Flags, role: Role, sched: &Sender<(Role, SchedOutcome)>) {
+    flags.register(role);
     let outcome = config
         .realtime
         .map_or(SchedOutcome::NotRequested, |r| r.apply_to_current());
@@ -142,7 +143,8 @@ pub struct Config {
     /// Back-pressure instead of latest-wins, for replaying logs (`facebridge replay`): the
     /// reader waits for ring space instead of superseding, the solver waits for a free slot and
     /// for the emitter instead of replacing an unsent frame, and both take frames in order, so
-    /// every decoded frame reaches the sinks. Waiting is a yield, then 50 µs sleeps. Requires
+    /// every decoded frame reaches the sinks. Waiting is a bounded spin
+    /// ([`Config::wait_spin`]), then a park until the other side makes room. Requires
     /// [`Deadline::None`]. **Live sources never use it**: a live bridge must prefer the newest
     /// frame to a complete history.
     pub lossless: bool,
@@ -168,7 +170,17 @@ pub struct Config {
     /// [`PacketSource::poll_packet`] without blocking (sources that cannot poll get no window).
     /// Zero (the default here) disables it; the live bridge uses [`LIVE_REORDER_WINDOW`].
     pub reorder_window: Duration,
+    /// How long a thread waiting for the other side of a ring (lossless back-pressure, the
+    /// hand-over at shutdown) spins, re-checking, before it parks until that side unparks it
+    /// (see `Wait` in the source). Default [`WAIT_SPIN`].
+    pub wait_spin: Duration,
 }
+
+/// The default [`Config::wait_spin`]: a `replay --speed max` of 20,000 points frames (A/B
+/// alternating, load 5.5–5.8) took 1.36 s with no spin, about as long with 1 µs, 1.47 s with
+/// 5 µs and 2.06 s with 50 µs; on a shared machine a spinning thread takes the core from the
+/// one it waits for.
+pub const WAIT_SPIN: Duration = Duration::from_micros(1);
 
 /// The live bridge's [`Config::reorder_window`]: UDP reordering on a LAN (and the simulator's)
 /// puts the swapped datagrams back to back, microseconds apart; a lost frame costs the frame
@@ -199,6 +211,7 @@ impl Default for Config {
             sink_thread: SinkThread::Auto,
             restart_jump: 120,
             reorder_window: Duration::ZERO,
+            wait_spin: WAIT_SPIN,
         }
     }
 }
@@ -322,6 +335,42 @@ struct Flags {
     stop: Arc<AtomicBool>,
     reader_done: AtomicBool,
     solver_done: AtomicBool,
+    /// Each pipeline thread's handle, by [`Role::index`], registered at its start: who to
+    /// unpark when it waits in a [`Wait`].
+    threads: [OnceLock<Thread>; 3],
+    /// By [`Role::index`]: the thread is about to park (or parked) in a [`Wait`] and wants to
+    /// be unparked by the side it waits for.
+    waiting: [AtomicBool; 3],
+}
+
+impl Flags {
+    fn new(stop: Arc<AtomicBool>) -> Flags {
+        Flags {
+            stop,
+            reader_done: AtomicBool::new(false),
+            solver_done: AtomicBool::new(false),
+            threads: Default::default(),
+            waiting: Default::default(),
+        }
+    }
+
+    /// Set-up, first thing on each thread.
+    fn register(&self, role: Role) {
+        let _ = self.threads[role.index()].set(thread::current());
+    }
+
+    /// The caller just made room (popped a frame, returned a slot): wakes `role` if it waits for
+    /// that in a [`Wait`]. A fence and a load when nobody waits; the unpark only when it does.
+    fn wake_waiting(&self, role: Role) {
+        fence(Ordering::SeqCst);
+        if self.waiting[role.index()].load(Ordering::Relaxed)
+            && self.waiting[role.index()].swap(false, Ordering::Relaxed)
+        {
+            if let Some(t) = self.threads[role.index()].get() {
+                t.unpark();
+            }
+        }
+    }
 }
 
 impl Pipeline {
@@ -390,11 +439,7 @@ impl Pipeline {
             Ordering::Release,
         );
         let stop = Arc::new(AtomicBool::new(false));
-        let flags = Arc::new(Flags {
-            stop: stop.clone(),
-            reader_done: AtomicBool::new(false),
-            solver_done: AtomicBool::new(false),
-        });
+        let flags = Arc::new(Flags::new(stop.clone()));
         let (event_tx, events) = bounded(256);
         // Each thread reports the scheduling it got once, at start.
         let (sched_tx, sched_rx) = bounded::<(Role, SchedOutcome)>(3);
@@ -680,24 +725,72 @@ fn sink_failed(
     );
 }
 
-/// Waits a little for the other side of a ring (lossless mode, and the hand-over at shutdown):
-/// a few rounds of busy-wait hints first (the other thread is usually mid-frame on the other
-/// core and done within microseconds), then 50 µs sleeps.
+/// `spin_loop` hints between two re-checks of a [`Wait`] while it spins.
+const SPIN_HINTS: u32 = 16;
+
+/// A wait for the other side of a ring (lossless back-pressure: the reader for room in the
+/// reader → solver ring, the solver for a free slot or for the emitter to take its frame; and
+/// the hand-over at shutdown). The caller re-checks its condition between calls to
+/// [`Wait::round`], which first spins for at most [`Config::wait_spin`] (the other thread is
+/// usually mid-frame on the other core and done within microseconds), then parks until the
+/// other side makes room and unparks it ([`Flags::wake_waiting`]: after every pop and every
+/// returned slot), or [`Config::idle_park`] passes.
+///
+/// Before, the wait spun for 16 rounds of 64 hints and then slept 50 µs at a time, polling:
+/// `perf record` of a points replay at `--speed max` (load 6–8) put ~26 % of the samples in
+/// that spinning, and each 50 µs sleep (plus the kernel's timer slack) paced the replay,
+/// while on 2 cores a spinning thread takes the core from the thread it waits for.
 ///
 /// Never `yield_now`: under EEVDF (Linux ≥ 6.6) `sched_yield` moves the caller's virtual
 /// deadline a whole slice later on every call, so a yielding loop keeps the CPU busy *and* puts
 /// the thread behind everything else for many slices once it has work again; under
 /// `SCHED_FIFO` (`--realtime`) a yield only lets threads of the same priority run, so the loop
-/// would starve every time-shared thread on its core (the OSC receiver, the simulator). A sleep
+/// would starve every time-shared thread on its core (the OSC receiver, the simulator). A park
 /// gives the core away for real.
-fn back_off(spins: &mut u32) {
-    *spins = spins.saturating_add(1);
-    if *spins < 16 {
-        for _ in 0..64 {
-            std::hint::spin_loop();
+///
+/// No lost wake-up: before its first park the waiter raises its `waiting` flag, fences and
+/// re-checks once more; the other side fences after making room and then reads the flag
+/// ([`Flags::wake_waiting`]), so one of the two sees the other. The park's timeout bounds
+/// anything else (a thread not registered yet).
+#[derive(Debug, Default)]
+struct Wait {
+    /// When the wait began (`None`: not waiting).
+    since: Option<u64>,
+    /// The `waiting` flag is raised (and the caller has re-checked after it).
+    armed: bool,
+}
+
+impl Wait {
+    /// One round of the wait for `role`, after a re-check that failed.
+    fn round(&mut self, flags: &Flags, role: Role, config: &Config, counters: &Counters) {
+        let now = clock::now_ns();
+        let since = *self.since.get_or_insert_with(|| {
+            Counters::bump(&counters.waits);
+            now
+        });
+        let spin = u64::try_from(config.wait_spin.as_nanos()).unwrap_or(u64::MAX);
+        if now.saturating_sub(since) < spin {
+            for _ in 0..SPIN_HINTS {
+                std::hint::spin_loop();
+            }
+        } else if !self.armed {
+            flags.waiting[role.index()].store(true, Ordering::Relaxed);
+            fence(Ordering::SeqCst);
+            self.armed = true;
+        } else {
+            Counters::bump(&counters.wait_parks);
+            thread::park_timeout(config.idle_park);
+            // Woken or timed out: raise the flag again before the next park.
+            self.armed = false;
         }
-    } else {
-        thread::sleep(Duration::from_micros(50));
+    }
+
+    /// The condition holds: the wait is over.
+    fn done(&mut self, flags: &Flags, role: Role) {
+        if self.since.take().is_some() {
+            flags.waiting[role.index()].store(false, Ordering::Relaxed);
+        }
+        self.armed = false;
     }
 }
 
@@ -912,7 +1005,7 @@ struct ReaderCtx<S, D> {
 
 impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
     fn run(mut self) {
-        thread_start(&self.config, Role::Reader, &self.sched);
+        thread_start(&self.config, &self.flags, Role::Reader, &self.sched);
         let mut buf = std::mem::take(&mut self.buf);
         let mut frame = MarkerFrame::default();
         // A frame the ring had no room for. The reader never blocks on a full ring: the newest
@@ -1095,17 +1188,18 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
             self.pass(&mut order, &mut period, &mut staged, h, true);
         }
         // Hand over the last staged frame: the solver keeps running until `reader_done`.
-        let mut spins = 0u32;
+        let mut wait = Wait::default();
         while let Some(f) = staged.take() {
             match self.in_prod.try_push(f) {
                 Ok(()) => self.solver.unpark(),
                 Err(f) => {
                     staged = Some(f);
                     self.solver.unpark();
-                    back_off(&mut spins);
+                    wait.round(&self.flags, Role::Reader, &self.config, &self.counters);
                 }
             }
         }
+        wait.done(&self.flags, Role::Reader);
         self.flags.reader_done.store(true, Ordering::Release);
         self.solver.unpark();
     }
@@ -1162,7 +1256,7 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
         }
         if self.config.lossless {
             // Back-pressure: wait for the solver instead of superseding.
-            let mut spins = 0;
+            let mut wait = Wait::default();
             let mut f = frame;
             loop {
                 match self.in_prod.try_push(f) {
@@ -1177,10 +1271,11 @@ impl<S: PacketSource, D: FrameDecoder> ReaderCtx<S, D> {
                     Err(back) => {
                         f = back;
                         self.solver.unpark();
-                        back_off(&mut spins);
+                        wait.round(&self.flags, Role::Reader, &self.config, &self.counters);
                     }
                 }
             }
+            wait.done(&self.flags, Role::Reader);
         } else {
             if staged.take().is_some() {
                 Counters::bump(&self.counters.superseded);
@@ -1225,7 +1320,7 @@ impl<V: Solver> SolverCtx<V> {
     }
 
     fn run(mut self) -> Option<Hists> {
-        thread_start(&self.config, Role::Solver, &self.sched);
+        thread_start(&self.config, &self.flags, Role::Solver, &self.sched);
         let mut slot: Option<SolvedFrame> = self.free_cons.try_pop();
         // `pending`: `slot` holds a solved frame the forward ring had no room for yet.
         let mut pending = false;
@@ -1233,7 +1328,7 @@ impl<V: Solver> SolverCtx<V> {
         // outlier (which is dropped as late anyway) does not make the following frames look late.
         let mut predicted_ns = 0u64;
         let lossless = self.config.lossless;
-        let mut spins = 0u32;
+        let mut wait = Wait::default();
         loop {
             if pending {
                 if let Some(s) = slot.take() {
@@ -1255,10 +1350,10 @@ impl<V: Solver> SolverCtx<V> {
                 }
                 if pending || slot.is_none() {
                     self.wake_emitter();
-                    back_off(&mut spins);
+                    wait.round(&self.flags, Role::Solver, &self.config, &self.counters);
                     continue;
                 }
-                spins = 0;
+                wait.done(&self.flags, Role::Solver);
             }
             // Latest wins: take the newest frame, count the older ones as superseded (lossless:
             // the oldest, in order).
@@ -1272,13 +1367,18 @@ impl<V: Solver> SolverCtx<V> {
                     }
                 }
             }
+            if newest.is_some() {
+                // Room in the ring: a reader waiting for it (lossless, or its last frame at
+                // shutdown) goes on.
+                self.flags.wake_waiting(Role::Reader);
+            }
             let Some(input) = newest else {
                 if self.flags.reader_done.load(Ordering::Acquire) && self.in_cons.is_empty() {
                     if !pending {
                         break;
                     }
                     self.wake_emitter();
-                    back_off(&mut spins);
+                    wait.round(&self.flags, Role::Solver, &self.config, &self.counters);
                 } else {
                     thread::park_timeout(self.config.idle_park);
                     if let Some(e) = self.emit.as_mut() {
@@ -1496,7 +1596,7 @@ impl EmitterCtx {
     }
 
     fn run(mut self) -> Hists {
-        thread_start(&self.config, Role::Emitter, &self.sched);
+        thread_start(&self.config, &self.flags, Role::Emitter, &self.sched);
         loop {
             let mut newest: Option<SolvedFrame> = None;
             if self.config.lossless {
@@ -1517,8 +1617,11 @@ impl EmitterCtx {
                 self.emit.idle();
                 continue;
             };
+            // Room in the forward ring, then a free slot: a solver waiting for either goes on.
+            self.flags.wake_waiting(Role::Solver);
             self.emit.frame(&mut frame);
             self.recycle(frame);
+            self.flags.wake_waiting(Role::Solver);
         }
         self.emit.finish()
     }

@@ -93,6 +93,8 @@ pub struct Counters {
     pub(crate) events_suppressed: AtomicU64,
     pub(crate) period_ns: AtomicU64,
     pub(crate) deadline_ns: AtomicU64,
+    pub(crate) waits: AtomicU64,
+    pub(crate) wait_parks: AtomicU64,
 }
 
 impl Counters {
@@ -157,6 +159,8 @@ impl Counters {
             events_suppressed: get(&self.events_suppressed),
             period_ns: get(&self.period_ns),
             deadline_ns: get(&self.deadline_ns),
+            waits: get(&self.waits),
+            wait_parks: get(&self.wait_parks),
             elapsed_ns,
         }
     }
@@ -265,6 +269,13 @@ pub struct Counts {
     pub period_ns: u64,
     /// Deadline in force (ns after receive time; `u64::MAX` = none).
     pub deadline_ns: u64,
+    /// Times a pipeline thread had to wait for the other side of a ring: lossless
+    /// back-pressure (the reader for room, the solver for a free slot or for the emitter), and
+    /// the hand-over at shutdown. Not a bucket.
+    pub waits: u64,
+    /// Times such a wait gave the core away (parked until the other side made room, or the
+    /// park timed out) after its bounded spin ([`super::Config::wait_spin`]). Not a bucket.
+    pub wait_parks: u64,
     /// Time since the pipeline started.
     pub elapsed_ns: u64,
 }
