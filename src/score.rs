@@ -168,6 +168,9 @@ impl Method {
                 if self.cluster.smoothing > 0.0 {
                     s += &format!(", smoothed {:.0} mm", self.cluster.smoothing * 1e3);
                 }
+                if self.cluster.first_order > 0.0 {
+                    s += &format!(", first order ×{}", self.cluster.first_order);
+                }
                 s
             }
             Falloff::Normalised { radius_scale } => {
@@ -242,6 +245,7 @@ pub fn standard_methods() -> Vec<Method> {
                         reach: RegionReach::UNIFORM,
                         shepard_power: 2.0,
                         smoothing: 0.0,
+                        first_order: 0.0,
                     },
                     rbf,
                     stabilize: None,

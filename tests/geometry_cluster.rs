@@ -82,6 +82,7 @@ fn lower_lip_motion(mesh: &Mesh, variant: ClusterVariant, falloff: Falloff) -> f
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
             smoothing: 0.0,
+            first_order: 0.0,
         },
     )
     .unwrap();
@@ -170,6 +171,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                         reach: RegionReach::UNIFORM,
                         shepard_power: 2.0,
                         smoothing: 0.0,
+                        first_order: 0.0,
                     },
                 )
                 .unwrap();
@@ -260,6 +262,7 @@ fn compact_falloff_leaves_far_vertices_still() {
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
             smoothing: 0.0,
+            first_order: 0.0,
         },
     )
     .unwrap();
@@ -289,6 +292,7 @@ fn bad_inputs_name_what_is_wrong() {
                 reach: RegionReach::UNIFORM,
                 shepard_power: 2.0,
                 smoothing: 0.0,
+                first_order: 0.0,
             },
         )
     };

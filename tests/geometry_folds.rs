@@ -215,11 +215,12 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         eprintln!("{name}: {inside} folded triangles inside the mask over all frames, before {inside_before}");
         // The weight field is smoothed over 16 mm (ClusterOptions::SMOOTHING, docs/method.md §3):
         // MediaPipe folds nothing (2 before the smoothing: its coarse lower lip–chin strip, 8.5 mm
-        // tall, at jaw-open; 31 with the session-2 default); Lee Perry-Smith folds 7 over all
-        // frames (167 before, 324 with the session-2 default), at jaw-open: its lower lip drops
-        // 57 mm (the RBF maps ICT's 35 mm into its longer lower face) where its chin drops 37, and
-        // its mask ends 1 cm under the chin. These bounds stop a regression.
-        let allowed = if name == "mediapipe" { 0 } else { 7 };
+        // tall, at jaw-open; 31 with the session-2 default); Lee Perry-Smith folds 4 over all
+        // frames with the first-order weights (7 without, 167 before the smoothing, 324 with the
+        // session-2 default), at jaw-open: its lower lip drops 57 mm (the RBF maps ICT's 35 mm
+        // into its longer lower face) where its chin drops 37, and its mask ends 1 cm under the
+        // chin. These bounds stop a regression.
+        let allowed = if name == "mediapipe" { 0 } else { 4 };
         assert!(inside <= allowed, "{name}: {inside} folded triangles");
         assert!(
             inside < inside_before,

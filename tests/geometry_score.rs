@@ -33,6 +33,7 @@ fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions) -> Method
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
             smoothing: 0.0,
+            first_order: 0.0,
         },
         rbf,
         stabilize: None,
@@ -295,6 +296,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
         smoothing: 0.0,
+        first_order: 0.0,
     });
     assert!(euclid > 1e-3, "Euclidean clusters glue the lips: {euclid}");
     // Under the paper's partition of unity too, geodesic + regions keep the lower lip still.
@@ -305,6 +307,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
         smoothing: 0.0,
+        first_order: 0.0,
     });
     assert_eq!(regions_partition, 0.0);
 }

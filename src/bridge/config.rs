@@ -19,7 +19,7 @@ use serde::Deserialize;
 use super::decoder::{DecoderConfig, MarkerSource};
 use super::serial::{SerialSettings, DEFAULT_BAUD};
 use super::solver::SolverOptions;
-use crate::deform::{ClusterOptions, ClusterVariant, Falloff};
+use crate::deform::{ClusterOptions, ClusterVariant, Falloff, FIRST_ORDER_MAX};
 use crate::io::osc::{GsoMode, OscMode};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
 use crate::pipeline::Deadline;
@@ -94,6 +94,9 @@ pub struct RawSolver {
     /// Millimetres of surface the weight field is smoothed over (0 = off;
     /// `ClusterOptions::smoothing`).
     pub weight_smoothing_mm: Option<f32>,
+    /// Strength of the first-order correction of the weights (0 = off;
+    /// `ClusterOptions::first_order`).
+    pub first_order: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
     /// `"fill"` (default) or `"hold"`: occluded markers (src/retarget/gaps.rs).
@@ -708,6 +711,15 @@ impl RawConfig {
             }
             cluster.smoothing = mm * 1e-3;
         }
+        if let Some(a) = s.first_order {
+            if !(a.is_finite() && (0.0..=FIRST_ORDER_MAX).contains(&a)) {
+                return Err(self.err(
+                    "solver.first_order",
+                    format!("expected a strength from 0 (off) to {FIRST_ORDER_MAX}, got {a}"),
+                ));
+            }
+            cluster.first_order = a;
+        }
         let mut rbf = RbfOptions::default();
         match s.rbf.as_deref() {
             None => {}
@@ -938,6 +950,26 @@ mod tests {
                 .contains("b.toml: solver.weight_smoothing_mm: expected millimetres from 0"),
             "{e}"
         );
+    }
+
+    /// `solver.first_order` sets the strength of the weights' first-order correction, and a bad
+    /// value names the key and the range.
+    #[test]
+    fn first_order_strength() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.solver.cluster.first_order, ClusterOptions::FIRST_ORDER);
+        let c = load("[solver]\nfirst_order = 0\n").unwrap();
+        assert_eq!(c.solver.cluster.first_order, 0.0);
+        let c = load("[solver]\nfirst_order = 1.25\n").unwrap();
+        assert_eq!(c.solver.cluster.first_order, 1.25);
+        for bad in ["-0.5", "3", "nan"] {
+            let e = load(&format!("[solver]\nfirst_order = {bad}\n")).unwrap_err();
+            assert!(
+                e.to_string()
+                    .contains("b.toml: solver.first_order: expected a strength from 0 (off) to 2"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

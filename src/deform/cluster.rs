@@ -51,7 +51,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use glam::{DVec3, Vec3};
+use glam::{DMat3, DVec3, Vec3};
 
 use crate::rig::{Mesh, Tags};
 
@@ -209,6 +209,12 @@ pub struct ClusterOptions {
     /// stretch folds it over where neighbouring markers move by different amounts (docs/method.md
     /// §3, "Smoothing").
     pub smoothing: f32,
+    /// Strength `α` of the first-order correction of the weights (0 = off; docs/method.md §3,
+    /// "First order"): the translation-only blend `Σ w_i d_i` misses the rotation and stretch of
+    /// the skin between the markers; each feature point's local linear map of the motion,
+    /// estimated from its nearest neighbours, adds `α w_i G_i (v₀ − p_i)`. Linear in the
+    /// displacements, so it is folded into the weights at set-up (no per-frame cost).
+    pub first_order: f32,
 }
 
 impl ClusterOptions {
@@ -221,10 +227,14 @@ impl ClusterOptions {
         reach: RegionReach::UNIFORM,
         shepard_power: 2.0,
         smoothing: 0.0,
+        first_order: 0.0,
     };
 
     /// The default smoothing radius (metres): see [`ClusterOptions::default`].
     pub const SMOOTHING: f32 = 0.016;
+
+    /// The default strength of the first-order correction: see [`ClusterOptions::default`].
+    pub const FIRST_ORDER: f32 = 0.5;
 }
 
 impl Default for ClusterOptions {
@@ -242,6 +252,7 @@ impl Default for ClusterOptions {
             reach: RegionReach::default(),
             shepard_power: 1.5,
             smoothing: ClusterOptions::SMOOTHING,
+            first_order: ClusterOptions::FIRST_ORDER,
         }
     }
 }
@@ -254,7 +265,8 @@ pub enum ClusterError {
     /// `k` is 0 or larger than the number of feature points.
     BadK { k: usize, feature_points: usize },
     /// The compact radius scale or a region's reach is not a positive finite number, or the
-    /// Shepard power or the smoothing radius is negative or not finite.
+    /// Shepard power or the smoothing radius is negative or not finite, or the first-order
+    /// strength is outside `0..=`[`FIRST_ORDER_MAX`].
     BadRadiusScale,
     /// Feature point `fp` names vertex `vertex`, which the mesh does not have.
     FeaturePointOutOfRange { fp: usize, vertex: u32 },
@@ -289,7 +301,7 @@ impl std::fmt::Display for ClusterError {
             ClusterError::BadRadiusScale => {
                 write!(
                     f,
-                    "cluster radius_scale and region reach must be positive finite numbers, shepard_power finite and >= 0"
+                    "cluster radius_scale and region reach must be positive finite numbers, shepard_power finite and >= 0, first_order from 0 to 2"
                 )
             }
             ClusterError::FeaturePointOutOfRange { fp, vertex } => write!(
@@ -543,6 +555,9 @@ fn cluster_with(
         });
     }
     if !(opts.smoothing.is_finite() && opts.smoothing >= 0.0) {
+        return Err(ClusterError::BadRadiusScale);
+    }
+    if !(opts.first_order.is_finite() && (0.0..=FIRST_ORDER_MAX).contains(&opts.first_order)) {
         return Err(ClusterError::BadRadiusScale);
     }
     if let Some(radius_scale) = opts.falloff.radius_scale() {
@@ -846,8 +861,9 @@ fn cluster_with(
             }
         }
     }
+    let mut graph = adjacency;
     if opts.smoothing > 0.0 {
-        let graph = match adjacency {
+        let g = match graph.take() {
             Some(g) => g,
             None => MaskGraph::new(mesh, &local, &mask_pos)?,
         };
@@ -856,12 +872,41 @@ fn cluster_with(
             mesh,
             mask: input.mask,
             local: &local,
-            graph: &graph,
+            graph: &g,
             k,
             fp_count: nfp,
             radius: opts.smoothing as f64,
         };
         (indices, weights) = smooth.run(&indices, &weights, conflicts);
+        graph = Some(g);
+    }
+    if opts.first_order > 0.0 {
+        let g = match graph.take() {
+            Some(g) => g,
+            None => MaskGraph::new(mesh, &local, &mask_pos)?,
+        };
+        let first = FirstOrder {
+            graph: &g,
+            mask: input.mask,
+            mask_pos: &mask_pos,
+            fp_pos: &input
+                .fp_vertices
+                .iter()
+                .map(|&v| mesh.positions[v as usize].as_dvec3())
+                .collect::<Vec<_>>(),
+            fp_local: &input
+                .fp_vertices
+                .iter()
+                .map(|&v| local[v as usize])
+                .collect::<Vec<_>>(),
+            k,
+            alpha: opts.first_order as f64,
+        };
+        let nb = first.neighbours(
+            |f, v| ftag(f).conflicts(vtag(v)),
+            |f, o| ftag(f).conflicts(ftag(o)),
+        );
+        (indices, weights) = first.run(&nb, &indices, &weights, |f, v| ftag(f).conflicts(vtag(v)));
     }
     Ok(ClusterWeights {
         vertex_count: nv,
@@ -1479,6 +1524,190 @@ pub(crate) fn boundary_edges(mesh: &Mesh, inside: impl Fn(u32) -> bool) -> Vec<[
     out
 }
 
+/// Feature-point neighbours of the first-order correction ([`ClusterOptions::first_order`]).
+const FIRST_ORDER_NEIGHBOURS: usize = 3;
+/// The largest [`ClusterOptions::first_order`] accepted.
+pub const FIRST_ORDER_MAX: f32 = 2.0;
+/// Its ridge, relative to the mean eigenvalue of the neighbours' second moment (docs/method.md §3).
+const FIRST_ORDER_RIDGE: f64 = 0.3;
+
+/// The first-order correction of the weights ([`ClusterOptions::first_order`], docs/method.md
+/// §3). Per feature point `i`, the local linear map of the displacement field is estimated from
+/// its [`FIRST_ORDER_NEIGHBOURS`] nearest neighbours `j` (geodesic over the mask, never through a
+/// vertex or to a feature point whose tags it conflicts with, so it does not span the mouth or an
+/// eye): `G_i = Σ_j (d_j − d_i) c_ijᵀ` with `c_ij = ω_ij (M_i + λ_i I)⁻¹ (p_j − p_i)`, `M_i =
+/// Σ_j ω_ij (p_j − p_i)(p_j − p_i)ᵀ`, `ω_ij = 1/g_ij²` (`g`: the geodesic distance), `λ_i` =
+/// [`FIRST_ORDER_RIDGE`] × `trace(M_i)/3` (a ridge towards `G = 0`, relative to `M_i`'s mean
+/// eigenvalue: the normal direction, which the neighbours do not span, gets none). First-order LBS `v = v₀ + Σ_i w_i (d_i + α G_i (v₀ − p_i))`
+/// is then linear in the displacements: `v = v₀ + Σ_j W_j d_j` with one scalar per feature point,
+/// `W_j = w_j + α Σ_i w_i (c_ij · (v₀ − p_i) − δ_ij Σ_l c_il · (v₀ − p_i))`, so it is applied
+/// here, once, to the weights: each vertex's `W` is clamped at 0, its `k` largest kept (ties by the lower feature
+/// point) and scaled back to the vertex's weight sum before the correction; a neighbour whose
+/// tags conflict with the vertex's is left out of its correction (a partition of unity
+/// stays one, a vertex beyond every support stays still). The LBS, `mesh16`'s offsets, the
+/// followers and the points-mode skin see ordinary weights.
+struct FirstOrder<'a> {
+    graph: &'a MaskGraph,
+    mask: &'a [u32],
+    mask_pos: &'a [Vec3],
+    fp_pos: &'a [DVec3],
+    /// Each feature point's mask position (`u32::MAX` outside the mask: no correction).
+    fp_local: &'a [u32],
+    k: usize,
+    alpha: f64,
+}
+
+impl FirstOrder<'_> {
+    /// Per feature point: `(j, c_ij)` over its neighbours (see the type's docs). `blocked(f, v)`:
+    /// feature point `f`'s path may not enter mesh vertex `v`; `excluded(f, o)`: `o` is never a
+    /// neighbour of `f`.
+    fn neighbours(
+        &self,
+        blocked: impl Fn(usize, usize) -> bool,
+        excluded: impl Fn(usize, usize) -> bool,
+    ) -> Vec<Vec<(u32, DVec3)>> {
+        let nfp = self.fp_pos.len();
+        let nm = self.mask.len();
+        let mut fp_at: Vec<u32> = vec![u32::MAX; nm];
+        for (f, &l) in self.fp_local.iter().enumerate() {
+            if l != u32::MAX {
+                fp_at[l as usize] = f as u32;
+            }
+        }
+        let mut dist = vec![f64::INFINITY; nm];
+        let mut dirty: Vec<u32> = Vec::new();
+        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+        let mut out = Vec::with_capacity(nfp);
+        for i in 0..nfp {
+            let src = self.fp_local[i];
+            let mut found: Vec<(u32, f64)> = Vec::new();
+            if src != u32::MAX {
+                for &x in &dirty {
+                    dist[x as usize] = f64::INFINITY;
+                }
+                dirty.clear();
+                heap.clear();
+                dist[src as usize] = 0.0;
+                dirty.push(src);
+                heap.push(Reverse((0f64.to_bits(), src)));
+                // Dijkstra until the nearest allowed neighbours are settled.
+                while let Some(Reverse((bits, u))) = heap.pop() {
+                    let d = f64::from_bits(bits);
+                    if d > dist[u as usize] {
+                        continue;
+                    }
+                    let f = fp_at[u as usize];
+                    if f != u32::MAX && f as usize != i && !excluded(i, f as usize) {
+                        found.push((f, d));
+                        if found.len() == FIRST_ORDER_NEIGHBOURS {
+                            break;
+                        }
+                    }
+                    let g = self.graph;
+                    let (s, e) = (
+                        g.start[u as usize] as usize,
+                        g.start[u as usize + 1] as usize,
+                    );
+                    for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
+                        let nd = d + len;
+                        if nd < dist[x as usize] && !blocked(i, self.mask[x as usize] as usize) {
+                            if dist[x as usize] == f64::INFINITY {
+                                dirty.push(x);
+                            }
+                            dist[x as usize] = nd;
+                            heap.push(Reverse((nd.to_bits(), x)));
+                        }
+                    }
+                }
+            }
+            let pi = self.fp_pos[i];
+            let mut m = DMat3::ZERO;
+            let mut spread = 0.0;
+            let mut rows: Vec<(u32, f64, DVec3)> = Vec::with_capacity(found.len());
+            for &(j, g) in &found {
+                let dp = self.fp_pos[j as usize] - pi;
+                let omega = 1.0 / (g * g).max(f64::MIN_POSITIVE);
+                m += DMat3::from_cols(dp * dp.x, dp * dp.y, dp * dp.z) * omega;
+                spread += omega * dp.length_squared();
+                rows.push((j, omega, dp));
+            }
+            let lambda = FIRST_ORDER_RIDGE * spread / 3.0;
+            let m = m + DMat3::IDENTITY * lambda;
+            let row = if rows.is_empty() || m.determinant().abs() <= f64::MIN_POSITIVE {
+                Vec::new()
+            } else {
+                let inv = m.inverse();
+                rows.iter()
+                    .map(|&(j, omega, dp)| (j, inv * dp * omega))
+                    .filter(|(_, c)| c.is_finite())
+                    .collect()
+            };
+            out.push(row);
+        }
+        out
+    }
+
+    /// The corrected weights (see the type's docs), `k` per mask vertex.
+    fn run(
+        &self,
+        nb: &[Vec<(u32, DVec3)>],
+        indices: &[u32],
+        weights: &[f32],
+        conflicts: impl Fn(usize, usize) -> bool,
+    ) -> (Vec<u32>, Vec<f32>) {
+        let k = self.k;
+        let nm = self.mask.len();
+        let mut out_i = vec![0u32; nm * k];
+        let mut out_w = vec![0f32; nm * k];
+        let mut acc: Vec<(u32, f64)> = Vec::new();
+        for l in 0..nm {
+            let v0 = self.mask_pos[l].as_dvec3();
+            let (ids, ws) = (&indices[l * k..(l + 1) * k], &weights[l * k..(l + 1) * k]);
+            acc.clear();
+            let add = |acc: &mut Vec<(u32, f64)>, f: u32, x: f64| match acc
+                .iter_mut()
+                .find(|(g, _)| *g == f)
+            {
+                Some((_, y)) => *y += x,
+                None => acc.push((f, x)),
+            };
+            let mut total = 0.0;
+            for (&i, &w) in ids.iter().zip(ws) {
+                if w <= 0.0 {
+                    continue;
+                }
+                let w = f64::from(w);
+                total += w;
+                add(&mut acc, i, w);
+                let e = v0 - self.fp_pos[i as usize];
+                for &(j, c) in &nb[i as usize] {
+                    // A neighbour whose tags the vertex forbids (the other lip or lid) does
+                    // not move it: the term `(d_j − d_i)` is left out.
+                    if conflicts(j as usize, self.mask[l] as usize) {
+                        continue;
+                    }
+                    let s = self.alpha * w * c.dot(e);
+                    add(&mut acc, j, s);
+                    add(&mut acc, i, -s);
+                }
+            }
+            acc.retain(|&(_, x)| x > 0.0);
+            acc.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            acc.truncate(k);
+            let kept: f64 = acc.iter().map(|&(_, x)| x).sum();
+            if kept <= 0.0 {
+                continue;
+            }
+            let scale = total / kept;
+            for (slot, &(f, x)) in acc.iter().enumerate() {
+                out_i[l * k + slot] = f;
+                out_w[l * k + slot] = ((x * scale) as f32).clamp(0.0, 1.0);
+            }
+        }
+        (out_i, out_w)
+    }
+}
+
 /// The mask's edge graph in compressed sparse rows (local vertex numbering).
 struct MaskGraph {
     start: Vec<u32>,
@@ -1687,6 +1916,7 @@ mod tests {
                         k,
                         falloff,
                         smoothing: 0.0,
+                        first_order: 0.0,
                         ..ClusterOptions::default()
                     };
                     let a = cluster_with(input, opts, Search::Bounded).unwrap();
@@ -1708,6 +1938,7 @@ mod tests {
                 k: 1,
                 falloff: Falloff::Compact { radius_scale: 2.0 },
                 smoothing: 0.0,
+                first_order: 0.0,
                 ..ClusterOptions::default()
             };
             let a = cluster_with(one, opts, Search::Bounded).unwrap();
@@ -1727,6 +1958,7 @@ mod tests {
             variant: ClusterVariant::Geodesic,
             falloff: Falloff::Relative { radius_scale: 1.5 },
             smoothing: 0.0,
+            first_order: 0.0,
             ..ClusterOptions::default()
         };
         let w = cluster(input, opts).unwrap();
@@ -1755,11 +1987,19 @@ mod tests {
             vertex_tags: &rig.vertex_tags,
             fp_tags: &rig.fp_tags,
         };
-        let smooth = cluster(input, ClusterOptions::default()).unwrap();
+        let smooth = cluster(
+            input,
+            ClusterOptions {
+                first_order: 0.0,
+                ..ClusterOptions::default()
+            },
+        )
+        .unwrap();
         let raw = cluster(
             input,
             ClusterOptions {
                 smoothing: 0.0,
+                first_order: 0.0,
                 ..ClusterOptions::default()
             },
         )
@@ -1819,6 +2059,76 @@ mod tests {
         );
     }
 
+    /// The first-order correction (the default) keeps each vertex's weight sum, never gives a
+    /// vertex the weight of a feature point its tags forbid, and follows a linear motion of the
+    /// feature points between them better than the translation-only weights (ICT).
+    #[test]
+    fn first_order_keeps_sums_and_regions_and_follows_a_linear_motion() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ict_input(&rig, &fpv);
+        let first = cluster(input, ClusterOptions::default()).unwrap();
+        let plain = cluster(
+            input,
+            ClusterOptions {
+                first_order: 0.0,
+                ..ClusterOptions::default()
+            },
+        )
+        .unwrap();
+        assert_ne!(first, plain);
+        let k = first.k();
+        for (j, &v) in plain.mask().iter().enumerate() {
+            let s0: f32 = plain.weights()[j * k..(j + 1) * k].iter().sum();
+            let s1: f32 = first.weights()[j * k..(j + 1) * k].iter().sum();
+            assert!((s0 - s1).abs() < 1e-5, "vertex {v}: {s0} vs {s1}");
+            let (idx, w) = first.of_vertex(v).unwrap();
+            for (&f, &x) in idx.iter().zip(w) {
+                assert!((0.0..=1.0).contains(&x));
+                if x > 0.0 {
+                    assert!(
+                        !rig.fp_tags[f as usize].conflicts(rig.vertex_tags[v as usize]),
+                        "vertex {v} has forbidden feature point {f}"
+                    );
+                }
+            }
+        }
+        // A linear motion of the feature points (a 10 % vertical stretch about the nose and a
+        // 5° turn about the left-right axis), and the error of each blend against the same
+        // motion of the vertices, where the weights sum to 1.
+        let c = rig.mesh.positions[fpv[6] as usize];
+        let a = glam::Mat3::from_rotation_x(5f32.to_radians())
+            * glam::Mat3::from_diagonal(Vec3::new(1.0, 1.1, 1.0))
+            - glam::Mat3::IDENTITY;
+        let d: Vec<Vec3> = fpv
+            .iter()
+            .map(|&v| a * (rig.mesh.positions[v as usize] - c))
+            .collect();
+        let error = |w: &ClusterWeights| {
+            let (mut sum, mut n) = (0f64, 0usize);
+            for (j, &v) in w.mask().iter().enumerate() {
+                let (idx, x) = (
+                    &w.indices()[j * k..(j + 1) * k],
+                    &w.weights()[j * k..(j + 1) * k],
+                );
+                if x.iter().sum::<f32>() < 0.999 {
+                    continue;
+                }
+                let p = rig.mesh.positions[v as usize];
+                let moved: Vec3 = idx.iter().zip(x).map(|(&i, &x)| d[i as usize] * x).sum();
+                sum += f64::from((moved - a * (p - c)).length());
+                n += 1;
+            }
+            sum / n as f64
+        };
+        // Measured: 0.562 mm vs 0.614 mm (α = 0.5, clamped at 0 and cut to k = 4).
+        let (e1, e0) = (error(&first), error(&plain));
+        assert!(
+            e1 < 0.95 * e0,
+            "first order {e1} m, translation only {e0} m"
+        );
+    }
+
     /// The reference's falloff gives every feature point one radius, 1.5× the mean of their
     /// nearest-neighbour spacings, and each vertex within it of its nearest feature point moves
     /// fully (Σw = 1); beyond every support nothing moves.
@@ -1843,6 +2153,7 @@ mod tests {
             falloff: Falloff::NormalisedMean { radius_scale: 1.5 },
             reach: RegionReach::UNIFORM,
             smoothing: 0.0,
+            first_order: 0.0,
             ..ClusterOptions::default()
         };
         let w = cluster(input, opts).unwrap();

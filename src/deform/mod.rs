@@ -12,6 +12,6 @@ pub mod metrics;
 pub use crate::retarget::LengthMismatch;
 pub use cluster::{
     cluster, with_lid_followers, with_skirt, ClusterError, ClusterInput, ClusterOptions,
-    ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError,
+    ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError, FIRST_ORDER_MAX,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};

@@ -77,6 +77,7 @@ pub fn reference_method() -> Method {
             reach: RegionReach::UNIFORM,
             shepard_power: 2.0,
             smoothing: 0.0,
+            first_order: 0.0,
         },
         rbf: RbfOptions::AFFINE,
         stabilize: Some(StabilizeOptions::default()),
