@@ -18,10 +18,12 @@
 //! (`facebridge::score::takes::reference_method`, issue 10's simple reference), a last row adds
 //! the default with a 12 mm skirt (`deform::with_skirt`: the mouth and eye sockets follow the
 //! rims) and the lid shells and lashes following the lids (`deform::with_lid_followers`), and
-//! the files are named `reference-*.png`.
+//! the files are named `reference-*.png`. With `first-order`, the "before" rows are the default
+//! without its first-order weights (`first_order: 0`, the session-5 default) and the files are
+//! named `first-order-*.png`.
 //!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -75,13 +77,20 @@ fn main() -> ExitCode {
             "reference",
             facebridge::score::takes::reference_method().cluster,
         ),
+        Some("first-order") => (
+            "first-order",
+            ClusterOptions {
+                first_order: 0.0,
+                ..ClusterOptions::default()
+            },
+        ),
         Some(_) => {
-            eprintln!("usage: face_pictures <output folder> [reference]");
+            eprintln!("usage: face_pictures <output folder> [reference | first-order]");
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
-        eprintln!("usage: face_pictures <output folder> [reference]");
+        eprintln!("usage: face_pictures <output folder> [reference | first-order]");
         return ExitCode::from(2);
     }
     match run(Path::new(&args[1]), before) {
