@@ -108,12 +108,7 @@ fn bench_completes_with_every_figure() {
         assert_eq!(p["scheduling"], "normal (not requested)", "{phase}");
         assert_eq!(p["realtime"], false, "{phase}");
         assert_percentiles(&p["internal"], &format!("{phase}.internal"));
-        let roles: Vec<&str> = p["threads"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|t| t["thread"].as_str().unwrap())
-            .collect();
+        let roles = thread_roles(&p["threads"]);
         for role in ["reader", "solver", "receiver", "simulator"] {
             assert!(
                 roles.contains(&role),
@@ -188,12 +183,7 @@ fn bench_completes_with_every_figure() {
     assert!(num(tp, &["frames_per_second"]) > 0.0, "{tp}");
     // The lossless throughput phase gives the sinks an emitter thread (SinkThread::Auto).
     assert_eq!(tp["emitter_thread"], true, "{tp}");
-    let tp_roles: Vec<&str> = tp["threads"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["thread"].as_str().unwrap())
-        .collect();
+    let tp_roles = thread_roles(&tp["threads"]);
     for role in ["reader", "solver", "emitter"] {
         assert!(tp_roles.contains(&role), "throughput: {tp_roles:?}");
     }
@@ -204,6 +194,19 @@ fn bench_completes_with_every_figure() {
     assert_eq!(num(counts, &["superseded"]), 0.0, "{counts}");
     assert_eq!(num(counts, &["late"]), 0.0, "{counts}");
     assert!(num(tp, &["packets_per_second"]) > 0.0, "{tp}");
+    // The throughput floor: the null relay, same lossless layout, the same datagrams a frame.
+    let floor = &tp["floor"];
+    assert!(num(floor, &["frames_per_second"]) > 0.0, "{floor}");
+    assert_eq!(
+        num(floor, &["datagrams_per_frame"]),
+        num(&json, &["run", "floor_datagrams"]),
+        "{floor}"
+    );
+    assert!(num(floor, &["ratio"]) > 0.0, "{floor}");
+    let floor_roles = thread_roles(&floor["threads"]);
+    for role in ["reader", "solver", "emitter", "receiver"] {
+        assert!(floor_roles.contains(&role), "floor: {floor_roles:?}");
+    }
     assert!(json["budget"]["p99_ratio_ok"].is_boolean());
     assert!(json["budget"]["no_deadline_misses"].is_boolean());
     assert_eq!(
@@ -246,4 +249,14 @@ fn bad_flags_exit_2_before_running() {
         let flag = args[1];
         assert!(err.contains(flag), "{args:?}: {err}");
     }
+}
+
+/// The `thread` names of a JSON list of per-thread CPU rows.
+fn thread_roles(threads: &serde_json::Value) -> Vec<&str> {
+    threads
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["thread"].as_str().unwrap())
+        .collect()
 }

@@ -237,6 +237,25 @@ pub struct ThroughputReport {
     pub deform: bool,
     /// CPU per thread.
     pub threads: Vec<ThreadCpu>,
+    /// The same measurement of the null relay sending the same datagrams (`facebridge bench`
+    /// runs it right before; `None` when the phase ran alone).
+    pub floor: Option<ThroughputFloor>,
+}
+
+/// The throughput floor: the null relay in the throughput phase's lossless layout, on the same
+/// frames, sending as many datagrams a frame of the same lengths (UDP GSO runs, like the OSC
+/// sink) to the same kind of receiver, as fast as it goes. No bridge can be faster on this
+/// machine at this moment.
+#[derive(Debug, Clone, Serialize)]
+pub struct ThroughputFloor {
+    /// Datagrams a frame (1 in points mode).
+    pub datagrams_per_frame: usize,
+    /// Frames sent per second over the measured window.
+    pub frames_per_second: f64,
+    /// The bridge's throughput over this (≤ 1 up to noise).
+    pub ratio: f64,
+    /// CPU per thread.
+    pub threads: Vec<ThreadCpu>,
 }
 
 /// The run's configuration as reported.
@@ -572,6 +591,23 @@ impl BenchReport {
                     "  cpu {:<10} {:>8.1} µs/frame {:>6.1} % of a core",
                     th.thread, th.cpu_us_per_frame, th.cpu_percent
                 );
+            }
+            if let Some(f) = &t.floor {
+                let _ = writeln!(
+                    s,
+                    "throughput floor (the null relay, same layout, {} datagram{} a frame to the same receiver): {:.0} frames/s; the bridge ran at {:.2}× it",
+                    f.datagrams_per_frame,
+                    if f.datagrams_per_frame == 1 { "" } else { "s" },
+                    f.frames_per_second,
+                    f.ratio
+                );
+                for th in &f.threads {
+                    let _ = writeln!(
+                        s,
+                        "  floor cpu {:<10} {:>8.1} µs/frame {:>6.1} % of a core",
+                        th.thread, th.cpu_us_per_frame, th.cpu_percent
+                    );
+                }
             }
         }
         if let Some(rt) = &self.retime {

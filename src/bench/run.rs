@@ -54,7 +54,7 @@ use super::receiver::{Receiver, ReceiverMode};
 use super::relay::relay;
 use super::report::{
     analyze, BenchReport, BudgetCheck, Handoffs, PhaseReport, PipelineCounts, RunInfo, StageReport,
-    ThreadCpu, ThroughputReport, Window, STAGES,
+    ThreadCpu, ThroughputFloor, ThroughputReport, Window, STAGES,
 };
 use super::summary::Percentiles;
 use super::wallclock::{Offset, WallToMono};
@@ -342,7 +342,13 @@ pub fn run(
         Some(d) if sim.is_some() || log.is_some() => {
             progress("phase 3/3: throughput");
             let c = bridge_config(&[])?;
-            let t = throughput_phase(config, d, c, log)?;
+            // The floor first: the null relay sending the same datagrams, as fast as it goes.
+            let floor = floor_throughput(config, d, &fillers)?;
+            let mut t = throughput_phase(config, d, c, log)?;
+            t.floor = Some(ThroughputFloor {
+                ratio: t.frames_per_second / floor.frames_per_second.max(1e-9),
+                ..floor
+            });
             Some(t)
         }
         _ => None,
@@ -862,7 +868,43 @@ fn throughput_phase(
     // clustering the rigs takes longer than a short phase in a debug build on a busy machine).
     let started = Instant::now();
     let realtime = b.pipeline.realtime();
-    let emitter_thread = b.pipeline.has_emitter_thread();
+    let w = lossless_window(b.pipeline, &receiver, duration, started)?;
+    let _ = receiver.stop();
+    Ok(ThroughputReport {
+        source: source_name,
+        elapsed_s: w.window_s,
+        frames_per_second: w.frames_per_second,
+        packets_per_second: w.packets_per_second,
+        pipeline: PipelineCounts::of(&w.stats),
+        scheduling: realtime.summary(),
+        realtime: realtime.in_effect(),
+        emitter_thread: w.emitter_thread,
+        deform,
+        threads: w.threads,
+        floor: None,
+    })
+}
+
+/// What [`lossless_window`] measured.
+struct LosslessWindow {
+    window_s: f64,
+    frames_per_second: f64,
+    packets_per_second: f64,
+    stats: crate::pipeline::Stats,
+    emitter_thread: bool,
+    threads: Vec<ThreadCpu>,
+}
+
+/// The measured window of a lossless pipeline whose `Timed` source started at `started` and
+/// runs for `duration`: rates and CPU per thread from a tenth to nine tenths of it (set-up and
+/// the final drain excluded); waits for the pipeline to finish.
+fn lossless_window(
+    mut pipeline: Pipeline,
+    receiver: &Receiver,
+    duration: Duration,
+    started: Instant,
+) -> Result<LosslessWindow, BenchError> {
+    let emitter_thread = pipeline.has_emitter_thread();
     // Sample CPU once the threads have recorded their ids (after a tenth of the phase), and
     // again at nine tenths, before the source ends (afterwards the threads, and their /proc
     // entries, are gone).
@@ -870,10 +912,9 @@ fn throughput_phase(
     // On a loaded machine a pipeline thread may not have run (and recorded its id) yet: wait
     // for the ids, bounded, so the CPU rows are not silently missing.
     await_tids(emitter_thread, started + duration / 2);
-    let ids = threads(&receiver, None);
+    let ids = threads(receiver, None);
     let cpu0 = samples(&ids);
     let t0 = clock::now_ns();
-    let mut pipeline = b.pipeline;
     let stats0 = pipeline.stats();
     let last_sample = started + duration.mul_f64(0.9);
     while Instant::now() < last_sample && !pipeline.is_finished() {
@@ -883,21 +924,64 @@ fn throughput_phase(
     let t1 = clock::now_ns();
     let stats1 = pipeline.stats();
     let stats = pipeline.wait().map_err(|e| rt("throughput")(&e))?;
-    let _ = receiver.stop();
     // Rates over the sampled window (set-up and the drain at the end excluded).
     let window_frames = stats1.emitted.saturating_sub(stats0.emitted);
     let window_s = (t1.saturating_sub(t0) as f64 / 1e9).max(1e-9);
-    Ok(ThroughputReport {
-        source: source_name,
-        elapsed_s: window_s,
+    Ok(LosslessWindow {
+        window_s,
         frames_per_second: window_frames as f64 / window_s,
         packets_per_second: stats1.received.saturating_sub(stats0.received) as f64 / window_s,
-        pipeline: PipelineCounts::of(&stats),
-        scheduling: realtime.summary(),
-        realtime: realtime.in_effect(),
+        stats,
         emitter_thread,
-        deform,
         threads: thread_report(&ids, &cpu0, &cpu1, window_frames, t1.saturating_sub(t0)),
+    })
+}
+
+/// The throughput floor: the null relay (no decoding, no geometry, no encoding) in the same
+/// lossless pipeline layout as the throughput phase, on the same simulator frames from memory,
+/// sending the same datagrams a frame (the fan-out of `fillers`) to the same kind of
+/// receiver, as fast as it goes: what moving a frame's bytes through these threads and the
+/// kernel's loopback costs on this machine now. A bridge cannot be faster.
+fn floor_throughput(
+    config: &BenchConfig,
+    duration: Duration,
+    fillers: &[usize],
+) -> Result<ThroughputFloor, BenchError> {
+    let datagrams = fillers.len() + 1;
+    let receiver = Receiver::spawn(
+        ReceiverMode::NatNet {
+            version: config.natnet_version,
+            tick_hz: crate::sim::natnet::TICKS_PER_SECOND,
+            fanout: u16::try_from(datagrams).unwrap_or(u16::MAX),
+        },
+        0,
+        1024,
+    )
+    .map_err(|e| rt("receiver")(&e))?;
+    let pcfg = pipeline::Config {
+        lossless: true,
+        ..pipeline_config(Deadline::None, config)
+    };
+    for t in &PIPELINE_TIDS {
+        t.store(0, Ordering::Release);
+    }
+    let socket =
+        std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).map_err(|e| rt("relay socket")(&e))?;
+    let (d, s, k) = relay(64, 65_536, socket, receiver.addr()).map_err(|e| rt("relay")(&e))?;
+    let source = Timed {
+        inner: memory_source(config)?,
+        duration,
+        end: None,
+    };
+    let pipeline = Pipeline::spawn(pcfg, source, d, s, vec![Box::new(k.fan_out(fillers))])
+        .map_err(|e| rt("relay pipeline")(&e))?;
+    let w = lossless_window(pipeline, &receiver, duration, Instant::now())?;
+    let _ = receiver.stop();
+    Ok(ThroughputFloor {
+        datagrams_per_frame: datagrams,
+        frames_per_second: w.frames_per_second,
+        ratio: f64::NAN,
+        threads: w.threads,
     })
 }
 
