@@ -41,7 +41,7 @@
 
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -728,19 +728,38 @@ impl PacketSource for MemorySource {
     }
 }
 
-/// Ends a source `duration` after its first packet (a looped replay never ends by itself).
+/// Ends a source (a looped replay never ends by itself) when the control thread says so
+/// (`stop`, after its last sample of the phase), or at the latest `cap` after its first
+/// packet.
+///
+/// Not simply `duration` after the first packet: the reader takes that packet while the
+/// pipeline is still being spawned, and a control thread starved by the pipeline's threads
+/// (under `--realtime` they are `SCHED_FIFO` and keep both cores busy) then took its last
+/// sample after the threads had gone (seen in a debug build at load 5: the pipeline finished
+/// 0.58 s into a 1 s phase by the control thread's clock).
 struct Timed<S> {
     inner: S,
-    duration: Duration,
+    stop: Arc<AtomicBool>,
+    cap: Duration,
     end: Option<Instant>,
+}
+
+impl<S> Timed<S> {
+    /// `inner` until `stop`, at most `4 × duration`.
+    fn new(inner: S, duration: Duration, stop: &Arc<AtomicBool>) -> Timed<S> {
+        Timed {
+            inner,
+            stop: stop.clone(),
+            cap: duration.saturating_mul(4),
+            end: None,
+        }
+    }
 }
 
 impl<S: PacketSource> PacketSource for Timed<S> {
     fn next_packet(&mut self, buf: &mut [u8]) -> Result<Received, SourceError> {
-        let end = *self
-            .end
-            .get_or_insert_with(|| Instant::now() + self.duration);
-        if Instant::now() >= end {
+        let end = *self.end.get_or_insert_with(|| Instant::now() + self.cap);
+        if self.stop.load(Ordering::Acquire) || Instant::now() >= end {
             return Err(SourceError::End);
         }
         self.inner.next_packet(buf)
@@ -826,6 +845,7 @@ fn throughput_phase(
         true => BenchError::Config(format!("throughput: {e}")),
         false => rt("bridge (throughput)")(&e),
     };
+    let stop = Arc::new(AtomicBool::new(false));
     let (source_name, b) = match log {
         Some(log) => {
             let name = format!(
@@ -846,20 +866,12 @@ fn throughput_phase(
                     ..ReplayOptions::default()
                 },
             );
-            let source = Timed {
-                inner: replay,
-                duration,
-                end: None,
-            };
+            let source = Timed::new(replay, duration, &stop);
             let b = Bridge::start_with(&c, pcfg, source, |s| s).map_err(start_err)?;
             (name, b)
         }
         None => {
-            let source = Timed {
-                inner: memory_source(config)?,
-                duration,
-                end: None,
-            };
+            let source = Timed::new(memory_source(config)?, duration, &stop);
             let b = Bridge::start_with(&c, pcfg, source, |s| s).map_err(start_err)?;
             ("simulator frames from memory".to_owned(), b)
         }
@@ -868,7 +880,7 @@ fn throughput_phase(
     // clustering the rigs takes longer than a short phase in a debug build on a busy machine).
     let started = Instant::now();
     let realtime = b.pipeline.realtime();
-    let w = lossless_window(b.pipeline, &receiver, duration, started)?;
+    let w = lossless_window(b.pipeline, &receiver, duration, started, &stop)?;
     let _ = receiver.stop();
     Ok(ThroughputReport {
         source: source_name,
@@ -895,19 +907,20 @@ struct LosslessWindow {
     threads: Vec<ThreadCpu>,
 }
 
-/// The measured window of a lossless pipeline whose `Timed` source started at `started` and
-/// runs for `duration`: rates and CPU per thread from a tenth to nine tenths of it (set-up and
-/// the final drain excluded); waits for the pipeline to finish.
+/// The measured window of a lossless pipeline started at `started` whose [`Timed`] source
+/// ends on `stop`: rates and CPU per thread from a tenth to nine tenths of `duration` (set-up
+/// and the final drain excluded); then ends the source and waits for the pipeline.
 fn lossless_window(
     mut pipeline: Pipeline,
     receiver: &Receiver,
     duration: Duration,
     started: Instant,
+    stop: &AtomicBool,
 ) -> Result<LosslessWindow, BenchError> {
     let emitter_thread = pipeline.has_emitter_thread();
     // Sample CPU once the threads have recorded their ids (after a tenth of the phase), and
-    // again at nine tenths, before the source ends (afterwards the threads, and their /proc
-    // entries, are gone).
+    // again at nine tenths; only then does the source end (afterwards the threads, and their
+    // /proc entries, are gone).
     std::thread::sleep((duration / 10).saturating_sub(started.elapsed()));
     // On a loaded machine a pipeline thread may not have run (and recorded its id) yet: wait
     // for the ids, bounded, so the CPU rows are not silently missing.
@@ -918,11 +931,15 @@ fn lossless_window(
     let stats0 = pipeline.stats();
     let last_sample = started + duration.mul_f64(0.9);
     while Instant::now() < last_sample && !pipeline.is_finished() {
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(
+            Duration::from_millis(5).min(last_sample.saturating_duration_since(Instant::now())),
+        );
     }
     let cpu1 = samples(&ids);
     let t1 = clock::now_ns();
     let stats1 = pipeline.stats();
+    // The source ends now, after the last sample.
+    stop.store(true, Ordering::Release);
     let stats = pipeline.wait().map_err(|e| rt("throughput")(&e))?;
     // Rates over the sampled window (set-up and the drain at the end excluded).
     let window_frames = stats1.emitted.saturating_sub(stats0.emitted);
@@ -968,14 +985,11 @@ fn floor_throughput(
     let socket =
         std::net::UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).map_err(|e| rt("relay socket")(&e))?;
     let (d, s, k) = relay(64, 65_536, socket, receiver.addr()).map_err(|e| rt("relay")(&e))?;
-    let source = Timed {
-        inner: memory_source(config)?,
-        duration,
-        end: None,
-    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let source = Timed::new(memory_source(config)?, duration, &stop);
     let pipeline = Pipeline::spawn(pcfg, source, d, s, vec![Box::new(k.fan_out(fillers))])
         .map_err(|e| rt("relay pipeline")(&e))?;
-    let w = lossless_window(pipeline, &receiver, duration, Instant::now())?;
+    let w = lossless_window(pipeline, &receiver, duration, Instant::now(), &stop)?;
     let _ = receiver.stop();
     Ok(ThroughputFloor {
         datagrams_per_frame: datagrams,
