@@ -356,6 +356,11 @@ pub struct MaskOffsets {
     /// below is taken when they are all < 256).
     indices: Vec<u16>,
     weights: Vec<u16>,
+    /// `weights` as `f32` (exact: a `u16` fits), four per vertex, for the k = 4 table path:
+    /// no integer load, conversion and broadcast per weight on the frame's path (callgrind,
+    /// ICT's 8,808 moving vertices: 307k → 241k instructions a frame, the same sums); empty
+    /// for other k. 16 B a vertex more, set-up only.
+    weights4: Vec<[f32; 4]>,
     fp_count: usize,
 }
 
@@ -393,11 +398,19 @@ impl Lbs {
             }
             weights.extend_from_slice(&self.weights[r]);
         }
+        let weights4 = match k {
+            4 => weights
+                .chunks_exact(4)
+                .map(|w| [w[0], w[1], w[2], w[3]].map(f32::from))
+                .collect(),
+            _ => Vec::new(),
+        };
         MaskOffsets {
             select: kept,
             k,
             indices,
             weights,
+            weights4,
             fp_count: self.fp_count,
         }
     }
@@ -438,20 +451,21 @@ impl MaskOffsets {
         let k = self.k;
         let n = self.select.len();
         let mut block = [0f32; 12];
-        if self.fp_count <= 256 && k == 4 {
+        if self.fp_count <= 256 && k == 4 && self.weights4.len() == n {
             let t = table(displacements);
             // Indices < fp_count ≤ 256 (checked at set-up): `& 255` only spares the bounds check.
-            let g = |i: u16, w: u16| t[usize::from(i) & 255] * f32::from(w);
-            let blend = |i: &[u16], w: &[u16]| {
+            // The same products and sums as `Lbs::blend_small` (`f32::from(u16)` is exact).
+            let g = |i: u16, w: f32| t[usize::from(i) & 255] * w;
+            let blend = |i: &[u16], w: &[f32; 4]| {
                 ((g(i[0], w[0]) + g(i[1], w[1])) + (g(i[2], w[2]) + g(i[3], w[3]))).to_array()
             };
             let quads = self
                 .indices
                 .chunks_exact(16)
-                .zip(self.weights.chunks_exact(16));
+                .zip(self.weights4.chunks_exact(4));
             for (b, (i, w)) in quads.enumerate() {
-                let (a, c) = (blend(&i[0..4], &w[0..4]), blend(&i[4..8], &w[4..8]));
-                let (e, h) = (blend(&i[8..12], &w[8..12]), blend(&i[12..16], &w[12..16]));
+                let (a, c) = (blend(&i[0..4], &w[0]), blend(&i[4..8], &w[1]));
+                let (e, h) = (blend(&i[8..12], &w[2]), blend(&i[12..16], &w[3]));
                 let xyz = [
                     a[0], a[1], a[2], c[0], c[1], c[2], e[0], e[1], e[2], h[0], h[1], h[2],
                 ];
@@ -460,7 +474,7 @@ impl MaskOffsets {
             let done = n - n % 4;
             let rest = self.indices[4 * done..]
                 .chunks_exact(4)
-                .zip(self.weights[4 * done..].chunks_exact(4));
+                .zip(&self.weights4[done..]);
             for (v, (i, w)) in rest.enumerate() {
                 block[3 * v..3 * v + 3].copy_from_slice(&blend(i, w));
             }
