@@ -30,9 +30,16 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use facebridge::deform::metrics;
-use facebridge::deform::ClusterOptions;
+use facebridge::deform::{ClusterOptions, Followers};
 use facebridge::render::{
     png, Camera, Image, Projection, RenderOptions, Renderer, Rgb, Shading, View as CameraView,
+};
+
+/// Everything that can follow the mask: the jaw, the lid pieces and a 12 mm skirt.
+const ALL: Followers = Followers {
+    jaw: true,
+    lid_followers: true,
+    skirt: 0.012,
 };
 use facebridge::rig::{Blendshapes, Rig};
 use glam::Vec3;
@@ -73,6 +80,7 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     let before = match args.get(2).map(String::as_str) {
         None => ("deform", ClusterOptions::UNIFORM_2),
+        Some("parts") => ("parts", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -85,13 +93,22 @@ fn main() -> ExitCode {
             },
         ),
         Some(_) => {
-            eprintln!("usage: face_pictures <output folder> [reference | first-order]");
+            eprintln!("usage: face_pictures <output folder> [reference | first-order | parts]");
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
-        eprintln!("usage: face_pictures <output folder> [reference | first-order]");
+        eprintln!("usage: face_pictures <output folder> [reference | first-order | parts]");
         return ExitCode::from(2);
+    }
+    if before.0 == "parts" {
+        return match parts(Path::new(&args[1])) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
     }
     match run(Path::new(&args[1]), before) {
         Ok(()) => ExitCode::SUCCESS,
@@ -121,11 +138,27 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
     }
     for name in ["ict", "mediapipe", "lee_perry_smith"] {
         let avatar = load(name)?;
-        let before = metrics::drive(&ict, &shapes, &weights, &avatar, before_opts)
-            .map_err(|e| e.to_string())?;
-        let after = metrics::drive(&ict, &shapes, &weights, &avatar, ClusterOptions::default())
-            .map_err(|e| e.to_string())?;
-        // In the reference comparison, a last row with the sockets following the rims.
+        // Both rows with what follows the mask by default (the jaw), so they differ in the mask.
+        let before = metrics::drive_extended(
+            &ict,
+            &shapes,
+            &weights,
+            &avatar,
+            before_opts,
+            Followers::DEFAULT,
+        )
+        .map_err(|e| e.to_string())?;
+        // The bridge's default: the mask and the jaw's parts.
+        let after = metrics::drive_extended(
+            &ict,
+            &shapes,
+            &weights,
+            &avatar,
+            ClusterOptions::default(),
+            Followers::DEFAULT,
+        )
+        .map_err(|e| e.to_string())?;
+        // In the reference comparison, a last row with everything that can follow the mask.
         let skirted = (prefix == "reference")
             .then(|| {
                 metrics::drive_extended(
@@ -134,8 +167,7 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
                     &weights,
                     &avatar,
                     ClusterOptions::default(),
-                    0.012,
-                    true,
+                    ALL,
                 )
             })
             .transpose()
@@ -191,6 +223,75 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
         write_png(&out.join(format!("{prefix}-{name}.png")), &column(&sheet))?;
     }
     Ok(())
+}
+
+/// `parts`: what follows the mask on ICT, truth beside result. `parts-ict-mouth.png`: rows
+/// jawOpen, jawOpen + smile, half jaw + wink; columns truth, the mask alone (session 5's
+/// default), the default (the jaw follows), everything (jaw, lid pieces, 12 mm skirt).
+/// `parts-ict-blink.png`: the left eye at the blink and at the wink of half jaw + wink: truth,
+/// the default, with the lid followers.
+fn parts(out: &Path) -> Result<(), String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let ict = Rig::load(&root.join("configs/rigs/ict.toml")).map_err(|e| e.to_string())?;
+    let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
+        .map_err(|e| e.to_string())?
+        .to_metres();
+    let picked = [0usize, 1, 5, 3];
+    let mut weights = Vec::new();
+    for &i in &picked {
+        let mut w = vec![0.0; shapes.len()];
+        for (s, x) in EXPRESSIONS[i].1 {
+            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
+        }
+        weights.push(w);
+    }
+    let drive = |f: Followers| {
+        metrics::drive_extended(&ict, &shapes, &weights, &ict, ClusterOptions::default(), f)
+            .map(|d| d.frames)
+            .map_err(|e| e.to_string())
+    };
+    let lids = Followers {
+        lid_followers: true,
+        ..Followers::DEFAULT
+    };
+    let (mask, default, all, lidded) = (
+        drive(Followers::NONE)?,
+        drive(Followers::DEFAULT)?,
+        drive(ALL)?,
+        drive(lids)?,
+    );
+    let truth: Vec<Vec<Vec3>> = weights
+        .iter()
+        .map(|w| {
+            let mut m = vec![Vec3::ZERO; ict.mesh.positions.len()];
+            shapes.blend_into(w, &ict.mesh.positions, &mut m).map(|_| m)
+        })
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let tri = &ict.mesh.triangles;
+    let mouth = mouth_view(&ict);
+    let rows = (0..3)
+        .map(|i| {
+            [&truth[i], &mask[i], &default[i], &all[i]]
+                .iter()
+                .map(|m| render(tri, m, mouth, 260))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    write_png(&out.join("parts-ict-mouth.png"), &column(&rows))?;
+    let eye = eye_view(&ict);
+    let rows = [3usize, 2]
+        .iter()
+        .map(|&i| {
+            [&truth[i], &default[i], &lidded[i]]
+                .iter()
+                .map(|m| render(tri, m, eye, 300))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    write_png(&out.join("parts-ict-blink.png"), &column(&rows))
 }
 
 /// An axis-aligned window of the front (x, y) plane, metres.

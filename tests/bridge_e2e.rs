@@ -101,7 +101,7 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
         for (name, p) in names.iter().zip(&f.points) {
             assert_eq!(json_vec3(&line["points"][name]), *p, "frame {n} {name}");
         }
-        assert_eq!(f.vertices.len(), 9409);
+        assert_eq!(f.vertices.len(), 9409 + 3894, "the mask and the jaw");
         assert!(f.vertices.iter().all(|v| v.is_finite()));
         compared += 1;
     }
@@ -120,6 +120,9 @@ fn obj_sink_vertices_equal_the_osc_mesh() {
     );
     let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
     let mask = bridge.mask.clone();
+    // The face mask and ICT's lower teeth, gums and tongue, which turn with the jaw by default.
+    assert_eq!(mask.len(), 9409 + 3894);
+    assert!(mask.contains(&20300));
     let stats = run_for(bridge, Duration::from_millis(1500));
     sim.stop().unwrap();
     std::thread::sleep(Duration::from_millis(100));

@@ -58,7 +58,9 @@ fn rigid_motion_of_the_neutral_face_gives_the_neutral_avatar() {
     for (v, &id) in out.vertices.iter().zip(solver.mask()) {
         assert!(close(*v, neutral[id as usize], 2e-5));
     }
-    assert_eq!(out.vertices.len(), rig.mask.len());
+    // The mask and the jaw's parts (ICT's lower teeth, gums and tongue), at rest too.
+    let jaw = rig.jaw.as_ref().unwrap().vertices.len();
+    assert_eq!(out.vertices.len(), rig.mask.len() + jaw);
 }
 
 #[test]

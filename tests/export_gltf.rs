@@ -164,6 +164,8 @@ fn skinning_the_export_with_a_frames_points_gives_the_bridges_obj() {
     for (r, ibm) in s.rest.iter().zip(&s.inverse_bind) {
         assert_eq!(*ibm, Mat4::from_translation(-*r));
     }
+    let ict = facebridge::rig::Rig::load(&facebridge::bridge::config::shipped_rig("ict")).unwrap();
+    let jaw = ict.jaw.unwrap().vertices;
     let frames = read_jsonl(&jsonl);
     let mut worst_frame_motion = 0f32;
     let mut checked = 0;
@@ -178,8 +180,12 @@ fn skinning_the_export_with_a_frames_points_gives_the_bridges_obj() {
         let got = skin(&s, &points);
         assert_eq!(got.len(), want.len());
         let mut worst = 0f32;
-        for (g, w) in got.iter().zip(&want) {
-            worst = worst.max((*g - *w).length());
+        for (v, (g, w)) in got.iter().zip(&want).enumerate() {
+            // The export leaves ICT's jaw parts (lower teeth, gums, tongue) at rest: a skin's
+            // joints follow the points and cannot turn them, which the bridge does by default.
+            if jaw.binary_search(&(v as u32)).is_err() {
+                worst = worst.max((*g - *w).length());
+            }
         }
         // f32 rounding of a blend of ≤ 5 terms of positions ~0.1 m: well under a micrometre.
         assert!(

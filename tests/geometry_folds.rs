@@ -15,7 +15,7 @@
 use std::path::Path;
 
 use facebridge::deform::metrics::{self, FrameCheck, FrameGeometry, LipRim};
-use facebridge::deform::{ClusterOptions, ClusterWeights};
+use facebridge::deform::{ClusterOptions, ClusterWeights, Followers};
 use facebridge::rig::{Blendshapes, Rig};
 use facebridge::score::{standard_expressions, Expression};
 use glam::Vec3;
@@ -89,7 +89,8 @@ fn drive(
     opts: ClusterOptions,
 ) -> Driven {
     let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
-    let d = metrics::drive(ict, shapes, &w, &avatar, opts).unwrap();
+    // As the bridge deforms by default: the mask and the rig's jaw parts.
+    let d = metrics::drive_extended(ict, shapes, &w, &avatar, opts, Followers::DEFAULT).unwrap();
     Driven {
         rig: avatar,
         weights: d.weights,
@@ -247,8 +248,10 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
         &w,
         &ict,
         ClusterOptions::default(),
-        SKIRT,
-        false,
+        Followers {
+            skirt: SKIRT,
+            ..Followers::NONE
+        },
     )
     .unwrap();
     assert!(skirted.weights.mask().len() > plain.weights.mask().len() + 500);
@@ -328,8 +331,10 @@ fn the_lid_shells_and_lashes_follow_a_blink() {
         &w,
         &ict,
         ClusterOptions::default(),
-        0.0,
-        true,
+        Followers {
+            lid_followers: true,
+            ..Followers::NONE
+        },
     )
     .unwrap();
     let added: Vec<u32> = lids

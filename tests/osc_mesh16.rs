@@ -469,7 +469,8 @@ fn packing_and_sending_mesh16_allocates_nothing_per_frame() {
 /// weight — and blends their offsets from the frame's feature points without reading the
 /// frame's vertices: decoded through the description alone, they match what the f32 `mesh`
 /// mode sends (the LBS output) within the documented bound, every vertex left out stays exactly
-/// at rest in that output, and a frame allocates nothing.
+/// at rest in that output, and a frame allocates nothing. With the jaw (ICT's default), the lower
+/// teeth, gums and tongue are among the vertices sent, turned as the LBS turns them.
 #[test]
 fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
     use facebridge::bridge::solver::{avatar_deformer, SolverOptions};
@@ -478,9 +479,12 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         Rig::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rigs/ict.toml"))
             .unwrap();
     let order: Vec<usize> = (0..avatar.feature_points.len()).collect();
-    let lbs = avatar_deformer(&avatar, &order, SolverOptions::default().cluster)
-        .unwrap()
-        .lbs;
+    let o = SolverOptions::default();
+    let deformer = avatar_deformer(&avatar, &order, o.cluster, o.followers).unwrap();
+    let (lbs, jaw) = (
+        deformer.lbs,
+        deformer.jaw.expect("ICT's jaw follows by default"),
+    );
     let neutral = lbs.neutral();
     let mask = lbs.mask().to_vec();
     let moving = lbs.moving();
@@ -496,10 +500,16 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         rest: mask.iter().map(|&i| neutral[i as usize]).collect(),
         fp_neutral: fp_neutral.clone(),
         offsets: Some(Arc::new(lbs.offsets(&moving))),
+        jaw: Some(jaw),
     });
-    // An expression: every feature point moved by up to 1 cm.
+    // An expression: every feature point moved by up to 1 cm, the chin down and back by 3 cm
+    // (the jaw opens); the jaw's cage completes the displacements.
     let mut r = Rng(99);
-    let displacements: Vec<Vec3> = fp_neutral.iter().map(|_| r.vec(0.01)).collect();
+    let mut displacements: Vec<Vec3> = fp_neutral.iter().map(|_| r.vec(0.01)).collect();
+    let chin = avatar.fp_index("Chin").unwrap();
+    displacements[chin] = Vec3::new(0.0, -0.03, -0.02);
+    displacements.resize(jaw.fp_count(), Vec3::ZERO);
+    assert!(jaw.drive_into(&mut displacements).unwrap() > 0.2);
     let mut solved = SolvedFrame::new(SolvedLayout {
         points: fp_neutral.len(),
         vertices: mask.len(),
@@ -514,6 +524,11 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
     }
     let mut truth = vec![Vec3::ZERO; mask.len()];
     lbs.deform_mask_into(&displacements, &mut truth).unwrap();
+    let teeth = mask.binary_search(&20300).unwrap();
+    assert!(
+        truth[teeth].distance(neutral[20300]) > 0.02,
+        "a lower tooth turns"
+    );
     // The sink must not read the frame's vertices.
     solved.vertices.fill(Vec3::NAN);
     solved.frame = 77;
@@ -578,7 +593,9 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
             "vertex {j} never moves"
         );
     }
-    // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones.
+    assert!(learned.mask.contains(&20300), "the lower teeth are sent");
+    // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones, and 17
+    // more for the jaw's 3894 vertices (6 bytes each).
     let first = datagrams
         .iter()
         .position(|d| {
@@ -588,7 +605,7 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         })
         .unwrap();
     let frame_datagrams = datagrams.len() - first;
-    assert!(frame_datagrams <= 39, "{frame_datagrams} datagrams");
+    assert!(frame_datagrams <= 39 + 17, "{frame_datagrams} datagrams");
 
     let ((), allocs) = alloc::on_this_thread(|| {
         for i in 0..10u32 {

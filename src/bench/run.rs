@@ -421,16 +421,16 @@ fn floor_fillers(config: &BenchConfig) -> Result<Vec<usize>, BenchError> {
     // whatever a bridge frame carries (the per-point confidence shares the first datagram).
     // `mesh16` sends only the mask vertices that move (a non-zero weight), so it needs the
     // clustering the bridge does (default options, as the bench's bridge phase).
+    // The mask, and what moves beside it (the jaw by default), as the bridge sets them up.
+    let deformer = || {
+        let order: Vec<usize> = (0..rig.fp_count()).collect();
+        let o = crate::bridge::solver::SolverOptions::default();
+        crate::bridge::solver::avatar_deformer(&rig, &order, o.cluster, o.followers)
+            .map_err(|e| BenchError::Config(e.to_string()))
+    };
     let vertices = match config.mode {
-        OscMode::Mesh16 => {
-            let order: Vec<usize> = (0..rig.fp_count()).collect();
-            let cluster = crate::bridge::solver::SolverOptions::default().cluster;
-            crate::bridge::solver::avatar_deformer(&rig, &order, cluster)
-                .map_err(|e| BenchError::Config(e.to_string()))?
-                .lbs
-                .moving()
-                .len()
-        }
+        OscMode::Mesh16 => deformer()?.lbs.moving().len(),
+        OscMode::Mesh => deformer()?.weights.mask().len(),
         _ => rig.mask.len(),
     };
     let solved = crate::pipeline::SolvedFrame::new(crate::pipeline::SolvedLayout {
@@ -1069,9 +1069,10 @@ mod tests {
     use super::*;
 
     /// The floor has as many datagrams as a bridge frame of the ICT rig in each mode (mesh mode:
-    /// the 82 `tests/osc_gso.rs` counts on the wire; mesh16: about half, and fewer than the 41
-    /// of every mask vertex, as it sends only those that move — how many depends on the
-    /// clustering defaults).
+    /// the 82 `tests/osc_gso.rs` counts on the wire for the face mask, 115 with the jaw's 3894
+    /// vertices, which follow it by default; mesh16: about half, and fewer than the 58 of every
+    /// deformed vertex, as it sends only those that move — how many depends on the clustering
+    /// defaults).
     #[test]
     fn the_floor_carries_a_bridge_frames_datagrams() {
         let count = |mode| {
@@ -1082,8 +1083,8 @@ mod tests {
             floor_fillers(&config).unwrap().len() + 1
         };
         assert_eq!(count(OscMode::Points), 1);
-        assert_eq!(count(OscMode::Mesh), 82);
+        assert_eq!(count(OscMode::Mesh), 115);
         let m16 = count(OscMode::Mesh16);
-        assert!((30..41).contains(&m16), "{m16}");
+        assert!((30..58).contains(&m16), "{m16}");
     }
 }

@@ -18,7 +18,7 @@ use serde::Deserialize;
 
 use super::decoder::{DecoderConfig, MarkerSource};
 use super::serial::{SerialSettings, DEFAULT_BAUD};
-use super::solver::SolverOptions;
+use super::solver::{Followers, SolverOptions};
 use crate::deform::{ClusterOptions, ClusterVariant, Falloff, FIRST_ORDER_MAX};
 use crate::io::osc::{GsoMode, OscMode};
 use crate::io::udp::{DEFAULT_COMMAND_PORT, DEFAULT_DATA_PORT, DEFAULT_MULTICAST_GROUP};
@@ -97,6 +97,12 @@ pub struct RawSolver {
     /// Strength of the first-order correction of the weights (0 = off;
     /// `ClusterOptions::first_order`).
     pub first_order: Option<f32>,
+    /// The avatar's `[jaw]` parts turn with the jaw (default true).
+    pub jaw: Option<bool>,
+    /// Loose pieces on the eyelids follow them (default false).
+    pub lid_followers: Option<bool>,
+    /// Millimetres over which the mouth and eye sockets follow the rims (0 = off, default).
+    pub skirt_mm: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
     /// `"fill"` (default) or `"hold"`: occluded markers (src/retarget/gaps.rs).
@@ -743,6 +749,22 @@ impl RawConfig {
         }
         let gaps = self.validate_gaps()?;
         let smoothing = self.validate_smoothing()?;
+        let mut followers = Followers::DEFAULT;
+        if let Some(on) = s.jaw {
+            followers.jaw = on;
+        }
+        if let Some(on) = s.lid_followers {
+            followers.lid_followers = on;
+        }
+        if let Some(mm) = s.skirt_mm {
+            if !(mm.is_finite() && (0.0..=50.0).contains(&mm)) {
+                return Err(self.err(
+                    "solver.skirt_mm",
+                    format!("expected millimetres from 0 (off) to 50, got {mm}"),
+                ));
+            }
+            followers.skirt = mm * 1e-3;
+        }
 
         let mut osc = Vec::new();
         for (i, d) in self.osc.destinations.iter().flatten().enumerate() {
@@ -834,6 +856,7 @@ impl RawConfig {
                 cluster,
                 gaps,
                 smoothing,
+                followers,
             },
             osc,
             osc_prefix,
@@ -930,6 +953,46 @@ mod tests {
         );
         let e = load("[solver]\nsmoothing = \"kalman\"\n").unwrap_err();
         assert!(e.to_string().contains("solver.smoothing"), "{e}");
+    }
+
+    /// `solver.jaw`, `solver.lid_followers` and `solver.skirt_mm` choose what follows the mask
+    /// (default: the jaw only); a bad depth names the key and the range.
+    #[test]
+    fn followers_keys() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.solver.followers, Followers::DEFAULT);
+        assert!(c.solver.followers.jaw && !c.solver.followers.lid_followers);
+        let c = load(
+            "[solver]
+jaw = false
+lid_followers = true
+skirt_mm = 12
+",
+        )
+        .unwrap();
+        let f = c.solver.followers;
+        assert!(
+            !f.jaw && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
+            "{f:?}"
+        );
+        let e = load(
+            "[solver]
+skirt_mm = -3
+",
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("b.toml: solver.skirt_mm: expected millimetres from 0"),
+            "{e}"
+        );
+        let e = load(
+            "[solver]
+jaw = \"yes\"
+",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("jaw"), "{e}");
     }
 
     /// `solver.weight_smoothing_mm` sets the weight field's smoothing (shipped rigs' names in

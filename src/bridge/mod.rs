@@ -31,6 +31,7 @@ pub use decoder::{DecodeError, DecoderConfig, FaceSet, MarkerSource, NatNetDecod
 pub use run::{Bridge, BridgeCounters, StartError};
 pub use serial::{BridgeDecodeError, BridgeDecoder, SerialCounters, SerialSettings};
 pub use solver::{
-    ActorFit, ActorFitter, BridgeSolver, SetupError, SolveError, SolverCounters, SolverOptions,
+    ActorFit, ActorFitter, BridgeSolver, Followers, SetupError, SolveError, SolverCounters,
+    SolverOptions,
 };
 pub use source::{NatNetSource, SourceCounters};

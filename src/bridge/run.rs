@@ -200,6 +200,7 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         },
         fp_neutral: solver.avatar_neutral().to_vec(),
         offsets: Some(Arc::new(solver.moving_offsets())),
+        jaw: solver.jaw(),
     });
     // With an emitter thread (lossless replays, the bench's throughput phase) the solver
     // blends the mesh16 offsets and the emitter only quantises and sends them: blended in the

@@ -57,8 +57,10 @@ use std::sync::Arc;
 
 use glam::Vec3;
 
+pub use crate::deform::Followers;
 use crate::deform::{
-    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Lbs, LbsError, MaskOffsets,
+    cluster, follow, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, JawError,
+    JawHinge, Lbs, LbsError, MaskOffsets,
 };
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
@@ -78,6 +80,8 @@ pub struct SolverOptions {
     pub gaps: GapOptions,
     /// One Euro filter on the stabilised feature points (`None`: off, the default).
     pub smoothing: Option<OneEuroOptions>,
+    /// Parts outside the mask that follow it (jaw, lid shells and lashes, sockets).
+    pub followers: Followers,
 }
 
 /// Why the solver could not be set up. Set-up only, so it may own strings.
@@ -110,6 +114,8 @@ pub enum SetupError {
     },
     /// The deformer could not be built.
     Lbs { avatar: PathBuf, error: LbsError },
+    /// The avatar's jaw could not be set up.
+    Jaw { avatar: PathBuf, error: JawError },
     /// The smoothing parameters are out of range.
     Smoothing(OneEuroError),
 }
@@ -168,6 +174,9 @@ impl fmt::Display for SetupError {
             SetupError::Lbs { avatar, error } => {
                 write!(f, "avatar rig {}: {error}", avatar.display())
             }
+            SetupError::Jaw { avatar, error } => {
+                write!(f, "avatar rig {}: [jaw]: {error}", avatar.display())
+            }
             SetupError::Smoothing(e) => write!(f, "smoothing: {e}"),
         }
     }
@@ -213,17 +222,25 @@ impl From<LengthMismatch> for SolveError {
 /// weights into a skinned glTF, so an engine skinning it reproduces the bridge's mesh.
 #[derive(Debug, Clone)]
 pub struct AvatarDeformer {
+    /// The weights of every vertex that moves: the mask and the `followers`
+    /// ([`ClusterWeights::mask`] lists them).
     pub weights: ClusterWeights,
     pub lbs: Lbs,
+    /// The jaw's hinge, when the avatar has `[jaw]` parts and they follow: its three cage points
+    /// come after the feature points in the displacements the LBS takes
+    /// ([`JawHinge::drive_into`] writes them).
+    pub jaw: Option<JawHinge>,
 }
 
 /// Clusters the avatar's mask around its feature points `order` (avatar feature-point indices;
-/// the deformer's feature point `j` is the avatar's `order[j]`) and builds the LBS deformer.
-/// Set-up only (tens of milliseconds: one search per feature point).
+/// the deformer's feature point `j` is the avatar's `order[j]`), extends the weights to the
+/// `followers` (sockets, lid pieces, then the jaw) and builds the LBS deformer. Set-up only
+/// (tens of milliseconds: one search per feature point).
 pub fn avatar_deformer(
     avatar: &Rig,
     order: &[usize],
     cluster_options: ClusterOptions,
+    followers: Followers,
 ) -> Result<AvatarDeformer, SetupError> {
     let fp_vertices: Vec<u32> = order
         .iter()
@@ -244,11 +261,16 @@ pub fn avatar_deformer(
         avatar: avatar.file.clone(),
         error,
     })?;
+    let (weights, jaw) =
+        follow(avatar, &weights, order, followers).map_err(|error| SetupError::Jaw {
+            avatar: avatar.file.clone(),
+            error,
+        })?;
     let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(|error| SetupError::Lbs {
         avatar: avatar.file.clone(),
         error,
     })?;
-    Ok(AvatarDeformer { weights, lbs })
+    Ok(AvatarDeformer { weights, lbs, jaw })
 }
 
 /// Counters the solver thread bumps (atomics: readable from the control side without a lock).
@@ -275,6 +297,8 @@ pub struct BridgeSolver {
     /// T0, actor order.
     avatar_neutral: Vec<Vec3>,
     lbs: Lbs,
+    /// The jaw's hinge (writes the cage displacements after the feature points').
+    jaw: Option<JawHinge>,
     names: Vec<String>,
     /// Per-frame scratch, allocated once.
     raw: Vec<Vec3>,
@@ -468,7 +492,8 @@ impl BridgeSolver {
             gaps,
             actor,
         } = fitter.fit(actor)?;
-        let AvatarDeformer { lbs, .. } = avatar_deformer(avatar, &to_avatar, opts.cluster)?;
+        let AvatarDeformer { lbs, jaw, .. } =
+            avatar_deformer(avatar, &to_avatar, opts.cluster, opts.followers)?;
         let n = actor_neutral.len();
         let smooth = match opts.smoothing {
             None => None,
@@ -482,7 +507,9 @@ impl BridgeSolver {
             last_time: None,
             actor_neutral,
             avatar_neutral,
+            displacements: vec![Vec3::ZERO; lbs.fp_count()],
             lbs,
+            jaw,
             names,
             actor,
             rbf_options: opts.rbf,
@@ -491,7 +518,6 @@ impl BridgeSolver {
             offsets: None,
             raw: vec![Vec3::NAN; n],
             stabilized: vec![Vec3::ZERO; n],
-            displacements: vec![Vec3::ZERO; n],
             pose_seen: false,
             counters: Arc::new(SolverCounters::default()),
         })
@@ -524,9 +550,15 @@ impl BridgeSolver {
 
     /// The LBS offsets of the mask vertices that move (at least one non-zero weight), for
     /// `mesh16` destinations that compute them from the solved feature points
-    /// ([`crate::io::osc::AvatarLayout::offsets`]). Set-up only (copies their weights).
+    /// ([`crate::io::osc::AvatarLayout::offsets`]). Set-up only (copies their weights). With a
+    /// jaw, they take the displacements [`BridgeSolver::jaw`] completes.
     pub fn moving_offsets(&self) -> crate::deform::MaskOffsets {
         self.lbs.offsets(&self.lbs.moving())
+    }
+
+    /// The jaw's hinge, when the avatar's jaw parts follow ([`Followers::jaw`]).
+    pub fn jaw(&self) -> Option<JawHinge> {
+        self.jaw
     }
 
     /// Whether each solve deforms the avatar mask (LBS into `out.vertices`; on by default).
@@ -708,6 +740,9 @@ impl Solver for BridgeSolver {
             translation: pose.translation,
         };
         out.solved_ns = clock::now_ns();
+        if let Some(j) = &self.jaw {
+            j.drive_into(&mut self.displacements)?;
+        }
         if self.deform {
             self.lbs
                 .deform_mask_into(&self.displacements, &mut out.vertices)?;

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::{CliError, Globals};
-use crate::bridge::solver::{avatar_deformer, AvatarDeformer};
+use crate::bridge::solver::{avatar_deformer, AvatarDeformer, Followers};
 use crate::bridge::RawConfig;
 use crate::deform::ClusterOptions;
 use crate::io::glb::avatar_glb;
@@ -84,8 +84,11 @@ pub struct ExportSummary {
 pub fn export_bytes(config: &ExportConfig) -> Result<(Vec<u8>, ExportSummary), CliError> {
     let rig = Rig::load(&config.avatar).map_err(|e| CliError::usage(e.to_string()))?;
     let order: Vec<usize> = (0..rig.fp_count()).collect();
-    let AvatarDeformer { weights, lbs } = avatar_deformer(&rig, &order, config.cluster)
-        .map_err(|e| CliError::usage(e.to_string()))?;
+    // The mask only: a glTF skin's joints follow the feature points, which cannot turn the
+    // jaw's parts about their hinge (docs/bridge.md, export).
+    let AvatarDeformer { weights, lbs, .. } =
+        avatar_deformer(&rig, &order, config.cluster, Followers::NONE)
+            .map_err(|e| CliError::usage(e.to_string()))?;
     let bytes = avatar_glb(&rig, &weights, &lbs)
         .map_err(|e| CliError::usage(format!("avatar rig {}: {e}", config.avatar.display())))?;
     let mut used = vec![false; rig.mesh.vertex_count()];

@@ -397,6 +397,9 @@ pub struct CaptureState {
     pub last_frame: AtomicU64,
     /// ns from the first to the latest solved frame.
     pub last_t_ns: AtomicU64,
+    /// The avatar vertex ids of [`Captured::vertices`] (the solver's mask: the face mask and
+    /// what follows it), set once when the solver is wrapped.
+    pub mask: std::sync::OnceLock<Vec<u32>>,
 }
 
 /// A [`Solver`] around the bridge's that copies the selected frames out (see module docs).
@@ -602,6 +605,7 @@ impl Scene {
         Ok(Scene {
             neutral: avatar.mesh.positions,
             triangles: avatar.mesh.triangles,
+            // Replaced by the solver's (the mask and its followers) once it is set up.
             mask: avatar.mask,
             camera,
             options: RenderOptions {
@@ -760,7 +764,7 @@ fn missing(config: &PreviewConfig, state: &CaptureState) -> String {
 
 /// Renders the preview: captures the frames from the source, renders, writes `output`.
 pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, CliError> {
-    let scene = Scene::new(config)?;
+    let mut scene = Scene::new(config)?;
     let selection = config.selection;
     let want = selection.count() as u64;
     let (tx, rx, state) = capture_channel(selection);
@@ -768,6 +772,7 @@ pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, Cl
     let solved = match &config.source {
         PreviewSource::Log(replay) => {
             let summary = replay_with(replay, quiet, &done, |s, log| {
+                let _ = state.mask.set(s.inner().mask().to_vec());
                 Capture::new(
                     s,
                     selection,
@@ -783,7 +788,10 @@ pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, Cl
         }
         PreviewSource::Live(bridge) => {
             let end = SpanEnd::After(bridge.duration.map_or(0, |d| d.as_nanos() as u64));
-            let wrap = |s: BridgeSolver| Capture::new(s, selection, end, tx, state.clone());
+            let wrap = |s: BridgeSolver| {
+                let _ = state.mask.set(s.mask().to_vec());
+                Capture::new(s, selection, end, tx, state.clone())
+            };
             let pipeline = pipeline_config(bridge);
             let started = if bridge.serial.is_some() {
                 Bridge::start_serial_with(bridge, pipeline, wrap)
@@ -820,6 +828,9 @@ pub fn preview(config: &PreviewConfig, quiet: bool) -> Result<PreviewSummary, Cl
             frames.len(),
             missing(config, &state)
         );
+    }
+    if let Some(mask) = state.mask.get() {
+        scene.mask.clone_from(mask);
     }
     let bytes = compose(&scene, selection, &frames)?;
     std::fs::write(&config.output, &bytes)

@@ -1329,6 +1329,74 @@ fn extend_rows(
     }
 }
 
+/// `weights` with `extra_fp` more feature points (numbered after its own) and the rows `extra`
+/// (mesh vertex, `(feature point, weight)` slots; vertices not in `weights`' mask, each once),
+/// merged in vertex order; every row gets `max(k, longest extra row)` slots, padded with zero
+/// weights. For followers whose motion is not a blend of the markers' ([`super::parts`]).
+pub(crate) fn with_extra_rows(
+    weights: &ClusterWeights,
+    extra_fp: usize,
+    extra: &[(u32, Vec<(u32, f32)>)],
+) -> ClusterWeights {
+    let k = extra
+        .iter()
+        .map(|(_, r)| r.len())
+        .fold(weights.k, usize::max);
+    let n = weights.mask.len() + extra.len();
+    let (mut mask, mut indices, mut out) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n * k),
+        Vec::with_capacity(n * k),
+    );
+    let mut push = |v: u32, slots: &mut dyn Iterator<Item = (u32, f32)>| {
+        mask.push(v);
+        let mut taken = 0;
+        for (i, w) in slots.take(k) {
+            indices.push(i);
+            out.push(w.clamp(0.0, 1.0));
+            taken += 1;
+        }
+        for _ in taken..k {
+            indices.push(0);
+            out.push(0.0);
+        }
+    };
+    let (mut a, mut b) = (0, 0);
+    let old = |j: usize| {
+        weights.indices[j * weights.k..(j + 1) * weights.k]
+            .iter()
+            .copied()
+            .zip(
+                weights.weights[j * weights.k..(j + 1) * weights.k]
+                    .iter()
+                    .copied(),
+            )
+    };
+    while a < weights.mask.len() || b < extra.len() {
+        let take_old = b == extra.len() || (a < weights.mask.len() && weights.mask[a] < extra[b].0);
+        if take_old {
+            push(weights.mask[a], &mut old(a));
+            a += 1;
+        } else {
+            push(extra[b].0, &mut extra[b].1.iter().copied());
+            b += 1;
+        }
+    }
+    let mut radii = weights.radii.clone();
+    if !radii.is_empty() {
+        radii.resize(weights.fp_count + extra_fp, 0.0);
+    }
+    ClusterWeights {
+        vertex_count: weights.vertex_count,
+        fp_count: weights.fp_count + extra_fp,
+        k,
+        mask,
+        indices,
+        weights: out,
+        radii,
+    }
+}
+
 /// How close (metres) a loose piece of the mesh must come to an eyelid vertex of the mask to
 /// follow it ([`with_lid_followers`]).
 pub const LID_TOUCH: f32 = 0.0005;

@@ -17,7 +17,10 @@
 
 use glam::{DVec3, Vec3};
 
-use super::{cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Lbs, LbsError};
+use super::{
+    cluster, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, Followers, JawError, Lbs,
+    LbsError,
+};
 use crate::retarget::{LengthMismatch, RbfOptions, RetargetError, RetargetOutput, Retargeter};
 use crate::rig::blendshapes::BlendError;
 use crate::rig::{Blendshapes, Mesh, Rig, Tags};
@@ -279,6 +282,7 @@ pub enum DriveError {
     MissingFeaturePoint(String),
     Cluster(ClusterError),
     Lbs(LbsError),
+    Jaw(JawError),
     Retarget(RetargetError),
     Blend(BlendError),
     Buffer(LengthMismatch),
@@ -292,6 +296,7 @@ impl std::fmt::Display for DriveError {
             }
             DriveError::Cluster(e) => write!(f, "clustering: {e}"),
             DriveError::Lbs(e) => write!(f, "LBS set-up: {e}"),
+            DriveError::Jaw(e) => write!(f, "jaw set-up: {e}"),
             DriveError::Retarget(e) => write!(f, "retargeting set-up: {e}"),
             DriveError::Blend(e) => write!(f, "blendshapes: {e}"),
             DriveError::Buffer(e) => e.fmt(f),
@@ -311,20 +316,19 @@ pub fn drive(
     avatar: &Rig,
     opts: ClusterOptions,
 ) -> Result<Driven, DriveError> {
-    drive_extended(actor, shapes, expressions, avatar, opts, 0.0, false)
+    drive_extended(actor, shapes, expressions, avatar, opts, Followers::NONE)
 }
 
-/// [`drive`] with the weights extended beyond the mask's inner openings by
-/// [`super::with_skirt`] over `skirt` metres (0: none), and with `lid_followers` the loose pieces
-/// on the eyelids (ICT's shells and lashes) following them ([`super::with_lid_followers`]).
+/// [`drive`] with the weights extended to what `followers` turns on (sockets, lid pieces, the
+/// jaw: [`super::follow`], as the bridge sets them up; [`Followers::DEFAULT`] is the bridge's
+/// default deformation).
 pub fn drive_extended(
     actor: &Rig,
     shapes: &Blendshapes,
     expressions: &[Vec<f32>],
     avatar: &Rig,
     opts: ClusterOptions,
-    skirt: f32,
-    lid_followers: bool,
+    followers: Followers,
 ) -> Result<Driven, DriveError> {
     let fpv = avatar.fp_vertices();
     let weights = cluster(
@@ -338,10 +342,9 @@ pub fn drive_extended(
         opts,
     )
     .map_err(DriveError::Cluster)?;
-    let mut weights = super::with_skirt(&avatar.mesh, &weights, skirt);
-    if lid_followers {
-        weights = super::with_lid_followers(&avatar.mesh, &weights, &avatar.vertex_tags);
-    }
+    let all: Vec<usize> = (0..avatar.fp_count()).collect();
+    let (weights, jaw) =
+        super::follow(avatar, &weights, &all, followers).map_err(DriveError::Jaw)?;
     let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(DriveError::Lbs)?;
     let order = actor
         .fp_names()
@@ -360,7 +363,7 @@ pub fn drive_extended(
     let actor_fpv = actor.fp_vertices();
     let mut blended = vec![Vec3::ZERO; actor.mesh.positions.len()];
     let mut out = RetargetOutput::new(s0.len());
-    let mut d = vec![Vec3::ZERO; avatar.fp_count()];
+    let mut d = vec![Vec3::ZERO; lbs.fp_count()];
     let mut s = vec![Vec3::ZERO; s0.len()];
     let mut frames = Vec::with_capacity(expressions.len());
     for w in expressions {
@@ -373,6 +376,9 @@ pub fn drive_extended(
         r.solve_into(&s, &mut out).map_err(DriveError::Buffer)?;
         for (j, &i) in order.iter().enumerate() {
             d[i] = out.displacements[j];
+        }
+        if let Some(j) = &jaw {
+            j.drive_into(&mut d).map_err(DriveError::Buffer)?;
         }
         let mut mesh = vec![Vec3::ZERO; avatar.mesh.positions.len()];
         lbs.deform_into(&d, &mut mesh).map_err(DriveError::Buffer)?;

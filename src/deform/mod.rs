@@ -8,6 +8,7 @@
 pub mod cluster;
 pub mod lbs;
 pub mod metrics;
+pub mod parts;
 
 pub use crate::retarget::LengthMismatch;
 pub use cluster::{
@@ -15,3 +16,4 @@ pub use cluster::{
     ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError, FIRST_ORDER_MAX,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
+pub use parts::{follow, with_jaw, Followers, JawError, JawHinge, JawInput};

@@ -67,7 +67,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::deform::MaskOffsets;
+use crate::deform::{JawHinge, MaskOffsets};
 use crate::pipeline::{
     ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame, SolvedLayout,
 };
@@ -184,6 +184,10 @@ pub struct AvatarLayout {
     /// solver need not deform for it. `None`: every mask vertex, quantised from the frame's
     /// vertices.
     pub offsets: Option<Arc<MaskOffsets>>,
+    /// The avatar's jaw hinge, when its jaw parts follow: `offsets` then blends
+    /// [`JawHinge::fp_count`] displacements, the feature points' and the jaw cage's that
+    /// [`JawHinge::drive_into`] completes from them each frame.
+    pub jaw: Option<JawHinge>,
 }
 
 /// Set-up failures of an OSC sink.
@@ -516,8 +520,10 @@ impl OscSink {
                 });
             }
             let fp = layout.feature_points.len();
+            let blended = layout.jaw.map_or(fp, |j| j.fp_count());
+            let jaw_fits = layout.jaw.is_none_or(|j| j.first() == fp);
             match &layout.offsets {
-                Some(o) if o.fp_count() == fp && layout.fp_neutral.len() == fp => {
+                Some(o) if o.fp_count() == blended && jaw_fits && layout.fp_neutral.len() == fp => {
                     // Only the vertices that move; their rest positions and avatar ids.
                     let rest: Vec<glam::Vec3> = o
                         .select()
@@ -532,7 +538,7 @@ impl OscSink {
                             .iter()
                             .map(|&j| layout.mask[j as usize])
                             .collect(),
-                        displacements: vec![glam::Vec3::ZERO; fp],
+                        displacements: vec![glam::Vec3::ZERO; blended],
                     });
                 }
                 _ => packer
@@ -693,6 +699,10 @@ impl Sink for OscSink {
                     {
                         *d = *p - *n;
                     }
+                }
+                if let Some(j) = &self.layout.jaw {
+                    // Lengths were matched at set-up, so this cannot fail.
+                    let _ = j.drive_into(&mut fused.displacements);
                 }
                 let (offsets, displacements) = (&fused.offsets, &fused.displacements);
                 let mut fill = |buf: &mut [u8], inv: f32| {

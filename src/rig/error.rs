@@ -59,6 +59,10 @@ pub enum RigErrorKind {
     EmptyMask,
     /// Fewer than 3 stable feature points: head stabilisation needs a rigid frame.
     TooFewStable { got: usize },
+    /// A `[jaw]` vertex that is also in the mask (the jaw's parts are outside it).
+    JawInMask { vertex: u32 },
+    /// `[jaw]` names no driver feature point.
+    NoJawDrivers,
 }
 
 impl fmt::Display for RigErrorKind {
@@ -118,6 +122,13 @@ impl fmt::Display for RigErrorKind {
                 f,
                 "{got} stable feature points: expected at least 3 (stable = true) for head stabilisation"
             ),
+            RigErrorKind::JawInMask { vertex } => write!(
+                f,
+                "vertex {vertex} is in the mask: the jaw's parts must be outside it"
+            ),
+            RigErrorKind::NoJawDrivers => {
+                write!(f, "expected at least one driver feature point")
+            }
         }
     }
 }

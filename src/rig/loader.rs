@@ -28,6 +28,25 @@ struct RigFile {
     mask: MaskFile,
     #[serde(default)]
     tags: Vec<TagRule>,
+    jaw: Option<JawFile>,
+}
+
+/// `[jaw]`: parts outside the mask that turn with the lower jaw (docs/rigs.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JawFile {
+    select: Vec<Selector>,
+    pivot: [f32; 3],
+    axis: [f32; 3],
+    drivers: Vec<String>,
+    #[serde(default = "one")]
+    gain: f32,
+    #[serde(default)]
+    socket: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 #[derive(Debug, Deserialize)]
@@ -101,6 +120,27 @@ pub struct Rig {
     pub fp_tags: Vec<Tags>,
     /// Indices into `feature_points` of the stable points, ascending.
     pub stable: Vec<usize>,
+    /// The parts that turn with the lower jaw (`[jaw]`; `None`: the avatar has none).
+    pub jaw: Option<JawParts>,
+}
+
+/// Parts of the mesh outside the mask that turn rigidly with the lower jaw about a hinge (ICT's
+/// lower teeth, lower gums and tongue; docs/rigs.md `[jaw]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JawParts {
+    /// The vertices, ascending, none of them in the mask.
+    pub vertices: Vec<u32>,
+    /// A point on the hinge axis (metres, Y-up).
+    pub pivot: Vec3,
+    /// The hinge's direction (unit; a positive turn about it, right-handed, opens the mouth).
+    pub axis: Vec3,
+    /// Indices into `feature_points` whose turn about the hinge gives the jaw's.
+    pub drivers: Vec<usize>,
+    /// The jaw turns `gain` times the drivers' turn (skin turns less than the bone under it).
+    pub gain: f32,
+    /// How deep (metres) the mouth socket behind the lower lip turns with the jaw in part
+    /// (`socket`, in file units; 0 = not at all): [`crate::deform::parts::socket_shares`].
+    pub socket: f32,
 }
 
 impl Rig {
@@ -302,6 +342,21 @@ impl Rig {
             positions: raw.positions.iter().map(|&p| convert(p)).collect(),
             triangles: raw.triangles,
         };
+        let jaw = match &file.jaw {
+            None => None,
+            Some(j) => Some(
+                jaw_parts(
+                    j,
+                    &raw.positions,
+                    &in_mask,
+                    &fp_names,
+                    &convert,
+                    z_up,
+                    metres_per_unit,
+                )
+                .map_err(|(k, e)| err(&format!("jaw.{k}"), e))?,
+            ),
+        };
         let feature_points = fp_names
             .into_iter()
             .zip(&fp_vertices)
@@ -316,6 +371,7 @@ impl Rig {
             })
             .collect();
         Ok(Rig {
+            jaw,
             name: file.name,
             file: path.to_path_buf(),
             mesh_file,
@@ -384,4 +440,72 @@ impl Rig {
             .map(|f| f.name.as_str())
             .collect()
     }
+}
+
+/// Validates `[jaw]` (positions in the file's frame; `convert` takes a point to metres, Y-up).
+fn jaw_parts(
+    j: &JawFile,
+    positions: &[Vec3],
+    in_mask: &[bool],
+    fp_names: &[String],
+    convert: &impl Fn(Vec3) -> Vec3,
+    z_up: bool,
+    metres_per_unit: f32,
+) -> Result<JawParts, (String, RigErrorKind)> {
+    let cx = Context {
+        positions,
+        voronoi: None,
+        fp_names,
+    };
+    let mut picked = vec![false; positions.len()];
+    for (i, s) in j.select.iter().enumerate() {
+        select::apply(s, &cx, &mut picked).map_err(|(k, e)| (format!("select[{i}]{k}"), e))?;
+    }
+    if let Some(v) = (0..positions.len()).find(|&v| picked[v] && in_mask[v]) {
+        return Err((
+            "select".into(),
+            RigErrorKind::JawInMask { vertex: v as u32 },
+        ));
+    }
+    let vertices: Vec<u32> = (0..positions.len() as u32)
+        .filter(|&v| picked[v as usize])
+        .collect();
+    let pivot = Vec3::from_array(j.pivot);
+    if !pivot.is_finite() {
+        return Err(("pivot".into(), RigErrorKind::BadNumber));
+    }
+    let a = Vec3::from_array(j.axis);
+    let a = if z_up { Vec3::new(a.x, a.z, -a.y) } else { a };
+    if !(a.is_finite() && a.length() > 1e-6) {
+        return Err(("axis".into(), RigErrorKind::BadNumber));
+    }
+    if !(j.gain.is_finite() && j.gain > 0.0) {
+        return Err(("gain".into(), RigErrorKind::BadNumber));
+    }
+    if !(j.socket.is_finite() && j.socket >= 0.0) {
+        return Err(("socket".into(), RigErrorKind::BadNumber));
+    }
+    let mut drivers = Vec::with_capacity(j.drivers.len());
+    for (i, d) in j.drivers.iter().enumerate() {
+        let f = fp_names.iter().position(|n| n == d).ok_or_else(|| {
+            (
+                format!("drivers[{i}]"),
+                RigErrorKind::UnknownFeaturePoint(d.clone()),
+            )
+        })?;
+        if !drivers.contains(&f) {
+            drivers.push(f);
+        }
+    }
+    if drivers.is_empty() {
+        return Err(("drivers".into(), RigErrorKind::NoJawDrivers));
+    }
+    Ok(JawParts {
+        vertices,
+        pivot: convert(pivot),
+        axis: a.normalize(),
+        drivers,
+        gain: j.gain,
+        socket: j.socket * metres_per_unit,
+    })
 }

@@ -17,6 +17,6 @@ pub mod tags;
 pub use actor::{ActorPoint, ActorRig, Calibration, Units};
 pub use blendshapes::Blendshapes;
 pub use error::{RigError, RigErrorKind};
-pub use loader::{FeaturePoint, Rig};
+pub use loader::{FeaturePoint, JawParts, Rig};
 pub use mesh::{Mesh, MeshError, MeshErrorKind};
 pub use tags::Tags;
