@@ -699,10 +699,10 @@ impl Sink for OscSink {
                     {
                         *d = *p - *n;
                     }
-                }
-                if let Some(j) = &self.layout.jaw {
-                    // Lengths were matched at set-up, so this cannot fail.
-                    let _ = j.drive_into(&mut fused.displacements);
+                    if let Some(j) = &self.layout.jaw {
+                        // Lengths were matched at set-up, so this cannot fail.
+                        let _ = j.drive_into(&mut fused.displacements);
+                    }
                 }
                 let (offsets, displacements) = (&fused.offsets, &fused.displacements);
                 let mut fill = |buf: &mut [u8], inv: f32| {
