@@ -135,3 +135,69 @@ fn avatars_without_jaw_parts_deform_their_mask_only() {
     }
     assert_eq!(SolverOptions::default().followers, Followers::DEFAULT);
 }
+
+/// ICT's `[jaw] socket` (0 in the shipped rig): the mouth socket behind the lower lip turns with
+/// the jaw in part (`deform::parts::socket_shares`). At 6 cm its error at jaw-open falls from
+/// 11.08 to 4.44 mm and the lip rims tear less from it (largest strain 27.3 → 9.7, the truth
+/// 1.18), and the open mouth reads as the truth's (docs/img/parts-ict-mouth-socket.png); but
+/// where the shares of the upper and lower rims meet at the mouth corners it folds triangles
+/// (342 over the score's frames, 106 at smile_open), so it is not shipped on. These bounds stop
+/// a regression of the trial.
+#[test]
+fn a_socket_that_turns_with_the_jaw_in_part() {
+    use facebridge::deform::metrics::{self, FrameCheck};
+    use facebridge::deform::ClusterOptions;
+    let mut ict = rig("ict");
+    assert_eq!(ict.jaw.as_ref().unwrap().socket, 0.0);
+    ict.jaw.as_mut().unwrap().socket = 0.06;
+    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .to_metres();
+    let ex = facebridge::score::standard_expressions(&shapes);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    let d = metrics::drive_extended(
+        &ict,
+        &shapes,
+        &w,
+        &ict,
+        ClusterOptions::default(),
+        Followers::DEFAULT,
+    )
+    .unwrap();
+    let socket: Vec<u32> = d
+        .weights
+        .mask()
+        .iter()
+        .copied()
+        .filter(|v| (11248..=13293).contains(v))
+        .collect();
+    assert!(socket.len() > 1000, "{}", socket.len());
+    let check = FrameCheck::new(&ict.mesh, &d.weights);
+    let jaw = ex.iter().position(|e| e.name == "jawOpen").unwrap();
+    let mut folds = 0;
+    for (i, e) in ex.iter().enumerate() {
+        let mut truth = vec![Vec3::ZERO; ict.mesh.positions.len()];
+        shapes
+            .blend_into(&e.weights, &ict.mesh.positions, &mut truth)
+            .unwrap();
+        let g = check.frame(&ict.mesh.positions, &d.frames[i], Some(&truth));
+        folds += g.flips - g.flips_at_mask_border;
+        if i == jaw {
+            let err = |m: &[Vec3]| {
+                (11248..=13293usize)
+                    .map(|v| f64::from(m[v].distance(truth[v])))
+                    .sum::<f64>()
+                    / 2046.0
+            };
+            let (turned, still) = (err(&d.frames[i]), err(&ict.mesh.positions));
+            eprintln!(
+                "socket at jawOpen: {:.2} mm, still {:.2} mm",
+                turned * 1e3,
+                still * 1e3
+            );
+            assert!(turned < 0.5 * still, "{turned} vs {still}");
+        }
+    }
+    eprintln!("{folds} folded triangles over the score's frames");
+    assert!(folds <= 350, "{folds}");
+}
