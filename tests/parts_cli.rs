@@ -1,7 +1,8 @@
 //! What follows the mask, through the command line: a simulator take of the ICT performer
 //! replayed with `facebridge replay take.pcapng --fixed-clock --speed max --out obj:DIR`. By
 //! default ICT's lower teeth, gums and tongue (its `[jaw]`) turn with the jaw in the OBJ frames,
-//! close to the truth; with `[solver] jaw = false` in a config file they stay at rest.
+//! close to the truth; with `[solver] jaw = false` in a config file they stay at rest. `preview`
+//! draws them where the solver put them.
 
 mod common;
 
@@ -124,4 +125,83 @@ fn replay_to_obj_turns_icts_lower_teeth_with_the_jaw_unless_configured_off() {
     // Still, the error is the truth's motion; following, a small part of it.
     assert!((e_off - moved).abs() < 1e-4, "{e_off} vs {moved}");
     assert!(e_on < 0.25 * e_off, "{e_on} vs {e_off}");
+}
+
+/// `facebridge preview` at the take's widest jaw opening draws the turned jaw: the picture
+/// differs from the one with `[solver] jaw = false` (before, preview drew only the rig's mask,
+/// so the two were the same), and only in the mouth, below the nose.
+#[test]
+fn preview_draws_the_jaw_where_the_solver_turned_it() {
+    let rig = Rig::load(&root().join("configs/rigs/ict.toml")).unwrap();
+    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .scaled(rig.metres_per_unit);
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("take.pcapng");
+    sim_take_with(&take, 4 * RATE, |c| c.performance = performance());
+    let perf = Performance::from_rig(
+        &rig,
+        shapes.clone(),
+        PerformanceConfig {
+            rate_hz: RATE as f64,
+            ..performance()
+        },
+    )
+    .unwrap();
+    let jaw = shapes.index_of("jawOpen").unwrap();
+    let mut w = vec![0.0f32; perf.shape_count()];
+    let (mut best, mut at) = (0.0f32, 0u64);
+    for frame in 0..4 * RATE {
+        perf.weights_into(frame, &mut w);
+        if w[jaw] > best {
+            (best, at) = (w[jaw], frame);
+        }
+    }
+    assert!(best > 0.5, "the take opens the jaw: {best}");
+    let off = dir.path().join("off.toml");
+    std::fs::write(&off, "[solver]\njaw = false\n").unwrap();
+    let seconds = format!("{:.4}", at as f64 / RATE as f64);
+    let draw = |name: &str, config: Option<&Path>| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "preview".to_string(),
+            take.display().to_string(),
+            "--at".into(),
+            seconds.clone(),
+            "--size".into(),
+            "200x200".into(),
+            "-o".into(),
+            out.display().to_string(),
+        ];
+        if let Some(c) = config {
+            args.extend(["--config".into(), c.display().to_string()]);
+        }
+        let (code, stdout, stderr) = facebridge(&args);
+        assert_eq!(code, 0, "{stdout}\n{stderr}");
+        let decoder = png::Decoder::new(std::io::Cursor::new(std::fs::read(&out).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let f = reader.next_frame(&mut buf).unwrap();
+        buf.truncate(f.buffer_size());
+        (f.width as usize, buf)
+    };
+    let (width, on) = draw("on.png", None);
+    let (_, still) = draw("still.png", Some(&off));
+    let changed: Vec<usize> = on
+        .chunks_exact(3)
+        .zip(still.chunks_exact(3))
+        .enumerate()
+        .filter(|(_, (a, b))| a != b)
+        .map(|(i, _)| i / width)
+        .collect();
+    eprintln!(
+        "jawOpen {best:.2} at {seconds} s: {} pixels differ, rows {:?}..{:?}",
+        changed.len(),
+        changed.first(),
+        changed.last()
+    );
+    assert!(changed.len() > 20, "{} pixels differ", changed.len());
+    // The face fills the picture from the brows to below the chin: the mouth is in its lower
+    // half.
+    assert!(changed.iter().all(|&row| row > 200 / 3), "{changed:?}");
 }
