@@ -174,14 +174,7 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
             .map_err(|e| e.to_string())?;
         let mut rows = Vec::new();
         if name == "ict" {
-            let truth: Vec<Vec<Vec3>> = weights
-                .iter()
-                .map(|w| {
-                    let mut m = vec![Vec3::ZERO; ict.mesh.positions.len()];
-                    shapes.blend_into(w, &ict.mesh.positions, &mut m).map(|_| m)
-                })
-                .collect::<Result<_, _>>()
-                .map_err(|e| e.to_string())?;
+            let truth = truth(&ict, &shapes, &weights)?;
             // The mouth at jaw-open, larger.
             let mouth = mouth_view(&avatar);
             let mut shown = vec![&truth[0], &before.frames[0], &after.frames[0]];
@@ -260,14 +253,7 @@ fn parts(out: &Path) -> Result<(), String> {
         drive(ALL)?,
         drive(lids)?,
     );
-    let truth: Vec<Vec<Vec3>> = weights
-        .iter()
-        .map(|w| {
-            let mut m = vec![Vec3::ZERO; ict.mesh.positions.len()];
-            shapes.blend_into(w, &ict.mesh.positions, &mut m).map(|_| m)
-        })
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
+    let truth = truth(&ict, &shapes, &weights)?;
     let tri = &ict.mesh.triangles;
     let mouth = mouth_view(&ict);
     let rows = (0..3)
@@ -292,6 +278,18 @@ fn parts(out: &Path) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("parts-ict-blink.png"), &column(&rows))
+}
+
+/// The truth: the ICT mesh blended by each expression's weights.
+fn truth(ict: &Rig, shapes: &Blendshapes, weights: &[Vec<f32>]) -> Result<Vec<Vec<Vec3>>, String> {
+    weights
+        .iter()
+        .map(|w| {
+            let mut m = vec![Vec3::ZERO; ict.mesh.positions.len()];
+            shapes.blend_into(w, &ict.mesh.positions, &mut m).map(|_| m)
+        })
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())
 }
 
 /// An axis-aligned window of the front (x, y) plane, metres.

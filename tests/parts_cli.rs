@@ -28,6 +28,44 @@ fn performance() -> PerformanceConfig {
     }
 }
 
+/// A 4 s simulator take of the ICT performer in a temporary folder, with the rig, its
+/// blendshapes and the performance that played it (the truth).
+struct Take {
+    rig: Rig,
+    shapes: Blendshapes,
+    perf: Performance,
+    dir: tempfile::TempDir,
+    take: std::path::PathBuf,
+}
+
+impl Take {
+    fn new() -> Take {
+        let rig = Rig::load(&root().join("configs/rigs/ict.toml")).unwrap();
+        let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+            .unwrap()
+            .scaled(rig.metres_per_unit);
+        let dir = tempfile::tempdir().unwrap();
+        let take = dir.path().join("take.pcapng");
+        sim_take_with(&take, 4 * RATE, |c| c.performance = performance());
+        let perf = Performance::from_rig(
+            &rig,
+            shapes.clone(),
+            PerformanceConfig {
+                rate_hz: RATE as f64,
+                ..performance()
+            },
+        )
+        .unwrap();
+        Take {
+            rig,
+            shapes,
+            perf,
+            dir,
+            take,
+        }
+    }
+}
+
 /// Replays `take` into `dir` as OBJ frames, with `config` (a config file) when given.
 fn replay(take: &Path, dir: &Path, config: Option<&Path>) {
     std::fs::create_dir_all(dir).unwrap();
@@ -84,26 +122,17 @@ fn jaw_errors(dir: &Path, rig: &Rig, shapes: &Blendshapes, perf: &Performance) -
 
 #[test]
 fn replay_to_obj_turns_icts_lower_teeth_with_the_jaw_unless_configured_off() {
-    let rig = Rig::load(&root().join("configs/rigs/ict.toml")).unwrap();
-    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
-        .unwrap()
-        .scaled(rig.metres_per_unit);
-    let dir = tempfile::tempdir().unwrap();
-    let take = dir.path().join("take.pcapng");
-    sim_take_with(&take, 4 * RATE, |c| c.performance = performance());
+    let Take {
+        rig,
+        shapes,
+        perf,
+        dir,
+        take,
+    } = Take::new();
     let off = dir.path().join("off.toml");
     std::fs::write(&off, "[solver]\njaw = false\n").unwrap();
     replay(&take, &dir.path().join("on"), None);
     replay(&take, &dir.path().join("off"), Some(&off));
-    let perf = Performance::from_rig(
-        &rig,
-        shapes.clone(),
-        PerformanceConfig {
-            rate_hz: RATE as f64,
-            ..performance()
-        },
-    )
-    .unwrap();
     let on = jaw_errors(&dir.path().join("on"), &rig, &shapes, &perf);
     let off = jaw_errors(&dir.path().join("off"), &rig, &shapes, &perf);
     assert!(
@@ -132,22 +161,13 @@ fn replay_to_obj_turns_icts_lower_teeth_with_the_jaw_unless_configured_off() {
 /// so the two were the same), and only in the mouth, below the nose.
 #[test]
 fn preview_draws_the_jaw_where_the_solver_turned_it() {
-    let rig = Rig::load(&root().join("configs/rigs/ict.toml")).unwrap();
-    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
-        .unwrap()
-        .scaled(rig.metres_per_unit);
-    let dir = tempfile::tempdir().unwrap();
-    let take = dir.path().join("take.pcapng");
-    sim_take_with(&take, 4 * RATE, |c| c.performance = performance());
-    let perf = Performance::from_rig(
-        &rig,
-        shapes.clone(),
-        PerformanceConfig {
-            rate_hz: RATE as f64,
-            ..performance()
-        },
-    )
-    .unwrap();
+    let Take {
+        shapes,
+        perf,
+        dir,
+        take,
+        ..
+    } = Take::new();
     let jaw = shapes.index_of("jawOpen").unwrap();
     let mut w = vec![0.0f32; perf.shape_count()];
     let (mut best, mut at) = (0.0f32, 0u64);

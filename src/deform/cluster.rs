@@ -710,6 +710,7 @@ fn cluster_with(
                             &mut scratch_reached,
                             &mut heap,
                             blocked,
+                            |_, _| false,
                         );
                         outer
                             .iter()
@@ -775,9 +776,15 @@ fn cluster_with(
             }
             (Some(g), _, _) => {
                 let start = local[input.fp_vertices[fp] as usize];
-                g.dijkstra(start, limit, &mut dist, &mut reached, &mut heap, |l| {
-                    blocked(input.mask[l as usize] as usize)
-                });
+                g.dijkstra(
+                    start,
+                    limit,
+                    &mut dist,
+                    &mut reached,
+                    &mut heap,
+                    |l| blocked(input.mask[l as usize] as usize),
+                    |_, _| false,
+                );
             }
         }
         if regions {
@@ -1654,39 +1661,22 @@ impl FirstOrder<'_> {
                     dist[x as usize] = f64::INFINITY;
                 }
                 dirty.clear();
-                heap.clear();
-                dist[src as usize] = 0.0;
-                dirty.push(src);
-                heap.push(Reverse((0f64.to_bits(), src)));
-                // Dijkstra until the nearest allowed neighbours are settled.
-                while let Some(Reverse((bits, u))) = heap.pop() {
-                    let d = f64::from_bits(bits);
-                    if d > dist[u as usize] {
-                        continue;
-                    }
-                    let f = fp_at[u as usize];
-                    if f != u32::MAX && f as usize != i && !excluded(i, f as usize) {
-                        found.push((f, d));
-                        if found.len() == FIRST_ORDER_NEIGHBOURS {
-                            break;
+                // Until the nearest allowed neighbours are settled.
+                self.graph.dijkstra(
+                    src,
+                    None,
+                    &mut dist,
+                    &mut dirty,
+                    &mut heap,
+                    |x| blocked(i, self.mask[x as usize] as usize),
+                    |u, d| {
+                        let f = fp_at[u as usize];
+                        if f != u32::MAX && f as usize != i && !excluded(i, f as usize) {
+                            found.push((f, d));
                         }
-                    }
-                    let g = self.graph;
-                    let (s, e) = (
-                        g.start[u as usize] as usize,
-                        g.start[u as usize + 1] as usize,
-                    );
-                    for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
-                        let nd = d + len;
-                        if nd < dist[x as usize] && !blocked(i, self.mask[x as usize] as usize) {
-                            if dist[x as usize] == f64::INFINITY {
-                                dirty.push(x);
-                            }
-                            dist[x as usize] = nd;
-                            heap.push(Reverse((nd.to_bits(), x)));
-                        }
-                    }
-                }
+                        found.len() == FIRST_ORDER_NEIGHBOURS
+                    },
+                );
             }
             let pi = self.fp_pos[i];
             let mut m = DMat3::ZERO;
@@ -1825,7 +1815,9 @@ impl MaskGraph {
     /// no path is followed to `d / limit ≥ 1` (so every vertex below the limit gets exactly the
     /// distance of the unbounded search: its shortest path only passes nearer vertices). `dist`
     /// must be all infinite on entry (the caller resets the previous search's `reached`); every
-    /// vertex given a finite distance is appended to `reached`.
+    /// vertex given a finite distance is appended to `reached`. `settled(v, d)` sees each vertex
+    /// when its distance is final, nearest first; returning true ends the search there.
+    #[allow(clippy::too_many_arguments)]
     fn dijkstra(
         &self,
         source: u32,
@@ -1834,6 +1826,7 @@ impl MaskGraph {
         reached: &mut Vec<u32>,
         heap: &mut BinaryHeap<Reverse<(u64, u32)>>,
         blocked: impl Fn(u32) -> bool,
+        mut settled: impl FnMut(u32, f64) -> bool,
     ) {
         heap.clear();
         dist[source as usize] = 0.0;
@@ -1844,6 +1837,9 @@ impl MaskGraph {
             let d = f64::from_bits(bits);
             if d > dist[v as usize] {
                 continue;
+            }
+            if settled(v, d) {
+                break;
             }
             let (s, e) = (
                 self.start[v as usize] as usize,
