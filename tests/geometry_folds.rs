@@ -230,6 +230,43 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
     }
 }
 
+/// ICT driven by its own expressions twice: with the default deformation and with `followers`.
+struct Followed {
+    ict: Rig,
+    shapes: Blendshapes,
+    ex: Vec<Expression>,
+    truth: Vec<Vec<Vec3>>,
+    w: Vec<Vec<f32>>,
+    plain: metrics::Driven,
+    followed: metrics::Driven,
+}
+
+fn followed(followers: Followers) -> Followed {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    let plain = metrics::drive(&ict, &shapes, &w, &ict, ClusterOptions::default()).unwrap();
+    let followed = metrics::drive_extended(
+        &ict,
+        &shapes,
+        &w,
+        &ict,
+        ClusterOptions::default(),
+        followers,
+    )
+    .unwrap();
+    Followed {
+        ict,
+        shapes,
+        ex,
+        truth,
+        w,
+        plain,
+        followed,
+    }
+}
+
 /// The mask border: ICT's lip and lid rims meet its mouth and eye sockets, which no mask vertex
 /// drags along — at jaw-open the edges between them stretch 28× where the truth stretches them
 /// 1.2×. With the skirt (`deform::with_skirt`, 12 mm) the sockets follow the rims: the edges
@@ -237,23 +274,17 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
 /// stretch at most 0.3 beyond what the truth stretches them, on every frame.
 #[test]
 fn a_skirt_keeps_the_sockets_on_the_rims() {
-    let (ict, shapes) = load_ict();
-    let ex = expressions(&shapes);
-    let truth = ict_truth(&ict, &shapes, &ex);
-    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
-    let plain = metrics::drive(&ict, &shapes, &w, &ict, ClusterOptions::default()).unwrap();
-    let skirted = metrics::drive_extended(
-        &ict,
-        &shapes,
-        &w,
-        &ict,
-        ClusterOptions::default(),
-        Followers {
-            skirt: SKIRT,
-            ..Followers::NONE
-        },
-    )
-    .unwrap();
+    let Followed {
+        ict,
+        ex,
+        truth,
+        plain,
+        followed: skirted,
+        ..
+    } = followed(Followers {
+        skirt: SKIRT,
+        ..Followers::NONE
+    });
     assert!(skirted.weights.mask().len() > plain.weights.mask().len() + 500);
     // The rig mask's border edges (lip / lid rim to socket), and the skirt's.
     let rim_edges = metrics::BorderEdges::new(&ict.mesh, &plain.weights).mask;
@@ -320,23 +351,18 @@ fn a_skirt_keeps_the_sockets_on_the_rims() {
 /// follows, and the avatars without such pieces are unchanged.
 #[test]
 fn the_lid_shells_and_lashes_follow_a_blink() {
-    let (ict, shapes) = load_ict();
-    let ex = expressions(&shapes);
-    let truth = ict_truth(&ict, &shapes, &ex);
-    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
-    let plain = metrics::drive(&ict, &shapes, &w, &ict, ClusterOptions::default()).unwrap();
-    let lids = metrics::drive_extended(
-        &ict,
-        &shapes,
-        &w,
-        &ict,
-        ClusterOptions::default(),
-        Followers {
-            lid_followers: true,
-            ..Followers::NONE
-        },
-    )
-    .unwrap();
+    let Followed {
+        ict,
+        shapes,
+        ex,
+        truth,
+        w,
+        plain,
+        followed: lids,
+    } = followed(Followers {
+        lid_followers: true,
+        ..Followers::NONE
+    });
     let added: Vec<u32> = lids
         .weights
         .mask()
