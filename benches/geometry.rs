@@ -211,6 +211,7 @@ fn lbs_setups() -> &'static [LbsSetup] {
                     mask: &mask,
                     vertex_tags: &[],
                     fp_tags: &[],
+                    stable: &[],
                 };
                 let t = Instant::now();
                 let w = cluster(input, ClusterOptions::default()).expect("grid face clusters");

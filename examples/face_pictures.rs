@@ -20,10 +20,12 @@
 //! rims) and the lid shells and lashes following the lids (`deform::with_lid_followers`), and
 //! the files are named `reference-*.png`. With `first-order`, the "before" rows are the default
 //! without its first-order weights (`first_order: 0`, the session-5 default) and the files are
-//! named `first-order-*.png`.
+//! named `first-order-*.png`. With `stable`, the "before" rows are the default with the stable
+//! points passing all their motion (`stable_share: 1`, the session-6 default), files
+//! `stable-*.png`.
 //!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference | first-order]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -89,16 +91,28 @@ fn main() -> ExitCode {
             "first-order",
             ClusterOptions {
                 first_order: 0.0,
+                stable_share: 1.0,
+                ..ClusterOptions::default()
+            },
+        ),
+        Some("stable") => (
+            "stable",
+            ClusterOptions {
+                stable_share: 1.0,
                 ..ClusterOptions::default()
             },
         ),
         Some(_) => {
-            eprintln!("usage: face_pictures <output folder> [reference | first-order | parts]");
+            eprintln!(
+                "usage: face_pictures <output folder> [reference | first-order | stable | parts]"
+            );
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
-        eprintln!("usage: face_pictures <output folder> [reference | first-order | parts]");
+        eprintln!(
+            "usage: face_pictures <output folder> [reference | first-order | stable | parts]"
+        );
         return ExitCode::from(2);
     }
     if before.0 == "parts" {

@@ -171,6 +171,9 @@ impl Method {
                 if self.cluster.first_order > 0.0 {
                     s += &format!(", first order ×{}", self.cluster.first_order);
                 }
+                if self.cluster.stable_share < 1.0 {
+                    s += &format!(", stable points ×{}", self.cluster.stable_share);
+                }
                 s
             }
             Falloff::Normalised { radius_scale } => {
@@ -246,6 +249,7 @@ pub fn standard_methods() -> Vec<Method> {
                         shepard_power: 2.0,
                         smoothing: 0.0,
                         first_order: 0.0,
+                        stable_share: 1.0,
                     },
                     rbf,
                     stabilize: None,
@@ -486,6 +490,7 @@ pub fn cluster_rig(rig: &ScoreRig<'_>, opts: ClusterOptions) -> Result<ClusterWe
             mask: rig.mask,
             vertex_tags: rig.vertex_tags,
             fp_tags: rig.fp_tags,
+            stable: rig.stable,
         },
         opts,
     )

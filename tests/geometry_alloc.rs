@@ -52,6 +52,7 @@ fn per_frame_paths_do_not_allocate() {
             mask: &mask,
             vertex_tags: &[],
             fp_tags: &[],
+            stable: &[],
         },
         ClusterOptions::default(),
     )

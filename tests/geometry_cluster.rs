@@ -74,6 +74,7 @@ fn lower_lip_motion(mesh: &Mesh, variant: ClusterVariant, falloff: Falloff) -> f
             mask: &mask,
             vertex_tags: &vt,
             fp_tags: &ft,
+            stable: &[],
         },
         ClusterOptions {
             variant,
@@ -83,6 +84,7 @@ fn lower_lip_motion(mesh: &Mesh, variant: ClusterVariant, falloff: Falloff) -> f
             shepard_power: 2.0,
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
         },
     )
     .unwrap();
@@ -163,6 +165,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                         mask: &mask,
                         vertex_tags: &[],
                         fp_tags: &[],
+                        stable: &[],
                     },
                     ClusterOptions {
                         variant,
@@ -172,6 +175,7 @@ fn weights_are_sparse_bounded_and_sum_to_one_under_partition() {
                         shepard_power: 2.0,
                         smoothing: 0.0,
                         first_order: 0.0,
+                        stable_share: 1.0,
                     },
                 )
                 .unwrap();
@@ -254,6 +258,7 @@ fn compact_falloff_leaves_far_vertices_still() {
             mask: &mask,
             vertex_tags: &[],
             fp_tags: &[],
+            stable: &[],
         },
         ClusterOptions {
             variant: ClusterVariant::Paper,
@@ -263,6 +268,7 @@ fn compact_falloff_leaves_far_vertices_still() {
             shepard_power: 2.0,
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
         },
     )
     .unwrap();
@@ -284,6 +290,7 @@ fn bad_inputs_name_what_is_wrong() {
                 mask,
                 vertex_tags: &[],
                 fp_tags: &[],
+                stable: &[],
             },
             ClusterOptions {
                 variant,
@@ -293,6 +300,7 @@ fn bad_inputs_name_what_is_wrong() {
                 shepard_power: 2.0,
                 smoothing: 0.0,
                 first_order: 0.0,
+                stable_share: 1.0,
             },
         )
     };
@@ -329,6 +337,7 @@ fn bad_inputs_name_what_is_wrong() {
             mask: &mask,
             vertex_tags: &[Tags::NONE; 3],
             fp_tags: &[],
+            stable: &[],
         },
         ClusterOptions {
             k: 2,

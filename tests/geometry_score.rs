@@ -34,6 +34,7 @@ fn method(variant: ClusterVariant, radius_scale: f32, rbf: RbfOptions) -> Method
             shepard_power: 2.0,
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
         },
         rbf,
         stabilize: None,
@@ -297,6 +298,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         shepard_power: 2.0,
         smoothing: 0.0,
         first_order: 0.0,
+        stable_share: 1.0,
     });
     assert!(euclid > 1e-3, "Euclidean clusters glue the lips: {euclid}");
     // Under the paper's partition of unity too, geodesic + regions keep the lower lip still.
@@ -308,6 +310,7 @@ fn geodesic_regions_keep_the_lower_lip_still_under_the_upper_lip_markers() {
         shepard_power: 2.0,
         smoothing: 0.0,
         first_order: 0.0,
+        stable_share: 1.0,
     });
     assert_eq!(regions_partition, 0.0);
 }

@@ -97,6 +97,9 @@ pub struct RawSolver {
     /// Strength of the first-order correction of the weights (0 = off;
     /// `ClusterOptions::first_order`).
     pub first_order: Option<f32>,
+    /// The share of their displacement the stable feature points pass to the skin (1 = off;
+    /// `ClusterOptions::stable_share`).
+    pub stable_share: Option<f32>,
     /// The avatar's `[jaw]` parts turn with the jaw (default true).
     pub jaw: Option<bool>,
     /// Loose pieces on the eyelids follow them (default false).
@@ -726,6 +729,15 @@ impl RawConfig {
             }
             cluster.first_order = a;
         }
+        if let Some(b) = s.stable_share {
+            if !(b.is_finite() && (0.0..=1.0).contains(&b)) {
+                return Err(self.err(
+                    "solver.stable_share",
+                    format!("expected a share from 0 to 1 (1 = off), got {b}"),
+                ));
+            }
+            cluster.stable_share = b;
+        }
         let mut rbf = RbfOptions::default();
         match s.rbf.as_deref() {
             None => {}
@@ -1030,6 +1042,24 @@ jaw = \"yes\"
             assert!(
                 e.to_string()
                     .contains("b.toml: solver.first_order: expected a strength from 0 (off) to 2"),
+                "{e}"
+            );
+        }
+    }
+
+    /// `solver.stable_share` sets the stable points' share of the skin's motion, and a bad value
+    /// names the key and the range.
+    #[test]
+    fn stable_share() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.solver.cluster.stable_share, ClusterOptions::STABLE_SHARE);
+        let c = load("[solver]\nstable_share = 1\n").unwrap();
+        assert_eq!(c.solver.cluster.stable_share, 1.0);
+        for bad in ["-0.1", "1.5", "nan"] {
+            let e = load(&format!("[solver]\nstable_share = {bad}\n")).unwrap_err();
+            assert!(
+                e.to_string()
+                    .contains("b.toml: solver.stable_share: expected a share from 0 to 1"),
                 "{e}"
             );
         }

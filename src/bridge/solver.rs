@@ -247,6 +247,9 @@ pub fn avatar_deformer(
         .map(|&i| avatar.feature_points[i].vertex)
         .collect();
     let fp_tags: Vec<_> = order.iter().map(|&i| avatar.fp_tags[i]).collect();
+    let stable: Vec<usize> = (0..order.len())
+        .filter(|&j| avatar.feature_points[order[j]].stable)
+        .collect();
     let weights = cluster(
         ClusterInput {
             mesh: &avatar.mesh,
@@ -254,6 +257,7 @@ pub fn avatar_deformer(
             mask: &avatar.mask,
             vertex_tags: &avatar.vertex_tags,
             fp_tags: &fp_tags,
+            stable: &stable,
         },
         cluster_options,
     )

@@ -215,6 +215,13 @@ pub struct ClusterOptions {
     /// estimated from its nearest neighbours, adds `α w_i G_i (v₀ − p_i)`. Linear in the
     /// displacements, so it is folded into the weights at set-up (no per-frame cost).
     pub first_order: f32,
+    /// The share of their own displacement that the *stable* feature points
+    /// ([`ClusterInput::stable`], the head-stabilisation set) pass to the skin: their weights
+    /// are multiplied by it, after everything else, and not renormalised (1 = off; docs/method.md
+    /// §3, "Stable points"). After the head stabilisation a stable marker's displacement is
+    /// what the rigid fit left over — the markers' noise and the fit's error as much as the
+    /// skin's motion there — so the skin it owns follows it only in part.
+    pub stable_share: f32,
 }
 
 impl ClusterOptions {
@@ -228,6 +235,7 @@ impl ClusterOptions {
         shepard_power: 2.0,
         smoothing: 0.0,
         first_order: 0.0,
+        stable_share: 1.0,
     };
 
     /// The default smoothing radius (metres): see [`ClusterOptions::default`].
@@ -235,6 +243,9 @@ impl ClusterOptions {
 
     /// The default strength of the first-order correction: see [`ClusterOptions::default`].
     pub const FIRST_ORDER: f32 = 0.5;
+
+    /// The default share of the stable points' displacement: see [`ClusterOptions::default`].
+    pub const STABLE_SHARE: f32 = 0.75;
 }
 
 impl Default for ClusterOptions {
@@ -253,6 +264,7 @@ impl Default for ClusterOptions {
             shepard_power: 1.5,
             smoothing: ClusterOptions::SMOOTHING,
             first_order: ClusterOptions::FIRST_ORDER,
+            stable_share: ClusterOptions::STABLE_SHARE,
         }
     }
 }
@@ -265,8 +277,9 @@ pub enum ClusterError {
     /// `k` is 0 or larger than the number of feature points.
     BadK { k: usize, feature_points: usize },
     /// The compact radius scale or a region's reach is not a positive finite number, or the
-    /// Shepard power or the smoothing radius is negative or not finite, or the first-order
-    /// strength is outside `0..=`[`FIRST_ORDER_MAX`].
+    /// Shepard power or the smoothing radius is negative or not finite, the first-order
+    /// strength is outside `0..=`[`FIRST_ORDER_MAX`], or the stable points' share outside
+    /// `0..=1`.
     BadRadiusScale,
     /// Feature point `fp` names vertex `vertex`, which the mesh does not have.
     FeaturePointOutOfRange { fp: usize, vertex: u32 },
@@ -301,7 +314,7 @@ impl std::fmt::Display for ClusterError {
             ClusterError::BadRadiusScale => {
                 write!(
                     f,
-                    "cluster radius_scale and region reach must be positive finite numbers, shepard_power finite and >= 0, first_order from 0 to 2"
+                    "cluster radius_scale and region reach must be positive finite numbers, shepard_power finite and >= 0, first_order from 0 to 2, stable_share from 0 to 1"
                 )
             }
             ClusterError::FeaturePointOutOfRange { fp, vertex } => write!(
@@ -356,6 +369,9 @@ pub struct ClusterInput<'a> {
     pub vertex_tags: &'a [Tags],
     /// Region tags per feature point (empty = untagged). Used by `GeodesicRegions` only.
     pub fp_tags: &'a [Tags],
+    /// The stable feature points (indices into `fp_vertices`: the head-stabilisation set), whose
+    /// weights [`ClusterOptions::stable_share`] scales. Empty = none.
+    pub stable: &'a [usize],
 }
 
 /// Sparse per-vertex weights: fixed `k` slots per mask vertex, contiguous.
@@ -558,6 +574,9 @@ fn cluster_with(
         return Err(ClusterError::BadRadiusScale);
     }
     if !(opts.first_order.is_finite() && (0.0..=FIRST_ORDER_MAX).contains(&opts.first_order)) {
+        return Err(ClusterError::BadRadiusScale);
+    }
+    if !(opts.stable_share.is_finite() && (0.0..=1.0).contains(&opts.stable_share)) {
         return Err(ClusterError::BadRadiusScale);
     }
     if let Some(radius_scale) = opts.falloff.radius_scale() {
@@ -914,6 +933,19 @@ fn cluster_with(
             |f, o| ftag(f).conflicts(ftag(o)),
         );
         (indices, weights) = first.run(&nb, &indices, &weights, |f, v| ftag(f).conflicts(vtag(v)));
+    }
+    if opts.stable_share < 1.0 {
+        let mut stable = vec![false; nfp];
+        for &f in input.stable {
+            if let Some(s) = stable.get_mut(f) {
+                *s = true;
+            }
+        }
+        for (w, &i) in weights.iter_mut().zip(&indices) {
+            if stable.get(i as usize).copied().unwrap_or(false) {
+                *w *= opts.stable_share;
+            }
+        }
     }
     Ok(ClusterWeights {
         vertex_count: nv,
@@ -1955,6 +1987,7 @@ mod tests {
             mask: &rig.mask,
             vertex_tags: &rig.vertex_tags,
             fp_tags: &rig.fp_tags,
+            stable: &[],
         }
     }
 
@@ -1981,6 +2014,7 @@ mod tests {
                         falloff,
                         smoothing: 0.0,
                         first_order: 0.0,
+                        stable_share: 1.0,
                         ..ClusterOptions::default()
                     };
                     let a = cluster_with(input, opts, Search::Bounded).unwrap();
@@ -1994,6 +2028,7 @@ mod tests {
         let one = ClusterInput {
             fp_vertices: &fpv[..1],
             fp_tags: &rig.fp_tags[..1],
+            stable: &[],
             ..input
         };
         for variant in ClusterVariant::ALL {
@@ -2003,6 +2038,7 @@ mod tests {
                 falloff: Falloff::Compact { radius_scale: 2.0 },
                 smoothing: 0.0,
                 first_order: 0.0,
+                stable_share: 1.0,
                 ..ClusterOptions::default()
             };
             let a = cluster_with(one, opts, Search::Bounded).unwrap();
@@ -2023,6 +2059,7 @@ mod tests {
             falloff: Falloff::Relative { radius_scale: 1.5 },
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
             ..ClusterOptions::default()
         };
         let w = cluster(input, opts).unwrap();
@@ -2050,11 +2087,13 @@ mod tests {
             mask: &rig.mask,
             vertex_tags: &rig.vertex_tags,
             fp_tags: &rig.fp_tags,
+            stable: &[],
         };
         let smooth = cluster(
             input,
             ClusterOptions {
                 first_order: 0.0,
+                stable_share: 1.0,
                 ..ClusterOptions::default()
             },
         )
@@ -2064,6 +2103,7 @@ mod tests {
             ClusterOptions {
                 smoothing: 0.0,
                 first_order: 0.0,
+                stable_share: 1.0,
                 ..ClusterOptions::default()
             },
         )
@@ -2136,6 +2176,7 @@ mod tests {
             input,
             ClusterOptions {
                 first_order: 0.0,
+                stable_share: 1.0,
                 ..ClusterOptions::default()
             },
         )
@@ -2193,6 +2234,66 @@ mod tests {
         );
     }
 
+    /// The stable points' weights are the same weights times `stable_share`, every other weight
+    /// is unchanged (no renormalisation), and a share out of `0..=1` is refused.
+    #[test]
+    fn stable_points_pass_their_share_of_the_motion() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ClusterInput {
+            stable: &rig.stable,
+            ..ict_input(&rig, &fpv)
+        };
+        let full = cluster(
+            input,
+            ClusterOptions {
+                stable_share: 1.0,
+                ..ClusterOptions::default()
+            },
+        )
+        .unwrap();
+        let shared = cluster(input, ClusterOptions::default()).unwrap();
+        assert_eq!(full.indices(), shared.indices());
+        let beta = ClusterOptions::STABLE_SHARE;
+        let mut scaled = 0;
+        for ((&i, &a), &b) in full
+            .indices()
+            .iter()
+            .zip(full.weights())
+            .zip(shared.weights())
+        {
+            if rig.stable.contains(&(i as usize)) {
+                assert!((b - a * beta).abs() < 1e-6, "{i}: {a} → {b}");
+                scaled += usize::from(a > 0.0);
+            } else {
+                assert_eq!(a, b);
+            }
+        }
+        assert!(scaled > 1000, "{scaled} stable slots");
+        // Without stable points nothing changes.
+        assert_eq!(
+            cluster(ict_input(&rig, &fpv), ClusterOptions::default())
+                .unwrap()
+                .weights(),
+            cluster(
+                ict_input(&rig, &fpv),
+                ClusterOptions {
+                    stable_share: 1.0,
+                    ..ClusterOptions::default()
+                }
+            )
+            .unwrap()
+            .weights()
+        );
+        for bad in [-0.1, 1.5, f32::NAN] {
+            let opts = ClusterOptions {
+                stable_share: bad,
+                ..ClusterOptions::default()
+            };
+            assert_eq!(cluster(input, opts), Err(ClusterError::BadRadiusScale));
+        }
+    }
+
     /// The reference's falloff gives every feature point one radius, 1.5× the mean of their
     /// nearest-neighbour spacings, and each vertex within it of its nearest feature point moves
     /// fully (Σw = 1); beyond every support nothing moves.
@@ -2218,6 +2319,7 @@ mod tests {
             reach: RegionReach::UNIFORM,
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
             ..ClusterOptions::default()
         };
         let w = cluster(input, opts).unwrap();

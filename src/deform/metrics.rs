@@ -338,6 +338,7 @@ pub fn drive_extended(
             mask: &avatar.mask,
             vertex_tags: &avatar.vertex_tags,
             fp_tags: &avatar.fp_tags,
+            stable: &avatar.stable,
         },
         opts,
     )

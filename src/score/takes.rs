@@ -78,6 +78,7 @@ pub fn reference_method() -> Method {
             shepard_power: 2.0,
             smoothing: 0.0,
             first_order: 0.0,
+            stable_share: 1.0,
         },
         rbf: RbfOptions::AFFINE,
         stabilize: Some(StabilizeOptions::default()),
