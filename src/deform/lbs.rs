@@ -13,13 +13,19 @@
 //! memory streams, so the bytes per vertex are the cost. Each mask vertex is three contiguous
 //! streams walked in step, nothing else:
 //!
-//! * its neutral position, `3 × f32` = 12 B;
+//! * its neutral position in a 16-byte lane (`Vec3A`): one aligned load, added in place;
 //! * `k` feature-point indices as `u8` when there are at most 256 feature points (k B), else as
 //!   `u16` (2k B, up to 65,536);
-//! * `k` weights quantised to `u16` in units of [`WEIGHT_ONE`]⁻¹ = 2⁻¹⁵ (2k B).
+//! * `k` weights quantised to `u16` in units of [`WEIGHT_ONE`]⁻¹ = 2⁻¹⁵; on the common path
+//!   (k = 4, `u8` indices) the same values as four exact `f32` in one 16-byte lane, so the loop
+//!   loads them once and broadcasts each instead of converting four integers (x86-64 baseline:
+//!   no packed conversion the compiler would pick here).
 //!
-//! With k = 4 and `u8` indices that is **24 B read and 12 B written per mask vertex** (it was
-//! 44 B read with `u32` indices and `f32` weights). Unused slots carry weight 0, so the loop
+//! With k = 4 and `u8` indices that is **36 B read and 12 B written per mask vertex** and 31
+//! instructions (callgrind, ICT's 13,303 mask vertices: 417k a frame); the compact layout of
+//! session 4 read 24 B with 43 instructions (577k), i.e. the loop trades 12 B a vertex for 28 %
+//! fewer instructions: at the avatar sizes the bridge runs (≤ ~30k mask vertices, in L2) it is
+//! compute-bound (docs/latency.md, "What limits LBS"). Unused slots carry weight 0, so the loop
 //! has no branches. The displacements are the only gathered data: with `u8` indices they are
 //! copied per frame into a 256-entry table of 16-byte lanes on the stack (4 kB, L1), indexed
 //! without bounds checks; with `u16` indices they are read in place (`fp_count × 12 B`). [`Lbs::deform_into`] writes the whole mesh as maximal runs of
@@ -39,7 +45,7 @@
 //! A non-finite displacement (an occluded marker the pipeline did not fill) moves the vertices it
 //! influences to NaN — visible, never a panic; the pipeline is expected to hold or fill gaps.
 
-use glam::{Vec3, Vec3A};
+use glam::{Vec3, Vec3A, Vec4, Vec4Swizzles};
 
 use super::cluster::ClusterWeights;
 use crate::retarget::LengthMismatch;
@@ -104,10 +110,15 @@ pub struct Lbs {
     neutral: Vec<Vec3>,
     mask: Vec<u32>,
     runs: Vec<Run>,
-    mask_neutral: Vec<Vec3>,
+    /// The mask vertices' neutral positions in 16-byte lanes: one aligned load a vertex.
+    mask_neutral: Vec<Vec3A>,
     k: usize,
     indices: Indices,
     weights: Vec<u16>,
+    /// `weights` as `f32` (exact: a `u16` fits) in 16-byte lanes, for the k = 4 `u8`-index
+    /// path: one aligned load and four broadcasts a vertex instead of four integer loads and
+    /// scalar conversions; empty for other layouts. Set-up only, 16 B a vertex.
+    weights4: Vec<Vec4>,
     fp_count: usize,
 }
 
@@ -168,14 +179,22 @@ impl Lbs {
         } else {
             Indices::Wide(weights.indices().iter().map(|&i| i as u16).collect())
         };
+        let weights4 = match (&indices, k) {
+            (Indices::Small(_), 4) => q
+                .chunks_exact(4)
+                .map(|w| Vec4::from_array([w[0], w[1], w[2], w[3]].map(f32::from)))
+                .collect(),
+            _ => Vec::new(),
+        };
         Ok(Lbs {
             neutral: neutral.to_vec(),
             mask: mask.to_vec(),
             runs,
-            mask_neutral: mask.iter().map(|&v| neutral[v as usize]).collect(),
+            mask_neutral: mask.iter().map(|&v| neutral[v as usize].into()).collect(),
             k,
             indices,
             weights: q,
+            weights4,
             fp_count: weights.fp_count(),
         })
     }
@@ -217,8 +236,13 @@ impl Lbs {
             Indices::Small(_) => 1,
             Indices::Wide(_) => 2,
         };
+        let weight = if self.weights4.is_empty() {
+            std::mem::size_of::<u16>()
+        } else {
+            std::mem::size_of::<f32>()
+        };
         (
-            std::mem::size_of::<Vec3>() + self.k * (index + std::mem::size_of::<u16>()),
+            std::mem::size_of::<Vec3A>() + self.k * (index + weight),
             std::mem::size_of::<Vec3>(),
         )
     }
@@ -281,16 +305,15 @@ impl Lbs {
         let idx = &idx[at * k..(at + n) * k];
         let w = &self.weights[at * k..(at + n) * k];
         match k {
-            // The common k gets a fixed-size body the compiler unrolls.
-            4 => {
-                for (((o, &p0), i), w) in out
-                    .iter_mut()
-                    .zip(p0)
-                    .zip(idx.chunks_exact(4))
-                    .zip(w.chunks_exact(4))
-                {
-                    let g = |j: usize| t[i[j] as usize] * w[j] as f32;
-                    *o = Vec3::from(Vec3A::from(p0) + ((g(0) + g(1)) + (g(2) + g(3))));
+            // The common k gets a fixed-size body the compiler unrolls, on the `f32` weights.
+            4 if self.weights4.len() == self.mask.len() => {
+                let w4 = &self.weights4[at..at + n];
+                for (((o, &p0), i), &w) in out.iter_mut().zip(p0).zip(idx.chunks_exact(4)).zip(w4) {
+                    // The products and sums (and their order) of the `u16` loop below with
+                    // k = 4: the same bits (`k4_path_is_the_u16_blend_bit_for_bit`).
+                    let g = |j: usize, w: Vec4| t[i[j] as usize] * Vec3A::from_vec4(w);
+                    let s = (g(0, w.xxxx()) + g(1, w.yyyy())) + (g(2, w.zzzz()) + g(3, w.wwww()));
+                    *o = Vec3::from(p0 + s);
                 }
             }
             _ => {
@@ -304,7 +327,7 @@ impl Lbs {
                     for (&i, &w) in i.iter().zip(w) {
                         s += t[i as usize] * w as f32;
                     }
-                    *o = Vec3::from(Vec3A::from(p0) + s);
+                    *o = Vec3::from(p0 + s);
                 }
             }
         }
@@ -331,7 +354,7 @@ impl Lbs {
                 // (checked per call), so this cannot miss; `get` keeps it panic-free regardless.
                 s += d.get(i as usize).copied().unwrap_or(Vec3::ZERO) * w as f32;
             }
-            *o = p0 + s * WEIGHT_SCALE;
+            *o = Vec3::from(p0) + s * WEIGHT_SCALE;
         }
     }
 }
@@ -609,6 +632,56 @@ mod tests {
         }
     }
 
+    /// The k = 4 path on `f32` weights gives the bits of the per-slot `u16` conversion
+    /// (`t[i] · f32(q)`, summed `(s₀ + s₁) + (s₂ + s₃)`, plus the neutral position).
+    #[test]
+    fn k4_path_is_the_u16_blend_bit_for_bit() {
+        let mut rng = Lcg(5);
+        let (n, fps) = (997usize, 36usize);
+        let neutral: Vec<Vec3> = (0..n)
+            .map(|_| Vec3::new(rng.next() as f32, rng.next() as f32, rng.next() as f32) * 0.3)
+            .collect();
+        let mask: Vec<u32> = (0..n as u32).filter(|v| v % 5 != 1).collect();
+        let m = mask.len();
+        let idx: Vec<u32> = (0..m * 4)
+            .map(|_| (rng.next() * fps as f64) as u32)
+            .collect();
+        let mut wts = Vec::new();
+        for j in 0..m {
+            let row: Vec<f32> = (0..4)
+                .map(|s| {
+                    if (j + s) % 7 == 0 {
+                        0.0
+                    } else {
+                        rng.next() as f32
+                    }
+                })
+                .collect();
+            let sum: f32 = row.iter().sum::<f32>().max(1e-3);
+            wts.extend(row.iter().map(|x| x / sum));
+        }
+        let w = ClusterWeights::from_parts(n, fps, 4, mask, idx.clone(), wts).unwrap();
+        let lbs = Lbs::new(&neutral, &w).unwrap();
+        assert_eq!(lbs.weights4.len(), m, "the f32 path is taken");
+        let d: Vec<Vec3> = (0..fps)
+            .map(|_| {
+                (Vec3::new(rng.next() as f32, rng.next() as f32, rng.next() as f32) - 0.5) * 0.05
+            })
+            .collect();
+        let mut out = vec![Vec3::NAN; m];
+        lbs.deform_mask_into(&d, &mut out).unwrap();
+        let t = table(&d);
+        let q = lbs.quantised_weights();
+        for (j, &v) in lbs.mask().iter().enumerate() {
+            let g = |s: usize| t[idx[4 * j + s] as usize] * q[4 * j + s] as f32;
+            let want = Vec3A::from(neutral[v as usize]) + ((g(0) + g(1)) + (g(2) + g(3)));
+            assert_eq!(
+                out[j].to_array().map(f32::to_bits),
+                want.to_array().map(f32::to_bits)
+            );
+        }
+    }
+
     /// The offsets of the moving vertices plus their neutral positions are
     /// `deform_mask_into`'s output bit for bit (k = 4 and another k, `u8` and `u16` indices),
     /// and a vertex whose weights are all zero is not among the moving ones.
@@ -868,11 +941,11 @@ mod tests {
         let mut out = [Vec3::ZERO];
         lbs.deform_mask_into(&d, &mut out).unwrap();
         assert_eq!(out[0], Vec3::ONE);
-        assert_eq!(lbs.bytes_per_mask_vertex(), (16, 12));
+        assert_eq!(lbs.bytes_per_mask_vertex(), (20, 12));
         let w = ClusterWeights::from_parts(1, 33, 4, vec![0], vec![0; 4], vec![0.25; 4]).unwrap();
         assert_eq!(
             Lbs::new(&[Vec3::ZERO], &w).unwrap().bytes_per_mask_vertex(),
-            (24, 12)
+            (36, 12)
         );
     }
 }
