@@ -268,7 +268,9 @@ fn different_feature_point_names_name_both_files() {
 
 /// Without the LBS (`set_deform(false)`: a bridge whose outputs are points only) the solve gives
 /// the same feature points and head pose and leaves the vertices untouched; the bridge turns it
-/// off exactly when no output reads the vertices.
+/// off exactly when no output reads the vertices. Without the deformer at all
+/// (`BridgeSolver::points_only`: no clustering, when no output reads vertices or weights) the
+/// points, confidences and head pose are the same bits too.
 #[test]
 fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
     let rig = ict();
@@ -293,6 +295,24 @@ fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
         .collect();
     full.solve_into(&frame_of(&moved, &[]), &mut a).unwrap();
     lean.solve_into(&frame_of(&moved, &[]), &mut b).unwrap();
+    // No deformer at all (no clustering): no mask, no vertices, the same points.
+    let actor = facebridge::rig::ActorRig::from_rig(&rig);
+    let mut bare = BridgeSolver::points_only(&actor, &rig, SolverOptions::default()).unwrap();
+    bare.set_deform(true);
+    assert!(!bare.deforms(), "nothing to deform");
+    assert!(bare.mask().is_empty() && bare.moving_offsets().is_empty());
+    assert!(bare.jaw().is_none());
+    assert_eq!(bare.layout().vertices, 0);
+    assert_eq!(bare.fp_names(), full.fp_names());
+    assert_eq!(bare.avatar_neutral_mesh(), full.avatar_neutral_mesh());
+    let mut c = SolvedFrame::new(bare.layout());
+    bare.solve_into(&frame_of(&moved, &[]), &mut c).unwrap();
+    assert_eq!(a.points, c.points);
+    assert_eq!(a.confidence, c.confidence);
+    assert_eq!(
+        (a.head.translation, a.head.rotation, a.head.valid),
+        (c.head.translation, c.head.rotation, c.head.valid)
+    );
     assert_eq!(a.points, b.points);
     assert_eq!(a.confidence, b.confidence);
     assert_eq!(
@@ -320,6 +340,10 @@ fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
     c.osc.push(parse_osc("127.0.0.1:9001=fp").unwrap());
     c.files = vec![FileOutput::Jsonl("f.jsonl".into())];
     assert!(!c.needs_vertices(), "fp and JSON lines carry no vertices");
+    assert!(
+        !c.needs_deformer(),
+        "nor weights: points_only, no clustering"
+    );
     let mut m = c.clone();
     m.osc.push(parse_osc("127.0.0.1:9002=mesh").unwrap());
     assert!(m.needs_vertices(), "mesh");
@@ -329,9 +353,13 @@ fn points_only_outputs_skip_the_lbs_and_keep_the_points() {
         !m16.needs_vertices(),
         "mesh16 blends its offsets from the feature points"
     );
+    assert!(m16.needs_deformer(), "mesh16 blends with the weights");
+    assert!(m.needs_deformer());
     let mut o = c.clone();
     o.files.push(FileOutput::Obj("objs".into()));
     assert!(o.needs_vertices(), "OBJ files");
+    assert!(o.needs_deformer());
     c.always_deform = true;
     assert!(c.needs_vertices(), "preview's capture");
+    assert!(c.needs_deformer());
 }

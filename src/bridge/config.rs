@@ -303,6 +303,18 @@ impl BridgeConfig {
                 .any(|d| d.mode == crate::wire::osc::OscMode::Mesh)
             || self.files.iter().any(|f| matches!(f, FileOutput::Obj(_)))
     }
+
+    /// Whether anything needs the avatar's deformer set up (its clustered weights): whatever
+    /// [`Self::needs_vertices`], or a `mesh16` destination (it blends the offsets of the
+    /// moving mask vertices from the weights). Without one the bridge builds
+    /// [`crate::bridge::BridgeSolver::points_only`] and skips the clustering.
+    pub fn needs_deformer(&self) -> bool {
+        self.needs_vertices()
+            || self
+                .osc
+                .iter()
+                .any(|d| d.mode == crate::wire::osc::OscMode::Mesh16)
+    }
 }
 
 /// Parses `ADDR:PORT[=MODE][,retime=MS][,retime_max=MS]` (the `--osc` flag and

@@ -161,10 +161,13 @@ pub fn load_rigs(config: &BridgeConfig) -> Result<(ActorRig, Rig), StartError> {
 /// instead of dropping; OSC `sent_unix_ns` from the log's clock).
 fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, StartError> {
     let (actor, avatar) = load_rigs(config)?;
-    let mut solver =
-        BridgeSolver::with_actor(&actor, &avatar, config.solver).map_err(StartError::Setup)?;
-    // Points-only outputs (the renderer skins) and mesh16 (its sink blends the offsets from
-    // the feature points): no LBS on the solver.
+    // Points-only outputs (the renderer skins): no clustering, no LBS. mesh16 (its sink
+    // blends the offsets from the feature points): the weights, but no LBS on the solver.
+    let mut solver = match config.needs_deformer() {
+        true => BridgeSolver::with_actor(&actor, &avatar, config.solver),
+        false => BridgeSolver::points_only(&actor, &avatar, config.solver),
+    }
+    .map_err(StartError::Setup)?;
     solver.set_deform(config.needs_vertices());
     let (decoder, serial_unmapped) = match &config.serial {
         None => (

@@ -14,6 +14,10 @@
 //!   with or without the affine term) is fitted S0 → T0.
 //! * The avatar's face mask is clustered around its feature points ([`crate::deform::cluster`];
 //!   variant and falloff from [`SolverOptions`]) and an [`Lbs`] deformer (paper Eq. 5) is built.
+//!   [`BridgeSolver::points_only`] skips that (most of the set-up's time, and nothing of a
+//!   frame's feature points depends on it): its mask is empty and it never deforms, for
+//!   bridges whose outputs read neither vertices nor weights
+//!   ([`crate::bridge::BridgeConfig::needs_deformer`]).
 //!
 //! Stabiliser and RBF are used as two separate stages instead of through
 //! [`crate::retarget::Retargeter`] because the gap policy below acts *between* them.
@@ -450,6 +454,30 @@ impl BridgeSolver {
         avatar: &Rig,
         opts: SolverOptions,
     ) -> Result<BridgeSolver, SetupError> {
+        BridgeSolver::build(actor, avatar, opts, true)
+    }
+
+    /// [`BridgeSolver::with_actor`] without the avatar's deformer: no clustering (four fifths
+    /// of a replay's set-up CPU on ICT), an empty [`BridgeSolver::mask`] (so
+    /// [`Solver::layout`] has no vertices), no jaw, empty [`BridgeSolver::moving_offsets`], and
+    /// deforming stays off ([`BridgeSolver::set_deform`] cannot turn it on: there is nothing to
+    /// deform). The solved feature points, confidences and head pose are those of
+    /// [`BridgeSolver::with_actor`], bit for bit. For bridges whose outputs are only `points` /
+    /// `fp` OSC and JSON lines.
+    pub fn points_only(
+        actor: &ActorRig,
+        avatar: &Rig,
+        opts: SolverOptions,
+    ) -> Result<BridgeSolver, SetupError> {
+        BridgeSolver::build(actor, avatar, opts, false)
+    }
+
+    fn build(
+        actor: &ActorRig,
+        avatar: &Rig,
+        opts: SolverOptions,
+        deformer: bool,
+    ) -> Result<BridgeSolver, SetupError> {
         // Map by name: avatar index of every actor feature point.
         let mut missing_on_avatar = Vec::new();
         let mut to_avatar = Vec::with_capacity(actor.fp_count());
@@ -496,8 +524,19 @@ impl BridgeSolver {
             gaps,
             actor,
         } = fitter.fit(actor)?;
-        let AvatarDeformer { lbs, jaw, .. } =
-            avatar_deformer(avatar, &to_avatar, opts.cluster, opts.followers)?;
+        let (lbs, jaw) = if deformer {
+            let d = avatar_deformer(avatar, &to_avatar, opts.cluster, opts.followers)?;
+            (d.lbs, d.jaw)
+        } else {
+            // The neutral mesh and no mask vertex: nothing moves, nothing is clustered.
+            let lbs = Lbs::rest(&avatar.mesh.positions, to_avatar.len()).map_err(|error| {
+                SetupError::Lbs {
+                    avatar: avatar.file.clone(),
+                    error,
+                }
+            })?;
+            (lbs, None)
+        };
         let n = actor_neutral.len();
         let smooth = match opts.smoothing {
             None => None,
@@ -518,7 +557,7 @@ impl BridgeSolver {
             actor,
             rbf_options: opts.rbf,
             avatar_file: avatar.file.clone(),
-            deform: true,
+            deform: deformer,
             offsets: None,
             raw: vec![Vec3::NAN; n],
             stabilized: vec![Vec3::ZERO; n],
@@ -571,7 +610,7 @@ impl BridgeSolver {
     /// where the renderer skins; [`crate::bridge::BridgeConfig::needs_vertices`]). Set-up,
     /// not per frame.
     pub fn set_deform(&mut self, on: bool) {
-        self.deform = on;
+        self.deform = on && !self.lbs.mask().is_empty();
     }
 
     /// See [`BridgeSolver::set_deform`].

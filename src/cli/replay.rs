@@ -502,9 +502,16 @@ fn supervise(
     let mut last = Instant::now();
     let mut prev_emitted = 0;
     let interval = config.bridge.stats_interval;
+    let mut ended = false;
     loop {
-        std::thread::sleep(Duration::from_millis(50));
-        drain(bridge, &mut refusals, &mut warned);
+        // Woken by the pipeline's events, its source's end among them, rather than a fixed
+        // 50 ms sleep: a replay stops within ~1 ms of its threads finishing instead of ~25 ms
+        // later on average (a 20,000-frame `--speed max` replay takes about a second).
+        let poll = Duration::from_millis(if ended { 1 } else { 50 });
+        if let Ok(ev) = bridge.pipeline.events().recv_timeout(poll) {
+            ended |= note(ev, &mut refusals, &mut warned);
+        }
+        ended |= drain(bridge, &mut refusals, &mut warned);
         if let Some(b) = &bar {
             let done = progress.packets.load(Ordering::Relaxed);
             let passes = progress.passes.load(Ordering::Relaxed);
@@ -545,32 +552,40 @@ fn supervise(
     (bridge.pipeline.stats(), refusals)
 }
 
-/// Logs pipeline events (the first of each kind as a warning) and keeps the distinct decoder
-/// refusals for the summary.
-fn drain(bridge: &Bridge, refusals: &mut Vec<String>, warned: &mut [bool; 4]) {
-    let key = |s: &str| -> String { s.chars().filter(|c| !c.is_ascii_digit()).collect() };
+/// Logs the pipeline events waiting (the first of each kind as a warning) and keeps the
+/// distinct decoder refusals for the summary; `true` when the source's end was among them.
+fn drain(bridge: &Bridge, refusals: &mut Vec<String>, warned: &mut [bool; 4]) -> bool {
+    let mut ended = false;
     while let Ok(ev) = bridge.pipeline.events().try_recv() {
-        let k = match ev {
-            Event::Malformed { .. } => {
-                let text = ev.to_string();
-                let k = key(&text);
-                if refusals.len() < MAX_REFUSALS && !refusals.iter().any(|r| key(r) == k) {
-                    refusals.push(text);
-                }
-                0
-            }
-            Event::Source(_) => 1,
-            Event::SolveFailed { .. } => 2,
-            Event::SinkFailed { .. } => 3,
-            Event::SourceEnded => continue,
-        };
-        if warned[k] {
-            tracing::debug!("{ev}");
-        } else {
-            warned[k] = true;
-            tracing::warn!("{ev} (further events of this kind at debug level)");
-        }
+        ended |= note(ev, refusals, warned);
     }
+    ended
+}
+
+/// One event for [`drain`]; `true` for the source's end (which is not logged).
+fn note(ev: Event, refusals: &mut Vec<String>, warned: &mut [bool; 4]) -> bool {
+    let key = |s: &str| -> String { s.chars().filter(|c| !c.is_ascii_digit()).collect() };
+    let k = match ev {
+        Event::Malformed { .. } => {
+            let text = ev.to_string();
+            let k = key(&text);
+            if refusals.len() < MAX_REFUSALS && !refusals.iter().any(|r| key(r) == k) {
+                refusals.push(text);
+            }
+            0
+        }
+        Event::Source(_) => 1,
+        Event::SolveFailed { .. } => 2,
+        Event::SinkFailed { .. } => 3,
+        Event::SourceEnded => return true,
+    };
+    if warned[k] {
+        tracing::debug!("{ev}");
+    } else {
+        warned[k] = true;
+        tracing::warn!("{ev} (further events of this kind at debug level)");
+    }
+    false
 }
 
 /// Runs `facebridge replay`.

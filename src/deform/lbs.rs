@@ -146,14 +146,7 @@ impl Lbs {
                 mesh: neutral.len(),
             });
         }
-        if weights.fp_count() > u16::MAX as usize + 1 {
-            return Err(LbsError::TooManyFeaturePoints {
-                count: weights.fp_count(),
-            });
-        }
-        if let Some(vertex) = neutral.iter().position(|p| !p.is_finite()) {
-            return Err(LbsError::NonFinite { vertex });
-        }
+        check(neutral, weights.fp_count())?;
         let k = weights.k();
         let mask = weights.mask();
         let mut runs: Vec<Run> = Vec::new();
@@ -196,6 +189,23 @@ impl Lbs {
             weights: q,
             weights4,
             fp_count: weights.fp_count(),
+        })
+    }
+
+    /// A deformer with an empty mask over `neutral` (nothing moves; no weights to compute),
+    /// taking `fp_count` displacements: for a solver whose outputs read no vertices.
+    pub fn rest(neutral: &[Vec3], fp_count: usize) -> Result<Lbs, LbsError> {
+        check(neutral, fp_count)?;
+        Ok(Lbs {
+            neutral: neutral.to_vec(),
+            mask: Vec::new(),
+            runs: Vec::new(),
+            mask_neutral: Vec::new(),
+            k: 1,
+            indices: Indices::Small(Vec::new()),
+            weights: Vec::new(),
+            weights4: Vec::new(),
+            fp_count,
         })
     }
 
@@ -545,6 +555,17 @@ impl MaskOffsets {
             f(n / 4, &block);
         }
         Ok(())
+    }
+}
+
+/// What every deformer needs of its neutral mesh and feature-point count.
+fn check(neutral: &[Vec3], fp_count: usize) -> Result<(), LbsError> {
+    if fp_count > u16::MAX as usize + 1 {
+        return Err(LbsError::TooManyFeaturePoints { count: fp_count });
+    }
+    match neutral.iter().position(|p| !p.is_finite()) {
+        Some(vertex) => Err(LbsError::NonFinite { vertex }),
+        None => Ok(()),
     }
 }
 
