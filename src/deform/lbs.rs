@@ -371,9 +371,9 @@ impl Lbs {
 
 /// The displacements `Σ wᵢ dᵢ` of a subset of mask vertices from their neutral positions (paper
 /// Eq. 5 without the `v₀`), for an encoder that sends offsets from rest (OSC `mesh16`): it
-/// needs neither the neutral positions nor the deformed ones, so it reads 12 B per vertex
-/// (k = 4, `u8` indices) instead of the 24 B of [`Lbs::deform_mask_into`] plus the 12 B written
-/// and read back, and a frame's offsets are computed where they are encoded. Built once from an
+/// needs neither the neutral positions nor the deformed ones, so it reads 24 B per vertex
+/// (k = 4: `u16` indices, `f32` weights) instead of the 36 B of [`Lbs::deform_mask_into`] plus
+/// the 12 B written and read back, and a frame's offsets are computed where they are encoded. Built once from an
 /// [`Lbs`] ([`Lbs::offsets`]); [`MaskOffsets::for_each_block`] runs per frame with no
 /// allocation, no lock, no system call.
 ///
