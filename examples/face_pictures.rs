@@ -37,9 +37,11 @@ use facebridge::render::{
     png, Camera, Image, Projection, RenderOptions, Renderer, Rgb, Shading, View as CameraView,
 };
 
-/// Everything that can follow the mask: the jaw, the lid pieces and a 12 mm skirt.
+/// Everything that could follow the mask in session 6: the jaw, the lid pieces and a 12 mm skirt
+/// (the mouth socket then follows the skirt, not [`Followers::socket`]).
 const ALL: Followers = Followers {
     jaw: true,
+    socket: false,
     lid_followers: true,
     skirt: 0.012,
 };
@@ -234,16 +236,19 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
 
 /// `parts`: what follows the mask on ICT, truth beside result. `parts-ict-mouth.png`: rows
 /// jawOpen, jawOpen + smile, half jaw + wink; columns truth, the mask alone (session 5's
-/// default), the default (the jaw follows), everything (jaw, lid pieces, 12 mm skirt).
-/// `parts-ict-blink.png`: the left eye at the blink and at the wink of half jaw + wink: truth,
-/// the default, with the lid followers.
+/// default), session 6's default (the jaw follows, the mouth socket still), everything of
+/// session 6 (jaw, lid pieces, 12 mm skirt). `parts-ict-blink.png`: the left eye at the blink
+/// and at the wink of half jaw + wink: truth, session 6's default, with the lid followers.
+/// `socket-ict-mouth.png`: rows jawOpen, jawOpen + smile, half jaw + wink, smirk + brow; columns
+/// truth, the mouth socket still (session 6), the default (the socket follows the rims and the
+/// jaw, session 7).
 fn parts(out: &Path) -> Result<(), String> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let ict = Rig::load(&root.join("configs/rigs/ict.toml")).map_err(|e| e.to_string())?;
     let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
         .map_err(|e| e.to_string())?
         .to_metres();
-    let picked = [0usize, 1, 5, 3];
+    let picked = [0usize, 1, 5, 3, 4];
     let mut weights = Vec::new();
     for &i in &picked {
         let mut w = vec![0.0; shapes.len()];
@@ -257,15 +262,21 @@ fn parts(out: &Path) -> Result<(), String> {
             .map(|d| d.frames)
             .map_err(|e| e.to_string())
     };
-    let lids = Followers {
-        lid_followers: true,
+    // Session 6's default: the jaw, the mouth socket still.
+    let jaw_only = Followers {
+        socket: false,
         ..Followers::DEFAULT
     };
-    let (mask, default, all, lidded) = (
+    let lids = Followers {
+        lid_followers: true,
+        ..jaw_only
+    };
+    let (mask, default, all, lidded, socket) = (
         drive(Followers::NONE)?,
-        drive(Followers::DEFAULT)?,
+        drive(jaw_only)?,
         drive(ALL)?,
         drive(lids)?,
+        drive(Followers::DEFAULT)?,
     );
     let truth = truth(&ict, &shapes, &weights)?;
     let tri = &ict.mesh.triangles;
@@ -280,6 +291,17 @@ fn parts(out: &Path) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("parts-ict-mouth.png"), &column(&rows))?;
+    let rows = [0usize, 1, 2, 4]
+        .iter()
+        .map(|&i| {
+            [&truth[i], &default[i], &socket[i]]
+                .iter()
+                .map(|m| render(tri, m, mouth, 260))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    write_png(&out.join("socket-ict-mouth.png"), &column(&rows))?;
     let eye = eye_view(&ict);
     let rows = [3usize, 2]
         .iter()

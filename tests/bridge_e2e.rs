@@ -104,7 +104,11 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
         for (name, p) in names.iter().zip(&f.points) {
             assert_eq!(json_vec3(&line["points"][name]), *p, "frame {n} {name}");
         }
-        assert_eq!(f.vertices.len(), 9409 + 3894, "the mask and the jaw");
+        assert_eq!(
+            f.vertices.len(),
+            9409 + 3894 + 2046,
+            "the mask, the jaw and the mouth socket"
+        );
         assert!(f.vertices.iter().all(|v| v.is_finite()));
         compared += 1;
     }
@@ -123,8 +127,9 @@ fn obj_sink_vertices_equal_the_osc_mesh() {
     );
     let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
     let mask = bridge.mask.clone();
-    // The face mask and ICT's lower teeth, gums and tongue, which turn with the jaw by default.
-    assert_eq!(mask.len(), 9409 + 3894);
+    // The face mask, ICT's lower teeth, gums and tongue, which turn with the jaw by default, and
+    // its mouth socket, which follows the lips and the jaw.
+    assert_eq!(mask.len(), 9409 + 3894 + 2046);
     assert!(mask.contains(&20300));
     let stats = run_for(bridge, Duration::from_millis(1500));
     sim.stop().unwrap();

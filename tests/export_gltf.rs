@@ -165,7 +165,6 @@ fn skinning_the_export_with_a_frames_points_gives_the_bridges_obj() {
         assert_eq!(*ibm, Mat4::from_translation(-*r));
     }
     let ict = facebridge::rig::Rig::load(&facebridge::bridge::config::shipped_rig("ict")).unwrap();
-    let jaw = ict.jaw.unwrap().vertices;
     let frames = read_jsonl(&jsonl);
     let mut worst_frame_motion = 0f32;
     let mut checked = 0;
@@ -181,9 +180,10 @@ fn skinning_the_export_with_a_frames_points_gives_the_bridges_obj() {
         assert_eq!(got.len(), want.len());
         let mut worst = 0f32;
         for (v, (g, w)) in got.iter().zip(&want).enumerate() {
-            // The export leaves ICT's jaw parts (lower teeth, gums, tongue) at rest: a skin's
-            // joints follow the points and cannot turn them, which the bridge does by default.
-            if jaw.binary_search(&(v as u32)).is_err() {
+            // The export skins the mask only: ICT's jaw parts (lower teeth, gums, tongue) and
+            // mouth socket stay at rest, which the bridge moves by default (a skin's joints
+            // follow the points and cannot turn them).
+            if ict.in_mask[v] {
                 worst = worst.max((*g - *w).length());
             }
         }

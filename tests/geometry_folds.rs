@@ -9,8 +9,11 @@
 //! strain ICT's *truth* puts on any zero-weight-border edge of ICT's own deformer in the same
 //! expression, plus 10 % (the same expression on a similar face should not tear more).
 //!
-//! The mask border (lip and lid rims against ICT's mouth and eye sockets, which no mask vertex
-//! drags along) is measured and printed but not bounded yet: see docs/quality.md.
+//! ICT's mouth socket follows the lip rims and the jaw by default (`deform::parts::socket`): no
+//! triangle folds anywhere, the rim's own included, and the rim's edges stay within the truth's
+//! strain + 0.26 (tests/geometry_jaw.rs, `the_mouth_socket_follows_the_rims_and_the_jaw`). The
+//! lid rims against the eye sockets and the face's outer outline are measured and printed but
+//! not bounded yet: see docs/quality.md.
 
 use std::path::Path;
 
@@ -142,7 +145,9 @@ fn default_deformation_folds_nothing_the_truth_does_not_on_ict() {
     let jaw = ex.iter().position(|e| e.name == "jawOpen").unwrap();
     assert!(inside(&before[jaw]) > 100, "{:?}", before[jaw]);
     for (e, g) in ex.iter().zip(&new) {
-        assert_eq!(inside(g), 0, "{}: {g:?}", e.name);
+        // No fold at all: with the mouth socket following, none at the mask border either
+        // (72 at jaw-open and 110 at jaw + smile with the socket still).
+        assert_eq!(g.flips, 0, "{}: {g:?}", e.name);
         // The zero-weight border (where the falloff ends) stretches no edge beyond what the
         // truth does to the same edge, with 2 % for the f32 blend.
         assert!(

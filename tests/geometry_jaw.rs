@@ -85,7 +85,11 @@ fn icts_lower_teeth_gums_and_tongue_turn_with_the_jaw() {
 
     let mut solver = BridgeSolver::new(&ict, &ict, SolverOptions::default()).unwrap();
     assert!(solver.jaw().is_some());
-    assert_eq!(solver.mask().len(), ict.mask.len() + jaw.vertices.len());
+    // The mask, the jaw's parts and the mouth socket's 2046 vertices (11248-13293).
+    assert_eq!(
+        solver.mask().len(),
+        ict.mask.len() + jaw.vertices.len() + 2046
+    );
     let parts = &jaw.vertices;
     let lower_teeth: Vec<u32> = (19247..=21450).collect();
     let mut still = SolverOptions::default();
@@ -136,68 +140,110 @@ fn avatars_without_jaw_parts_deform_their_mask_only() {
     assert_eq!(SolverOptions::default().followers, Followers::DEFAULT);
 }
 
-/// ICT's `[jaw] socket` (0 in the shipped rig): the mouth socket behind the lower lip turns with
-/// the jaw in part (`deform::parts::socket_shares`). At 6 cm its error at jaw-open falls from
-/// 11.08 to 4.44 mm and the lip rims tear less from it (largest strain 27.3 → 9.7, the truth
-/// 1.18), and the open mouth reads as the truth's (docs/img/parts-ict-mouth-socket.png); but
-/// where the shares of the upper and lower rims meet at the mouth corners it folds triangles
-/// (342 over the score's frames, 106 at smile_open), so it is not shipped on. These bounds stop
-/// a regression of the trial.
+/// ICT's mouth socket (`[jaw] socket = 4` cm, `deform::parts::socket`; on by default) follows the
+/// lip rims and, deeper, its lower half turns with the jaw: over the score's frames and a jaw +
+/// smile mix it folds no triangle (the old share of the jaw's turn, `[jaw] socket` 6 cm in
+/// session 6, folded 342 at the mouth corners), its error at jaw-open falls from 11.08 mm (still)
+/// to 6.79, and the lip rims no longer tear from it (largest strain of a rim edge at jaw-open
+/// 27.3 still, 1.27 following; the truth 1.18). `[solver] socket = false` leaves it still.
 #[test]
-fn a_socket_that_turns_with_the_jaw_in_part() {
+fn the_mouth_socket_follows_the_rims_and_the_jaw() {
     use facebridge::deform::metrics::{self, FrameCheck};
     use facebridge::deform::ClusterOptions;
-    let mut ict = rig("ict");
-    assert_eq!(ict.jaw.as_ref().unwrap().socket, 0.0);
-    ict.jaw.as_mut().unwrap().socket = 0.06;
+    let ict = rig("ict");
+    assert!((ict.jaw.as_ref().unwrap().socket - 0.04).abs() < 1e-6);
     let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
         .unwrap()
         .to_metres();
-    let ex = facebridge::score::standard_expressions(&shapes);
+    let mut ex = facebridge::score::standard_expressions(&shapes);
+    let mut mix = vec![0.0; shapes.len()];
+    for s in ["jawOpen", "mouthSmile_L", "mouthSmile_R"] {
+        mix[shapes.index_of(s).unwrap()] = 1.0;
+    }
+    ex.push(facebridge::score::Expression {
+        name: "jaw_smile".into(),
+        weights: mix,
+    });
     let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
-    let d = metrics::drive_extended(
-        &ict,
-        &shapes,
-        &w,
-        &ict,
-        ClusterOptions::default(),
-        Followers::DEFAULT,
-    )
-    .unwrap();
-    let socket: Vec<u32> = d
-        .weights
-        .mask()
-        .iter()
-        .copied()
-        .filter(|v| (11248..=13293).contains(v))
+    let drive = |followers| {
+        metrics::drive_extended(
+            &ict,
+            &shapes,
+            &w,
+            &ict,
+            ClusterOptions::default(),
+            followers,
+        )
+        .unwrap()
+    };
+    let on = drive(Followers::DEFAULT);
+    let off = drive(Followers {
+        socket: false,
+        ..Followers::DEFAULT
+    });
+    let socket = 11248..=13293u32;
+    let added = on.weights.mask().len() - off.weights.mask().len();
+    assert_eq!(added, 2046, "every socket vertex moves");
+    assert!(
+        on.weights
+            .mask()
+            .iter()
+            .filter(|v| socket.contains(v))
+            .count()
+            == 2046
+    );
+    // The rig mask's mouth rim: its edges into the socket.
+    let plain = metrics::drive(&ict, &shapes, &w[..1], &ict, ClusterOptions::default()).unwrap();
+    let rim: Vec<[u32; 2]> = metrics::BorderEdges::new(&ict.mesh, &plain.weights)
+        .mask
+        .into_iter()
+        .filter(|e| e.iter().any(|v| socket.contains(v)))
         .collect();
-    assert!(socket.len() > 1000, "{}", socket.len());
-    let check = FrameCheck::new(&ict.mesh, &d.weights);
-    let jaw = ex.iter().position(|e| e.name == "jawOpen").unwrap();
-    let mut folds = 0;
+    assert!(rim.len() > 100, "{}", rim.len());
+    let (check_on, check_off) = (
+        FrameCheck::new(&ict.mesh, &on.weights),
+        FrameCheck::new(&ict.mesh, &off.weights),
+    );
+    let rest = &ict.mesh.positions;
+    let mut folds_off = 0;
     for (i, e) in ex.iter().enumerate() {
-        let mut truth = vec![Vec3::ZERO; ict.mesh.positions.len()];
-        shapes
-            .blend_into(&e.weights, &ict.mesh.positions, &mut truth)
-            .unwrap();
-        let g = check.frame(&ict.mesh.positions, &d.frames[i], Some(&truth));
-        folds += g.flips - g.flips_at_mask_border;
-        if i == jaw {
-            let err = |m: &[Vec3]| {
-                (11248..=13293usize)
-                    .map(|v| f64::from(m[v].distance(truth[v])))
-                    .sum::<f64>()
-                    / 2046.0
-            };
-            let (turned, still) = (err(&d.frames[i]), err(&ict.mesh.positions));
-            eprintln!(
-                "socket at jawOpen: {:.2} mm, still {:.2} mm",
-                turned * 1e3,
-                still * 1e3
-            );
-            assert!(turned < 0.5 * still, "{turned} vs {still}");
+        let mut truth = vec![Vec3::ZERO; rest.len()];
+        shapes.blend_into(&e.weights, rest, &mut truth).unwrap();
+        let g = check_on.frame(rest, &on.frames[i], Some(&truth));
+        folds_off += check_off.frame(rest, &off.frames[i], Some(&truth)).flips;
+        let strain = |m: &[Vec3]| metrics::max_strain(&rim, rest, m);
+        let (t, s, still) = (
+            strain(&truth),
+            strain(&on.frames[i]),
+            strain(&off.frames[i]),
+        );
+        let err = |m: &[Vec3]| {
+            socket
+                .clone()
+                .map(|v| f64::from(m[v as usize].distance(truth[v as usize])))
+                .sum::<f64>()
+                / 2046.0
+                * 1e3
+        };
+        let (followed, left) = (err(&on.frames[i]), err(rest));
+        eprintln!(
+            "{:14} folds {} | rim strain {s:.3} (truth {t:.3}, still {still:.3}) | socket error {followed:.2} mm (still {left:.2})",
+            e.name, g.flips
+        );
+        // Not one folded triangle, the rim's own included (it folded against the still socket).
+        assert_eq!(g.flips, 0, "{}: {g:?}", e.name);
+        // The rim's edges within the truth's strain + 0.26 (measured: +0.25 at smirk + brow
+        // and the smiles, where the lip corners differ from the truth's; +0.09 at jaw-open).
+        assert!(s <= t + 0.26, "{}: rim strain {s} vs truth {t}", e.name);
+        if e.name == "jawOpen" {
+            assert!(s <= t + 0.1, "{s} vs {t}");
+            assert!(still > 20.0, "{still}");
+            assert!(followed < 0.65 * left, "{followed} vs {left}");
+        }
+        if e.name.contains("mouth") || e.name.contains("jaw") || e.name.contains("smile") {
+            assert!(followed <= left + 0.05, "{}: {followed} vs {left}", e.name);
         }
     }
-    eprintln!("{folds} folded triangles over the score's frames");
-    assert!(folds <= 350, "{folds}");
+    // Still, the socket folds the rim's triangles against the moving lips.
+    assert!(folds_off > 100, "{folds_off}");
 }

@@ -500,7 +500,7 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         rest: mask.iter().map(|&i| neutral[i as usize]).collect(),
         fp_neutral: fp_neutral.clone(),
         offsets: Some(Arc::new(lbs.offsets(&moving))),
-        jaw: Some(jaw),
+        jaw: Some(jaw.clone()),
     });
     // An expression: every feature point moved by up to 1 cm, the chin down and back by 3 cm
     // (the jaw opens); the jaw's cage completes the displacements.
@@ -594,8 +594,8 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         );
     }
     assert!(learned.mask.contains(&20300), "the lower teeth are sent");
-    // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones, and 17
-    // more for the jaw's 3894 vertices (6 bytes each).
+    // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones, 17 more for
+    // the jaw's 3894 vertices and 9 for the mouth socket's 2046 (6 bytes each).
     let first = datagrams
         .iter()
         .position(|d| {
@@ -605,7 +605,10 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         })
         .unwrap();
     let frame_datagrams = datagrams.len() - first;
-    assert!(frame_datagrams <= 39 + 17, "{frame_datagrams} datagrams");
+    assert!(
+        frame_datagrams <= 39 + 17 + 9,
+        "{frame_datagrams} datagrams"
+    );
 
     let ((), allocs) = alloc::on_this_thread(|| {
         for i in 0..10u32 {

@@ -413,7 +413,11 @@ fn python_osc_reassembles_mesh_mode_and_agrees_with_the_obj_files() {
             .expect("P/desc/mask did not cover the mask");
         let verts = g["vertices"].as_array().unwrap();
         assert_eq!(mask.len(), verts.len());
-        assert_eq!(verts.len(), 9409 + 3894, "ICT face mask and jaw");
+        assert_eq!(
+            verts.len(),
+            9409 + 3894 + 2046,
+            "ICT face mask, jaw and mouth socket"
+        );
         for (id, v) in mask.iter().zip(verts) {
             let id = id.as_u64().unwrap() as usize;
             assert_eq!(f32s(v), positions[id], "frame {f} vertex {id}");

@@ -102,6 +102,9 @@ pub struct RawSolver {
     pub stable_share: Option<f32>,
     /// The avatar's `[jaw]` parts turn with the jaw (default true).
     pub jaw: Option<bool>,
+    /// With the jaw, the mouth socket follows the lip rims and the jaw (default true; the rig's
+    /// `[jaw] socket` depth).
+    pub socket: Option<bool>,
     /// Loose pieces on the eyelids follow them (default false).
     pub lid_followers: Option<bool>,
     /// Millimetres over which the mouth and eye sockets follow the rims (0 = off, default).
@@ -777,6 +780,9 @@ impl RawConfig {
         if let Some(on) = s.jaw {
             followers.jaw = on;
         }
+        if let Some(on) = s.socket {
+            followers.socket = on;
+        }
         if let Some(on) = s.lid_followers {
             followers.lid_followers = on;
         }
@@ -979,16 +985,19 @@ mod tests {
         assert!(e.to_string().contains("solver.smoothing"), "{e}");
     }
 
-    /// `solver.jaw`, `solver.lid_followers` and `solver.skirt_mm` choose what follows the mask
-    /// (default: the jaw only); a bad depth names the key and the range.
+    /// `solver.jaw`, `solver.socket`, `solver.lid_followers` and `solver.skirt_mm` choose what
+    /// follows the mask (default: the jaw and the mouth socket); a bad depth names the key and
+    /// the range.
     #[test]
     fn followers_keys() {
         let c = RawConfig::default().validate().unwrap();
         assert_eq!(c.solver.followers, Followers::DEFAULT);
         assert!(c.solver.followers.jaw && !c.solver.followers.lid_followers);
+        assert!(c.solver.followers.socket);
         let c = load(
             "[solver]
 jaw = false
+socket = false
 lid_followers = true
 skirt_mm = 12
 ",
@@ -996,7 +1005,7 @@ skirt_mm = 12
         .unwrap();
         let f = c.solver.followers;
         assert!(
-            !f.jaw && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
+            !f.jaw && !f.socket && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
             "{f:?}"
         );
         let e = load(

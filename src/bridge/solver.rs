@@ -601,7 +601,7 @@ impl BridgeSolver {
 
     /// The jaw's hinge, when the avatar's jaw parts follow ([`Followers::jaw`]).
     pub fn jaw(&self) -> Option<JawHinge> {
-        self.jaw
+        self.jaw.clone()
     }
 
     /// Whether each solve deforms the avatar mask (LBS into `out.vertices`; on by default).

@@ -15,6 +15,8 @@
 //! [`super::MaskOffsets`], the fold checks — moves the parts with no other change, given the
 //! longer displacement array.
 
+use std::sync::Arc;
+
 use glam::{DVec2, DVec3, Quat, Vec3};
 
 use super::cluster::{with_extra_rows, with_lid_followers, with_skirt, ClusterWeights};
@@ -28,6 +30,9 @@ pub struct Followers {
     /// The rig's `[jaw]` parts (lower teeth, gums, tongue) turn with the jaw
     /// ([`with_jaw`]). On by default.
     pub jaw: bool,
+    /// With the jaw: the mouth socket follows the lip rims and, deeper, its lower half the jaw
+    /// ([`socket`], over the rig's `[jaw] socket` depth). On by default.
+    pub socket: bool,
     /// Loose pieces on the eyelids (ICT's lid shells and lashes) follow the lid margin
     /// ([`with_lid_followers`]). Off by default.
     pub lid_followers: bool,
@@ -37,15 +42,17 @@ pub struct Followers {
 }
 
 impl Followers {
-    /// The default: the jaw only.
+    /// The default: the jaw and the mouth socket.
     pub const DEFAULT: Followers = Followers {
         jaw: true,
+        socket: true,
         lid_followers: false,
         skirt: 0.0,
     };
     /// Nothing beside the mask (the deformation before session 6).
     pub const NONE: Followers = Followers {
         jaw: false,
+        socket: false,
         lid_followers: false,
         skirt: 0.0,
     };
@@ -88,10 +95,10 @@ pub fn follow(
                 .map_or(Vec3::NAN, |f| f.position)
         })
         .collect();
-    let partial = if parts.socket > 0.0 {
-        socket_shares(avatar, &weights, &parts.vertices, f64::from(parts.socket))
+    let socket = if followers.socket {
+        socket(avatar, &weights, &parts.vertices, f64::from(parts.socket))
     } else {
-        Vec::new()
+        Socket::default()
     };
     let input = JawInput {
         vertices: &parts.vertices,
@@ -99,7 +106,7 @@ pub fn follow(
         axis: parts.axis,
         drivers: &drivers,
         gain: parts.gain,
-        partial: &partial,
+        socket: &socket,
     };
     let (w, hinge) = with_jaw(&avatar.mesh, &weights, &rest, input)?;
     Ok((w, Some(hinge)))
@@ -128,9 +135,8 @@ pub struct JawInput<'a> {
     pub drivers: &'a [u32],
     /// The jaw turns `gain` times the drivers' turn.
     pub gain: f32,
-    /// Vertices that follow the jaw's turn in part, with their share in `(0, 1]` (the mouth
-    /// socket's lower half: [`socket_shares`]); the rest of their motion is none.
-    pub partial: &'a [(u32, f32)],
+    /// The mouth socket, moving with the lip rims and the jaw ([`socket`]; empty = still).
+    pub socket: &'a Socket,
 }
 
 /// Why a jaw could not be set up.
@@ -165,9 +171,10 @@ impl std::fmt::Display for JawError {
 
 impl std::error::Error for JawError {}
 
-/// The per-frame part of a jaw: the hinge, the drivers and the cage ([`with_jaw`] builds it).
-/// Small and `Copy`: the solver and every mesh16 sink hold one.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The per-frame part of a jaw: the hinge, the drivers and the cage ([`with_jaw`] builds it),
+/// and the mouth socket's virtual points when it follows. Cheap to clone (the socket's rows are
+/// shared): the solver and every mesh16 sink hold one.
+#[derive(Debug, Clone, PartialEq)]
 pub struct JawHinge {
     /// Index of the first cage point in the displacements (= the markers' feature points).
     first: usize,
@@ -179,12 +186,37 @@ pub struct JawHinge {
     gain: f32,
     /// The cage's corners from the pivot, in the hinge plane.
     cage: [Vec3; JAW_CAGE],
+    /// The mouth socket's virtual points, after the cage's.
+    socket: Option<Arc<SocketDrive>>,
+}
+
+/// The socket's virtual points ([`JawHinge::drive_into`]): the jaw's *pair* (two points from
+/// the pivot in the hinge plane whose turns give, by two non-negative weights, the turn of any
+/// socket vertex: the turn is linear in the position from the pivot and the socket lies in the
+/// wedge between them), then one point per rim anchor, the blend of that mask vertex's slots
+/// (less the jaw's turn at it, for the lower rim's).
+#[derive(Debug, Clone, PartialEq)]
+struct SocketDrive {
+    pair: [Vec3; 2],
+    /// Slots per anchor.
+    k: usize,
+    /// `k` `(displacement index, weight)` per anchor, the upper rim's then the lower rim's;
+    /// every index is before the anchors'.
+    slots: Vec<(u32, f32)>,
+    /// The lower rim's anchors at rest, from the pivot (their share of the turn is taken off).
+    lower: Vec<Vec3>,
+}
+
+impl SocketDrive {
+    fn len(&self) -> usize {
+        2 + self.slots.len() / self.k.max(1)
+    }
 }
 
 impl JawHinge {
     /// The displacements' length [`JawHinge::drive_into`] needs: the feature points and the cage.
     pub fn fp_count(&self) -> usize {
-        self.first + JAW_CAGE
+        self.first + JAW_CAGE + self.socket.as_ref().map_or(0, |s| s.len())
     }
 
     /// Index of the first cage point in the displacements (the feature points before it).
@@ -216,8 +248,8 @@ impl JawHinge {
     }
 
     /// Writes the cage points' displacements (entries `first .. first + 3` of `d`) for the turn
-    /// of the feature points' displacements before them, and returns the turn. Per frame: no
-    /// allocation.
+    /// of the feature points' displacements before them, then the socket's (the jaw's pair and
+    /// the rim anchors, when it follows), and returns the turn. Per frame: no allocation.
     pub fn drive_into(&self, d: &mut [Vec3]) -> Result<f32, LengthMismatch> {
         LengthMismatch::check("jaw displacements", self.fp_count(), d.len())?;
         let t = self.turn(d);
@@ -225,29 +257,99 @@ impl JawHinge {
         for (o, &p) in d[self.first..].iter_mut().zip(&self.cage) {
             *o = q * p - p;
         }
+        if let Some(s) = &self.socket {
+            let base = self.first + JAW_CAGE;
+            for (o, &p) in d[base..].iter_mut().zip(&s.pair) {
+                *o = q * p - p;
+            }
+            let rows = s.slots.chunks_exact(s.k.max(1));
+            let upper = rows.len() - s.lower.len();
+            for (j, row) in rows.enumerate() {
+                let mut sum = Vec3::ZERO;
+                for &(i, w) in row {
+                    sum += d.get(i as usize).copied().unwrap_or(Vec3::ZERO) * w;
+                }
+                if let Some(&p) = j.checked_sub(upper).and_then(|l| s.lower.get(l)) {
+                    sum -= q * p - p;
+                }
+                if let Some(o) = d.get_mut(base + 2 + j) {
+                    *o = sum;
+                }
+            }
+        }
         Ok(t)
     }
 }
 
-/// The mouth socket's share in the jaw's turn: every vertex outside `weights`' mask and the jaw
-/// `parts` reached over the mesh's edges (through such vertices only) within `depth` metres of
-/// a lower-lip rim vertex (a mask vertex tagged `lower_lip` with an edge to one of them) gets
-/// `d_up / (d_up + d_lo) · (1 − (d_lo/depth)²)²`: 1 at the lower rim, 0 at the upper rim
-/// (`d_up`, the same path length from the upper-lip rim; infinite when not reached) and towards
-/// `depth`, smooth between. So the socket behind the lower lip turns with the jaw and fades to
-/// still behind the upper lip, as ICT's truth does. Set-up only.
-pub fn socket_shares(
-    avatar: &Rig,
-    weights: &ClusterWeights,
-    parts: &[u32],
-    depth: f64,
-) -> Vec<(u32, f32)> {
+/// At most this many rim anchors ([`Socket::anchors`]): with the markers, the cage and the jaw's
+/// pair they must fit the LBS's one-byte feature-point indices (256).
+pub const MAX_SOCKET_ANCHORS: usize = 160;
+
+/// How far (metres, over the mesh's edges) the mouth socket is searched for from the lip rims.
+const SOCKET_REACH: f64 = 0.15;
+
+/// The steepness of the socket's split between the lips ([`socket`]): the lower share is 0 where
+/// `d_u / (d_u + d_l) ≤ ¼` and 1 where it is ≥ ¾. With the plain ratio (1) a socket vertex 1 mm
+/// from the lower rim took 8 % of the upper lip's motion, lagged its rim by 2 mm at jaw-open and
+/// folded 14 triangles of the lip's lining; 2 and 3 fold none (docs/quality.md).
+const SOCKET_SPLIT: f64 = 2.0;
+
+/// One mouth-socket vertex of a [`Socket`]: its motion is `upper.1` times the displacement of
+/// `Socket::upper[upper.0]` (a mask vertex of the upper lip's inner rim), plus `lower.1` times
+/// that of `Socket::lower[lower.0]` less the jaw's turn at it (the lower rim's motion relative to
+/// the jaw), plus `jaw` times the jaw's turn at the vertex.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SocketVertex {
+    pub vertex: u32,
+    pub upper: (u32, f32),
+    pub lower: (u32, f32),
+    pub jaw: f32,
+}
+
+/// The mouth socket's motion ([`socket`]): the rim anchors (mask vertices on the lips' inner
+/// rims, whose displacements become virtual feature points each frame) and the socket's rows.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Socket {
+    /// Mask vertices of the upper rim (the corners included), ascending.
+    pub upper: Vec<u32>,
+    /// Mask vertices of the lower rim (the corners included), ascending.
+    pub lower: Vec<u32>,
+    pub rows: Vec<SocketVertex>,
+}
+
+impl Socket {
+    fn anchors(&self) -> usize {
+        self.upper.len() + self.lower.len()
+    }
+}
+
+/// Where the mouth socket goes (docs/method.md §3, "The mouth socket"): every vertex outside
+/// `weights`' mask and the jaw `parts` reached over the mesh's edges (through such vertices) from
+/// the lips' inner rim is a socket vertex. The rim (the mask vertices with an edge to the socket)
+/// is cut at its two corners (the rim vertices leftmost and rightmost) into the upper and the
+/// lower chain (by their `upper_lip` / `lower_lip` tags, else by height). With `d_u`, `d_l` the
+/// path lengths over the socket to the nearest vertex of either chain, `σ = S(2 (r − ½) + ½)`
+/// for `r = d_u / (d_u + d_l)` and the smoothstep `S(x) = 3x² − 2x³` on `[0, 1]` (0 near the
+/// upper rim, 1 near the lower: [`SOCKET_SPLIT`]) and `f(d) = (1 − (d/depth)²)²` (0 past
+/// `depth`), a socket
+/// vertex `v` moves as
+///
+/// `(1 − σ) f(d_u) · U(u) + σ f(d_l) · (L(l) − J(l)) + σ · J(v)`
+///
+/// with `U(u)`, `L(l)` the displacements of its nearest upper and lower rim vertices and `J(p)`
+/// the jaw's turn at `p`: along the upper rim the socket moves with the upper lip, along the
+/// lower rim as if fixed to the lower lip and turned with the jaw (no seam), and deeper its
+/// lower half turns with the jaw and its upper half stays with the skull, as ICT's truth does. Vertices
+/// that would not move are left out. Empty when there is no tagged lip rim or `depth` is not
+/// positive. Set-up only.
+pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64) -> Socket {
+    use crate::rig::Tags;
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
     let mesh = &avatar.mesh;
     let nv = mesh.positions.len();
     if avatar.vertex_tags.len() != nv || depth.is_nan() || depth <= 0.0 {
-        return Vec::new();
+        return Socket::default();
     }
     let mut taken = vec![false; nv];
     for &v in weights.mask().iter().chain(parts) {
@@ -255,6 +357,7 @@ pub fn socket_shares(
             *t = true;
         }
     }
+    let in_mask = |v: u32| weights.of_vertex(v).is_some();
     let mut adj: Vec<Vec<u32>> = vec![Vec::new(); nv];
     for t in &mesh.triangles {
         if t.iter().any(|&v| v as usize >= nv) {
@@ -268,18 +371,23 @@ pub fn socket_shares(
             }
         }
     }
+    for a in &mut adj {
+        a.sort_unstable();
+        a.dedup();
+    }
     let pos = |v: u32| mesh.positions[v as usize].as_dvec3();
-    let reach = |tag: crate::rig::Tags| {
+    // Multi-source search over the free (outside) vertices from `sources` (mask vertices): the
+    // path length and the source each free vertex is nearest to.
+    let reach = |sources: &[u32], limit: f64| {
         let mut dist = vec![f64::INFINITY; nv];
+        let mut from = vec![u32::MAX; nv];
         let mut heap = BinaryHeap::new();
-        for &s in weights.mask() {
-            if !avatar.vertex_tags[s as usize].contains(tag) {
-                continue;
-            }
+        for &s in sources {
             for &w in &adj[s as usize] {
                 let d = pos(s).distance(pos(w));
-                if !taken[w as usize] && d < dist[w as usize] && d < depth {
+                if !taken[w as usize] && d < dist[w as usize] && d < limit {
                     dist[w as usize] = d;
+                    from[w as usize] = s;
                     heap.push(Reverse((d.to_bits(), w)));
                 }
             }
@@ -291,26 +399,151 @@ pub fn socket_shares(
             }
             for &w in &adj[v as usize] {
                 let nd = d + pos(v).distance(pos(w));
-                if !taken[w as usize] && nd < dist[w as usize] && nd < depth {
+                if !taken[w as usize] && nd < dist[w as usize] && nd < limit {
                     dist[w as usize] = nd;
+                    from[w as usize] = from[v as usize];
                     heap.push(Reverse((nd.to_bits(), w)));
                 }
             }
         }
-        dist
+        (dist, from)
     };
-    let lo = reach(crate::rig::Tags::LOWER_LIP);
-    let up = reach(crate::rig::Tags::UPPER_LIP);
-    (0..nv as u32)
-        .filter(|&v| lo[v as usize].is_finite())
+    let lip = Tags::UPPER_LIP.union(Tags::LOWER_LIP);
+    let tagged = |v: u32, t: Tags| avatar.vertex_tags[v as usize].0 & t.0 != 0;
+    let seeds: Vec<u32> = weights
+        .mask()
+        .iter()
+        .copied()
+        .filter(|&v| tagged(v, lip))
+        .collect();
+    let (found, _) = reach(&seeds, SOCKET_REACH);
+    let free = |v: u32| found[v as usize].is_finite();
+    // The rim: mask vertices with an edge to the socket.
+    let rim: Vec<u32> = weights
+        .mask()
+        .iter()
+        .copied()
+        .filter(|&v| adj[v as usize].iter().any(|&w| free(w)))
+        .collect();
+    if rim.len() < 3 || rim.len() + 2 > MAX_SOCKET_ANCHORS {
+        return Socket::default();
+    }
+    let by_x = |a: &&u32, b: &&u32| pos(**a).x.total_cmp(&pos(**b).x);
+    let (Some(&left), Some(&right)) = (rim.iter().min_by(by_x), rim.iter().max_by(by_x)) else {
+        return Socket::default();
+    };
+    // The chains: the rim's pieces (over rim-to-rim edges) once the corners are taken out.
+    let mut piece = vec![u32::MAX; nv];
+    let mut pieces: Vec<Vec<u32>> = Vec::new();
+    for &r in &rim {
+        if r == left || r == right || piece[r as usize] != u32::MAX {
+            continue;
+        }
+        let id = pieces.len() as u32;
+        let mut stack = vec![r];
+        let mut members = Vec::new();
+        piece[r as usize] = id;
+        while let Some(v) = stack.pop() {
+            members.push(v);
+            for &w in &adj[v as usize] {
+                if w != left
+                    && w != right
+                    && piece[w as usize] == u32::MAX
+                    && rim.binary_search(&w).is_ok()
+                {
+                    piece[w as usize] = id;
+                    stack.push(w);
+                }
+            }
+        }
+        pieces.push(members);
+    }
+    let corner_y = 0.5 * (pos(left).y + pos(right).y);
+    let is_upper = |members: &[u32]| {
+        let up = members
+            .iter()
+            .filter(|&&v| tagged(v, Tags::UPPER_LIP))
+            .count();
+        let lo = members
+            .iter()
+            .filter(|&&v| tagged(v, Tags::LOWER_LIP))
+            .count();
+        if up != lo {
+            up > lo
+        } else {
+            members.iter().map(|&v| pos(v).y - corner_y).sum::<f64>() > 0.0
+        }
+    };
+    let (mut upper, mut lower) = (vec![left, right], vec![left, right]);
+    if pieces.len() >= 2 {
+        for members in &pieces {
+            if is_upper(members) {
+                upper.extend_from_slice(members);
+            } else {
+                lower.extend_from_slice(members);
+            }
+        }
+    } else {
+        // One piece (the rim is not a clean loop): vertex by vertex.
+        for members in &pieces {
+            for &v in members {
+                if is_upper(&[v]) {
+                    upper.push(v);
+                } else {
+                    lower.push(v);
+                }
+            }
+        }
+    }
+    if upper.len() < 3 || lower.len() < 3 {
+        return Socket::default();
+    }
+    upper.sort_unstable();
+    lower.sort_unstable();
+    let (du, fu) = reach(&upper, SOCKET_REACH);
+    let (dl, fl) = reach(&lower, SOCKET_REACH);
+    let anchor = |chain: &[u32], v: u32| chain.binary_search(&v).map_or(0, |i| i as u32);
+    let falloff = |d: f64| {
+        let u = d / depth;
+        if u < 1.0 {
+            (1.0 - u * u) * (1.0 - u * u)
+        } else {
+            0.0
+        }
+    };
+    let split = |r: f64| {
+        let x = ((r - 0.5) * SOCKET_SPLIT + 0.5).clamp(0.0, 1.0);
+        x * x * (3.0 - 2.0 * x)
+    };
+    let rows = (0..nv as u32)
+        .filter(|&v| free(v) && !in_mask(v))
         .filter_map(|v| {
-            let (l, u) = (lo[v as usize], up[v as usize]);
-            let split = if u.is_finite() { u / (u + l) } else { 1.0 };
-            let t = 1.0 - (l / depth) * (l / depth);
-            let f = (split * t * t) as f32;
-            (f > 1e-4).then_some((v, f))
+            let (u, l) = (du[v as usize], dl[v as usize]);
+            let sigma = match (u.is_finite(), l.is_finite()) {
+                (true, true) if u + l > 0.0 => split(u / (u + l)),
+                (true, false) => 0.0,
+                (false, true) => 1.0,
+                _ => return None,
+            };
+            let wu = if u.is_finite() {
+                ((1.0 - sigma) * falloff(u)) as f32
+            } else {
+                0.0
+            };
+            let (wl, wj) = if l.is_finite() {
+                ((sigma * falloff(l)) as f32, sigma as f32)
+            } else {
+                (0.0, 0.0)
+            };
+            (wu + wl + wj > 1e-4).then(|| SocketVertex {
+                vertex: v,
+                upper: (anchor(&upper, fu[v as usize]), wu),
+                lower: (anchor(&lower, fl[v as usize]), wl),
+                jaw: wj,
+            })
         })
-        .collect()
+        .collect();
+    Socket { upper, lower, rows }
 }
 
 /// Extends `weights` with a jaw: the parts' vertices (those not already in the mask) get the
@@ -370,25 +603,6 @@ pub fn with_jaw(
         .collect();
     vertices.sort_unstable();
     vertices.dedup();
-    let mut share = vec![1f32; vertices.len()];
-    let mut partial: Vec<(u32, f32)> = jaw
-        .partial
-        .iter()
-        .copied()
-        .filter(|&(v, f)| {
-            (v as usize) < mesh.positions.len()
-                && weights.of_vertex(v).is_none()
-                && vertices.binary_search(&v).is_err()
-                && f > 0.0
-        })
-        .collect();
-    partial.sort_unstable_by_key(|p| p.0);
-    partial.dedup_by_key(|p| p.0);
-    for (v, f) in partial {
-        let at = vertices.partition_point(|&u| u < v);
-        vertices.insert(at, v);
-        share.insert(at, f.min(1.0));
-    }
     // The cage: a triangle around the parts' projections with 1 cm to spare: base below the box
     // reaching half its width past either side, apex twice its height above the base.
     let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
@@ -410,10 +624,9 @@ pub fn with_jaw(
     let [a, b, c] = corners;
     let area = (b - a).perp_dot(c - a);
     let first = n as u32;
-    let rows: Vec<(u32, Vec<(u32, f32)>)> = vertices
+    let mut rows: Vec<Row> = vertices
         .iter()
-        .zip(&share)
-        .map(|(&v, &f)| {
+        .map(|&v| {
             let p = plane(mesh.positions[v as usize].as_dvec3());
             let la = (b - p).perp_dot(c - p) / area;
             let lb = (c - p).perp_dot(a - p) / area;
@@ -421,11 +634,19 @@ pub fn with_jaw(
             let slots = [la, lb, lc]
                 .iter()
                 .enumerate()
-                .map(|(j, &l)| (first + j as u32, f * l.clamp(0.0, 1.0) as f32))
+                .map(|(j, &l)| (first + j as u32, l.clamp(0.0, 1.0) as f32))
                 .collect();
             (v, slots)
         })
         .collect();
+    let socket = socket_drive(mesh, weights, &vertices, (pivot, e1, e2), jaw.socket).map(
+        |(drive, socket_rows)| {
+            rows.extend(socket_rows);
+            rows.sort_unstable_by_key(|r| r.0);
+            Arc::new(drive)
+        },
+    );
+    let extra = socket.as_ref().map_or(0, |s| s.len());
     let hinge = JawHinge {
         first: n,
         count,
@@ -434,8 +655,116 @@ pub fn with_jaw(
         axis: axis.as_vec3(),
         gain: jaw.gain,
         cage: corners.map(|q| (e1 * q.x + e2 * q.y).as_vec3()),
+        socket,
     };
-    Ok((with_extra_rows(weights, JAW_CAGE, &rows), hinge))
+    Ok((with_extra_rows(weights, JAW_CAGE + extra, &rows), hinge))
+}
+
+/// A mesh vertex's weight row: `(feature point, weight)` slots.
+type Row = (u32, Vec<(u32, f32)>);
+
+/// The socket's virtual points and rows for [`with_jaw`]: `None` when it has no rows, its
+/// vertices are already weighted or jaw parts (`parts`), or they do not lie in a wedge narrower
+/// than 160° seen along the hinge (then no pair of points gives their turn by non-negative
+/// weights). Its virtual points are numbered after the weights' feature points and the cage.
+fn socket_drive(
+    mesh: &Mesh,
+    weights: &ClusterWeights,
+    parts: &[u32],
+    (pivot, e1, e2): (DVec3, DVec3, DVec3),
+    socket: &Socket,
+) -> Option<(SocketDrive, Vec<Row>)> {
+    let nv = mesh.positions.len();
+    let k = weights.k();
+    let ok = |v: u32| {
+        (v as usize) < nv && weights.of_vertex(v).is_none() && parts.binary_search(&v).is_err()
+    };
+    if socket.rows.is_empty()
+        || !socket.rows.iter().all(|r| ok(r.vertex))
+        || socket.rows.windows(2).any(|w| w[0].vertex >= w[1].vertex)
+        || socket.anchors() > MAX_SOCKET_ANCHORS
+        || socket.rows.iter().any(|r| {
+            r.upper.0 as usize >= socket.upper.len() || r.lower.0 as usize >= socket.lower.len()
+        })
+    {
+        return None;
+    }
+    let plane = |p: DVec3| DVec2::new((p - pivot).dot(e1), (p - pivot).dot(e2));
+    let mut slots = Vec::with_capacity(socket.anchors() * k);
+    for &a in socket.upper.iter().chain(&socket.lower) {
+        let (idx, w) = weights.of_vertex(a)?;
+        slots.extend(idx.iter().copied().zip(w.iter().copied()));
+    }
+    let lower = socket
+        .lower
+        .iter()
+        .map(|&a| {
+            let p = plane(mesh.positions[a as usize].as_dvec3());
+            (e1 * p.x + e2 * p.y).as_vec3()
+        })
+        .collect();
+    // The wedge (seen along the hinge) around the socket's vertices, 5° to spare each side.
+    let at: Vec<DVec2> = socket
+        .rows
+        .iter()
+        .map(|r| plane(mesh.positions[r.vertex as usize].as_dvec3()))
+        .collect();
+    let mean = at.iter().map(|p| p.normalize_or_zero()).sum::<DVec2>();
+    if mean.length() < 1e-9 {
+        return None;
+    }
+    let angle = |p: DVec2| mean.angle_to(p);
+    let (lo, hi) = at
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &p| {
+            let t = angle(p);
+            (lo.min(t), hi.max(t))
+        });
+    let margin = 5f64.to_radians();
+    let (lo, hi) = (lo - margin, hi + margin);
+    if hi - lo >= 160f64.to_radians() || hi.is_nan() || lo.is_nan() {
+        return None;
+    }
+    let m = mean.normalize();
+    let (a, b) = (
+        DVec2::from_angle(hi).rotate(m),
+        DVec2::from_angle(lo).rotate(m),
+    );
+    // p = α a + β b, α, β ≥ 0 in the wedge.
+    let det = a.perp_dot(b);
+    let coeffs: Vec<(f64, f64)> = at
+        .iter()
+        .map(|&p| (p.perp_dot(b) / det, a.perp_dot(p) / det))
+        .collect();
+    let scale = coeffs.iter().fold(1e-3f64, |s, &(x, y)| s.max(x).max(y)) * 1.001;
+    let first = weights.fp_count() as u32 + JAW_CAGE as u32;
+    let (pa, pb) = (a * scale, b * scale);
+    let pair = [pa, pb].map(|q| (e1 * q.x + e2 * q.y).as_vec3());
+    let rows = socket
+        .rows
+        .iter()
+        .zip(&coeffs)
+        .map(|(r, &(x, y))| {
+            let jaw = f64::from(r.jaw);
+            let lower = first + 2 + socket.upper.len() as u32;
+            let slots = vec![
+                (first + 2 + r.upper.0, r.upper.1),
+                (lower + r.lower.0, r.lower.1),
+                (first, (jaw * (x / scale).max(0.0)) as f32),
+                (first + 1, (jaw * (y / scale).max(0.0)) as f32),
+            ];
+            (r.vertex, slots)
+        })
+        .collect();
+    Some((
+        SocketDrive {
+            pair,
+            k,
+            slots,
+            lower,
+        },
+        rows,
+    ))
 }
 
 #[cfg(test)]
@@ -474,7 +803,7 @@ mod tests {
                 axis: Vec3::X,
                 drivers: &[0],
                 gain: 1.0,
-                partial: &[],
+                socket: &Socket::default(),
             },
         )
         .unwrap();
@@ -504,5 +833,103 @@ mod tests {
         assert_eq!(hinge.drive_into(&mut d).unwrap(), 0.0);
         assert!(d[2..].iter().all(|x| *x == Vec3::ZERO));
         assert!(hinge.drive_into(&mut d[..3]).is_err());
+    }
+
+    /// The socket's rows through the LBS: each socket vertex moves by its share of the upper
+    /// anchor's displacement, of the lower anchor's less the jaw's turn at it, and of the jaw's
+    /// turn at the vertex itself (the jaw's pair), all to the weights' quantisation.
+    #[test]
+    fn the_socket_moves_with_its_anchors_and_the_jaw() {
+        let mut positions = vec![Vec3::new(0.0, 0.01, 0.1), Vec3::new(0.0, -0.05, 0.1)];
+        for i in 0..8 {
+            let f = i as f32;
+            positions.push(Vec3::new(0.01 * f, -0.02 - 0.005 * f, 0.06 + 0.004 * f));
+        }
+        positions.push(Vec3::new(0.0, -0.04, 0.05));
+        let mesh = Mesh {
+            positions,
+            triangles: vec![],
+        };
+        let weights = ClusterWeights::from_parts(
+            11,
+            2,
+            4,
+            vec![0, 1],
+            vec![0, 0, 0, 0, 1, 1, 1, 1],
+            vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+        )
+        .unwrap();
+        let rows: Vec<SocketVertex> = (2..10)
+            .map(|v| SocketVertex {
+                vertex: v,
+                upper: (0, 0.1 * (v - 2) as f32),
+                lower: (0, 0.6),
+                jaw: 0.9 - 0.1 * (v - 2) as f32,
+            })
+            .collect();
+        let socket = Socket {
+            upper: vec![0],
+            lower: vec![1],
+            rows: rows.clone(),
+        };
+        let pivot = Vec3::new(0.0, 0.0, 0.01);
+        let (w, hinge) = with_jaw(
+            &mesh,
+            &weights,
+            &mesh.positions[..2],
+            JawInput {
+                vertices: &[10],
+                pivot,
+                axis: Vec3::X,
+                drivers: &[1],
+                gain: 1.0,
+                socket: &socket,
+            },
+        )
+        .unwrap();
+        // The markers, the cage, the jaw's pair, one upper and one lower anchor.
+        assert_eq!(hinge.fp_count(), 2 + JAW_CAGE + 2 + 2);
+        assert_eq!(w.mask(), (0..11).collect::<Vec<u32>>().as_slice());
+        assert_eq!(w.k(), 4);
+        let lbs = Lbs::new(&mesh.positions, &w).unwrap();
+        // The lower anchor drives the jaw: down and back, and a little more than the turn.
+        let q = Quat::from_axis_angle(Vec3::X, 15f32.to_radians());
+        let p1 = mesh.positions[1];
+        let mut d = vec![Vec3::ZERO; hinge.fp_count()];
+        d[0] = Vec3::new(0.001, 0.002, -0.003);
+        d[1] = q * (p1 - pivot) + pivot - p1 + Vec3::new(0.0, -0.004, 0.001);
+        let got = hinge.drive_into(&mut d).unwrap();
+        assert!(got > 0.2 && got < 0.4, "{got}");
+        let q = Quat::from_axis_angle(Vec3::X, got);
+        let turn = |p: Vec3| q * (p - pivot) + pivot - p;
+        let mut out = vec![Vec3::ZERO; 11];
+        lbs.deform_into(&d, &mut out).unwrap();
+        for r in &rows {
+            let p = mesh.positions[r.vertex as usize];
+            let want = p
+                + d[0] * r.upper.1
+                + (d[1] - turn(mesh.positions[1])) * r.lower.1
+                + turn(p) * r.jaw;
+            let o = out[r.vertex as usize];
+            assert!(o.distance(want) < 1e-5, "{}: {o:?} {want:?}", r.vertex);
+        }
+        assert!(out[10].distance(mesh.positions[10] + turn(mesh.positions[10])) < 5e-6);
+        // A socket vertex that is a jaw part is refused: the socket is left out.
+        let (w2, h2) = with_jaw(
+            &mesh,
+            &weights,
+            &mesh.positions[..2],
+            JawInput {
+                vertices: &[2, 10],
+                pivot,
+                axis: Vec3::X,
+                drivers: &[1],
+                gain: 1.0,
+                socket: &socket,
+            },
+        )
+        .unwrap();
+        assert_eq!(h2.fp_count(), 2 + JAW_CAGE);
+        assert_eq!(w2.mask(), &[0, 1, 2, 10]);
     }
 }

@@ -520,8 +520,8 @@ impl OscSink {
                 });
             }
             let fp = layout.feature_points.len();
-            let blended = layout.jaw.map_or(fp, |j| j.fp_count());
-            let jaw_fits = layout.jaw.is_none_or(|j| j.first() == fp);
+            let blended = layout.jaw.as_ref().map_or(fp, |j| j.fp_count());
+            let jaw_fits = layout.jaw.as_ref().is_none_or(|j| j.first() == fp);
             match &layout.offsets {
                 Some(o) if o.fp_count() == blended && jaw_fits && layout.fp_neutral.len() == fp => {
                     // Only the vertices that move; their rest positions and avatar ids.

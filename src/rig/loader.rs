@@ -138,8 +138,9 @@ pub struct JawParts {
     pub drivers: Vec<usize>,
     /// The jaw turns `gain` times the drivers' turn (skin turns less than the bone under it).
     pub gain: f32,
-    /// How deep (metres) the mouth socket behind the lower lip turns with the jaw in part
-    /// (`socket`, in file units; 0 = not at all): [`crate::deform::parts::socket_shares`].
+    /// How deep (metres, over the socket) the mouth socket follows the lip rims before its lower
+    /// half turns with the jaw and its upper half stays (`socket`, in file units; 0 = the socket
+    /// stays still): [`crate::deform::parts::socket`].
     pub socket: f32,
 }
 
