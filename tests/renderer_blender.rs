@@ -4,7 +4,8 @@
 //! glTF importer); the mesh Blender evaluates (after the armature) must be the bridge's OBJ of the
 //! same frame. Mesh mode goes through a relay that drops `P/mesh` datagrams, so incomplete frames
 //! must be dropped and counted; both modes bake the take into a .blend that a second Blender run
-//! opens and evaluates at its last frame.
+//! opens and evaluates at its last frame. The avatar is MediaPipe, and ICT once in mesh mode
+//! (its jaw's parts and mouth socket, which only ICT has, move in Blender as in the OBJ).
 //!
 //! Needs `blender` (Debian `blender`, with `python3-numpy`) on PATH or in `$FACEBRIDGE_BLENDER`;
 //! without it the tests say SKIPPED, unless `FACEBRIDGE_REQUIRE_BLENDER` is set (`.ci/run` sets
@@ -290,13 +291,17 @@ fn compare(a: &[Vec3], b: &[Vec3]) -> (f32, f32) {
 /// the ICT export (and the validator all three shipped rigs).
 const AVATAR: &str = "mediapipe";
 
-fn avatar_rig() -> PathBuf {
-    facebridge::bridge::config::shipped_rig(AVATAR)
+/// Complete frames Blender waits for on ICT before it dumps (`ict_mesh_mode_in_blender_turns_the_jaw`):
+/// the take opens the jaw from about frame 70 to 140 (jawOpen 0.2–0.6).
+const ICT_FRAMES: u32 = 110;
+
+fn avatar_rig(avatar: &str) -> PathBuf {
+    facebridge::bridge::config::shipped_rig(avatar)
 }
 
 /// The avatar's rest mesh (what "the face moved" is measured against).
-fn rest_mesh() -> Vec<Vec3> {
-    facebridge::rig::Rig::load(&avatar_rig())
+fn rest_mesh(avatar: &str) -> Vec<Vec3> {
+    facebridge::rig::Rig::load(&avatar_rig(avatar))
         .unwrap()
         .mesh
         .positions
@@ -313,11 +318,11 @@ fn take(dir: &Path) -> PathBuf {
     log
 }
 
-/// `facebridge export --avatar mediapipe` into `dir`.
-fn export(dir: &Path) -> PathBuf {
+/// `facebridge export --avatar AVATAR` into `dir`.
+fn export(dir: &Path, avatar: &str) -> PathBuf {
     let glb = dir.join("avatar.glb");
     let out = Command::new(env!("CARGO_BIN_EXE_facebridge"))
-        .args(["export", "--avatar", AVATAR, "--out"])
+        .args(["export", "--avatar", avatar, "--out"])
         .arg(&glb)
         .output()
         .unwrap();
@@ -327,13 +332,13 @@ fn export(dir: &Path) -> PathBuf {
 
 /// `facebridge replay` of `log` at recorded speed to 127.0.0.1:`port` in `mode`, every frame's OBJ
 /// into `obj`.
-fn start_replay(log: &Path, port: u16, mode: &str, obj: &Path) -> Kill {
+fn start_replay(log: &Path, port: u16, mode: &str, obj: &Path, avatar: &str) -> Kill {
     Kill(
         Command::new(env!("CARGO_BIN_EXE_facebridge"))
             .arg("replay")
             .arg(log)
             .args(["--speed", "1", "--fixed-clock", "-q", "--avatar"])
-            .arg(avatar_rig())
+            .arg(avatar_rig(avatar))
             .arg("--osc")
             .arg(format!("127.0.0.1:{port}={mode}"))
             .arg("--out")
@@ -346,12 +351,23 @@ fn start_replay(log: &Path, port: u16, mode: &str, obj: &Path) -> Kill {
     )
 }
 
-/// One mode end to end: replay → (relay →) Blender, then the dump against the OBJ of its frame,
-/// then the baked .blend against the same OBJ.
+/// One mode end to end on [`AVATAR`] ([`run_avatar`]).
 fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
+    run_avatar(blender, AVATAR, mode, frames, drop_every);
+}
+
+/// One mode end to end: replay onto `avatar` → (relay →) Blender, then the dump against the OBJ
+/// of its frame, then the baked .blend against the same OBJ. Returns the frame and its OBJ.
+fn run_avatar(
+    blender: &Path,
+    avatar: &str,
+    mode: &str,
+    frames: u32,
+    drop_every: Option<u64>,
+) -> (u32, Vec<Vec3>) {
     let dir = tempfile::tempdir().unwrap();
     let log = take(dir.path());
-    let glb = export(dir.path());
+    let glb = export(dir.path(), avatar);
     let dump = dir.path().join("dump.json");
     let blend = dir.path().join("take.blend");
     // mesh16 decodes within half a quantisation step, at most the face's size / (4 × 32767)
@@ -386,10 +402,10 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
     let relay = drop_every.map(|d| Relay::start(port, d));
     let to = relay.as_ref().map_or(port, |r| r.port);
     let obj = dir.path().join("obj");
-    let replay = start_replay(&log, to, mode, &obj);
+    let replay = start_replay(&log, to, mode, &obj, avatar);
     let (doc, got, frame, want) = finish(child, &lines, replay, &dump, &obj);
     let (worst, size) = compare(&got, &want);
-    let (moved, _) = compare(&want, &rest_mesh());
+    let (moved, _) = compare(&want, &rest_mesh(avatar));
     eprintln!(
         "{mode}: frame {frame}, Blender vs bridge OBJ {worst:.3e} m (face {size:.3} m, \
          moved {moved:.4} m from rest), stats {}",
@@ -442,6 +458,7 @@ fn run_mode(blender: &Path, mode: &str, frames: u32, drop_every: Option<u64>) {
         "{mode}: the baked take's last frame (scene frame {}) is {worst} m off frame {frame}",
         bdoc["scene_frame"]
     );
+    (frame, want)
 }
 
 #[test]
@@ -456,6 +473,26 @@ fn mesh_mode_in_blender_matches_the_bridges_obj_and_drops_incomplete_frames() {
 fn mesh16_mode_in_blender_matches_the_bridges_obj_within_its_step() {
     let Some(b) = blender() else { return };
     run_mode(&b, "mesh16", 60, Some(80));
+}
+
+/// ICT in mesh mode: the add-on places every deformed vertex by the ids `P/desc/mask` sends —
+/// ICT's lower teeth, gums and tongue, which turn with the jaw, and its mouth socket, which
+/// follows the lips and the jaw (docs/method.md §3), as well as the mask — exactly as the
+/// bridge's OBJ, at a frame where the jaw is open.
+#[test]
+fn ict_mesh_mode_in_blender_turns_the_jaw() {
+    let Some(b) = blender() else { return };
+    let (frame, want) = run_avatar(&b, "ict", "mesh", ICT_FRAMES, None);
+    let rest = rest_mesh("ict");
+    // A lower tooth (19247-21450) and a vertex of the socket's floor behind the lower lip.
+    for v in [20300usize, 11248] {
+        let moved = want[v].distance(rest[v]);
+        eprintln!("ict frame {frame}: vertex {v} moved {:.2} mm", moved * 1e3);
+        assert!(
+            moved > 2e-3,
+            "vertex {v} moved {moved} m at frame {frame}: the jaw is not open there"
+        );
+    }
 }
 
 #[test]
@@ -476,7 +513,7 @@ fn the_add_on_zip_installs_receives_through_its_operators_and_bakes_the_take() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{out:?}");
-    let glb = export(dir.path());
+    let glb = export(dir.path(), AVATAR);
     let log = take(dir.path());
     let report = dir.path().join("report.json");
     let frames = 60u32;
@@ -492,7 +529,7 @@ fn the_add_on_zip_installs_receives_through_its_operators_and_bakes_the_take() {
         Some(dir.path()),
     );
     let obj = dir.path().join("obj");
-    let replay = start_replay(&log, port, "points", &obj);
+    let replay = start_replay(&log, port, "points", &obj, AVATAR);
     let (doc, got, frame, want) = finish(child, &lines, replay, &report, &obj);
     assert_eq!(doc["mode"], "points");
     assert!(doc["stats"]["complete"].as_u64().unwrap() >= frames as u64);
@@ -533,7 +570,7 @@ fn a_live_view_behind_the_stream_shows_the_newest_frame_and_counts_the_rest_skip
             None,
         );
         let obj = dir.path().join("obj");
-        let mut replay = start_replay(&log, port, mode, &obj);
+        let mut replay = start_replay(&log, port, mode, &obj, AVATAR);
         assert!(wait(&mut replay, Duration::from_secs(60), "replay").success());
         std::fs::write(&go, b"").unwrap();
         let status = wait(&mut child, Duration::from_secs(60), "Blender");
