@@ -152,6 +152,30 @@ pub struct Method {
 }
 
 impl Method {
+    /// The static grid's "affine" column: on / off, and the shrinkage when on.
+    pub fn affine_column(&self) -> String {
+        let on = if self.rbf.affine { "on" } else { "off" };
+        if self.rbf.shrink > 0.0 {
+            format!("{on}, shrink {:.1} mm", self.rbf.shrink * 1e3)
+        } else {
+            on.to_string()
+        }
+    }
+
+    /// Short label of the RBF: its form, and the displacements' shrinkage when on.
+    pub fn rbf_label(&self) -> String {
+        let form = if self.rbf.affine {
+            "affine"
+        } else {
+            "paper RBF"
+        };
+        if self.rbf.shrink > 0.0 {
+            format!("{form}, shrink {:.1} mm", self.rbf.shrink * 1e3)
+        } else {
+            form.to_string()
+        }
+    }
+
     /// Short label of the falloff, as in the tables.
     pub fn falloff_label(&self) -> String {
         match self.cluster.falloff {
@@ -382,7 +406,7 @@ impl Report {
                 "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
                 m.method.cluster.variant.name(),
                 m.method.falloff_label(),
-                if m.method.rbf.affine { "on" } else { "off" },
+                m.method.affine_column(),
                 m.method.stabilize_label(),
                 mm(m.vertex.mean),
                 mm(m.vertex.p95),
@@ -417,7 +441,7 @@ impl Report {
                 "| {} | {} | {} | {} |",
                 m.method.cluster.variant.name(),
                 m.method.falloff_label(),
-                if m.method.rbf.affine { "on" } else { "off" },
+                m.method.affine_column(),
                 m.method.stabilize_label()
             );
             for (v, b) in m

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use facebridge::bridge::{BridgeSolver, SetupError, SolveError, SolverOptions};
 use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
-use facebridge::retarget::GapOptions;
+use facebridge::retarget::{GapOptions, RbfOptions};
 use facebridge::rig::{Blendshapes, Rig};
 use glam::{Quat, Vec3};
 
@@ -78,8 +78,14 @@ fn an_expression_is_reproduced_and_occluded_points_hold() {
     let chin = rig.fp_index("Chin").unwrap();
     assert!(expr[chin].y < rig.feature_points[chin].position.y - 0.005);
 
+    // Without the shrinkage of small displacements (docs/method.md §2), which damps a motion
+    // by up to half a millimetre: this test is about the identity and the held points.
     let hold = SolverOptions {
         gaps: GapOptions::HOLD_FOREVER,
+        rbf: RbfOptions {
+            shrink: 0.0,
+            ..RbfOptions::default()
+        },
         ..SolverOptions::default()
     };
     let mut solver = BridgeSolver::new(&rig, &rig, hold).unwrap();

@@ -233,10 +233,11 @@ fn the_mouth_socket_follows_the_rims_and_the_jaw() {
         // Not one folded triangle, the rim's own included (it folded against the still socket).
         assert_eq!(g.flips, 0, "{}: {g:?}", e.name);
         // The rim's edges within the truth's strain + 0.26 (measured: +0.25 at smirk + brow
-        // and the smiles, where the lip corners differ from the truth's; +0.09 at jaw-open).
+        // and the smiles, where the lip corners differ from the truth's; +0.09 at jaw-open,
+        // +0.101 with the shrinkage of small displacements, docs/method.md §2).
         assert!(s <= t + 0.26, "{}: rim strain {s} vs truth {t}", e.name);
         if e.name == "jawOpen" {
-            assert!(s <= t + 0.1, "{s} vs {t}");
+            assert!(s <= t + 0.11, "{s} vs {t}");
             assert!(still > 20.0, "{still}");
             assert!(followed < 0.65 * left, "{followed} vs {left}");
         }

@@ -111,6 +111,9 @@ pub struct RawSolver {
     pub skirt_mm: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
+    /// Millimetres of the soft shrinkage of small feature-point displacements (0 = off;
+    /// `RbfOptions::shrink`).
+    pub shrink_mm: Option<f32>,
     /// `"fill"` (default) or `"hold"`: occluded markers (src/retarget/gaps.rs).
     pub gaps: Option<String>,
     /// Seconds of occlusion after which a point is lost and eases back to neutral.
@@ -774,6 +777,15 @@ impl RawConfig {
             }
             rbf.regularization = l;
         }
+        if let Some(mm) = s.shrink_mm {
+            if !(mm.is_finite() && (0.0..=10.0).contains(&mm)) {
+                return Err(self.err(
+                    "solver.shrink_mm",
+                    format!("expected millimetres from 0 (off) to 10, got {mm}"),
+                ));
+            }
+            rbf.shrink = mm * 1e-3;
+        }
         let gaps = self.validate_gaps()?;
         let smoothing = self.validate_smoothing()?;
         let mut followers = Followers::DEFAULT;
@@ -1070,6 +1082,22 @@ jaw = \"yes\"
 
     /// `solver.stable_share` sets the stable points' share of the skin's motion, and a bad value
     /// names the key and the range.
+    #[test]
+    fn shrink_mm() {
+        let c = RawConfig::default().validate().unwrap();
+        assert_eq!(c.solver.rbf.shrink, RbfOptions::SHRINK);
+        let c = load("[solver]\nshrink_mm = 0\n").unwrap();
+        assert_eq!(c.solver.rbf.shrink, 0.0);
+        for bad in ["-1", "11", "nan"] {
+            let e = load(&format!("[solver]\nshrink_mm = {bad}\n")).unwrap_err();
+            assert!(
+                e.to_string()
+                    .contains("b.toml: solver.shrink_mm: expected millimetres from 0 (off) to 10"),
+                "{e}"
+            );
+        }
+    }
+
     #[test]
     fn stable_share() {
         let c = RawConfig::default().validate().unwrap();

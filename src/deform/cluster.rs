@@ -244,8 +244,10 @@ impl ClusterOptions {
     /// The default strength of the first-order correction: see [`ClusterOptions::default`].
     pub const FIRST_ORDER: f32 = 0.5;
 
-    /// The default share of the stable points' displacement: see [`ClusterOptions::default`].
-    pub const STABLE_SHARE: f32 = 0.75;
+    /// The default share of the stable points' displacement: 1 (off). Session 7 had 0.75 until
+    /// the displacements' shrinkage (`RbfOptions::shrink`) did the same job better
+    /// (docs/quality.md).
+    pub const STABLE_SHARE: f32 = 1.0;
 }
 
 impl Default for ClusterOptions {
@@ -2252,9 +2254,13 @@ mod tests {
             },
         )
         .unwrap();
-        let shared = cluster(input, ClusterOptions::default()).unwrap();
+        let beta = 0.75;
+        let with = |stable_share| ClusterOptions {
+            stable_share,
+            ..ClusterOptions::default()
+        };
+        let shared = cluster(input, with(beta)).unwrap();
         assert_eq!(full.indices(), shared.indices());
-        let beta = ClusterOptions::STABLE_SHARE;
         let mut scaled = 0;
         for ((&i, &a), &b) in full
             .indices()
@@ -2272,18 +2278,10 @@ mod tests {
         assert!(scaled > 1000, "{scaled} stable slots");
         // Without stable points nothing changes.
         assert_eq!(
-            cluster(ict_input(&rig, &fpv), ClusterOptions::default())
+            cluster(ict_input(&rig, &fpv), with(beta))
                 .unwrap()
                 .weights(),
-            cluster(
-                ict_input(&rig, &fpv),
-                ClusterOptions {
-                    stable_share: 1.0,
-                    ..ClusterOptions::default()
-                }
-            )
-            .unwrap()
-            .weights()
+            full.weights()
         );
         for bad in [-0.1, 1.5, f32::NAN] {
             let opts = ClusterOptions {

@@ -18,7 +18,7 @@ pub mod stabilize;
 use glam::Vec3;
 
 pub use gaps::{FillCounts, GapFiller, GapMode, GapOptions};
-pub use rbf::{Rbf, RbfError, RbfOptions};
+pub use rbf::{shrink, Rbf, RbfError, RbfOptions};
 pub use smooth::{OneEuro, OneEuroError, OneEuroOptions};
 pub use stabilize::{
     HeadPose, Kernel, PoseStatus, StabilizeError, StabilizeOptions, Stabilizer, MAX_STABLE,
@@ -215,12 +215,14 @@ impl Retargeter {
         out.head_pose = self.stabilizer.pose();
         self.rbf.map_into(&out.stabilized, &mut out.avatar_points)?;
         LengthMismatch::check("displacements", self.len(), out.displacements.len())?;
+        let c = self.rbf.options().shrink;
         for ((d, f), t) in out
             .displacements
             .iter_mut()
-            .zip(&out.avatar_points)
+            .zip(out.avatar_points.iter_mut())
             .zip(&self.avatar_neutral)
         {
+            *f = *t + rbf::shrink(*f - *t, c);
             *d = *f - *t;
         }
         Ok(())

@@ -126,26 +126,52 @@ pub struct RbfOptions {
     /// Tikhonov regularisation λ added to Φ's diagonal (in normalised coordinates, see module
     /// docs). 0 interpolates exactly; > 0 smooths noisy markers at the cost of exactness.
     pub regularization: f64,
+    /// Soft shrinkage of small displacements, metres (0 = off; docs/method.md §2, "Small
+    /// displacements"): each feature-point displacement `d` becomes [`shrink`]`(d, c)` =
+    /// `d |d|² / (|d|² + c²)` — a displacement of `c` keeps half its length, one of `3c` 90 %,
+    /// marker jitter and the head fit's residual (≪ `c`) nearly vanish.
+    pub shrink: f32,
 }
 
 impl RbfOptions {
-    /// The paper's form: plain multiquadric, no regularisation.
+    /// The paper's form: plain multiquadric, no regularisation, no shrinkage.
     pub const PAPER: RbfOptions = RbfOptions {
         affine: false,
         regularization: 0.0,
+        shrink: 0.0,
     };
-    /// The default: multiquadric plus affine term, no regularisation.
+    /// Multiquadric plus affine term, no regularisation, no shrinkage (the score's reference).
     pub const AFFINE: RbfOptions = RbfOptions {
         affine: true,
         regularization: 0.0,
+        shrink: 0.0,
     };
+    /// The default shrinkage (metres): see [`RbfOptions::default`].
+    pub const SHRINK: f32 = 0.7 * 1e-3;
 }
 
 impl Default for RbfOptions {
     /// Affine on: measured on ICT-FaceKit, the plain form misplaces feature points by up to ~16 mm
-    /// when a face is retargeted onto itself (see docs/quality.md).
+    /// when a face is retargeted onto itself (see docs/quality.md); displacements shrunk by
+    /// [`RbfOptions::SHRINK`] (0.7 mm, chosen on the score's takes: docs/quality.md).
     fn default() -> Self {
-        RbfOptions::AFFINE
+        RbfOptions {
+            shrink: RbfOptions::SHRINK,
+            ..RbfOptions::AFFINE
+        }
+    }
+}
+
+/// The soft shrinkage of a displacement ([`RbfOptions::shrink`]): `d |d|² / (|d|² + c²)`, the
+/// displacement unchanged when `c` is not positive or `d` not finite. Smooth in `d` (no step
+/// at any size), so a growing motion grows continuously.
+#[inline]
+pub fn shrink(d: Vec3, c: f32) -> Vec3 {
+    let l2 = d.length_squared();
+    if c > 0.0 && l2.is_finite() {
+        d * (l2 / (l2 + c * c))
+    } else {
+        d
     }
 }
 
@@ -549,7 +575,8 @@ impl Rbf {
     }
 
     /// Feature-point displacements in avatar space: `out[i] = F(points[i]) − neutral_target[i]`
-    /// (the paper's `d_if = F(s_if) − t_i0`). Non-finite inputs give NaN. No allocation.
+    /// (the paper's `d_if = F(s_if) − t_i0`), then [`shrink`]ed by the options' `shrink`.
+    /// Non-finite inputs give NaN. No allocation.
     pub fn displacements_into(
         &self,
         points: &[Vec3],
@@ -558,8 +585,9 @@ impl Rbf {
     ) -> Result<(), LengthMismatch> {
         LengthMismatch::check("RBF neutral target", points.len(), neutral_target.len())?;
         LengthMismatch::check("RBF output", points.len(), out.len())?;
+        let c = self.opts.shrink;
         self.eval_tiles(points, |i, v| {
-            out[i] = (v - neutral_target[i].as_dvec3()).as_vec3()
+            out[i] = shrink((v - neutral_target[i].as_dvec3()).as_vec3(), c)
         });
         Ok(())
     }
@@ -654,11 +682,38 @@ mod tests {
         let opts = RbfOptions {
             affine: false,
             regularization: -1.0,
+            shrink: 0.0,
         };
         assert_eq!(
             Rbf::fit(&s, &s, opts).unwrap_err(),
             RbfError::BadRegularization
         );
+    }
+
+    /// The shrinkage halves a displacement of `c`, leaves a large one nearly whole and a tiny one
+    /// nearly gone, keeps the direction, and is the identity when off or for non-finite input.
+    #[test]
+    fn shrink_is_soft_and_keeps_direction() {
+        let c = RbfOptions::SHRINK;
+        let dir = Vec3::new(0.6, -0.8, 0.0);
+        let at = |len: f32| shrink(dir * len, c);
+        assert!((at(c).length() - 0.5 * c).abs() < 1e-9);
+        assert!((at(3.0 * c).length() / (3.0 * c) - 0.9).abs() < 1e-6);
+        assert!(at(0.01).length() > 0.995 * 0.01);
+        assert!(at(0.1 * c).length() < 0.011 * c);
+        assert!((at(2.0 * c).normalize() - dir).length() < 1e-6);
+        assert_eq!(shrink(Vec3::ZERO, c), Vec3::ZERO);
+        assert_eq!(shrink(dir * 1e-4, 0.0), dir * 1e-4);
+        assert!(shrink(Vec3::new(f32::NAN, 0.0, 0.0), c).x.is_nan());
+        let inf = Vec3::new(f32::INFINITY, 0.0, 0.0);
+        assert_eq!(shrink(inf, c), inf);
+        // Monotone in the length: a growing motion grows.
+        let mut last = 0.0;
+        for i in 1..200 {
+            let l = at(i as f32 * 2e-5).length();
+            assert!(l > last);
+            last = l;
+        }
     }
 
     #[test]
@@ -693,6 +748,7 @@ mod tests {
             RbfOptions {
                 affine: true,
                 regularization: 1e-3,
+                shrink: 0.0,
             },
         )
         .unwrap();

@@ -19,7 +19,7 @@ use glam::Vec3;
 
 use crate::bridge::{BridgeSolver, SetupError, SolverOptions};
 use crate::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
-use crate::retarget::{GapMode, GapOptions};
+use crate::retarget::{GapMode, GapOptions, RbfOptions};
 use crate::rig::{Blendshapes, Rig};
 use crate::sim::performance::{MarkerSample, Performance, PerformanceConfig, PerformanceError};
 
@@ -179,8 +179,14 @@ pub fn score_gaps(
         BridgeSolver::new(
             rig,
             rig,
+            // The shrinkage of small displacements off: it would add the same damping to every
+            // policy's points; the gap figures are about the filling.
             SolverOptions {
                 gaps,
+                rbf: RbfOptions {
+                    shrink: 0.0,
+                    ..RbfOptions::default()
+                },
                 ..SolverOptions::default()
             },
         )

@@ -1014,7 +1014,7 @@ pub fn method_label(m: &Method) -> String {
         "{} · {} · {} · {}",
         m.cluster.variant.name(),
         m.falloff_label(),
-        if m.rbf.affine { "affine" } else { "paper RBF" },
+        m.rbf_label(),
         m.stabilize_label()
     )
 }
