@@ -812,8 +812,10 @@ impl GeneralisationOptions {
                 ),
                 (
                     "session-2 default (uniform ×2)".into(),
+                    // As it ran then: without the shrinkage of small displacements.
                     Method {
                         cluster: ClusterOptions::UNIFORM_2,
+                        rbf: RbfOptions::AFFINE,
                         ..default_method()
                     },
                 ),
