@@ -272,6 +272,76 @@ fn followed(followers: Followers) -> Followed {
     }
 }
 
+/// ICT's upper lashes (three strips of 114 vertices per eye, outside the mask) turn over with
+/// the lid in the truth's blink, about the eyeball: the angle the upper-lid marker's
+/// displacement subtends at the eyeball's centre (30.9° at eyeBlink) turns them rigidly by
+/// default (`deform::parts::lid_turns`, `Followers::lid_turn`). Their mean error at a blink
+/// falls from 9.6 mm left still to 2.3 mm (the session-5 followers, which translate them: 6.1);
+/// a rigid turn folds nothing; the brow and mouth frames leave them still; MediaPipe and Lee
+/// Perry-Smith have no eyeball pieces and no lashes.
+#[test]
+fn the_upper_lashes_turn_with_a_blink() {
+    let Followed {
+        ict,
+        shapes,
+        ex,
+        truth,
+        w,
+        plain,
+        followed,
+    } = followed(Followers::DEFAULT);
+    let order: Vec<usize> = (0..ict.feature_points.len()).collect();
+    let turns = facebridge::deform::lid_turns(&ict, &plain.weights, &order);
+    assert_eq!(turns.len(), 2);
+    let lashes: Vec<u32> = turns.iter().flat_map(|t| t.vertices.clone()).collect();
+    assert_eq!(lashes.len(), 2 * 3 * 114);
+    assert!(lashes.iter().all(|&v| !ict.in_mask[v as usize]));
+    for t in &turns {
+        eprintln!("eye centre {:?}: {} lash vertices", t.centre, t.vertices.len());
+    }
+    let rest = &ict.mesh.positions;
+    let err = |frame: &[Vec3], t: &[Vec3], side: f32| -> f64 {
+        let vs: Vec<u32> = lashes
+            .iter()
+            .copied()
+            .filter(|&v| side == 0.0 || rest[v as usize].x.signum() == side)
+            .collect();
+        vs.iter()
+            .map(|&v| f64::from(frame[v as usize].distance(t[v as usize])))
+            .sum::<f64>()
+            / vs.len() as f64
+    };
+    let check = FrameCheck::new(&ict.mesh, &followed.weights);
+    for (i, e) in ex.iter().enumerate() {
+        let (still, turned) = (err(rest, &truth[i], 0.0), err(&followed.frames[i], &truth[i], 0.0));
+        let g = check.frame(rest, &followed.frames[i], Some(&truth[i]));
+        eprintln!(
+            "{:16} upper lashes: mean error {:.2} mm still, {:.2} mm turned; folded {}",
+            e.name,
+            still * 1e3,
+            turned * 1e3,
+            g.flips
+        );
+        assert_eq!(g.flips, 0, "{}: {g:?}", e.name);
+        // Nothing but the lids moves them: at most 0.3 mm more than left still elsewhere.
+        assert!(turned <= still + 3e-4, "{}: {turned} vs {still}", e.name);
+        if e.name.starts_with("eyeBlink") {
+            // The blinking eye's lashes (the other eye's stay still, as in the truth).
+            let side = if e.name.ends_with("_L") { 1.0 } else { -1.0 };
+            let side = side * rest[ict.feature_points.iter().find(|f| f.name == "UpperLidL").unwrap().vertex as usize].x.signum();
+            let (s, t) = (err(rest, &truth[i], side), err(&followed.frames[i], &truth[i], side));
+            eprintln!("   blinking eye: {:.2} mm still, {:.2} mm turned", s * 1e3, t * 1e3);
+            assert!(t < 0.3 * s, "{}: {t} vs {s}", e.name);
+        }
+    }
+    for name in ["mediapipe", "lee_perry_smith"] {
+        let r = rig(name);
+        let d = metrics::drive(&ict, &shapes, &w[..1], &r, ClusterOptions::default()).unwrap();
+        let order: Vec<usize> = (0..r.feature_points.len()).collect();
+        assert!(facebridge::deform::lid_turns(&r, &d.weights, &order).is_empty(), "{name}");
+    }
+}
+
 /// The mask border: ICT's lip and lid rims meet its mouth and eye sockets, which no mask vertex
 /// drags along — at jaw-open the edges between them stretch 28× where the truth stretches them
 /// 1.2×. With the skirt (`deform::with_skirt`, 12 mm) the sockets follow the rims: the edges

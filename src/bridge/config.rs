@@ -105,6 +105,8 @@ pub struct RawSolver {
     /// With the jaw, the mouth socket follows the lip rims and the jaw (default true; the rig's
     /// `[jaw] socket` depth).
     pub socket: Option<bool>,
+    /// The upper lashes turn about the eyeball with the upper-lid marker (default true).
+    pub lid_turn: Option<bool>,
     /// Loose pieces on the eyelids follow them (default false).
     pub lid_followers: Option<bool>,
     /// Millimetres over which the mouth and eye sockets follow the rims (0 = off, default).
@@ -795,6 +797,9 @@ impl RawConfig {
         if let Some(on) = s.socket {
             followers.socket = on;
         }
+        if let Some(on) = s.lid_turn {
+            followers.lid_turn = on;
+        }
         if let Some(on) = s.lid_followers {
             followers.lid_followers = on;
         }
@@ -997,19 +1002,21 @@ mod tests {
         assert!(e.to_string().contains("solver.smoothing"), "{e}");
     }
 
-    /// `solver.jaw`, `solver.socket`, `solver.lid_followers` and `solver.skirt_mm` choose what
-    /// follows the mask (default: the jaw and the mouth socket); a bad depth names the key and
+    /// `solver.jaw`, `solver.socket`, `solver.lid_turn`, `solver.lid_followers` and
+    /// `solver.skirt_mm` choose what follows the mask (default: the jaw, the mouth socket and
+    /// the lashes' turn); a bad depth names the key and
     /// the range.
     #[test]
     fn followers_keys() {
         let c = RawConfig::default().validate().unwrap();
         assert_eq!(c.solver.followers, Followers::DEFAULT);
         assert!(c.solver.followers.jaw && !c.solver.followers.lid_followers);
-        assert!(c.solver.followers.socket);
+        assert!(c.solver.followers.socket && c.solver.followers.lid_turn);
         let c = load(
             "[solver]
 jaw = false
 socket = false
+lid_turn = false
 lid_followers = true
 skirt_mm = 12
 ",
@@ -1017,7 +1024,7 @@ skirt_mm = 12
         .unwrap();
         let f = c.solver.followers;
         assert!(
-            !f.jaw && !f.socket && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
+            !f.jaw && !f.socket && !f.lid_turn && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
             "{f:?}"
         );
         let e = load(

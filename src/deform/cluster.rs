@@ -1476,59 +1476,18 @@ pub fn with_lid_followers(
     if lids.is_empty() {
         return weights.clone();
     }
-    // Connected pieces (union-find over the triangles' edges).
-    let mut parent: Vec<u32> = (0..nv as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
-    let valid = |t: &[u32; 3]| t.iter().all(|&v| (v as usize) < nv);
-    for t in mesh.triangles.iter().filter(|t| valid(t)) {
-        for e in 0..3 {
-            let (a, b) = (find(&mut parent, t[e]), find(&mut parent, t[(e + 1) % 3]));
-            if a != b {
-                parent[a as usize] = b;
-            }
-        }
-    }
-    let piece: Vec<u32> = (0..nv as u32).map(|v| find(&mut parent, v)).collect();
-    let mut weighted = vec![false; nv];
-    for &v in &weights.mask {
-        weighted[piece[v as usize] as usize] = true;
-    }
-    let mut open = vec![false; nv];
-    let all = |v: u32| (v as usize) < nv;
-    for [a, _] in boundary_edges(mesh, all) {
-        open[piece[a as usize] as usize] = true;
-    }
-    // The candidate pieces' vertices, by piece.
-    let mut members: Vec<(u32, u32)> = (0..nv as u32)
-        .filter(|&v| {
-            let p = piece[v as usize] as usize;
-            open[p] && !weighted[p]
-        })
-        .map(|v| (piece[v as usize], v))
-        .collect();
-    members.sort_unstable();
     let pos = |v: u32| mesh.positions[v as usize];
     let mut source = vec![u32::MAX; nv];
-    for group in members.chunk_by(|a, b| a.0 == b.0) {
+    for group in loose_pieces(mesh, weights).iter().filter(|p| p.open) {
         let contact: Vec<u32> = lids
             .iter()
             .copied()
-            .filter(|&l| {
-                group
-                    .iter()
-                    .any(|&(_, v)| pos(v).distance(pos(l)) <= LID_TOUCH)
-            })
+            .filter(|&l| group.vertices.iter().any(|&v| pos(v).distance(pos(l)) <= LID_TOUCH))
             .collect();
         if contact.is_empty() {
             continue;
         }
-        for &(_, v) in group {
+        for &v in &group.vertices {
             let nearest = contact
                 .iter()
                 .copied()
@@ -1549,6 +1508,62 @@ pub fn with_lid_followers(
         };
         (r != u32::MAX).then_some((r as usize, 1.0))
     })
+}
+
+/// A connected piece of a mesh with no weighted vertex ([`loose_pieces`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct LoosePiece {
+    /// Its vertices, ascending.
+    pub vertices: Vec<u32>,
+    /// It has boundary edges (ICT's lashes and lid shells; its eyeballs are closed).
+    pub open: bool,
+}
+
+/// The connected pieces of `mesh` (over the triangles' edges) that have no vertex in `weights`'
+/// mask, by their smallest vertex. Set-up only.
+pub(crate) fn loose_pieces(mesh: &Mesh, weights: &ClusterWeights) -> Vec<LoosePiece> {
+    let nv = mesh.positions.len();
+    let mut parent: Vec<u32> = (0..nv as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    let valid = |t: &[u32; 3]| t.iter().all(|&v| (v as usize) < nv);
+    for t in mesh.triangles.iter().filter(|t| valid(t)) {
+        for e in 0..3 {
+            let (a, b) = (find(&mut parent, t[e]), find(&mut parent, t[(e + 1) % 3]));
+            if a != b {
+                parent[a as usize] = b;
+            }
+        }
+    }
+    let piece: Vec<u32> = (0..nv as u32).map(|v| find(&mut parent, v)).collect();
+    let mut weighted = vec![false; nv];
+    for &v in weights.mask().iter().filter(|&&v| (v as usize) < nv) {
+        weighted[piece[v as usize] as usize] = true;
+    }
+    let mut open = vec![false; nv];
+    let all = |v: u32| (v as usize) < nv;
+    for [a, _] in boundary_edges(mesh, all) {
+        open[piece[a as usize] as usize] = true;
+    }
+    let mut members: Vec<(u32, u32)> = (0..nv as u32)
+        .filter(|&v| !weighted[piece[v as usize] as usize])
+        .map(|v| (piece[v as usize], v))
+        .collect();
+    members.sort_unstable();
+    let mut out: Vec<LoosePiece> = members
+        .chunk_by(|a, b| a.0 == b.0)
+        .map(|g| LoosePiece {
+            vertices: g.iter().map(|&(_, v)| v).collect(),
+            open: open[g[0].0 as usize],
+        })
+        .collect();
+    out.sort_unstable_by_key(|p| p.vertices[0]);
+    out
 }
 
 /// Where the mask's outer outline meets mesh that never moves, in local (mask) numbering: the

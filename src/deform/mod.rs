@@ -16,4 +16,4 @@ pub use cluster::{
     ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError, FIRST_ORDER_MAX,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
-pub use parts::{follow, with_jaw, Followers, JawError, JawHinge, JawInput};
+pub use parts::{follow, lid_turns, with_jaw, Followers, JawError, JawHinge, JawInput, LidTurn};

@@ -33,6 +33,9 @@ pub struct Followers {
     /// With the jaw: the mouth socket follows the lip rims and, deeper, its lower half the jaw
     /// ([`socket`], over the rig's `[jaw] socket` depth). On by default.
     pub socket: bool,
+    /// The upper lashes turn about the eyeball with the upper-lid marker ([`lid_turns`]). On by
+    /// default.
+    pub lid_turn: bool,
     /// Loose pieces on the eyelids (ICT's lid shells and lashes) follow the lid margin
     /// ([`with_lid_followers`]). Off by default.
     pub lid_followers: bool,
@@ -46,6 +49,7 @@ impl Followers {
     pub const DEFAULT: Followers = Followers {
         jaw: true,
         socket: true,
+        lid_turn: true,
         lid_followers: false,
         skirt: 0.0,
     };
@@ -53,6 +57,7 @@ impl Followers {
     pub const NONE: Followers = Followers {
         jaw: false,
         socket: false,
+        lid_turn: false,
         lid_followers: false,
         skirt: 0.0,
     };
@@ -65,9 +70,10 @@ impl Default for Followers {
 }
 
 /// Extends an avatar's mask weights (feature point `j` = the avatar's `order[j]`) to what
-/// `followers` turns on: the sockets ([`with_skirt`]), the lid pieces
-/// ([`with_lid_followers`]), then the rig's `[jaw]` parts ([`with_jaw`]; its drivers that
-/// `order` leaves out do not drive it). The hinge comes back when the jaw follows. Set-up only.
+/// `followers` turns on: the sockets ([`with_skirt`]), the rig's `[jaw]` parts ([`with_jaw`]; its
+/// drivers that `order` leaves out do not drive it), the upper lashes' turns ([`lid_turns`]),
+/// then the lid pieces ([`with_lid_followers`]). The hinges come back as one [`JawHinge`] (the
+/// jaw's, the lids' chained after it) when any turns. Set-up only.
 pub fn follow(
     avatar: &Rig,
     weights: &ClusterWeights,
@@ -75,17 +81,6 @@ pub fn follow(
     followers: Followers,
 ) -> Result<(ClusterWeights, Option<JawHinge>), JawError> {
     let mut weights = with_skirt(&avatar.mesh, weights, followers.skirt);
-    if followers.lid_followers {
-        weights = with_lid_followers(&avatar.mesh, &weights, &avatar.vertex_tags);
-    }
-    let Some(parts) = avatar.jaw.as_ref().filter(|_| followers.jaw) else {
-        return Ok((weights, None));
-    };
-    let drivers: Vec<u32> = parts
-        .drivers
-        .iter()
-        .filter_map(|d| order.iter().position(|o| o == d).map(|j| j as u32))
-        .collect();
     let rest: Vec<Vec3> = order
         .iter()
         .map(|&i| {
@@ -95,21 +90,205 @@ pub fn follow(
                 .map_or(Vec3::NAN, |f| f.position)
         })
         .collect();
-    let socket = if followers.socket {
-        socket(avatar, &weights, &parts.vertices, f64::from(parts.socket))
-    } else {
-        Socket::default()
+    let mut hinges: Vec<JawHinge> = Vec::new();
+    if let Some(parts) = avatar.jaw.as_ref().filter(|_| followers.jaw) {
+        let drivers: Vec<u32> = parts
+            .drivers
+            .iter()
+            .filter_map(|d| order.iter().position(|o| o == d).map(|j| j as u32))
+            .collect();
+        let socket = if followers.socket {
+            socket(avatar, &weights, &parts.vertices, f64::from(parts.socket))
+        } else {
+            Socket::default()
+        };
+        let input = JawInput {
+            vertices: &parts.vertices,
+            pivot: parts.pivot,
+            axis: parts.axis,
+            drivers: &drivers,
+            gain: parts.gain,
+            socket: &socket,
+        };
+        let (w, hinge) = with_jaw(&avatar.mesh, &weights, &rest, input)?;
+        weights = w;
+        hinges.push(hinge);
+    }
+    if followers.lid_turn {
+        for lid in lid_turns(avatar, &weights, order) {
+            let mut fp_rest = rest.clone();
+            fp_rest.resize(weights.fp_count(), Vec3::ZERO);
+            let input = JawInput {
+                vertices: &lid.vertices,
+                pivot: lid.centre,
+                axis: Vec3::X,
+                drivers: &[lid.driver],
+                gain: 1.0,
+                socket: &Socket::default(),
+            };
+            let (w, hinge) = with_jaw(&avatar.mesh, &weights, &fp_rest, input)?;
+            weights = w;
+            hinges.push(hinge);
+        }
+    }
+    if followers.lid_followers {
+        weights = with_lid_followers(&avatar.mesh, &weights, &avatar.vertex_tags);
+    }
+    let mut hinges = hinges.into_iter();
+    let head = hinges.next().map(|mut h| {
+        h.then = hinges.collect::<Vec<_>>().into();
+        h
+    });
+    Ok((weights, head))
+}
+
+/// How far (metres) an eyeball piece's centroid may lie from its upper-lid feature point
+/// ([`lid_turns`]; ICT: 15.9 mm).
+const EYE_REACH: f32 = 0.025;
+
+/// One eye's upper lashes for [`follow`] ([`lid_turns`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LidTurn {
+    /// The upper-lid feature point (index of the weights) whose turn about the centre turns them.
+    pub driver: u32,
+    /// The eyeball's centre (a sphere fitted to its pieces), metres.
+    pub centre: Vec3,
+    /// The lash vertices, ascending.
+    pub vertices: Vec<u32>,
+}
+
+/// The upper lashes that turn with the lid (docs/method.md §3, "Lashes that turn"): for each
+/// feature point of `order` tagged `upper_lid`, the eyeball is the closed pieces of the mesh
+/// without weights whose centroid lies within [`EYE_REACH`] of it (a sphere is fitted to their
+/// vertices), and its lashes are the open pieces without weights that touch mask vertices tagged
+/// `upper_lid` (within [`super::cluster::LID_TOUCH`]) and none tagged `lower_lid`, nearer to
+/// this feature point than to another upper-lid one. On ICT: 3 lash strips of 114 vertices per
+/// eye about a 14.98 mm sphere; MediaPipe and Lee Perry-Smith have no eyeball pieces (none).
+/// Set-up only.
+pub fn lid_turns(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec<LidTurn> {
+    use super::cluster::{loose_pieces, LID_TOUCH};
+    use crate::rig::Tags;
+    let mesh = &avatar.mesh;
+    let nv = mesh.positions.len();
+    if avatar.vertex_tags.len() != nv {
+        return Vec::new();
+    }
+    let lids: Vec<(u32, Vec3)> = order
+        .iter()
+        .enumerate()
+        .filter_map(|(j, &i)| avatar.feature_points.get(i).map(|f| (j as u32, f)))
+        .filter(|(_, f)| f.tags.0 & Tags::UPPER_LID.0 != 0 && f.position.is_finite())
+        .map(|(j, f)| (j, f.position))
+        .collect();
+    if lids.is_empty() {
+        return Vec::new();
+    }
+    let pieces = loose_pieces(mesh, weights);
+    let tagged = |t: Tags| -> Vec<Vec3> {
+        weights
+            .mask()
+            .iter()
+            .filter(|&&v| avatar.vertex_tags[v as usize].0 & t.0 != 0)
+            .map(|&v| mesh.positions[v as usize])
+            .collect()
     };
-    let input = JawInput {
-        vertices: &parts.vertices,
-        pivot: parts.pivot,
-        axis: parts.axis,
-        drivers: &drivers,
-        gain: parts.gain,
-        socket: &socket,
+    let (upper, lower) = (tagged(Tags::UPPER_LID), tagged(Tags::LOWER_LID));
+    let touches = |vs: &[u32], lid: &[Vec3]| {
+        vs.iter().any(|&v| {
+            let p = mesh.positions[v as usize];
+            lid.iter().any(|&l| p.distance(l) <= LID_TOUCH)
+        })
     };
-    let (w, hinge) = with_jaw(&avatar.mesh, &weights, &rest, input)?;
-    Ok((w, Some(hinge)))
+    let centroid = |vs: &[u32]| {
+        vs.iter()
+            .map(|&v| mesh.positions[v as usize].as_dvec3())
+            .sum::<DVec3>()
+            / vs.len().max(1) as f64
+    };
+    let nearest = |c: DVec3| {
+        lids.iter()
+            .min_by(|a, b| {
+                a.1.as_dvec3()
+                    .distance_squared(c)
+                    .total_cmp(&b.1.as_dvec3().distance_squared(c))
+            })
+            .map(|l| l.0)
+    };
+    let mut out = Vec::new();
+    for &(j, at) in &lids {
+        let eye: Vec<DVec3> = pieces
+            .iter()
+            .filter(|p| !p.open && centroid(&p.vertices).distance(at.as_dvec3()) < f64::from(EYE_REACH))
+            .flat_map(|p| p.vertices.iter().map(|&v| mesh.positions[v as usize].as_dvec3()))
+            .collect();
+        let Some((centre, radius)) = fit_sphere(&eye) else {
+            continue;
+        };
+        if !(0.005..0.03).contains(&radius) {
+            continue;
+        }
+        let mut vertices: Vec<u32> = pieces
+            .iter()
+            .filter(|p| {
+                p.open
+                    && touches(&p.vertices, &upper)
+                    && !touches(&p.vertices, &lower)
+                    && nearest(centroid(&p.vertices)) == Some(j)
+            })
+            .flat_map(|p| p.vertices.iter().copied())
+            .collect();
+        if vertices.is_empty() {
+            continue;
+        }
+        vertices.sort_unstable();
+        out.push(LidTurn {
+            driver: j,
+            centre: centre.as_vec3(),
+            vertices,
+        });
+    }
+    out
+}
+
+/// The least-squares sphere through `p` (`|p|² = 2 c·p + k`): centre and radius; `None` for
+/// fewer than 10 points or a degenerate fit.
+fn fit_sphere(p: &[DVec3]) -> Option<(DVec3, f64)> {
+    if p.len() < 10 {
+        return None;
+    }
+    let o = p.iter().sum::<DVec3>() / p.len() as f64;
+    let mut a = [[0f64; 5]; 4];
+    for q in p {
+        let q = *q - o;
+        let r = [2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0];
+        let y = q.length_squared();
+        for i in 0..4 {
+            for j in 0..4 {
+                a[i][j] += r[i] * r[j];
+            }
+            a[i][4] += r[i] * y;
+        }
+    }
+    // Gauss-Jordan with partial pivoting on the 4 x 4 normal equations.
+    for i in 0..4 {
+        let m = (i..4).max_by(|&x, &y| a[x][i].abs().total_cmp(&a[y][i].abs()))?;
+        a.swap(i, m);
+        if a[i][i].abs() < 1e-30 {
+            return None;
+        }
+        for j in 0..4 {
+            if j != i {
+                let f = a[j][i] / a[i][i];
+                for k in 0..5 {
+                    a[j][k] -= f * a[i][k];
+                }
+            }
+        }
+    }
+    let x: [f64; 4] = std::array::from_fn(|i| a[i][4] / a[i][i]);
+    let c = DVec3::new(x[0], x[1], x[2]);
+    let r2 = x[3] + c.length_squared();
+    (c.is_finite() && r2 > 0.0).then(|| (c + o, r2.sqrt()))
 }
 
 /// Virtual feature points a [`JawHinge`] adds (the cage's corners).
@@ -188,6 +367,9 @@ pub struct JawHinge {
     cage: [Vec3; JAW_CAGE],
     /// The mouth socket's virtual points, after the cage's.
     socket: Option<Arc<SocketDrive>>,
+    /// Hinges driven after this one (the lids' after the jaw's, [`follow`]), each with its
+    /// virtual points after the previous one's.
+    then: Arc<[JawHinge]>,
 }
 
 /// The socket's virtual points ([`JawHinge::drive_into`]): the jaw's *pair* (two points from
@@ -214,9 +396,19 @@ impl SocketDrive {
 }
 
 impl JawHinge {
-    /// The displacements' length [`JawHinge::drive_into`] needs: the feature points and the cage.
+    /// The displacements' length [`JawHinge::drive_into`] needs: the feature points, the cage
+    /// (and socket), then the chained hinges' points.
     pub fn fp_count(&self) -> usize {
+        self.then.last().unwrap_or(self).own_count()
+    }
+
+    fn own_count(&self) -> usize {
         self.first + JAW_CAGE + self.socket.as_ref().map_or(0, |s| s.len())
+    }
+
+    /// The hinges chained after this one ([`follow`]: the lids' turns after the jaw's).
+    pub fn then(&self) -> &[JawHinge] {
+        &self.then
     }
 
     /// Index of the first cage point in the displacements (the feature points before it).
@@ -249,9 +441,18 @@ impl JawHinge {
 
     /// Writes the cage points' displacements (entries `first .. first + 3` of `d`) for the turn
     /// of the feature points' displacements before them, then the socket's (the jaw's pair and
-    /// the rim anchors, when it follows), and returns the turn. Per frame: no allocation.
+    /// the rim anchors, when it follows), then the chained hinges' ([`JawHinge::then`]), and
+    /// returns this hinge's turn. Per frame: no allocation.
     pub fn drive_into(&self, d: &mut [Vec3]) -> Result<f32, LengthMismatch> {
         LengthMismatch::check("jaw displacements", self.fp_count(), d.len())?;
+        let t = self.drive_own(d);
+        for h in self.then.iter() {
+            h.drive_own(d);
+        }
+        Ok(t)
+    }
+
+    fn drive_own(&self, d: &mut [Vec3]) -> f32 {
         let t = self.turn(d);
         let q = Quat::from_axis_angle(self.axis, t);
         for (o, &p) in d[self.first..].iter_mut().zip(&self.cage) {
@@ -277,7 +478,7 @@ impl JawHinge {
                 }
             }
         }
-        Ok(t)
+        t
     }
 }
 
@@ -656,6 +857,7 @@ pub fn with_jaw(
         gain: jaw.gain,
         cage: corners.map(|q| (e1 * q.x + e2 * q.y).as_vec3()),
         socket,
+        then: Arc::new([]),
     };
     Ok((with_extra_rows(weights, JAW_CAGE + extra, &rows), hinge))
 }
