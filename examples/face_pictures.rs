@@ -42,6 +42,7 @@ use facebridge::render::{
 const ALL: Followers = Followers {
     jaw: true,
     socket: false,
+    lid_turn: false,
     lid_followers: true,
     skirt: 0.012,
 };
@@ -85,6 +86,7 @@ fn main() -> ExitCode {
     let before = match args.get(2).map(String::as_str) {
         None => ("deform", ClusterOptions::UNIFORM_2),
         Some("parts") => ("parts", ClusterOptions::default()),
+        Some("lids") => ("lids", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -117,8 +119,8 @@ fn main() -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    if before.0 == "parts" {
-        return match parts(Path::new(&args[1])) {
+    if before.0 == "parts" || before.0 == "lids" {
+        return match parts(Path::new(&args[1]), before.0 == "lids") {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -241,8 +243,10 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
 /// and at the wink of half jaw + wink: truth, session 6's default, with the lid followers.
 /// `socket-ict-mouth.png`: rows jawOpen, jawOpen + smile, half jaw + wink, smirk + brow; columns
 /// truth, the mouth socket still (session 6), the default (the socket follows the rims and the
-/// jaw, session 7).
-fn parts(out: &Path) -> Result<(), String> {
+/// jaw, session 7). With `lids` only `lids-ict-blink.png`: the left eye at the blink and at the
+/// wink of half jaw + wink; columns truth, the lashes still (session 7's default), the default
+/// (the upper lashes turn about the eyeball), the default with the lid followers.
+fn parts(out: &Path, lids_only: bool) -> Result<(), String> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let ict = Rig::load(&root.join("configs/rigs/ict.toml")).map_err(|e| e.to_string())?;
     let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
@@ -271,6 +275,36 @@ fn parts(out: &Path) -> Result<(), String> {
         lid_followers: true,
         ..jaw_only
     };
+    let truth = truth(&ict, &shapes, &weights)?;
+    let tri = &ict.mesh.triangles;
+    let eye = eye_view(&ict);
+    if lids_only {
+        let still = Followers {
+            lid_turn: false,
+            ..Followers::DEFAULT
+        };
+        let followed = Followers {
+            lid_followers: true,
+            ..Followers::DEFAULT
+        };
+        let shown = [
+            truth.clone(),
+            drive(still)?,
+            drive(Followers::DEFAULT)?,
+            drive(followed)?,
+        ];
+        let rows = [3usize, 2]
+            .iter()
+            .map(|&i| {
+                shown
+                    .iter()
+                    .map(|m| render(tri, &m[i], eye, 300))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map(|p| row(&p))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        return write_png(&out.join("lids-ict-blink.png"), &column(&rows));
+    }
     let (mask, default, all, lidded, socket) = (
         drive(Followers::NONE)?,
         drive(jaw_only)?,
@@ -278,8 +312,6 @@ fn parts(out: &Path) -> Result<(), String> {
         drive(lids)?,
         drive(Followers::DEFAULT)?,
     );
-    let truth = truth(&ict, &shapes, &weights)?;
-    let tri = &ict.mesh.triangles;
     let mouth = mouth_view(&ict);
     let rows = (0..3)
         .map(|i| {
@@ -302,7 +334,6 @@ fn parts(out: &Path) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("socket-ict-mouth.png"), &column(&rows))?;
-    let eye = eye_view(&ict);
     let rows = [3usize, 2]
         .iter()
         .map(|&i| {
