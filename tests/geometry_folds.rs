@@ -297,7 +297,11 @@ fn the_upper_lashes_turn_with_a_blink() {
     assert_eq!(lashes.len(), 2 * 3 * 114);
     assert!(lashes.iter().all(|&v| !ict.in_mask[v as usize]));
     for t in &turns {
-        eprintln!("eye centre {:?}: {} lash vertices", t.centre, t.vertices.len());
+        eprintln!(
+            "eye centre {:?}: {} lash vertices",
+            t.centre,
+            t.vertices.len()
+        );
     }
     let rest = &ict.mesh.positions;
     let err = |frame: &[Vec3], t: &[Vec3], side: f32| -> f64 {
@@ -313,7 +317,10 @@ fn the_upper_lashes_turn_with_a_blink() {
     };
     let check = FrameCheck::new(&ict.mesh, &followed.weights);
     for (i, e) in ex.iter().enumerate() {
-        let (still, turned) = (err(rest, &truth[i], 0.0), err(&followed.frames[i], &truth[i], 0.0));
+        let (still, turned) = (
+            err(rest, &truth[i], 0.0),
+            err(&followed.frames[i], &truth[i], 0.0),
+        );
         let g = check.frame(rest, &followed.frames[i], Some(&truth[i]));
         eprintln!(
             "{:16} upper lashes: mean error {:.2} mm still, {:.2} mm turned; folded {}",
@@ -328,9 +335,24 @@ fn the_upper_lashes_turn_with_a_blink() {
         if e.name.starts_with("eyeBlink") {
             // The blinking eye's lashes (the other eye's stay still, as in the truth).
             let side = if e.name.ends_with("_L") { 1.0 } else { -1.0 };
-            let side = side * rest[ict.feature_points.iter().find(|f| f.name == "UpperLidL").unwrap().vertex as usize].x.signum();
-            let (s, t) = (err(rest, &truth[i], side), err(&followed.frames[i], &truth[i], side));
-            eprintln!("   blinking eye: {:.2} mm still, {:.2} mm turned", s * 1e3, t * 1e3);
+            let side = side
+                * rest[ict
+                    .feature_points
+                    .iter()
+                    .find(|f| f.name == "UpperLidL")
+                    .unwrap()
+                    .vertex as usize]
+                    .x
+                    .signum();
+            let (s, t) = (
+                err(rest, &truth[i], side),
+                err(&followed.frames[i], &truth[i], side),
+            );
+            eprintln!(
+                "   blinking eye: {:.2} mm still, {:.2} mm turned",
+                s * 1e3,
+                t * 1e3
+            );
             assert!(t < 0.3 * s, "{}: {t} vs {s}", e.name);
         }
     }
@@ -338,7 +360,10 @@ fn the_upper_lashes_turn_with_a_blink() {
         let r = rig(name);
         let d = metrics::drive(&ict, &shapes, &w[..1], &r, ClusterOptions::default()).unwrap();
         let order: Vec<usize> = (0..r.feature_points.len()).collect();
-        assert!(facebridge::deform::lid_turns(&r, &d.weights, &order).is_empty(), "{name}");
+        assert!(
+            facebridge::deform::lid_turns(&r, &d.weights, &order).is_empty(),
+            "{name}"
+        );
     }
 }
 

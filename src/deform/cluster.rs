@@ -1482,7 +1482,12 @@ pub fn with_lid_followers(
         let contact: Vec<u32> = lids
             .iter()
             .copied()
-            .filter(|&l| group.vertices.iter().any(|&v| pos(v).distance(pos(l)) <= LID_TOUCH))
+            .filter(|&l| {
+                group
+                    .vertices
+                    .iter()
+                    .any(|&v| pos(v).distance(pos(l)) <= LID_TOUCH)
+            })
             .collect();
         if contact.is_empty() {
             continue;

@@ -218,8 +218,14 @@ pub fn lid_turns(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec
     for &(j, at) in &lids {
         let eye: Vec<DVec3> = pieces
             .iter()
-            .filter(|p| !p.open && centroid(&p.vertices).distance(at.as_dvec3()) < f64::from(EYE_REACH))
-            .flat_map(|p| p.vertices.iter().map(|&v| mesh.positions[v as usize].as_dvec3()))
+            .filter(|p| {
+                !p.open && centroid(&p.vertices).distance(at.as_dvec3()) < f64::from(EYE_REACH)
+            })
+            .flat_map(|p| {
+                p.vertices
+                    .iter()
+                    .map(|&v| mesh.positions[v as usize].as_dvec3())
+            })
             .collect();
         let Some((centre, radius)) = fit_sphere(&eye) else {
             continue;
@@ -262,11 +268,11 @@ fn fit_sphere(p: &[DVec3]) -> Option<(DVec3, f64)> {
         let q = *q - o;
         let r = [2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0];
         let y = q.length_squared();
-        for i in 0..4 {
-            for j in 0..4 {
-                a[i][j] += r[i] * r[j];
+        for (row, ri) in a.iter_mut().zip(r) {
+            for (x, rj) in row.iter_mut().zip(r) {
+                *x += ri * rj;
             }
-            a[i][4] += r[i] * y;
+            row[4] += ri * y;
         }
     }
     // Gauss-Jordan with partial pivoting on the 4 x 4 normal equations.
@@ -276,12 +282,11 @@ fn fit_sphere(p: &[DVec3]) -> Option<(DVec3, f64)> {
         if a[i][i].abs() < 1e-30 {
             return None;
         }
-        for j in 0..4 {
-            if j != i {
-                let f = a[j][i] / a[i][i];
-                for k in 0..5 {
-                    a[j][k] -= f * a[i][k];
-                }
+        let pivot = a[i];
+        for (_, row) in a.iter_mut().enumerate().filter(|(j, _)| *j != i) {
+            let f = row[i] / pivot[i];
+            for (x, p) in row.iter_mut().zip(pivot) {
+                *x -= f * p;
             }
         }
     }
