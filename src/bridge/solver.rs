@@ -84,7 +84,7 @@ pub struct SolverOptions {
     pub gaps: GapOptions,
     /// One Euro filter on the stabilised feature points (`None`: off, the default).
     pub smoothing: Option<OneEuroOptions>,
-    /// Parts outside the mask that follow it (jaw, lid shells and lashes, sockets).
+    /// Parts outside the mask that follow it (jaw, upper lashes, lid shells and lashes, sockets).
     pub followers: Followers,
 }
 
@@ -238,7 +238,7 @@ pub struct AvatarDeformer {
 
 /// Clusters the avatar's mask around its feature points `order` (avatar feature-point indices;
 /// the deformer's feature point `j` is the avatar's `order[j]`), extends the weights to the
-/// `followers` (sockets, lid pieces, then the jaw) and builds the LBS deformer. Set-up only
+/// `followers` (sockets, the jaw, the upper lashes' turns, lid pieces) and builds the LBS deformer. Set-up only
 /// (tens of milliseconds: one search per feature point).
 pub fn avatar_deformer(
     avatar: &Rig,

@@ -319,8 +319,8 @@ pub fn drive(
     drive_extended(actor, shapes, expressions, avatar, opts, Followers::NONE)
 }
 
-/// [`drive`] with the weights extended to what `followers` turns on (sockets, lid pieces, the
-/// jaw: [`super::follow`], as the bridge sets them up; [`Followers::DEFAULT`] is the bridge's
+/// [`drive`] with the weights extended to what `followers` turns on (sockets, the jaw, the upper
+/// lashes' turns, lid pieces: [`super::follow`], as the bridge sets them up; [`Followers::DEFAULT`] is the bridge's
 /// default deformation).
 pub fn drive_extended(
     actor: &Rig,
