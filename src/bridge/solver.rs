@@ -238,8 +238,8 @@ pub struct AvatarDeformer {
 
 /// Clusters the avatar's mask around its feature points `order` (avatar feature-point indices;
 /// the deformer's feature point `j` is the avatar's `order[j]`), extends the weights to the
-/// `followers` (sockets, the jaw, the upper lashes' turns, lid pieces) and builds the LBS deformer. Set-up only
-/// (tens of milliseconds: one search per feature point).
+/// `followers` (sockets, the jaw, the upper lashes' turns, lid pieces) and builds the LBS
+/// deformer. Set-up only (tens of milliseconds: one search per feature point).
 pub fn avatar_deformer(
     avatar: &Rig,
     order: &[usize],
