@@ -929,7 +929,11 @@ fn lossless_window(
     let cpu0 = samples(&ids);
     let t0 = clock::now_ns();
     let stats0 = pipeline.stats();
-    let last_sample = started + duration.mul_f64(0.9);
+    // Nine tenths of the phase, but never less than four tenths after the first sample: on a
+    // loaded machine this thread may itself not run until late in the phase, and an empty
+    // window would report 0 frames/s for a pipeline that ran all along (the source only ends
+    // on `stop`, so the phase just runs a little longer).
+    let last_sample = (started + duration.mul_f64(0.9)).max(Instant::now() + duration.mul_f64(0.4));
     while Instant::now() < last_sample && !pipeline.is_finished() {
         std::thread::sleep(
             Duration::from_millis(5).min(last_sample.saturating_duration_since(Instant::now())),
