@@ -479,6 +479,16 @@ fn generalisation_table_on_small_takes() {
     println!("warped, calibrated: {:?}", warped_cal.stats.mean_ratio);
     assert!(warped_cal.judged);
     assert!(warped_cal.stats.mean_ratio < 0.5 * warped_rig.stats.mean_ratio);
+    // Issue 10's goals hold on every judged row (shapes left out, the calibrated warped
+    // performer): mean ≤ 0.75× the reference, no glued jaw-open frame, blinks ≤ 0.8× not
+    // moving. On these small takes the default is at 0.71× on both; without the shrinkage of
+    // small displacements (docs/method.md §2; main at 6ea2bb4) the warped row was 0.74× here
+    // and the left-out one 0.73×: this guards the goals, it does not tell the two apart.
+    let judged: Vec<_> = g.judged().collect();
+    assert_eq!(judged.len(), 2, "{judged:?}");
+    for r in judged {
+        assert!(r.meets_goals(), "{} / {}: {r:?}", r.take, r.setting);
+    }
     assert!(table.contains("| reference |"));
     // Without a calibration function the calibrated take says so instead of guessing.
     opts.extra.clear();
