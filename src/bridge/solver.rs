@@ -68,8 +68,8 @@ use crate::deform::{
 };
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
-    shrink, GapFiller, GapOptions, LengthMismatch, OneEuro, OneEuroError, OneEuroOptions,
-    PoseStatus, Rbf, RbfError, RbfOptions, StabilizeError, Stabilizer,
+    GapFiller, GapOptions, LengthMismatch, OneEuro, OneEuroError, OneEuroOptions, PoseStatus, Rbf,
+    RbfError, RbfOptions, StabilizeError, Stabilizer,
 };
 use crate::rig::{ActorRig, Rig};
 
@@ -768,18 +768,13 @@ impl Solver for BridgeSolver {
         }
         self.rbf.map_into(&self.stabilized, &mut out.points)?;
         LengthMismatch::check("solved feature points", n, out.points.len())?;
-        let c = self.rbf.options().shrink;
-        for ((d, f), t) in self
-            .displacements
-            .iter_mut()
-            .zip(out.points.iter_mut())
-            .zip(&self.avatar_neutral)
-        {
-            // The points carry the shrunk displacement, and the displacement is recomputed from
-            // them, so a sink blending `points − T0` itself gets the same bits.
-            *f = *t + shrink(*f - *t, c);
-            *d = *f - *t;
-        }
+        // The points carry the shrunk displacement, and the displacement is recomputed from
+        // them, so a sink blending `points − T0` itself gets the same bits.
+        self.rbf.shrink_points_into(
+            &mut out.points,
+            &self.avatar_neutral,
+            &mut self.displacements,
+        );
         let pose = self.stabilizer.pose();
         out.head = HeadPose {
             valid: matches!(status, PoseStatus::Fitted { .. }),

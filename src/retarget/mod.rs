@@ -215,16 +215,11 @@ impl Retargeter {
         out.head_pose = self.stabilizer.pose();
         self.rbf.map_into(&out.stabilized, &mut out.avatar_points)?;
         LengthMismatch::check("displacements", self.len(), out.displacements.len())?;
-        let c = self.rbf.options().shrink;
-        for ((d, f), t) in out
-            .displacements
-            .iter_mut()
-            .zip(out.avatar_points.iter_mut())
-            .zip(&self.avatar_neutral)
-        {
-            *f = *t + rbf::shrink(*f - *t, c);
-            *d = *f - *t;
-        }
+        self.rbf.shrink_points_into(
+            &mut out.avatar_points,
+            &self.avatar_neutral,
+            &mut out.displacements,
+        );
         Ok(())
     }
 }

@@ -574,6 +574,28 @@ impl Rbf {
         Ok(())
     }
 
+    /// Shrinks mapped feature points towards their neutral targets by the options' `shrink`
+    /// (`points[i] = t + shrink(points[i] − t)`) and writes each displacement
+    /// `displacements[i] = points[i] − t` recomputed from the shrunk point, so that a consumer
+    /// blending `points − t` itself gets the same bits. Pairs beyond the shortest slice are left
+    /// alone. No allocation.
+    pub fn shrink_points_into(
+        &self,
+        points: &mut [Vec3],
+        neutral_target: &[Vec3],
+        displacements: &mut [Vec3],
+    ) {
+        let c = self.opts.shrink;
+        for ((d, f), t) in displacements
+            .iter_mut()
+            .zip(points.iter_mut())
+            .zip(neutral_target)
+        {
+            *f = *t + shrink(*f - *t, c);
+            *d = *f - *t;
+        }
+    }
+
     /// Feature-point displacements in avatar space: `out[i] = F(points[i]) − neutral_target[i]`
     /// (the paper's `d_if = F(s_if) − t_i0`), then [`shrink`]ed by the options' `shrink`.
     /// Non-finite inputs give NaN. No allocation.
