@@ -24,8 +24,11 @@
 //! points passing all their motion (`stable_share: 1`, the session-6 default), files
 //! `stable-*.png`.
 //!
+//! `parts` and `lids` draw what follows the mask on ICT (see [`parts`]); `eyes` draws ICT's left
+//! eye at a blink, a half blink, a narrowed eye and browDown (see [`eyes`]).
+//!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -45,6 +48,7 @@ const ALL: Followers = Followers {
     lid_turn: false,
     lid_followers: true,
     skirt: 0.012,
+    eye_sockets: 0.0,
 };
 use facebridge::rig::{Blendshapes, Rig};
 use glam::Vec3;
@@ -87,6 +91,7 @@ fn main() -> ExitCode {
         None => ("deform", ClusterOptions::UNIFORM_2),
         Some("parts") => ("parts", ClusterOptions::default()),
         Some("lids") => ("lids", ClusterOptions::default()),
+        Some("eyes") => ("eyes", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -108,16 +113,25 @@ fn main() -> ExitCode {
         ),
         Some(_) => {
             eprintln!(
-                "usage: face_pictures <output folder> [reference | first-order | stable | parts]"
+                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes]"
             );
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
         eprintln!(
-            "usage: face_pictures <output folder> [reference | first-order | stable | parts]"
+            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes]"
         );
         return ExitCode::from(2);
+    }
+    if before.0 == "eyes" {
+        return match eyes(Path::new(&args[1])) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
     }
     if before.0 == "parts" || before.0 == "lids" {
         return match parts(Path::new(&args[1]), before.0 == "lids") {
@@ -345,6 +359,57 @@ fn parts(out: &Path, lids_only: bool) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("parts-ict-blink.png"), &column(&rows))
+}
+
+/// The lid pictures of session 8 (the eye sockets that follow the lid rims):
+/// `eyes-ict.png`, ICT's left eye; rows blink, half blink, a narrowed eye (0.35 blink + 0.7
+/// browDown, ICT has no squint shape), browDown; columns truth, the eye sockets still (session
+/// 7's default), the default.
+fn eyes(out: &Path) -> Result<(), String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let ict = Rig::load(&root.join("configs/rigs/ict.toml")).map_err(|e| e.to_string())?;
+    let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
+        .map_err(|e| e.to_string())?
+        .to_metres();
+    let shown: [&[(&str, f32)]; 4] = [
+        &[("eyeBlink_L", 1.0)],
+        &[("eyeBlink_L", 0.5)],
+        &[("eyeBlink_L", 0.35), ("browDown_L", 0.7)],
+        &[("browDown_L", 1.0)],
+    ];
+    let mut weights = Vec::new();
+    for parts in shown {
+        let mut w = vec![0.0; shapes.len()];
+        for (s, x) in parts {
+            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
+        }
+        weights.push(w);
+    }
+    let drive = |f: Followers| {
+        metrics::drive_extended(&ict, &shapes, &weights, &ict, ClusterOptions::default(), f)
+            .map(|d| d.frames)
+            .map_err(|e| e.to_string())
+    };
+    let still = Followers {
+        eye_sockets: 0.0,
+        ..Followers::DEFAULT
+    };
+    let columns = [
+        truth(&ict, &shapes, &weights)?,
+        drive(still)?,
+        drive(Followers::DEFAULT)?,
+    ];
+    let eye = eye_view(&ict);
+    let rows = (0..weights.len())
+        .map(|i| {
+            columns
+                .iter()
+                .map(|m| render(&ict.mesh.triangles, &m[i], eye, 300))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    write_png(&out.join("eyes-ict.png"), &column(&rows))
 }
 
 /// The truth: the ICT mesh blended by each expression's weights.

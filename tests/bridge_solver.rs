@@ -59,9 +59,9 @@ fn rigid_motion_of_the_neutral_face_gives_the_neutral_avatar() {
         assert!(close(*v, neutral[id as usize], 2e-5));
     }
     // The mask, the jaw's parts (ICT's lower teeth, gums and tongue), the mouth socket's 2046
-    // vertices and the upper lashes' 2 x 342, at rest too.
+    // vertices, the upper lashes' 2 x 342 and the eye sockets' 582 (20 mm of them), at rest too.
     let jaw = rig.jaw.as_ref().unwrap().vertices.len();
-    assert_eq!(out.vertices.len(), rig.mask.len() + jaw + 2046 + 684);
+    assert_eq!(out.vertices.len(), rig.mask.len() + jaw + 2046 + 684 + 582);
 }
 
 #[test]

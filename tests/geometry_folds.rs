@@ -11,9 +11,10 @@
 //!
 //! ICT's mouth socket follows the lip rims and the jaw by default (`deform::parts::socket`): no
 //! triangle folds anywhere, the rim's own included, and the rim's edges stay within the truth's
-//! strain + 0.26 (tests/geometry_jaw.rs, `the_mouth_socket_follows_the_rims_and_the_jaw`). The
-//! lid rims against the eye sockets and the face's outer outline are measured and printed but
-//! not bounded yet: see docs/quality.md.
+//! strain + 0.26 (tests/geometry_jaw.rs, `the_mouth_socket_follows_the_rims_and_the_jaw`). Its
+//! eye sockets follow the lid rims (`deform::with_eye_sockets`): the lid rims' edges and the eye
+//! sockets' own border stretch no more than the truth's (`the_eye_sockets_follow_the_lid_rims`).
+//! The face's outer outline is measured and printed but not bounded yet: see docs/quality.md.
 
 use std::path::Path;
 
@@ -201,16 +202,31 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
     );
     for name in ["mediapipe", "lee_perry_smith"] {
         let d = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::default());
-        let before = checks(
-            &drive(&ict, &shapes, &ex, rig(name), ClusterOptions::UNIFORM_2),
-            None,
-        );
+        let uniform = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::UNIFORM_2);
+        let before = checks(&uniform, None);
         let mut inside = 0;
         let mut inside_before = 0;
-        for (((e, g), o), b) in ex.iter().zip(checks(&d, None)).zip(&own).zip(&before) {
+        // Inside the rig's own mask (the eye sockets that follow the lid rims are outside it:
+        // `the_eye_sockets_follow_the_lid_rims` counts their folds).
+        let r = &d.rig;
+        let tris: Vec<[u32; 3]> = r
+            .mesh
+            .triangles
+            .iter()
+            .filter(|t| t.iter().all(|&v| r.in_mask[v as usize]))
+            .copied()
+            .collect();
+        let folds = |f: &[Vec3]| metrics::flipped_triangles(&tris, &r.mesh.positions, f).len();
+        for (i, (((e, g), o), b)) in ex
+            .iter()
+            .zip(checks(&d, None))
+            .zip(&own)
+            .zip(&before)
+            .enumerate()
+        {
             eprintln!("{name} {:16} {g:?}\n     before {b:?}", e.name);
-            inside += g.flips - g.flips_at_mask_border;
-            inside_before += b.flips - b.flips_at_mask_border;
+            inside += folds(&d.frames[i]);
+            inside_before += folds(&uniform.frames[i]);
             let bound = o.zero_border_strain_truth * 1.1 + 0.02;
             assert!(
                 g.zero_border_strain <= bound,
@@ -515,5 +531,109 @@ fn the_lid_shells_and_lashes_follow_a_blink() {
         let d = metrics::drive(&ict, &shapes, &w[..1], &r, ClusterOptions::default()).unwrap();
         let f = facebridge::deform::with_lid_followers(&r.mesh, &d.weights, &r.vertex_tags);
         assert_eq!(f, d.weights, "{name}");
+    }
+}
+
+/// The eye border: ICT's lid rims (the mask's edge round each eye) run on into the eye sockets'
+/// lining, outside the mask. Left still, the rims' edges into it stretched 1.92-1.96 at a blink
+/// where the truth stretches them 0.54, and 0.75 at browDown (truth 0.06-0.10). With the sockets
+/// following the rims over 20 mm (`deform::with_eye_sockets`, `Followers::eye_sockets`, on by
+/// default) no edge of the lid rims, and none of the border where the sockets' motion ends,
+/// stretches more than the truth stretches it (+ 0.02 for the f32 blend), on every frame; no
+/// triangle folds. MediaPipe's eye openings have nothing behind them and Lee Perry-Smith's
+/// (whatever is behind its lid rims follows them): neither folds.
+#[test]
+fn the_eye_sockets_follow_the_lid_rims() {
+    let (ict, shapes) = load_ict();
+    let ex = expressions(&shapes);
+    let truth = ict_truth(&ict, &shapes, &ex);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    let opts = ClusterOptions::default();
+    let on = metrics::drive_extended(&ict, &shapes, &w, &ict, opts, Followers::DEFAULT).unwrap();
+    let still = Followers {
+        eye_sockets: 0.0,
+        ..Followers::DEFAULT
+    };
+    let off = metrics::drive_extended(&ict, &shapes, &w, &ict, opts, still).unwrap();
+    let plain = metrics::drive(&ict, &shapes, &w[..1], &ict, opts).unwrap();
+    let rest = &ict.mesh.positions;
+    let lids: Vec<Vec3> = ict
+        .feature_points
+        .iter()
+        .filter(|f| f.name.starts_with("UpperLid"))
+        .map(|f| f.position)
+        .collect();
+    let near_eye = |e: &[u32; 2]| {
+        e.iter()
+            .any(|&v| lids.iter().any(|l| l.distance(rest[v as usize]) < 0.025))
+    };
+    let eye_edges = |weights: &facebridge::deform::ClusterWeights| -> Vec<[u32; 2]> {
+        metrics::BorderEdges::new(&ict.mesh, weights)
+            .mask
+            .into_iter()
+            .filter(near_eye)
+            .collect()
+    };
+    // The rig mask's lid rims into the sockets (168 edges), and the border of what moves.
+    let rims = eye_edges(&plain.weights);
+    let border = eye_edges(&on.weights);
+    assert_eq!(rims.len(), 168);
+    let added = on.weights.mask().len() - off.weights.mask().len();
+    eprintln!(
+        "{added} eye-socket vertices follow; {} border edges near the eyes",
+        border.len()
+    );
+    assert!((500..=768).contains(&added), "{added}");
+    let check = FrameCheck::new(&ict.mesh, &on.weights);
+    let mut worst_before = 0f64;
+    for (i, e) in ex.iter().enumerate() {
+        let strain = |edges: &[[u32; 2]], f: &[Vec3]| metrics::max_strain(edges, rest, f);
+        let (r, r_off, r_truth) = (
+            strain(&rims, &on.frames[i]),
+            strain(&rims, &off.frames[i]),
+            strain(&rims, &truth[i]),
+        );
+        let (b, b_truth) = (strain(&border, &on.frames[i]), strain(&border, &truth[i]));
+        let g = check.frame(rest, &on.frames[i], Some(&truth[i]));
+        eprintln!(
+            "{:16} lid-rim strain: still {r_off:.3}, following {r:.3} (truth {r_truth:.3}); socket border {b:.3} (truth {b_truth:.3}); folded {}",
+            e.name, g.flips
+        );
+        worst_before = worst_before.max(r_off - r_truth);
+        assert_eq!(g.flips, 0, "{}: {g:?}", e.name);
+        assert!(
+            r <= r_truth + 0.02,
+            "{}: rims {r} vs truth {r_truth}",
+            e.name
+        );
+        assert!(
+            b <= b_truth + 0.02,
+            "{}: border {b} vs truth {b_truth}",
+            e.name
+        );
+    }
+    // Left still, the rims tear at a blink.
+    assert!(worst_before > 1.0, "{worst_before}");
+    for name in ["mediapipe", "lee_perry_smith"] {
+        let r = rig(name);
+        let d = metrics::drive_extended(&ict, &shapes, &w, &r, opts, Followers::DEFAULT).unwrap();
+        let s = metrics::drive_extended(&ict, &shapes, &w, &r, opts, still).unwrap();
+        let check = FrameCheck::new(&r.mesh, &d.weights);
+        let flips: usize = d
+            .frames
+            .iter()
+            .map(|f| check.frame(&r.mesh.positions, f, None).flips)
+            .sum();
+        let before = FrameCheck::new(&r.mesh, &s.weights);
+        let flips_before: usize = s
+            .frames
+            .iter()
+            .map(|f| before.frame(&r.mesh.positions, f, None).flips)
+            .sum();
+        eprintln!(
+            "{name}: {} eye-socket vertices follow; folded {flips} (still: {flips_before})",
+            d.weights.mask().len() - s.weights.mask().len()
+        );
+        assert!(flips <= flips_before, "{name}: {flips} vs {flips_before}");
     }
 }

@@ -85,17 +85,18 @@ fn icts_lower_teeth_gums_and_tongue_turn_with_the_jaw() {
 
     let mut solver = BridgeSolver::new(&ict, &ict, SolverOptions::default()).unwrap();
     assert!(solver.jaw().is_some());
-    // The mask, the jaw's parts, the mouth socket's 2046 vertices (11248-13293) and the upper
-    // lashes' 2 x 342 (deform::lid_turns).
+    // The mask, the jaw's parts, the mouth socket's 2046 vertices (11248-13293), the upper
+    // lashes' 2 x 342 (deform::lid_turns) and 582 of the eye sockets (deform::with_eye_sockets).
     assert_eq!(
         solver.mask().len(),
-        ict.mask.len() + jaw.vertices.len() + 2046 + 684
+        ict.mask.len() + jaw.vertices.len() + 2046 + 684 + 582
     );
     let parts = &jaw.vertices;
     let lower_teeth: Vec<u32> = (19247..=21450).collect();
     let mut still = SolverOptions::default();
     still.followers.jaw = false;
     still.followers.lid_turn = false;
+    still.followers.eye_sockets = 0.0;
     let mut without = BridgeSolver::new(&ict, &ict, still).unwrap();
     assert_eq!(without.mask(), ict.mask.as_slice());
 

@@ -595,8 +595,8 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
     }
     assert!(learned.mask.contains(&20300), "the lower teeth are sent");
     // ICT: 41 datagrams a frame with every mask vertex, fewer with the moving ones, 17 more for
-    // the jaw's 3894 vertices, 9 for the mouth socket's 2046 and 3 for the upper lashes' 684
-    // (6 bytes each).
+    // the jaw's 3894 vertices, 9 for the mouth socket's 2046, 3 for the upper lashes' 684 and 3
+    // for the eye sockets' 582 (6 bytes each).
     let first = datagrams
         .iter()
         .position(|d| {
@@ -607,7 +607,7 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         .unwrap();
     let frame_datagrams = datagrams.len() - first;
     assert!(
-        frame_datagrams <= 39 + 17 + 9 + 3,
+        frame_datagrams <= 39 + 17 + 9 + 3 + 3,
         "{frame_datagrams} datagrams"
     );
 

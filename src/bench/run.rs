@@ -1073,11 +1073,11 @@ mod tests {
     use super::*;
 
     /// The floor has as many datagrams as a bridge frame of the ICT rig in each mode (mesh mode:
-    /// the 82 `tests/osc_gso.rs` counts on the wire for the face mask, 138 with the jaw's 3894
-    /// vertices, the mouth socket's 2046 and the upper lashes' 684, which follow it by default
-    /// (132 without the lashes, 115 with the jaw alone); mesh16: about half, and fewer than the
-    /// 70 of every deformed vertex, as it sends only those that move — how many depends on the
-    /// clustering defaults).
+    /// the 82 `tests/osc_gso.rs` counts on the wire for the face mask, 143 with the jaw's 3894
+    /// vertices, the mouth socket's 2046, the upper lashes' 684 and the eye sockets' 582, which
+    /// follow it by default (138 without the eye sockets, 132 without the lashes too, 115 with
+    /// the jaw alone); mesh16: about half (70 with the eye sockets), as it sends
+    /// only the vertices that move — how many depends on the clustering defaults).
     #[test]
     fn the_floor_carries_a_bridge_frames_datagrams() {
         let count = |mode| {
@@ -1088,8 +1088,8 @@ mod tests {
             floor_fillers(&config).unwrap().len() + 1
         };
         assert_eq!(count(OscMode::Points), 1);
-        assert_eq!(count(OscMode::Mesh), 138);
+        assert_eq!(count(OscMode::Mesh), 143);
         let m16 = count(OscMode::Mesh16);
-        assert!((30..70).contains(&m16), "{m16}");
+        assert!((30..76).contains(&m16), "{m16}");
     }
 }

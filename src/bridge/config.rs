@@ -111,6 +111,8 @@ pub struct RawSolver {
     pub lid_followers: Option<bool>,
     /// Millimetres over which the mouth and eye sockets follow the rims (0 = off, default).
     pub skirt_mm: Option<f32>,
+    /// Millimetres over which the eye sockets follow the lid rims (0 = off; default 20).
+    pub eye_socket_mm: Option<f32>,
     pub rbf: Option<String>,
     pub regularization: Option<f64>,
     /// Millimetres of the soft shrinkage of small feature-point displacements (0 = off;
@@ -812,6 +814,15 @@ impl RawConfig {
             }
             followers.skirt = mm * 1e-3;
         }
+        if let Some(mm) = s.eye_socket_mm {
+            if !(mm.is_finite() && (0.0..=50.0).contains(&mm)) {
+                return Err(self.err(
+                    "solver.eye_socket_mm",
+                    format!("expected millimetres from 0 (off) to 50, got {mm}"),
+                ));
+            }
+            followers.eye_sockets = mm * 1e-3;
+        }
 
         let mut osc = Vec::new();
         for (i, d) in self.osc.destinations.iter().flatten().enumerate() {
@@ -1002,10 +1013,10 @@ mod tests {
         assert!(e.to_string().contains("solver.smoothing"), "{e}");
     }
 
-    /// `solver.jaw`, `solver.socket`, `solver.lid_turn`, `solver.lid_followers` and
-    /// `solver.skirt_mm` choose what follows the mask (default: the jaw, the mouth socket and
-    /// the lashes' turn); a bad depth names the key and
-    /// the range.
+    /// `solver.jaw`, `solver.socket`, `solver.lid_turn`, `solver.lid_followers`,
+    /// `solver.skirt_mm` and `solver.eye_socket_mm` choose what follows the mask (default: the
+    /// jaw, the mouth socket, the lashes' turn and the eye sockets over 20 mm); a bad depth names
+    /// the key and the range.
     #[test]
     fn followers_keys() {
         let c = RawConfig::default().validate().unwrap();
@@ -1019,6 +1030,7 @@ socket = false
 lid_turn = false
 lid_followers = true
 skirt_mm = 12
+eye_socket_mm = 0
 ",
         )
         .unwrap();
@@ -1026,6 +1038,18 @@ skirt_mm = 12
         assert!(
             !f.jaw && !f.socket && !f.lid_turn && f.lid_followers && (f.skirt - 0.012).abs() < 1e-9,
             "{f:?}"
+        );
+        assert_eq!(f.eye_sockets, 0.0);
+        let e = load(
+            "[solver]
+eye_socket_mm = 80
+",
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("b.toml: solver.eye_socket_mm: expected millimetres from 0"),
+            "{e}"
         );
         let e = load(
             "[solver]

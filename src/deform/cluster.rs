@@ -1253,16 +1253,71 @@ pub fn with_skirt(mesh: &Mesh, weights: &ClusterWeights, depth: f32) -> ClusterW
     if depth.is_nan() || depth <= 0.0 || weights.vertex_count != nv {
         return weights.clone();
     }
-    let depth = f64::from(depth);
-    let mut local = vec![u32::MAX; nv];
-    for (i, &v) in weights.mask.iter().enumerate() {
-        local[v as usize] = i as u32;
-    }
-    let inside = |v: u32| local[v as usize] != u32::MAX;
+    let local = local_rows(weights, nv);
     let mut outer = vec![false; weights.mask.len()];
     for l in outer_outline(mesh, &weights.mask, &local) {
         outer[l as usize] = true;
     }
+    skirt_from(mesh, weights, depth, &local, |l| !outer[l])
+}
+
+/// The eye sockets follow the lid rims (docs/method.md §3, "Eye sockets that follow"): as
+/// [`with_skirt`] over `depth` metres, but only from the openings of the mask whose rim holds a
+/// vertex tagged `upper_lid` or `lower_lid` (the chains of mask boundary edges through such a
+/// vertex; the mouth and the outer outline are left alone). On ICT each eye's socket lining
+/// (384 vertices, the lid rims' inner surface running back round the eyeball) takes its nearest
+/// lid-rim vertex's weights times `(1 − (d/depth)²)²`; eyeballs, lashes and lid shells are other
+/// pieces and are not reached. A mesh whose eye openings have nothing behind them (MediaPipe) is
+/// unchanged. `depth ≤ 0` or no tags: unchanged. Set-up only (allocates).
+pub fn with_eye_sockets(
+    mesh: &Mesh,
+    weights: &ClusterWeights,
+    vertex_tags: &[Tags],
+    depth: f32,
+) -> ClusterWeights {
+    let nv = mesh.positions.len();
+    if depth.is_nan() || depth <= 0.0 || weights.vertex_count != nv || vertex_tags.len() != nv {
+        return weights.clone();
+    }
+    let local = local_rows(weights, nv);
+    let lid = Tags::UPPER_LID.union(Tags::LOWER_LID);
+    let chain = boundary_chains(mesh, &weights.mask, &local);
+    let mut eye = vec![false; weights.mask.len()];
+    for (l, &v) in weights.mask.iter().enumerate() {
+        if vertex_tags[v as usize].0 & lid.0 != 0 && chain[l] != u32::MAX {
+            eye[chain[l] as usize] = true;
+        }
+    }
+    if !eye.iter().any(|&e| e) {
+        return weights.clone();
+    }
+    skirt_from(mesh, weights, depth, &local, |l| {
+        chain[l] != u32::MAX && eye[chain[l] as usize]
+    })
+}
+
+/// Mesh vertex → its row in `weights` (`u32::MAX` outside the mask).
+fn local_rows(weights: &ClusterWeights, nv: usize) -> Vec<u32> {
+    let mut local = vec![u32::MAX; nv];
+    for (i, &v) in weights.mask.iter().enumerate() {
+        if let Some(l) = local.get_mut(v as usize) {
+            *l = i as u32;
+        }
+    }
+    local
+}
+
+/// [`with_skirt`]'s search and rows from the mask vertices (rows `l`) for which `seed(l)`.
+fn skirt_from(
+    mesh: &Mesh,
+    weights: &ClusterWeights,
+    depth: f32,
+    local: &[u32],
+    seed: impl Fn(usize) -> bool,
+) -> ClusterWeights {
+    let nv = mesh.positions.len();
+    let depth = f64::from(depth);
+    let inside = |v: u32| local[v as usize] != u32::MAX;
     // The mesh's edges, both ways, in compressed rows.
     let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
     for t in &mesh.triangles {
@@ -1289,7 +1344,7 @@ pub fn with_skirt(mesh: &Mesh, weights: &ClusterWeights, depth: f32) -> ClusterW
     let mut src = vec![u32::MAX; nv];
     let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
     for (l, &s) in weights.mask.iter().enumerate() {
-        if outer[l] {
+        if !seed(l) {
             continue;
         }
         for &(_, w) in &pairs[start[s as usize] as usize..start[s as usize + 1] as usize] {
@@ -1579,33 +1634,14 @@ pub(crate) fn loose_pieces(mesh: &Mesh, weights: &ClusterWeights) -> Vec<LoosePi
 /// nothing still and is left out. Empty when there is no such outline.
 fn outer_outline(mesh: &Mesh, mask: &[u32], local: &[u32]) -> Vec<u32> {
     let inside = |v: u32| local.get(v as usize).is_some_and(|&l| l != u32::MAX);
-    let boundary: Vec<(u32, u32)> = boundary_edges(mesh, inside)
-        .into_iter()
-        .map(|[a, b]| (local[a as usize], local[b as usize]))
-        .collect();
-    // Union-find over the boundary vertices.
-    let mut parent: Vec<u32> = (0..mask.len() as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
-    for &(a, b) in &boundary {
-        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-        if ra != rb {
-            parent[ra as usize] = rb;
-        }
-    }
-    let mut on: Vec<u32> = boundary.iter().flat_map(|&(a, b)| [a, b]).collect();
-    on.sort_unstable();
-    on.dedup();
+    let chain = boundary_chains(mesh, mask, local);
     let mut size = vec![0u32; mask.len()];
-    for &v in &on {
-        size[find(&mut parent, v) as usize] += 1;
+    for &c in chain.iter().filter(|&&c| c != u32::MAX) {
+        size[c as usize] += 1;
     }
-    let Some(root) = (0..mask.len() as u32).max_by_key(|&r| (size[r as usize], u32::MAX - r))
+    let Some(root) = (0..mask.len() as u32)
+        .filter(|&r| size[r as usize] > 0)
+        .max_by_key(|&r| (size[r as usize], u32::MAX - r))
     else {
         return Vec::new();
     };
@@ -1621,9 +1657,41 @@ fn outer_outline(mesh: &Mesh, mask: &[u32], local: &[u32]) -> Vec<u32> {
             }
         }
     }
-    on.into_iter()
-        .filter(|&v| find(&mut parent, v) == root && touches[v as usize])
+    (0..mask.len() as u32)
+        .filter(|&v| chain[v as usize] == root && touches[v as usize])
         .collect()
+}
+
+/// Per mask row: the chain of mask boundary edges (edges of exactly one triangle whose three
+/// vertices are in the mask) it lies on, named by one of its rows (`u32::MAX`: not on the
+/// boundary). The mouth, the eyes and the outer outline are each one chain on the shipped rigs.
+fn boundary_chains(mesh: &Mesh, mask: &[u32], local: &[u32]) -> Vec<u32> {
+    let inside = |v: u32| local.get(v as usize).is_some_and(|&l| l != u32::MAX);
+    let boundary: Vec<(u32, u32)> = boundary_edges(mesh, inside)
+        .into_iter()
+        .map(|[a, b]| (local[a as usize], local[b as usize]))
+        .collect();
+    let mut parent: Vec<u32> = (0..mask.len() as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    for &(a, b) in &boundary {
+        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+        if ra != rb {
+            parent[ra as usize] = rb;
+        }
+    }
+    let mut out = vec![u32::MAX; mask.len()];
+    for &(a, b) in &boundary {
+        for x in [a, b] {
+            out[x as usize] = find(&mut parent, x);
+        }
+    }
+    out
 }
 
 /// The boundary edges of the triangles whose three vertices are `inside`: the edges exactly one of

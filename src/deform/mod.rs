@@ -12,8 +12,11 @@ pub mod parts;
 
 pub use crate::retarget::LengthMismatch;
 pub use cluster::{
-    cluster, with_lid_followers, with_skirt, ClusterError, ClusterInput, ClusterOptions,
-    ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError, FIRST_ORDER_MAX,
+    cluster, with_eye_sockets, with_lid_followers, with_skirt, ClusterError, ClusterInput,
+    ClusterOptions, ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError,
+    FIRST_ORDER_MAX,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
-pub use parts::{follow, lid_turns, with_jaw, Followers, JawError, JawHinge, JawInput, LidTurn};
+pub use parts::{
+    follow, lid_turns, with_jaw, Followers, JawError, JawHinge, JawInput, LidTurn, EYE_SOCKET_DEPTH,
+};

@@ -19,7 +19,9 @@ use std::sync::Arc;
 
 use glam::{DVec2, DVec3, Quat, Vec3};
 
-use super::cluster::{with_extra_rows, with_lid_followers, with_skirt, ClusterWeights};
+use super::cluster::{
+    with_extra_rows, with_eye_sockets, with_lid_followers, with_skirt, ClusterWeights,
+};
 use crate::retarget::LengthMismatch;
 use crate::rig::{Mesh, Rig};
 
@@ -42,7 +44,13 @@ pub struct Followers {
     /// The mouth and eye sockets follow the rims over this depth, metres (0 = off, the default;
     /// [`with_skirt`]).
     pub skirt: f32,
+    /// The eye sockets follow the lid rims over this depth, metres ([`with_eye_sockets`]; 0 =
+    /// off). [`EYE_SOCKET_DEPTH`] by default.
+    pub eye_sockets: f32,
 }
+
+/// The default depth of [`Followers::eye_sockets`] (metres): docs/quality.md.
+pub const EYE_SOCKET_DEPTH: f32 = 0.02;
 
 impl Followers {
     /// The default: the jaw and the mouth socket.
@@ -52,6 +60,7 @@ impl Followers {
         lid_turn: true,
         lid_followers: false,
         skirt: 0.0,
+        eye_sockets: EYE_SOCKET_DEPTH,
     };
     /// Nothing beside the mask (the deformation before session 6).
     pub const NONE: Followers = Followers {
@@ -60,6 +69,7 @@ impl Followers {
         lid_turn: false,
         lid_followers: false,
         skirt: 0.0,
+        eye_sockets: 0.0,
     };
 }
 
@@ -81,6 +91,17 @@ pub fn follow(
     followers: Followers,
 ) -> Result<(ClusterWeights, Option<JawHinge>), JawError> {
     let mut weights = with_skirt(&avatar.mesh, weights, followers.skirt);
+    // Behind the lid rims is a socket only where the eyeball is a piece of its own (ICT); a
+    // scan's eye surface (Lee Perry-Smith) spans the opening and would tear between the part
+    // that follows the upper lid and the part that follows the lower one.
+    if followers.eye_sockets > 0.0 && !eyeballs(avatar, &weights, order).is_empty() {
+        weights = with_eye_sockets(
+            &avatar.mesh,
+            &weights,
+            &avatar.vertex_tags,
+            followers.eye_sockets,
+        );
+    }
     let rest: Vec<Vec3> = order
         .iter()
         .map(|&i| {
@@ -169,21 +190,11 @@ pub fn lid_turns(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec
     use super::cluster::{loose_pieces, LID_TOUCH};
     use crate::rig::Tags;
     let mesh = &avatar.mesh;
-    let nv = mesh.positions.len();
-    if avatar.vertex_tags.len() != nv {
-        return Vec::new();
-    }
-    let lids: Vec<(u32, Vec3)> = order
-        .iter()
-        .enumerate()
-        .filter_map(|(j, &i)| avatar.feature_points.get(i).map(|f| (j as u32, f)))
-        .filter(|(_, f)| f.tags.0 & Tags::UPPER_LID.0 != 0 && f.position.is_finite())
-        .map(|(j, f)| (j, f.position))
-        .collect();
-    if lids.is_empty() {
-        return Vec::new();
-    }
+    let lids = upper_lids(avatar, order);
     let pieces = loose_pieces(mesh, weights);
+    if lids.is_empty() || avatar.vertex_tags.len() != mesh.positions.len() {
+        return Vec::new();
+    }
     let tagged = |t: Tags| -> Vec<Vec3> {
         weights
             .mask()
@@ -215,24 +226,7 @@ pub fn lid_turns(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec
             .map(|l| l.0)
     };
     let mut out = Vec::new();
-    for &(j, at) in &lids {
-        let eye: Vec<DVec3> = pieces
-            .iter()
-            .filter(|p| {
-                !p.open && centroid(&p.vertices).distance(at.as_dvec3()) < f64::from(EYE_REACH)
-            })
-            .flat_map(|p| {
-                p.vertices
-                    .iter()
-                    .map(|&v| mesh.positions[v as usize].as_dvec3())
-            })
-            .collect();
-        let Some((centre, radius)) = fit_sphere(&eye) else {
-            continue;
-        };
-        if !(0.005..0.03).contains(&radius) {
-            continue;
-        }
+    for (j, centre) in eyeballs_of(mesh, &pieces, &lids) {
         let mut vertices: Vec<u32> = pieces
             .iter()
             .filter(|p| {
@@ -254,6 +248,61 @@ pub fn lid_turns(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec
         });
     }
     out
+}
+
+/// The feature points of `order` tagged `upper_lid` (weights index, neutral position).
+fn upper_lids(avatar: &Rig, order: &[usize]) -> Vec<(u32, Vec3)> {
+    use crate::rig::Tags;
+    order
+        .iter()
+        .enumerate()
+        .filter_map(|(j, &i)| avatar.feature_points.get(i).map(|f| (j as u32, f)))
+        .filter(|(_, f)| f.tags.0 & Tags::UPPER_LID.0 != 0 && f.position.is_finite())
+        .map(|(j, f)| (j, f.position))
+        .collect()
+}
+
+/// The eyeballs of `avatar` ([`lid_turns`]): per upper-lid feature point of `order` (weights
+/// index), the centre of the sphere fitted to the closed pieces without weights whose centroid
+/// lies within [`EYE_REACH`] of it (radius 5-30 mm). Empty on MediaPipe and Lee Perry-Smith.
+/// Set-up only.
+pub fn eyeballs(avatar: &Rig, weights: &ClusterWeights, order: &[usize]) -> Vec<(u32, DVec3)> {
+    let lids = upper_lids(avatar, order);
+    if lids.is_empty() {
+        return Vec::new();
+    }
+    let pieces = super::cluster::loose_pieces(&avatar.mesh, weights);
+    eyeballs_of(&avatar.mesh, &pieces, &lids)
+}
+
+fn eyeballs_of(
+    mesh: &Mesh,
+    pieces: &[super::cluster::LoosePiece],
+    lids: &[(u32, Vec3)],
+) -> Vec<(u32, DVec3)> {
+    let centroid = |vs: &[u32]| {
+        vs.iter()
+            .map(|&v| mesh.positions[v as usize].as_dvec3())
+            .sum::<DVec3>()
+            / vs.len().max(1) as f64
+    };
+    lids.iter()
+        .filter_map(|&(j, at)| {
+            let eye: Vec<DVec3> = pieces
+                .iter()
+                .filter(|p| {
+                    !p.open && centroid(&p.vertices).distance(at.as_dvec3()) < f64::from(EYE_REACH)
+                })
+                .flat_map(|p| {
+                    p.vertices
+                        .iter()
+                        .map(|&v| mesh.positions[v as usize].as_dvec3())
+                })
+                .collect();
+            let (centre, radius) = fit_sphere(&eye)?;
+            (0.005..0.03).contains(&radius).then_some((j, centre))
+        })
+        .collect()
 }
 
 /// The least-squares sphere through `p` (`|p|² = 2 c·p + k`): centre and radius; `None` for
