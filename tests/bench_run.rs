@@ -159,10 +159,10 @@ fn bench_completes_with_every_figure() {
         }
     }
     // The floor carries as many datagrams as the bridge's ICT mesh frame: 82 for the face mask
-    // (tests/osc_gso.rs), 138 with the jaw's 3894 vertices, the mouth socket's 2046 and the
-    // upper lashes' 684, which follow it by default (132 without the lashes, 115 with the jaw
-    // alone).
-    assert_eq!(num(&json, &["run", "floor_datagrams"]), 138.0);
+    // (tests/osc_gso.rs), 143 with the jaw's 3894 vertices, the mouth socket's 2046, the upper
+    // lashes' 684 and the eye sockets' 582, which follow it by default (138 without the eye
+    // sockets, 132 without the lashes too, 115 with the jaw alone).
+    assert_eq!(num(&json, &["run", "floor_datagrams"]), 143.0);
     // The retiming error: 4 horizons on 2 takes, every figure a distance.
     let rows = json["retime"]["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 8, "{rows:?}");

@@ -106,8 +106,8 @@ fn at_240_hz_frames_arrive_complete_in_order_and_equal_the_file_sink() {
         }
         assert_eq!(
             f.vertices.len(),
-            9409 + 3894 + 2046 + 684,
-            "the mask, the jaw, the mouth socket and the upper lashes"
+            9409 + 3894 + 2046 + 684 + 582,
+            "the mask, the jaw, the mouth socket, the upper lashes and the eye sockets"
         );
         assert!(f.vertices.iter().all(|v| v.is_finite()));
         compared += 1;
@@ -128,9 +128,9 @@ fn obj_sink_vertices_equal_the_osc_mesh() {
     let bridge = Bridge::start_natnet_with(&cfg, relaxed(&cfg), |s| s).unwrap();
     let mask = bridge.mask.clone();
     // The face mask, ICT's lower teeth, gums and tongue, which turn with the jaw by default, and
-    // its mouth socket, which follows the lips and the jaw, and its upper lashes, which turn with
-    // the lids.
-    assert_eq!(mask.len(), 9409 + 3894 + 2046 + 684);
+    // its mouth socket, which follows the lips and the jaw, its upper lashes, which turn with the
+    // lids, and its eye sockets, which follow the lid rims.
+    assert_eq!(mask.len(), 9409 + 3894 + 2046 + 684 + 582);
     assert!(mask.contains(&20300));
     let stats = run_for(bridge, Duration::from_millis(1500));
     sim.stop().unwrap();

@@ -415,8 +415,8 @@ fn python_osc_reassembles_mesh_mode_and_agrees_with_the_obj_files() {
         assert_eq!(mask.len(), verts.len());
         assert_eq!(
             verts.len(),
-            9409 + 3894 + 2046 + 684,
-            "ICT face mask, jaw, mouth socket and upper lashes"
+            9409 + 3894 + 2046 + 684 + 582,
+            "ICT face mask, jaw, mouth socket, upper lashes and eye sockets"
         );
         for (id, v) in mask.iter().zip(verts) {
             let id = id.as_u64().unwrap() as usize;
