@@ -191,23 +191,52 @@ fn lips_part_at_jaw_open_as_far_as_the_truth() {
     }
 }
 
+/// The edges across the border of `rig`'s own mask (its lip and lid rims against the cuts and
+/// sockets, its outline against the head), whatever follows the mask.
+fn rig_border(ict: &Rig, shapes: &Blendshapes, w: &[Vec<f32>], rig: &Rig) -> Vec<[u32; 2]> {
+    let d = metrics::drive(ict, shapes, &w[..1], rig, ClusterOptions::default()).unwrap();
+    metrics::BorderEdges::new(&rig.mesh, &d.weights).mask
+}
+
+/// MediaPipe and Lee Perry-Smith have no truth. Every folded triangle counts, the mask border's
+/// included, and the edges across the border of the rig's mask (the lip and lid rims against the
+/// cuts the mask leaves, the outline) are bounded by the largest strain ICT's *truth* puts on the
+/// edges across ICT's own mask border in the same expression, + 10 % (+ 0.02), as the zero-weight
+/// border is. MediaPipe's cuts follow their rims (`[sockets]`, `deform::parts::rim_socket`): with
+/// them still (before) its rims tear (23x at jaw-open) and fold.
 #[test]
 fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
     let (ict, shapes) = load_ict();
     let ex = expressions(&shapes);
     let truth = ict_truth(&ict, &shapes, &ex);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
     let own = checks(
         &drive(&ict, &shapes, &ex, rig("ict"), ClusterOptions::default()),
         Some(&truth),
     );
+    let ict_rims = rig_border(&ict, &shapes, &w, &ict);
+    let yard: Vec<f64> = truth
+        .iter()
+        .map(|t| metrics::max_strain(&ict_rims, &ict.mesh.positions, t))
+        .collect();
     for name in ["mediapipe", "lee_perry_smith"] {
         let d = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::default());
-        let uniform = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::UNIFORM_2);
-        let before = checks(&uniform, None);
-        let mut inside = 0;
-        let mut inside_before = 0;
-        // Inside the rig's own mask (the eye sockets that follow the lid rims are outside it:
-        // `the_eye_sockets_follow_the_lid_rims` counts their folds).
+        let still = metrics::drive_extended(
+            &ict,
+            &shapes,
+            &w,
+            &d.rig,
+            ClusterOptions::default(),
+            Followers {
+                socket: false,
+                ..Followers::DEFAULT
+            },
+        )
+        .unwrap();
+        let rims = rig_border(&ict, &shapes, &w, &d.rig);
+        let rest = &d.rig.mesh.positions;
+        let still_check = FrameCheck::new(&d.rig.mesh, &still.weights);
+        // Inside the rig's own mask (what follows beside it, the cuts, is counted in `folds`).
         let r = &d.rig;
         let tris: Vec<[u32; 3]> = r
             .mesh
@@ -216,38 +245,81 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             .filter(|t| t.iter().all(|&v| r.in_mask[v as usize]))
             .copied()
             .collect();
-        let folds = |f: &[Vec3]| metrics::flipped_triangles(&tris, &r.mesh.positions, f).len();
-        for (i, (((e, g), o), b)) in ex
-            .iter()
-            .zip(checks(&d, None))
-            .zip(&own)
-            .zip(&before)
-            .enumerate()
-        {
-            eprintln!("{name} {:16} {g:?}\n     before {b:?}", e.name);
-            inside += folds(&d.frames[i]);
-            inside_before += folds(&uniform.frames[i]);
-            let bound = o.zero_border_strain_truth * 1.1 + 0.02;
+        let uniform = drive(&ict, &shapes, &ex, rig(name), ClusterOptions::UNIFORM_2);
+        let (mut folds, mut folds_still, mut inside, mut inside_uniform) = (0, 0, 0, 0);
+        for (i, (e, g)) in ex.iter().zip(checks(&d, None)).enumerate() {
+            let s = still_check.frame(rest, &still.frames[i], None);
+            let strain = metrics::max_strain(&rims, rest, &d.frames[i]);
+            let strain_still = metrics::max_strain(&rims, rest, &still.frames[i]);
+            eprintln!(
+                "{name} {:16} folded {} (cuts still {}), rim strain {strain:.3} (still {strain_still:.3}; ICT truth {:.3}) {g:?}",
+                e.name, g.flips, s.flips, yard[i]
+            );
+            folds += g.flips;
+            folds_still += s.flips;
+            inside += metrics::flipped_triangles(&tris, rest, &d.frames[i]).len();
+            inside_uniform += metrics::flipped_triangles(&tris, rest, &uniform.frames[i]).len();
+            let bound = own[i].zero_border_strain_truth * 1.1 + 0.02;
             assert!(
                 g.zero_border_strain <= bound,
                 "{name} {}: {g:?}, bound {bound}",
                 e.name
             );
+            if name != "mediapipe" {
+                continue;
+            }
+            // Every cut follows: nothing of MediaPipe stays still.
+            assert_eq!(g.mask_border_strain, 0.0, "{}", e.name);
+            // Its rims within ICT's truth + 10 %, but for the one-sided smiles (0.58 and 0.65
+            // where the yardstick gives 0.52 and 0.58: the lip corners, as on ICT itself, whose
+            // rims stretch 0.64 where its truth's stretch 0.45; docs/quality.md).
+            let one_sided = matches!(
+                e.name.as_str(),
+                "mouthSmile_L" | "mouthSmile_R" | "smirk_brow"
+            );
+            let bound = yard[i] * 1.1 + if one_sided { 0.1 } else { 0.02 };
+            assert!(
+                strain <= bound,
+                "{name} {}: rim strain {strain}, bound {bound}",
+                e.name
+            );
+            // No fold but at a blink, where the retargeted upper lid travels 9.3 mm and MediaPipe's
+            // eye is 6.8 mm open: the lid margin passes the lower one, 10 triangles per eye
+            // (before: 10 as well, and 8 to 18 at every mouth frame).
+            let eyes = match e.name.as_str() {
+                "blink_both" => 2,
+                n if n.starts_with("eyeBlink") || n == "half_jaw_blink" => 1,
+                _ => 0,
+            };
+            assert!(g.flips <= 10 * eyes, "{name} {}: {g:?}", e.name);
+            if e.name.starts_with("jaw") {
+                // Before: the lip rims tore from the still inner contour and folded.
+                assert!(strain_still > 10.0 && s.flips > 10, "{}: {s:?}", e.name);
+            }
         }
-        eprintln!("{name}: {inside} folded triangles inside the mask over all frames, before {inside_before}");
-        // The weight field is smoothed over 16 mm (ClusterOptions::SMOOTHING, docs/method.md §3):
-        // MediaPipe folds nothing (2 before the smoothing: its coarse lower lip–chin strip, 8.5 mm
-        // tall, at jaw-open; 31 with the session-2 default); Lee Perry-Smith folds 4 over all
-        // frames with the first-order weights (7 without, 167 before the smoothing, 324 with the
-        // session-2 default), at jaw-open: its lower lip drops 57 mm (the RBF maps ICT's 35 mm
-        // into its longer lower face) where its chin drops 37, and its mask ends 1 cm under the
-        // chin. These bounds stop a regression.
-        let allowed = if name == "mediapipe" { 0 } else { 4 };
-        assert!(inside <= allowed, "{name}: {inside} folded triangles");
-        assert!(
-            inside < inside_before,
-            "{name}: {inside} vs {inside_before} before"
+        eprintln!(
+            "{name}: {folds} folded triangles over all frames ({inside} inside the rig's mask, {inside_uniform} with the session-2 weights), {folds_still} with the cuts still"
         );
+        // Inside the rig's mask the weights are smoothed over 16 mm (ClusterOptions::SMOOTHING,
+        // docs/method.md §3): MediaPipe folds nothing there (2 before the smoothing: its coarse
+        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 4 with the first-order
+        // weights (7 without, 167 before the smoothing), at jaw-open: its lower lip drops 57 mm
+        // (the RBF maps ICT's 35 mm into its longer lower face) where its chin drops 37, and its
+        // mask ends 1 cm under the chin. These bounds stop a regression.
+        assert!(
+            inside < inside_uniform,
+            "{name}: {inside} vs {inside_uniform}"
+        );
+        if name == "mediapipe" {
+            assert_eq!(inside, 0);
+            assert!(
+                folds <= 50 && folds_still >= 144,
+                "{folds} vs {folds_still}"
+            );
+        } else {
+            assert!(inside <= 4, "{name}: {inside} folded triangles inside");
+            assert!(folds <= folds_still, "{name}: {folds} vs {folds_still}");
+        }
     }
 }
 

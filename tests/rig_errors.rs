@@ -250,3 +250,24 @@ fn unreadable_rig_file() {
         .to_string()
         .starts_with("/nonexistent/rig.toml: cannot read"));
 }
+
+#[test]
+fn sockets_depths() {
+    let dir = Dir::new();
+    let rig = Rig::load(&dir.rig(&format!("{BASE}[sockets]\nmouth = 2\neyes = 0.5\n"))).unwrap();
+    assert!((rig.sockets.mouth - 0.02).abs() < 1e-7 && (rig.sockets.eyes - 0.005).abs() < 1e-7);
+    assert_eq!(Rig::load(&dir.rig(BASE)).unwrap().sockets.mouth, 0.0);
+    let (p, e) = fail(&format!("{BASE}[sockets]\neyes = -1\n"));
+    assert_eq!(e.kind, RigErrorKind::BadNumber);
+    check(&e, &p, "sockets.eyes", &["finite"]);
+    let (p, e) = fail(&format!("{BASE}[sockets]\nmouth = nan\n"));
+    check(&e, &p, "sockets.mouth", &["finite"]);
+    let (p, e) = fail(&format!("{BASE}[sockets]\nnose = 1\n"));
+    check(&e, &p, "", &["unknown field `nose`"]);
+    // With a [jaw], its `socket` key sets the mouth socket.
+    let jaw = "[jaw]\nselect = [{ list = [5] }]\npivot = [0, 0, 0]\naxis = [1, 0, 0]\ndrivers = [\"A\"]\n";
+    let (p, e) = fail(&format!("{BASE}{jaw}[sockets]\nmouth = 1\n"));
+    assert_eq!(e.kind, RigErrorKind::SocketWithJaw);
+    check(&e, &p, "sockets.mouth", &["[jaw] socket"]);
+    assert!(Rig::load(&dir.rig(&format!("{BASE}{jaw}[sockets]\neyes = 1\n"))).is_ok());
+}

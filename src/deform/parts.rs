@@ -135,6 +135,18 @@ pub fn follow(
         weights = w;
         hinges.push(hinge);
     }
+    let sockets = avatar.sockets;
+    if followers.socket && avatar.jaw.is_none() && sockets.mouth > 0.0 {
+        let s = rim_socket(
+            avatar,
+            &weights,
+            &[],
+            f64::from(sockets.mouth),
+            Cut::Mouth,
+            false,
+        );
+        weights = with_rim_followers(&weights, &s);
+    }
     if followers.lid_turn {
         for lid in lid_turns(avatar, &weights, order) {
             let mut fp_rest = rest.clone();
@@ -151,6 +163,17 @@ pub fn follow(
             weights = w;
             hinges.push(hinge);
         }
+    }
+    if followers.socket && sockets.eyes > 0.0 {
+        let s = rim_socket(
+            avatar,
+            &weights,
+            &[],
+            f64::from(sockets.eyes),
+            Cut::Eyes,
+            false,
+        );
+        weights = with_rim_followers(&weights, &s);
     }
     if followers.lid_followers {
         weights = with_lid_followers(&avatar.mesh, &weights, &avatar.vertex_tags);
@@ -598,9 +621,38 @@ impl Socket {
 /// that would not move are left out. Empty when there is no tagged lip rim or `depth` is not
 /// positive. Set-up only.
 pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64) -> Socket {
+    rim_socket(avatar, weights, parts, depth, Cut::Mouth, true)
+}
+
+/// Which cut between two rims a [`rim_socket`] follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cut {
+    /// Between the lips (`upper_lip` / `lower_lip` rims): the mouth socket.
+    Mouth,
+    /// Between the lids (`upper_lid` / `lower_lid` rims), each eye apart: the eye sockets.
+    Eyes,
+}
+
+/// [`socket`] for either cut, with the jaw (`turns`: deeper, the lower half turns with the jaw)
+/// or without (a rig with no `[jaw]`, and the eyes: `J = 0`, so the socket follows its rims over
+/// `depth` and is still beyond). The rim is cut into its upper and lower chain for each piece of
+/// the socket apart (connected over the socket's own edges: one per eye), at that piece's
+/// leftmost and rightmost rim vertex. Set-up only.
+pub fn rim_socket(
+    avatar: &Rig,
+    weights: &ClusterWeights,
+    parts: &[u32],
+    depth: f64,
+    cut: Cut,
+    turns: bool,
+) -> Socket {
     use crate::rig::Tags;
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
+    let (upper_tag, lower_tag) = match cut {
+        Cut::Mouth => (Tags::UPPER_LIP, Tags::LOWER_LIP),
+        Cut::Eyes => (Tags::UPPER_LID, Tags::LOWER_LID),
+    };
     let mesh = &avatar.mesh;
     let nv = mesh.positions.len();
     if avatar.vertex_tags.len() != nv || depth.is_nan() || depth <= 0.0 {
@@ -663,7 +715,7 @@ pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64)
         }
         (dist, from)
     };
-    let lip = Tags::UPPER_LIP.union(Tags::LOWER_LIP);
+    let lip = upper_tag.union(lower_tag);
     let tagged = |v: u32, t: Tags| avatar.vertex_tags[v as usize].0 & t.0 != 0;
     let seeds: Vec<u32> = weights
         .mask()
@@ -680,77 +732,56 @@ pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64)
         .copied()
         .filter(|&v| adj[v as usize].iter().any(|&w| free(w)))
         .collect();
-    if rim.len() < 3 || rim.len() + 2 > MAX_SOCKET_ANCHORS {
+    // With the jaw the rim vertices become virtual feature points: at most MAX_SOCKET_ANCHORS.
+    if rim.len() < 3 || (turns && rim.len() + 2 > MAX_SOCKET_ANCHORS) {
         return Socket::default();
     }
-    let by_x = |a: &&u32, b: &&u32| pos(**a).x.total_cmp(&pos(**b).x);
-    let (Some(&left), Some(&right)) = (rim.iter().min_by(by_x), rim.iter().max_by(by_x)) else {
-        return Socket::default();
-    };
-    // The chains: the rim's pieces (over rim-to-rim edges) once the corners are taken out.
-    let mut piece = vec![u32::MAX; nv];
-    let mut pieces: Vec<Vec<u32>> = Vec::new();
-    for &r in &rim {
-        if r == left || r == right || piece[r as usize] != u32::MAX {
+    // The socket's pieces (over its own edges), and each rim vertex's (its first free neighbour's).
+    let mut part_of = vec![u32::MAX; nv];
+    let mut count = 0u32;
+    for v in 0..nv as u32 {
+        if !free(v) || part_of[v as usize] != u32::MAX {
             continue;
         }
-        let id = pieces.len() as u32;
-        let mut stack = vec![r];
-        let mut members = Vec::new();
-        piece[r as usize] = id;
-        while let Some(v) = stack.pop() {
-            members.push(v);
-            for &w in &adj[v as usize] {
-                if w != left
-                    && w != right
-                    && piece[w as usize] == u32::MAX
-                    && rim.binary_search(&w).is_ok()
-                {
-                    piece[w as usize] = id;
-                    stack.push(w);
+        let mut stack = vec![v];
+        part_of[v as usize] = count;
+        while let Some(a) = stack.pop() {
+            for &b in &adj[a as usize] {
+                if free(b) && part_of[b as usize] == u32::MAX {
+                    part_of[b as usize] = count;
+                    stack.push(b);
                 }
             }
         }
-        pieces.push(members);
+        count += 1;
     }
-    let corner_y = 0.5 * (pos(left).y + pos(right).y);
-    let is_upper = |members: &[u32]| {
-        let up = members
+    let rim_part = |v: u32| {
+        adj[v as usize]
             .iter()
-            .filter(|&&v| tagged(v, Tags::UPPER_LIP))
-            .count();
-        let lo = members
-            .iter()
-            .filter(|&&v| tagged(v, Tags::LOWER_LIP))
-            .count();
-        if up != lo {
-            up > lo
-        } else {
-            members.iter().map(|&v| pos(v).y - corner_y).sum::<f64>() > 0.0
-        }
+            .filter(|&&w| free(w))
+            .map(|&w| part_of[w as usize])
+            .min()
+            .unwrap_or(u32::MAX)
     };
-    let (mut upper, mut lower) = (vec![left, right], vec![left, right]);
-    if pieces.len() >= 2 {
-        for members in &pieces {
-            if is_upper(members) {
-                upper.extend_from_slice(members);
-            } else {
-                lower.extend_from_slice(members);
-            }
-        }
-    } else {
-        // One piece (the rim is not a clean loop): vertex by vertex.
-        for members in &pieces {
-            for &v in members {
-                if is_upper(&[v]) {
-                    upper.push(v);
-                } else {
-                    lower.push(v);
-                }
-            }
-        }
+    let (mut upper, mut lower) = (Vec::new(), Vec::new());
+    for p in 0..count {
+        let rim: Vec<u32> = rim.iter().copied().filter(|&v| rim_part(v) == p).collect();
+        let Some((u, l)) = chains(
+            &rim,
+            &adj,
+            &pos,
+            &|v, t| tagged(v, t),
+            (upper_tag, lower_tag),
+        ) else {
+            continue;
+        };
+        upper.extend(u);
+        lower.extend(l);
     }
-    if upper.len() < 3 || lower.len() < 3 {
+    if upper.len() < 3
+        || lower.len() < 3
+        || (turns && upper.len() + lower.len() > MAX_SOCKET_ANCHORS)
+    {
         return Socket::default();
     }
     upper.sort_unstable();
@@ -786,7 +817,10 @@ pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64)
                 0.0
             };
             let (wl, wj) = if l.is_finite() {
-                ((sigma * falloff(l)) as f32, sigma as f32)
+                (
+                    (sigma * falloff(l)) as f32,
+                    if turns { sigma as f32 } else { 0.0 },
+                )
             } else {
                 (0.0, 0.0)
             };
@@ -799,6 +833,81 @@ pub fn socket(avatar: &Rig, weights: &ClusterWeights, parts: &[u32], depth: f64)
         })
         .collect();
     Socket { upper, lower, rows }
+}
+
+/// One piece's rim cut into its upper and its lower chain ([`rim_socket`]): the rim's pieces
+/// (over rim-to-rim edges) once its leftmost and rightmost vertices (the corners, in both chains)
+/// are taken out, each to the chain whose tag most of it carries (else by height). `None` when
+/// either chain has fewer than 3 vertices.
+fn chains(
+    rim: &[u32],
+    adj: &[Vec<u32>],
+    pos: &impl Fn(u32) -> DVec3,
+    tagged: &impl Fn(u32, crate::rig::Tags) -> bool,
+    (upper_tag, lower_tag): (crate::rig::Tags, crate::rig::Tags),
+) -> Option<(Vec<u32>, Vec<u32>)> {
+    let by_x = |a: &&u32, b: &&u32| pos(**a).x.total_cmp(&pos(**b).x);
+    let (Some(&left), Some(&right)) = (rim.iter().min_by(by_x), rim.iter().max_by(by_x)) else {
+        return None;
+    };
+    // The chains: the rim's pieces (over rim-to-rim edges) once the corners are taken out.
+    let mut piece = vec![u32::MAX; adj.len()];
+    let mut pieces: Vec<Vec<u32>> = Vec::new();
+    for &r in rim {
+        if r == left || r == right || piece[r as usize] != u32::MAX {
+            continue;
+        }
+        let id = pieces.len() as u32;
+        let mut stack = vec![r];
+        let mut members = Vec::new();
+        piece[r as usize] = id;
+        while let Some(v) = stack.pop() {
+            members.push(v);
+            for &w in &adj[v as usize] {
+                if w != left
+                    && w != right
+                    && piece[w as usize] == u32::MAX
+                    && rim.binary_search(&w).is_ok()
+                {
+                    piece[w as usize] = id;
+                    stack.push(w);
+                }
+            }
+        }
+        pieces.push(members);
+    }
+    let corner_y = 0.5 * (pos(left).y + pos(right).y);
+    let is_upper = |members: &[u32]| {
+        let up = members.iter().filter(|&&v| tagged(v, upper_tag)).count();
+        let lo = members.iter().filter(|&&v| tagged(v, lower_tag)).count();
+        if up != lo {
+            up > lo
+        } else {
+            members.iter().map(|&v| pos(v).y - corner_y).sum::<f64>() > 0.0
+        }
+    };
+    let (mut upper, mut lower) = (vec![left, right], vec![left, right]);
+    if pieces.len() >= 2 {
+        for members in &pieces {
+            if is_upper(members) {
+                upper.extend_from_slice(members);
+            } else {
+                lower.extend_from_slice(members);
+            }
+        }
+    } else {
+        // One piece (the rim is not a clean loop): vertex by vertex.
+        for members in &pieces {
+            for &v in members {
+                if is_upper(&[v]) {
+                    upper.push(v);
+                } else {
+                    lower.push(v);
+                }
+            }
+        }
+    }
+    (upper.len() >= 3 && lower.len() >= 3).then_some((upper, lower))
 }
 
 /// Extends `weights` with a jaw: the parts' vertices (those not already in the mask) get the
@@ -916,6 +1025,52 @@ pub fn with_jaw(
     Ok((with_extra_rows(weights, JAW_CAGE + extra, &rows), hinge))
 }
 
+/// Extends `weights` with a socket that follows its rims and no jaw ([`rim_socket`] with `turns`
+/// false: the eye sockets, the mouth socket of a rig without `[jaw]`), with no virtual point:
+/// each socket vertex's row is `upper.1` times its upper rim vertex's weights plus `lower.1`
+/// times its lower rim vertex's, summed per feature point, of which the `k` largest are kept
+/// (scaled to the same sum). Where the split gives one rim all of it (every socket vertex but a
+/// band in the middle) it moves exactly as that rim vertex, times the falloff. Set-up only.
+pub fn with_rim_followers(weights: &ClusterWeights, socket: &Socket) -> ClusterWeights {
+    let k = weights.k();
+    let ok = |v: u32| (v as usize) < weights.vertex_count() && weights.of_vertex(v).is_none();
+    if socket.rows.is_empty() || !socket.rows.iter().all(|r| ok(r.vertex)) {
+        return weights.clone();
+    }
+    let mut rows: Vec<Row> = Vec::with_capacity(socket.rows.len());
+    for r in &socket.rows {
+        let mut slots: Vec<(u32, f32)> = Vec::with_capacity(2 * k);
+        for (chain, (at, share)) in [(&socket.upper, r.upper), (&socket.lower, r.lower)] {
+            let Some((idx, w)) = chain.get(at as usize).and_then(|&a| weights.of_vertex(a)) else {
+                continue;
+            };
+            for (&i, &x) in idx.iter().zip(w) {
+                let x = x * share;
+                if x <= 0.0 {
+                    continue;
+                }
+                match slots.iter_mut().find(|s| s.0 == i) {
+                    Some(s) => s.1 += x,
+                    None => slots.push((i, x)),
+                }
+            }
+        }
+        let total: f32 = slots.iter().map(|s| s.1).sum();
+        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        slots.truncate(k);
+        let kept: f32 = slots.iter().map(|s| s.1).sum();
+        if kept <= 0.0 {
+            continue;
+        }
+        for s in &mut slots {
+            s.1 *= total / kept;
+        }
+        rows.push((r.vertex, slots));
+    }
+    rows.sort_unstable_by_key(|r| r.0);
+    with_extra_rows(weights, 0, &rows)
+}
+
 /// A mesh vertex's weight row: `(feature point, weight)` slots.
 type Row = (u32, Vec<(u32, f32)>);
 
@@ -945,12 +1100,14 @@ fn socket_drive(
     {
         return None;
     }
-    let plane = |p: DVec3| DVec2::new((p - pivot).dot(e1), (p - pivot).dot(e2));
     let mut slots = Vec::with_capacity(socket.anchors() * k);
     for &a in socket.upper.iter().chain(&socket.lower) {
         let (idx, w) = weights.of_vertex(a)?;
         slots.extend(idx.iter().copied().zip(w.iter().copied()));
     }
+    let first = weights.fp_count() as u32 + JAW_CAGE as u32;
+    let lower_first = first + 2 + socket.upper.len() as u32;
+    let plane = |p: DVec3| DVec2::new((p - pivot).dot(e1), (p - pivot).dot(e2));
     let lower = socket
         .lower
         .iter()
@@ -993,7 +1150,6 @@ fn socket_drive(
         .map(|&p| (p.perp_dot(b) / det, a.perp_dot(p) / det))
         .collect();
     let scale = coeffs.iter().fold(1e-3f64, |s, &(x, y)| s.max(x).max(y)) * 1.001;
-    let first = weights.fp_count() as u32 + JAW_CAGE as u32;
     let (pa, pb) = (a * scale, b * scale);
     let pair = [pa, pb].map(|q| (e1 * q.x + e2 * q.y).as_vec3());
     let rows = socket
@@ -1002,10 +1158,9 @@ fn socket_drive(
         .zip(&coeffs)
         .map(|(r, &(x, y))| {
             let jaw = f64::from(r.jaw);
-            let lower = first + 2 + socket.upper.len() as u32;
             let slots = vec![
                 (first + 2 + r.upper.0, r.upper.1),
-                (lower + r.lower.0, r.lower.1),
+                (lower_first + r.lower.0, r.lower.1),
                 (first, (jaw * (x / scale).max(0.0)) as f32),
                 (first + 1, (jaw * (y / scale).max(0.0)) as f32),
             ];
@@ -1187,5 +1342,82 @@ mod tests {
         .unwrap();
         assert_eq!(h2.fp_count(), 2 + JAW_CAGE);
         assert_eq!(w2.mask(), &[0, 1, 2, 10]);
+    }
+
+    /// MediaPipe's eye contours (the cuts its mask leaves between the lids, 16 vertices an eye):
+    /// one socket piece per eye, each cut at its own corners into an upper and a lower chain;
+    /// without the jaw, every contour vertex moves as the blend of its two rim vertices' weights.
+    #[test]
+    fn the_eye_cuts_follow_their_lids_without_a_jaw() {
+        use crate::deform::{cluster, ClusterInput, ClusterOptions};
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let rig = Rig::load(&root.join("configs/rigs/mediapipe.toml")).unwrap();
+        let fpv = rig.fp_vertices();
+        let w = cluster(
+            ClusterInput {
+                mesh: &rig.mesh,
+                fp_vertices: &fpv,
+                mask: &rig.mask,
+                vertex_tags: &rig.vertex_tags,
+                fp_tags: &rig.fp_tags,
+                stable: &rig.stable,
+            },
+            ClusterOptions::default(),
+        )
+        .unwrap();
+        let s = rim_socket(&rig, &w, &[], 0.02, Cut::Eyes, false);
+        let contour: Vec<u32> = (0..468u32)
+            .filter(|&v| !rig.in_mask[v as usize] && rig.mesh.positions[v as usize].y > 0.0)
+            .collect();
+        assert_eq!(contour.len(), 32);
+        let rows: Vec<u32> = s.rows.iter().map(|r| r.vertex).collect();
+        assert_eq!(rows, contour);
+        assert!(s.rows.iter().all(|r| r.jaw == 0.0));
+        // Each chain has rim vertices on both eyes; an upper-margin vertex (386, above 374)
+        // follows the upper rim, the lower one the lower.
+        for chain in [&s.upper, &s.lower] {
+            assert!(chain
+                .iter()
+                .any(|&v| rig.mesh.positions[v as usize].x > 0.0));
+            assert!(chain
+                .iter()
+                .any(|&v| rig.mesh.positions[v as usize].x < 0.0));
+        }
+        let row = |v: u32| *s.rows.iter().find(|r| r.vertex == v).unwrap();
+        assert!(
+            row(386).upper.1 > 0.9 && row(386).lower.1 < 0.05,
+            "{:?}",
+            row(386)
+        );
+        assert!(
+            row(374).lower.1 > 0.9 && row(374).upper.1 < 0.05,
+            "{:?}",
+            row(374)
+        );
+        // The mouth's cut is not the eyes'; with the jaw's turn off, no row turns.
+        let mouth = rim_socket(&rig, &w, &[], 0.04, Cut::Mouth, false);
+        assert_eq!(mouth.rows.len(), 20);
+        let f = with_rim_followers(&w, &s);
+        assert_eq!(f.fp_count(), w.fp_count());
+        assert_eq!(f.mask().len(), w.mask().len() + 32);
+        // Through the LBS: a contour vertex that one rim gives everything moves as that rim
+        // vertex times its share.
+        let lbs = Lbs::new(&rig.mesh.positions, &f).unwrap();
+        let mut d = vec![Vec3::ZERO; f.fp_count()];
+        let lid = rig.fp_index("UpperLidL").unwrap();
+        d[lid] = Vec3::new(0.0, -0.009, 0.0);
+        let mut out = vec![Vec3::ZERO; 468];
+        lbs.deform_into(&d, &mut out).unwrap();
+        let moved = |v: u32| out[v as usize] - rig.mesh.positions[v as usize];
+        let r = row(386);
+        let want = moved(s.upper[r.upper.0 as usize]) * r.upper.1;
+        assert!(
+            moved(386).distance(want) < 2e-5,
+            "{:?} {want:?}",
+            moved(386)
+        );
+        assert!(moved(386).y < -0.005);
+        assert!(moved(374).length() < 0.2 * moved(386).length());
+        assert_eq!(with_rim_followers(&w, &Socket::default()), w);
     }
 }

@@ -63,6 +63,8 @@ pub enum RigErrorKind {
     JawInMask { vertex: u32 },
     /// `[jaw]` names no driver feature point.
     NoJawDrivers,
+    /// `[sockets] mouth` in a rig with `[jaw]` (whose `socket` key sets the mouth socket).
+    SocketWithJaw,
 }
 
 impl fmt::Display for RigErrorKind {
@@ -129,6 +131,10 @@ impl fmt::Display for RigErrorKind {
             RigErrorKind::NoJawDrivers => {
                 write!(f, "expected at least one driver feature point")
             }
+            RigErrorKind::SocketWithJaw => write!(
+                f,
+                "the rig has a [jaw]: set its mouth socket's depth with `[jaw] socket`, not here"
+            ),
         }
     }
 }

@@ -29,6 +29,18 @@ struct RigFile {
     #[serde(default)]
     tags: Vec<TagRule>,
     jaw: Option<JawFile>,
+    sockets: Option<SocketsFile>,
+}
+
+/// `[sockets]`: how deep the cuts between the lips and between the lids follow their rims
+/// (docs/rigs.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SocketsFile {
+    #[serde(default)]
+    mouth: f32,
+    #[serde(default)]
+    eyes: f32,
 }
 
 /// `[jaw]`: parts outside the mask that turn with the lower jaw (docs/rigs.md).
@@ -122,6 +134,18 @@ pub struct Rig {
     pub stable: Vec<usize>,
     /// The parts that turn with the lower jaw (`[jaw]`; `None`: the avatar has none).
     pub jaw: Option<JawParts>,
+    /// How deep the mouth and eye sockets follow the lip and lid rims (`[sockets]`).
+    pub sockets: Sockets,
+}
+
+/// How deep (metres, over the mesh outside the mask) the mesh between the lips and between the
+/// lids follows their rims (`[sockets]` in docs/rigs.md; 0 = still): the mouth socket of a rig
+/// without `[jaw]` (with one, `[jaw] socket` sets it) and the eye sockets
+/// ([`crate::deform::parts::socket`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sockets {
+    pub mouth: f32,
+    pub eyes: f32,
 }
 
 /// Parts of the mesh outside the mask that turn rigidly with the lower jaw about a hinge (ICT's
@@ -358,6 +382,23 @@ impl Rig {
                 .map_err(|(k, e)| err(&format!("jaw.{k}"), e))?,
             ),
         };
+        let sockets = match &file.sockets {
+            None => Sockets::default(),
+            Some(s) => {
+                for (key, x) in [("mouth", s.mouth), ("eyes", s.eyes)] {
+                    if !(x.is_finite() && x >= 0.0) {
+                        return Err(err(&format!("sockets.{key}"), RigErrorKind::BadNumber));
+                    }
+                }
+                if s.mouth > 0.0 && jaw.is_some() {
+                    return Err(err("sockets.mouth", RigErrorKind::SocketWithJaw));
+                }
+                Sockets {
+                    mouth: s.mouth * metres_per_unit,
+                    eyes: s.eyes * metres_per_unit,
+                }
+            }
+        };
         let feature_points = fp_names
             .into_iter()
             .zip(&fp_vertices)
@@ -373,6 +414,7 @@ impl Rig {
             .collect();
         Ok(Rig {
             jaw,
+            sockets,
             name: file.name,
             file: path.to_path_buf(),
             mesh_file,
