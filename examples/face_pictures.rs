@@ -9,6 +9,8 @@
 //! * (`reference` only) `reference-ict-blink.png` — the left eye at the blink, truth / reference /
 //!   default / default with the skirt and the lid followers.
 //! * `deform-mediapipe.png`, `deform-lee_perry_smith.png` — rows: before, after (no truth).
+//! * (`border` only) `border-mediapipe.png`, `border-lee_perry_smith.png` — the cuts the mask
+//!   leaves between the lips and the lids, still beside following; `border-ict-mouth.png`.
 //!
 //! Drawn with the project's rasteriser (`facebridge::render`, what `facebridge preview` uses): front
 //! orthographic, flat-shaded grey on white; back faces (a triangle folded over, or the inside of
@@ -28,7 +30,7 @@
 //! eye at a blink, a half blink, a narrowed eye and browDown (see [`eyes`]).
 //!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes | border]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -92,6 +94,7 @@ fn main() -> ExitCode {
         Some("parts") => ("parts", ClusterOptions::default()),
         Some("lids") => ("lids", ClusterOptions::default()),
         Some("eyes") => ("eyes", ClusterOptions::default()),
+        Some("border") => ("border", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -113,16 +116,25 @@ fn main() -> ExitCode {
         ),
         Some(_) => {
             eprintln!(
-                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes]"
+                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border]"
             );
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
         eprintln!(
-            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes]"
+            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border]"
         );
         return ExitCode::from(2);
+    }
+    if before.0 == "border" {
+        return match border(Path::new(&args[1])) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
     }
     if before.0 == "eyes" {
         return match eyes(Path::new(&args[1])) {
@@ -410,6 +422,87 @@ fn eyes(out: &Path) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("eyes-ict.png"), &column(&rows))
+}
+
+/// `border`: the cuts the masks leave, before (`[solver] socket = false`: still) beside after (the
+/// default: they follow the rims), for the avatars without a truth. `border-<avatar>.png`: rows
+/// jawOpen, jawOpen + smile (the mouth), blink (the left eye); columns still, following. And
+/// `border-ict-mouth.png`: ICT's mouth at jawOpen, jawOpen + smile and smirk + brow, truth beside
+/// the default.
+fn border(out: &Path) -> Result<(), String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let load = |name: &str| {
+        Rig::load(&root.join(format!("configs/rigs/{name}.toml"))).map_err(|e| e.to_string())
+    };
+    let ict = load("ict")?;
+    let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
+        .map_err(|e| e.to_string())?
+        .to_metres();
+    let picked = [0usize, 1, 3, 4];
+    let mut weights = Vec::new();
+    for &i in &picked {
+        let mut w = vec![0.0; shapes.len()];
+        for (s, x) in EXPRESSIONS[i].1 {
+            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
+        }
+        weights.push(w);
+    }
+    let still = Followers {
+        socket: false,
+        ..Followers::DEFAULT
+    };
+    for name in ["mediapipe", "lee_perry_smith"] {
+        let avatar = load(name)?;
+        let drive = |f: Followers| {
+            metrics::drive_extended(
+                &ict,
+                &shapes,
+                &weights,
+                &avatar,
+                ClusterOptions::default(),
+                f,
+            )
+            .map(|d| d.frames)
+            .map_err(|e| e.to_string())
+        };
+        let (before, after) = (drive(still)?, drive(Followers::DEFAULT)?);
+        let tri = &avatar.mesh.triangles;
+        let (mouth, eye) = (mouth_view(&avatar), eye_view(&avatar));
+        let rows = [(0usize, mouth), (1, mouth), (2, eye)]
+            .iter()
+            .map(|&(i, v)| {
+                [&before[i], &after[i]]
+                    .iter()
+                    .map(|m| render(tri, m, v, 300))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map(|p| row(&p))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        write_png(&out.join(format!("border-{name}.png")), &column(&rows))?;
+    }
+    let truth = truth(&ict, &shapes, &weights)?;
+    let default = metrics::drive_extended(
+        &ict,
+        &shapes,
+        &weights,
+        &ict,
+        ClusterOptions::default(),
+        Followers::DEFAULT,
+    )
+    .map_err(|e| e.to_string())?
+    .frames;
+    let mouth = mouth_view(&ict);
+    let rows = [0usize, 1, 3]
+        .iter()
+        .map(|&i| {
+            [&truth[i], &default[i]]
+                .iter()
+                .map(|m| render(&ict.mesh.triangles, m, mouth, 300))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    write_png(&out.join("border-ict-mouth.png"), &column(&rows))
 }
 
 /// The truth: the ICT mesh blended by each expression's weights.

@@ -130,14 +130,34 @@ fn icts_lower_teeth_gums_and_tongue_turn_with_the_jaw() {
     }
 }
 
+/// MediaPipe and Lee Perry-Smith have no `[jaw]`: nothing turns, and what moves beside the mask
+/// is the cuts their `[sockets]` let follow the rims (MediaPipe: every vertex outside its mask,
+/// the inner lip contour and the two eye contours; no virtual feature point).
 #[test]
-fn avatars_without_jaw_parts_deform_their_mask_only() {
+fn avatars_without_jaw_parts_turn_nothing() {
     let ict = rig("ict");
     for name in ["mediapipe", "lee_perry_smith"] {
         let avatar = rig(name);
         assert!(avatar.jaw.is_none(), "{name}");
         let solver = BridgeSolver::new(&ict, &avatar, SolverOptions::default()).unwrap();
         assert!(solver.jaw().is_none());
+        assert!(avatar
+            .mask
+            .iter()
+            .all(|v| solver.mask().binary_search(v).is_ok()));
+        if name == "mediapipe" {
+            assert_eq!(solver.mask(), (0..468).collect::<Vec<u32>>().as_slice());
+        } else {
+            assert_eq!(solver.mask(), avatar.mask.as_slice(), "{name}");
+        }
+        let still = SolverOptions {
+            followers: Followers {
+                socket: false,
+                ..Followers::DEFAULT
+            },
+            ..SolverOptions::default()
+        };
+        let solver = BridgeSolver::new(&ict, &avatar, still).unwrap();
         assert_eq!(solver.mask(), avatar.mask.as_slice(), "{name}");
     }
     assert_eq!(SolverOptions::default().followers, Followers::DEFAULT);

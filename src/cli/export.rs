@@ -84,10 +84,15 @@ pub struct ExportSummary {
 pub fn export_bytes(config: &ExportConfig) -> Result<(Vec<u8>, ExportSummary), CliError> {
     let rig = Rig::load(&config.avatar).map_err(|e| CliError::usage(e.to_string()))?;
     let order: Vec<usize> = (0..rig.fp_count()).collect();
-    // The mask only: a glTF skin's joints follow the feature points, which cannot turn the
-    // jaw's parts about their hinge (docs/bridge.md, export).
+    // The mask and the cuts that follow its rims without a jaw (`[sockets]`: plain feature-point
+    // weights): a glTF skin's joints follow the feature points, which cannot turn the jaw's
+    // parts about their hinge (docs/bridge.md, export).
+    let followers = Followers {
+        socket: true,
+        ..Followers::NONE
+    };
     let AvatarDeformer { weights, lbs, .. } =
-        avatar_deformer(&rig, &order, config.cluster, Followers::NONE)
+        avatar_deformer(&rig, &order, config.cluster, followers)
             .map_err(|e| CliError::usage(e.to_string()))?;
     let bytes = avatar_glb(&rig, &weights, &lbs)
         .map_err(|e| CliError::usage(format!("avatar rig {}: {e}", config.avatar.display())))?;
