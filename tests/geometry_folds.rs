@@ -202,8 +202,10 @@ fn rig_border(ict: &Rig, shapes: &Blendshapes, w: &[Vec<f32>], rig: &Rig) -> Vec
 /// included, and the edges across the border of the rig's mask (the lip and lid rims against the
 /// cuts the mask leaves, the outline) are bounded by the largest strain ICT's *truth* puts on the
 /// edges across ICT's own mask border in the same expression, + 10 % (+ 0.02), as the zero-weight
-/// border is. MediaPipe's cuts follow their rims (`[sockets]`, `deform::parts::rim_socket`): with
-/// them still (before) its rims tear (23x at jaw-open) and fold.
+/// border is. Both avatars' cuts follow their rims (`[sockets]`): MediaPipe's through its nearest
+/// rim vertices (`deform::parts::rim_socket`), Lee Perry-Smith's pockets (its lip crease and the
+/// bag behind its lips, its closed lid lines) filled harmonically (`with_harmonic_fill`). With
+/// them still (before) the rims tear (MediaPipe 23x at jaw-open, Lee Perry-Smith 48x) and fold.
 #[test]
 fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
     let (ict, shapes) = load_ict();
@@ -236,8 +238,22 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         let rims = rig_border(&ict, &shapes, &w, &d.rig);
         let rest = &d.rig.mesh.positions;
         let still_check = FrameCheck::new(&d.rig.mesh, &still.weights);
-        // Inside the rig's own mask (what follows beside it, the cuts, is counted in `folds`).
         let r = &d.rig;
+        // The rig mask's outline (its border edges whose outside end nothing moves) and the rims
+        // of its cuts (whose outside end follows).
+        let (outline, cut_rims): (Vec<[u32; 2]>, Vec<[u32; 2]>) = rims.iter().partition(|e| {
+            e.iter()
+                .all(|&v| r.in_mask[v as usize] || d.weights.of_vertex(v).is_none())
+        });
+        // The zero-weight border inside the rig's mask (where its falloff ends) and where a
+        // filled cut meets the mask's still parts (Lee Perry-Smith's throat behind the bag, the
+        // surface behind its lids: hidden).
+        let (zero_skin, zero_fill): (Vec<[u32; 2]>, Vec<[u32; 2]>) =
+            metrics::BorderEdges::new(&r.mesh, &d.weights)
+                .zero_weight
+                .into_iter()
+                .partition(|e| e.iter().all(|&v| r.in_mask[v as usize]));
+        // Inside the rig's own mask (what follows beside it, the cuts, is counted in `folds`).
         let tris: Vec<[u32; 3]> = r
             .mesh
             .triangles
@@ -251,8 +267,12 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             let s = still_check.frame(rest, &still.frames[i], None);
             let strain = metrics::max_strain(&rims, rest, &d.frames[i]);
             let strain_still = metrics::max_strain(&rims, rest, &still.frames[i]);
+            let outline_strain = metrics::max_strain(&outline, rest, &d.frames[i]);
+            let cut_strain = metrics::max_strain(&cut_rims, rest, &d.frames[i]);
+            let skin = metrics::max_strain(&zero_skin, rest, &d.frames[i]);
+            let fill = metrics::max_strain(&zero_fill, rest, &d.frames[i]);
             eprintln!(
-                "{name} {:16} folded {} (cuts still {}), rim strain {strain:.3} (still {strain_still:.3}; ICT truth {:.3}) {g:?}",
+                "{name} {:16} folded {} (cuts still {}), rim strain {strain:.3} (still {strain_still:.3}; ICT truth {:.3}): outline {outline_strain:.3}, cuts {cut_strain:.3}; zero border {skin:.3}, fill's {fill:.3} {g:?}",
                 e.name, g.flips, s.flips, yard[i]
             );
             folds += g.flips;
@@ -260,16 +280,25 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             inside += metrics::flipped_triangles(&tris, rest, &d.frames[i]).len();
             inside_uniform += metrics::flipped_triangles(&tris, rest, &uniform.frames[i]).len();
             let bound = own[i].zero_border_strain_truth * 1.1 + 0.02;
-            assert!(
-                g.zero_border_strain <= bound,
-                "{name} {}: {g:?}, bound {bound}",
-                e.name
-            );
-            if name != "mediapipe" {
+            assert!(skin <= bound, "{name} {}: {g:?}, bound {bound}", e.name);
+            let rim_bound = yard[i] * 1.1 + 0.02;
+            if e.name.starts_with("jaw") {
+                // Before: the lip rims tore from the still cut and folded.
+                assert!(strain_still > 10.0 && s.flips > 10, "{}: {s:?}", e.name);
+            }
+            if name == "lee_perry_smith" {
+                lee_perry_smith_frame(
+                    &e.name,
+                    g.flips,
+                    rim_bound,
+                    [outline_strain, cut_strain, fill],
+                );
                 continue;
             }
             // Every cut follows: nothing of MediaPipe stays still.
             assert_eq!(g.mask_border_strain, 0.0, "{}", e.name);
+            assert!(outline.is_empty() && fill == 0.0, "{}", e.name);
+            assert!(g.zero_border_strain <= bound, "{name} {}: {g:?}", e.name);
             // Its rims within ICT's truth + 10 %, but for the one-sided smiles (0.58 and 0.65
             // where the yardstick gives 0.52 and 0.58: the lip corners, as on ICT itself, whose
             // rims stretch 0.64 where its truth's stretch 0.45; docs/quality.md).
@@ -292,20 +321,17 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
                 _ => 0,
             };
             assert!(g.flips <= 10 * eyes, "{name} {}: {g:?}", e.name);
-            if e.name.starts_with("jaw") {
-                // Before: the lip rims tore from the still inner contour and folded.
-                assert!(strain_still > 10.0 && s.flips > 10, "{}: {s:?}", e.name);
-            }
         }
         eprintln!(
             "{name}: {folds} folded triangles over all frames ({inside} inside the rig's mask, {inside_uniform} with the session-2 weights), {folds_still} with the cuts still"
         );
         // Inside the rig's mask the weights are smoothed over 16 mm (ClusterOptions::SMOOTHING,
         // docs/method.md §3): MediaPipe folds nothing there (2 before the smoothing: its coarse
-        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 4 with the first-order
-        // weights (7 without, 167 before the smoothing), at jaw-open: its lower lip drops 57 mm
-        // (the RBF maps ICT's 35 mm into its longer lower face) where its chin drops 37, and its
-        // mask ends 1 cm under the chin. These bounds stop a regression.
+        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 4 (the same 2 triangles
+        // at jaw-open and jaw + smile, under the chin: its falloff's envelope, the weight sum, is not smoothed
+        // and jumps by 0.1 between neighbours on its coarse mesh there while the chin drops
+        // 22-28 mm; the same 4 when its mask ended 1 cm under the chin, 167 before the smoothing). These
+        // bounds stop a regression.
         assert!(
             inside < inside_uniform,
             "{name}: {inside} vs {inside_uniform}"
@@ -318,9 +344,64 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             );
         } else {
             assert!(inside <= 4, "{name}: {inside} folded triangles inside");
-            assert!(folds <= folds_still, "{name}: {folds} vs {folds_still}");
+            // 496 with the cuts still (568 with the mask ending 1 cm under the chin).
+            assert!(
+                folds <= 88 && folds_still >= 400,
+                "{name}: {folds} vs {folds_still}"
+            );
         }
     }
+}
+
+/// Lee Perry-Smith's bounds for one frame (`rim_bound`: ICT's truth's strain on its own mask
+/// border + 10 %; `strains`: its outline, its cuts' rims, the filled cuts' far border). Not at
+/// the yardstick everywhere yet (docs/quality.md, session 9): these bounds stop a regression.
+fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f64; 3]) {
+    let [outline, cuts, fill] = strains;
+    // The outline never moves: every feature point's falloff ends inside the mask.
+    assert!(
+        outline <= rim_bound,
+        "{name}: outline {outline} vs {rim_bound}"
+    );
+    // The frames whose cut rims stretch past the yardstick, and how far. The mouth: the
+    // corners, where the mask's own edges stretch 1.9x at jaw-open (the retargeted lower lip
+    // drops 57 mm, the corners far less), so the rims beside them cannot do better. The lids:
+    // the lid lines, where the lid moves over the still surface behind it (browDown's yardstick
+    // is 0.09).
+    let over = match name {
+        "jawOpen" => 2.86,
+        "jaw_smile" => 2.56,
+        "surprise" => 1.96,
+        "half_jaw_blink" => 1.36,
+        "smile_open" => 1.22,
+        "smirk_brow" => 0.96,
+        "mouthSmile_L" => 0.71,
+        "pucker_browdown" => 0.72,
+        "eyeBlink_L" | "eyeBlink_R" | "blink_both" => 0.71,
+        "browDown_L" | "browDown_R" => 0.41,
+        _ => 0.0,
+    };
+    let cut_bound = rim_bound.max(over);
+    assert!(
+        cuts <= cut_bound,
+        "{name}: cuts' rims {cuts} vs {cut_bound}"
+    );
+    // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
+    assert!(fill <= 0.7, "{name}: the fill's far border {fill}");
+    // Folds left: the inner face of the lower lip where the bag behind it turns down (27 at
+    // jaw-open, 23 at jaw + smile, 7 at surprise, 3 at half jaw + wink) and the lid lines at a
+    // blink (6 and 5); none elsewhere.
+    let most = match name {
+        "jawOpen" => 27,
+        "jaw_smile" => 23,
+        "surprise" => 7,
+        "eyeBlink_L" => 6,
+        "eyeBlink_R" => 5,
+        "half_jaw_blink" => 9,
+        "blink_both" => 11,
+        _ => 0,
+    };
+    assert!(folded <= most, "{name}: {folded} folded, at most {most}");
 }
 
 /// ICT driven by its own expressions twice: with the default deformation and with `followers`.

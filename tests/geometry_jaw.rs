@@ -132,7 +132,8 @@ fn icts_lower_teeth_gums_and_tongue_turn_with_the_jaw() {
 
 /// MediaPipe and Lee Perry-Smith have no `[jaw]`: nothing turns, and what moves beside the mask
 /// is the cuts their `[sockets]` let follow the rims (MediaPipe: every vertex outside its mask,
-/// the inner lip contour and the two eye contours; no virtual feature point).
+/// the inner lip contour and the two eye contours; Lee Perry-Smith: its mouth pocket and lid
+/// lines; no virtual feature point).
 #[test]
 fn avatars_without_jaw_parts_turn_nothing() {
     let ict = rig("ict");
@@ -148,7 +149,15 @@ fn avatars_without_jaw_parts_turn_nothing() {
         if name == "mediapipe" {
             assert_eq!(solver.mask(), (0..468).collect::<Vec<u32>>().as_slice());
         } else {
-            assert_eq!(solver.mask(), avatar.mask.as_slice(), "{name}");
+            // Lee Perry-Smith: its lip crease and the bag behind its lips (857 vertices) and its
+            // two closed lid lines (222 and 183), filled harmonically (`with_harmonic_fill`).
+            let added: Vec<u32> = solver
+                .mask()
+                .iter()
+                .copied()
+                .filter(|&v| !avatar.in_mask[v as usize])
+                .collect();
+            assert_eq!(added.len(), 857 + 222 + 183, "{name}");
         }
         let still = SolverOptions {
             followers: Followers {

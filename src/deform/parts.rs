@@ -136,7 +136,9 @@ pub fn follow(
         hinges.push(hinge);
     }
     let sockets = avatar.sockets;
-    if followers.socket && avatar.jaw.is_none() && sockets.mouth > 0.0 {
+    if followers.socket && avatar.jaw.is_none() && sockets.mouth > 0.0 && sockets.harmonic {
+        weights = with_harmonic_fill(avatar, &weights, Cut::Mouth, f64::from(sockets.mouth));
+    } else if followers.socket && avatar.jaw.is_none() && sockets.mouth > 0.0 {
         let s = rim_socket(
             avatar,
             &weights,
@@ -164,7 +166,9 @@ pub fn follow(
             hinges.push(hinge);
         }
     }
-    if followers.socket && sockets.eyes > 0.0 {
+    if followers.socket && sockets.eyes > 0.0 && sockets.harmonic {
+        weights = with_harmonic_fill(avatar, &weights, Cut::Eyes, f64::from(sockets.eyes));
+    } else if followers.socket && sockets.eyes > 0.0 {
         let s = rim_socket(
             avatar,
             &weights,
@@ -633,6 +637,17 @@ pub enum Cut {
     Eyes,
 }
 
+impl Cut {
+    /// The tags of its upper and its lower rim.
+    fn tags(self) -> (crate::rig::Tags, crate::rig::Tags) {
+        use crate::rig::Tags;
+        match self {
+            Cut::Mouth => (Tags::UPPER_LIP, Tags::LOWER_LIP),
+            Cut::Eyes => (Tags::UPPER_LID, Tags::LOWER_LID),
+        }
+    }
+}
+
 /// [`socket`] for either cut, with the jaw (`turns`: deeper, the lower half turns with the jaw)
 /// or without (a rig with no `[jaw]`, and the eyes: `J = 0`, so the socket follows its rims over
 /// `depth` and is still beyond). The rim is cut into its upper and lower chain for each piece of
@@ -647,12 +662,7 @@ pub fn rim_socket(
     turns: bool,
 ) -> Socket {
     use crate::rig::Tags;
-    use std::cmp::Reverse;
-    use std::collections::BinaryHeap;
-    let (upper_tag, lower_tag) = match cut {
-        Cut::Mouth => (Tags::UPPER_LIP, Tags::LOWER_LIP),
-        Cut::Eyes => (Tags::UPPER_LID, Tags::LOWER_LID),
-    };
+    let (upper_tag, lower_tag) = cut.tags();
     let mesh = &avatar.mesh;
     let nv = mesh.positions.len();
     if avatar.vertex_tags.len() != nv || depth.is_nan() || depth <= 0.0 {
@@ -665,55 +675,12 @@ pub fn rim_socket(
         }
     }
     let in_mask = |v: u32| weights.of_vertex(v).is_some();
-    let mut adj: Vec<Vec<u32>> = vec![Vec::new(); nv];
-    for t in &mesh.triangles {
-        if t.iter().any(|&v| v as usize >= nv) {
-            continue;
-        }
-        for e in 0..3 {
-            let (a, b) = (t[e], t[(e + 1) % 3]);
-            if a != b {
-                adj[a as usize].push(b);
-                adj[b as usize].push(a);
-            }
-        }
-    }
-    for a in &mut adj {
-        a.sort_unstable();
-        a.dedup();
-    }
+    let adj = vertex_adjacency(mesh);
     let pos = |v: u32| mesh.positions[v as usize].as_dvec3();
     // Multi-source search over the free (outside) vertices from `sources` (mask vertices): the
     // path length and the source each free vertex is nearest to.
     let reach = |sources: &[u32], limit: f64| {
-        let mut dist = vec![f64::INFINITY; nv];
-        let mut from = vec![u32::MAX; nv];
-        let mut heap = BinaryHeap::new();
-        for &s in sources {
-            for &w in &adj[s as usize] {
-                let d = pos(s).distance(pos(w));
-                if !taken[w as usize] && d < dist[w as usize] && d < limit {
-                    dist[w as usize] = d;
-                    from[w as usize] = s;
-                    heap.push(Reverse((d.to_bits(), w)));
-                }
-            }
-        }
-        while let Some(Reverse((bits, v))) = heap.pop() {
-            let d = f64::from_bits(bits);
-            if d > dist[v as usize] {
-                continue;
-            }
-            for &w in &adj[v as usize] {
-                let nd = d + pos(v).distance(pos(w));
-                if !taken[w as usize] && nd < dist[w as usize] && nd < limit {
-                    dist[w as usize] = nd;
-                    from[w as usize] = from[v as usize];
-                    heap.push(Reverse((nd.to_bits(), w)));
-                }
-            }
-        }
-        (dist, from)
+        reach_over(&adj, mesh, sources, |w| !taken[w as usize], limit)
     };
     let lip = upper_tag.union(lower_tag);
     let tagged = |v: u32, t: Tags| avatar.vertex_tags[v as usize].0 & t.0 != 0;
@@ -833,6 +800,74 @@ pub fn rim_socket(
         })
         .collect();
     Socket { upper, lower, rows }
+}
+
+/// The mesh's vertex adjacency over its triangles' edges (each list ascending, no vertex its own
+/// neighbour; triangles with a vertex out of range are skipped).
+fn vertex_adjacency(mesh: &Mesh) -> Vec<Vec<u32>> {
+    let nv = mesh.positions.len();
+    let mut adj: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    for t in &mesh.triangles {
+        if t.iter().any(|&v| v as usize >= nv) {
+            continue;
+        }
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            if a != b {
+                adj[a as usize].push(b);
+                adj[b as usize].push(a);
+            }
+        }
+    }
+    for a in &mut adj {
+        a.sort_unstable();
+        a.dedup();
+    }
+    adj
+}
+
+/// Multi-source search from `sources` over the vertices `open` lets in (the sources themselves
+/// are not entered): per vertex the path length over the mesh's edges, below `limit` (else
+/// infinite), and the source it is nearest to (`u32::MAX` for none).
+fn reach_over(
+    adj: &[Vec<u32>],
+    mesh: &Mesh,
+    sources: &[u32],
+    open: impl Fn(u32) -> bool,
+    limit: f64,
+) -> (Vec<f64>, Vec<u32>) {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    let nv = adj.len();
+    let pos = |v: u32| mesh.positions[v as usize].as_dvec3();
+    let mut dist = vec![f64::INFINITY; nv];
+    let mut from = vec![u32::MAX; nv];
+    let mut heap = BinaryHeap::new();
+    for &s in sources {
+        for &w in &adj[s as usize] {
+            let d = pos(s).distance(pos(w));
+            if open(w) && d < dist[w as usize] && d < limit {
+                dist[w as usize] = d;
+                from[w as usize] = s;
+                heap.push(Reverse((d.to_bits(), w)));
+            }
+        }
+    }
+    while let Some(Reverse((bits, v))) = heap.pop() {
+        let d = f64::from_bits(bits);
+        if d > dist[v as usize] {
+            continue;
+        }
+        for &w in &adj[v as usize] {
+            let nd = d + pos(v).distance(pos(w));
+            if open(w) && nd < dist[w as usize] && nd < limit {
+                dist[w as usize] = nd;
+                from[w as usize] = from[v as usize];
+                heap.push(Reverse((nd.to_bits(), w)));
+            }
+        }
+    }
+    (dist, from)
 }
 
 /// One piece's rim cut into its upper and its lower chain ([`rim_socket`]): the rim's pieces
@@ -1066,6 +1101,224 @@ pub fn with_rim_followers(weights: &ClusterWeights, socket: &Socket) -> ClusterW
             s.1 *= total / kept;
         }
         rows.push((r.vertex, slots));
+    }
+    rows.sort_unstable_by_key(|r| r.0);
+    with_extra_rows(weights, 0, &rows)
+}
+
+/// Conjugate-gradient iterations at most per feature point ([`with_harmonic_fill`]).
+const FILL_ITERATIONS: usize = 2000;
+
+/// Extends `weights` with the cut the mask leaves between two rims (`cut`; a rig without `[jaw]`)
+/// filled *harmonically* (docs/method.md §3, "Cuts without a jaw"): every vertex outside the mask
+/// reached over the mesh outside it from the cut's tagged rims within `depth` (path length,
+/// metres) gets, per feature point, the weight that is the mean of its neighbours' (each edge
+/// weighted by its inverse length), the mask vertices around the cut keeping theirs and the
+/// vertices beyond `depth` staying still (0): the smoothest blend of *every* rim vertex around
+/// it, not of its nearest upper and lower one ([`rim_socket`]). For cuts that are pockets (Lee
+/// Perry-Smith's lip crease and the bag behind its lips, its lid lines, which also touch the
+/// mask's hidden, still parts behind the lids): there the nearest-rim split tears where the upper
+/// and lower chains meet and folds the pocket. Seam duplicates (zero-length edges) share one
+/// value. Each row keeps its `k` largest weights, scaled to the row's sum. Set-up only (a
+/// conjugate-gradient solve per feature point over the cut's vertices).
+pub fn with_harmonic_fill(
+    avatar: &Rig,
+    weights: &ClusterWeights,
+    cut: Cut,
+    depth: f64,
+) -> ClusterWeights {
+    let (upper_tag, lower_tag) = cut.tags();
+    let mesh = &avatar.mesh;
+    let nv = mesh.positions.len();
+    if avatar.vertex_tags.len() != nv || depth.is_nan() || depth <= 0.0 {
+        return weights.clone();
+    }
+    let in_mask = |v: u32| weights.of_vertex(v).is_some();
+    let pos = |v: u32| mesh.positions[v as usize].as_dvec3();
+    let adj = vertex_adjacency(mesh);
+    // Seam duplicates: one class per position (union over zero-length edges).
+    let mut class: Vec<u32> = (0..nv as u32).collect();
+    fn root(class: &mut [u32], mut v: u32) -> u32 {
+        while class[v as usize] != v {
+            class[v as usize] = class[class[v as usize] as usize];
+            v = class[v as usize];
+        }
+        v
+    }
+    for v in 0..nv as u32 {
+        for &w in &adj[v as usize] {
+            if pos(v) == pos(w) {
+                let (a, b) = (root(&mut class, v), root(&mut class, w));
+                if a != b {
+                    class[a.max(b) as usize] = a.min(b);
+                }
+            }
+        }
+    }
+    for v in 0..nv as u32 {
+        class[v as usize] = root(&mut class, v);
+    }
+    // The cut: outside vertices reached from the tagged rims within `depth` (path length).
+    let tagged = |v: u32| avatar.vertex_tags[v as usize].0 & upper_tag.union(lower_tag).0 != 0;
+    let seeds: Vec<u32> = weights
+        .mask()
+        .iter()
+        .copied()
+        .filter(|&v| tagged(v))
+        .collect();
+    let (dist, _) = reach_over(&adj, mesh, &seeds, |w| !in_mask(w), depth);
+    // Unknowns: the classes of reached vertices with no mask member; a class with one is fixed
+    // to that member's row.
+    let mut fixed: Vec<Option<u32>> = vec![None; nv];
+    for &v in weights.mask() {
+        let c = class[v as usize] as usize;
+        if fixed[c].is_none() {
+            fixed[c] = Some(v);
+        }
+    }
+    let mut unknown = vec![u32::MAX; nv];
+    let mut classes: Vec<u32> = Vec::new();
+    for v in 0..nv as u32 {
+        let c = class[v as usize];
+        if dist[v as usize].is_finite()
+            && fixed[c as usize].is_none()
+            && unknown[c as usize] == u32::MAX
+        {
+            unknown[c as usize] = classes.len() as u32;
+            classes.push(c);
+        }
+    }
+    let n = classes.len();
+    if n == 0 {
+        return weights.clone();
+    }
+    // The system, per unknown: its diagonal, its unknown neighbours and its fixed ones (edge
+    // weights 1 / length, summed over the class's members).
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for v in 0..nv as u32 {
+        let u = unknown[class[v as usize] as usize];
+        if u != u32::MAX {
+            members[u as usize].push(v);
+        }
+    }
+    let mut diag = vec![0f64; n];
+    let mut off: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
+    let mut rhs_of: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
+    for (i, ms) in members.iter().enumerate() {
+        for &v in ms {
+            for &w in &adj[v as usize] {
+                let cw = class[w as usize];
+                if cw == classes[i] {
+                    continue;
+                }
+                let c = 1.0 / pos(v).distance(pos(w)).max(1e-6);
+                diag[i] += c;
+                if let Some(m) = fixed[cw as usize] {
+                    rhs_of[i].push((m, c));
+                } else if unknown[cw as usize] != u32::MAX {
+                    off[i].push((unknown[cw as usize], c));
+                }
+                // Else: outside and beyond `depth`, still (0).
+            }
+        }
+    }
+    let fps: Vec<u32> = {
+        let mut f: Vec<u32> = rhs_of
+            .iter()
+            .flatten()
+            .filter_map(|&(m, _)| weights.of_vertex(m))
+            .flat_map(|(idx, w)| idx.iter().zip(w).filter(|p| *p.1 > 0.0).map(|p| *p.0))
+            .collect();
+        f.sort_unstable();
+        f.dedup();
+        f
+    };
+    let apply = |x: &[f64], out: &mut [f64]| {
+        for i in 0..n {
+            let mut s = diag[i] * x[i];
+            for &(j, c) in &off[i] {
+                s -= c * x[j as usize];
+            }
+            out[i] = s;
+        }
+    };
+    let mut field: Vec<Vec<f64>> = Vec::with_capacity(fps.len());
+    let (mut r, mut z, mut p, mut q) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    for &f in &fps {
+        let b: Vec<f64> = rhs_of
+            .iter()
+            .map(|row| {
+                row.iter()
+                    .map(|&(m, c)| {
+                        let (idx, w) = weights.of_vertex(m).unwrap_or((&[], &[]));
+                        c * idx
+                            .iter()
+                            .zip(w)
+                            .filter(|p| *p.0 == f)
+                            .map(|p| f64::from(*p.1))
+                            .sum::<f64>()
+                    })
+                    .sum()
+            })
+            .collect();
+        // Jacobi-preconditioned conjugate gradients from x = b / diag.
+        let mut x: Vec<f64> = b.iter().zip(&diag).map(|(b, d)| b / d).collect();
+        apply(&x, &mut q);
+        for i in 0..n {
+            r[i] = b[i] - q[i];
+            z[i] = r[i] / diag[i];
+            p[i] = z[i];
+        }
+        let norm_b = b.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
+        let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        for _ in 0..FILL_ITERATIONS {
+            if r.iter().map(|v| v * v).sum::<f64>().sqrt() <= 1e-9 * norm_b {
+                break;
+            }
+            apply(&p, &mut q);
+            let pq: f64 = p.iter().zip(&q).map(|(a, b)| a * b).sum();
+            if pq <= 0.0 {
+                break;
+            }
+            let alpha = rz / pq;
+            for i in 0..n {
+                x[i] += alpha * p[i];
+                r[i] -= alpha * q[i];
+                z[i] = r[i] / diag[i];
+            }
+            let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for i in 0..n {
+                p[i] = z[i] + beta * p[i];
+            }
+        }
+        field.push(x);
+    }
+    let k = weights.k();
+    let mut rows: Vec<Row> = Vec::new();
+    for (i, ms) in members.iter().enumerate() {
+        let mut slots: Vec<(u32, f32)> = fps
+            .iter()
+            .zip(&field)
+            .map(|(&f, x)| (f, x[i].clamp(0.0, 1.0) as f32))
+            .filter(|s| s.1 > 0.0)
+            .collect();
+        let total: f32 = slots.iter().map(|s| s.1).sum();
+        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        slots.truncate(k);
+        let kept: f32 = slots.iter().map(|s| s.1).sum();
+        if kept <= 1e-6 {
+            continue;
+        }
+        for s in &mut slots {
+            s.1 *= total / kept;
+        }
+        for &v in ms {
+            if !in_mask(v) {
+                rows.push((v, slots.clone()));
+            }
+        }
     }
     rows.sort_unstable_by_key(|r| r.0);
     with_extra_rows(weights, 0, &rows)
@@ -1344,14 +1597,11 @@ mod tests {
         assert_eq!(w2.mask(), &[0, 1, 2, 10]);
     }
 
-    /// MediaPipe's eye contours (the cuts its mask leaves between the lids, 16 vertices an eye):
-    /// one socket piece per eye, each cut at its own corners into an upper and a lower chain;
-    /// without the jaw, every contour vertex moves as the blend of its two rim vertices' weights.
-    #[test]
-    fn the_eye_cuts_follow_their_lids_without_a_jaw() {
+    /// A shipped rig and its mask's default weights.
+    fn shipped(name: &str) -> (Rig, ClusterWeights) {
         use crate::deform::{cluster, ClusterInput, ClusterOptions};
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-        let rig = Rig::load(&root.join("configs/rigs/mediapipe.toml")).unwrap();
+        let rig = Rig::load(&root.join(format!("configs/rigs/{name}.toml"))).unwrap();
         let fpv = rig.fp_vertices();
         let w = cluster(
             ClusterInput {
@@ -1365,6 +1615,15 @@ mod tests {
             ClusterOptions::default(),
         )
         .unwrap();
+        (rig, w)
+    }
+
+    /// MediaPipe's eye contours (the cuts its mask leaves between the lids, 16 vertices an eye):
+    /// one socket piece per eye, each cut at its own corners into an upper and a lower chain;
+    /// without the jaw, every contour vertex moves as the blend of its two rim vertices' weights.
+    #[test]
+    fn the_eye_cuts_follow_their_lids_without_a_jaw() {
+        let (rig, w) = shipped("mediapipe");
         let s = rim_socket(&rig, &w, &[], 0.02, Cut::Eyes, false);
         let contour: Vec<u32> = (0..468u32)
             .filter(|&v| !rig.in_mask[v as usize] && rig.mesh.positions[v as usize].y > 0.0)
@@ -1419,5 +1678,46 @@ mod tests {
         assert!(moved(386).y < -0.005);
         assert!(moved(374).length() < 0.2 * moved(386).length());
         assert_eq!(with_rim_followers(&w, &Socket::default()), w);
+    }
+
+    /// Lee Perry-Smith's pockets (its lip crease and the bag behind its lips, its closed lid
+    /// lines) filled harmonically: every vertex of each gets a row, a convex blend of the rims'
+    /// (weights in [0, 1], sums within the rims'), and one that sits on a rim vertex's seam copy
+    /// or beside it moves nearly as that rim vertex.
+    #[test]
+    fn the_pockets_are_filled_harmonically() {
+        let (rig, w) = shipped("lee_perry_smith");
+        assert!(rig.sockets.harmonic && rig.jaw.is_none());
+        let mouth = with_harmonic_fill(&rig, &w, Cut::Mouth, f64::from(rig.sockets.mouth));
+        let eyes = with_harmonic_fill(&rig, &w, Cut::Eyes, f64::from(rig.sockets.eyes));
+        assert_eq!(mouth.mask().len() - w.mask().len(), 857);
+        assert_eq!(eyes.mask().len() - w.mask().len(), 222 + 183);
+        assert_eq!(mouth.fp_count(), w.fp_count());
+        let sum =
+            |x: &ClusterWeights, v: u32| x.of_vertex(v).map_or(0.0, |(_, w)| w.iter().sum::<f32>());
+        for f in [&mouth, &eyes] {
+            for &v in f.mask() {
+                let (_, ws) = f.of_vertex(v).unwrap();
+                assert!(ws.iter().all(|x| (0.0..=1.0).contains(x)), "{v}: {ws:?}");
+                assert!(sum(f, v) <= 1.0 + 1e-4, "{v}");
+            }
+        }
+        // Beside a rim: the mouth's fill vertices next to a mask vertex are within 0.25 of its
+        // weight sum (the lip rims' sums are 1 in the middle of the lips).
+        let mut worst = 0f32;
+        for t in &rig.mesh.triangles {
+            for e in 0..3 {
+                let (a, b) = (t[e], t[(e + 1) % 3]);
+                if rig.in_mask[a as usize]
+                    && !rig.in_mask[b as usize]
+                    && mouth.of_vertex(b).is_some()
+                {
+                    worst = worst.max((sum(&mouth, a) - sum(&mouth, b)).abs());
+                }
+            }
+        }
+        assert!(worst < 0.25, "{worst}");
+        // No cut, no depth: unchanged.
+        assert_eq!(with_harmonic_fill(&rig, &w, Cut::Mouth, 0.0), w);
     }
 }

@@ -41,6 +41,8 @@ struct SocketsFile {
     mouth: f32,
     #[serde(default)]
     eyes: f32,
+    #[serde(default)]
+    harmonic: bool,
 }
 
 /// `[jaw]`: parts outside the mask that turn with the lower jaw (docs/rigs.md).
@@ -146,6 +148,10 @@ pub struct Rig {
 pub struct Sockets {
     pub mouth: f32,
     pub eyes: f32,
+    /// The cuts are filled harmonically from every rim vertex around them
+    /// ([`crate::deform::parts::with_harmonic_fill`]) instead of following their nearest upper
+    /// and lower rim vertex.
+    pub harmonic: bool,
 }
 
 /// Parts of the mesh outside the mask that turn rigidly with the lower jaw about a hinge (ICT's
@@ -396,6 +402,7 @@ impl Rig {
                 Sockets {
                     mouth: s.mouth * metres_per_unit,
                     eyes: s.eyes * metres_per_unit,
+                    harmonic: s.harmonic,
                 }
             }
         };
