@@ -51,6 +51,7 @@ const ALL: Followers = Followers {
     lid_followers: true,
     skirt: 0.012,
     eye_sockets: 0.0,
+    lid_stop: false,
 };
 use facebridge::rig::{Blendshapes, Rig};
 use glam::Vec3;

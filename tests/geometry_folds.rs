@@ -231,6 +231,7 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             ClusterOptions::default(),
             Followers {
                 socket: false,
+                lid_stop: false,
                 ..Followers::DEFAULT
             },
         )
@@ -312,15 +313,11 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
                 "{name} {}: rim strain {strain}, bound {bound}",
                 e.name
             );
-            // No fold but at a blink, where the retargeted upper lid travels 9.3 mm and MediaPipe's
-            // eye is 6.8 mm open: the lid margin passes the lower one, 10 triangles per eye
-            // (before: 10 as well, and 8 to 18 at every mouth frame).
-            let eyes = match e.name.as_str() {
-                "blink_both" => 2,
-                n if n.starts_with("eyeBlink") || n == "half_jaw_blink" => 1,
-                _ => 0,
-            };
-            assert!(g.flips <= 10 * eyes, "{name} {}: {g:?}", e.name);
+            // No fold, the blinks' included: the retargeted upper lid travels 9.3 mm where
+            // MediaPipe's eye is 6.7 mm open, and stops where the eye closes (`deform::LidStop`;
+            // without it 10 triangles per blinking eye fold, tests/geometry_lids.rs). Before:
+            // 8 to 18 at every mouth frame and 10 per blinking eye.
+            assert_eq!(g.flips, 0, "{name} {}: {g:?}", e.name);
         }
         eprintln!(
             "{name}: {folds} folded triangles over all frames ({inside} inside the rig's mask, {inside_uniform} with the session-2 weights), {folds_still} with the cuts still"
@@ -338,10 +335,7 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         );
         if name == "mediapipe" {
             assert_eq!(inside, 0);
-            assert!(
-                folds <= 50 && folds_still >= 144,
-                "{folds} vs {folds_still}"
-            );
+            assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
             assert!(inside <= 4, "{name}: {inside} folded triangles inside");
             // 496 with the cuts still (568 with the mask ending 1 cm under the chin).

@@ -107,6 +107,8 @@ pub struct RawSolver {
     pub socket: Option<bool>,
     /// The upper lashes turn about the eyeball with the upper-lid marker (default true).
     pub lid_turn: Option<bool>,
+    /// The lids stop where the avatar's eye closes (default true; `deform::LidStop`).
+    pub lid_stop: Option<bool>,
     /// Loose pieces on the eyelids follow them (default false).
     pub lid_followers: Option<bool>,
     /// Millimetres over which the mouth and eye sockets follow the rims (0 = off, default).
@@ -805,6 +807,9 @@ impl RawConfig {
         if let Some(on) = s.lid_followers {
             followers.lid_followers = on;
         }
+        if let Some(on) = s.lid_stop {
+            followers.lid_stop = on;
+        }
         if let Some(mm) = s.skirt_mm {
             if !(mm.is_finite() && (0.0..=50.0).contains(&mm)) {
                 return Err(self.err(
@@ -1023,11 +1028,13 @@ mod tests {
         assert_eq!(c.solver.followers, Followers::DEFAULT);
         assert!(c.solver.followers.jaw && !c.solver.followers.lid_followers);
         assert!(c.solver.followers.socket && c.solver.followers.lid_turn);
+        assert!(c.solver.followers.lid_stop);
         let c = load(
             "[solver]
 jaw = false
 socket = false
 lid_turn = false
+lid_stop = false
 lid_followers = true
 skirt_mm = 12
 eye_socket_mm = 0
@@ -1040,6 +1047,7 @@ eye_socket_mm = 0
             "{f:?}"
         );
         assert_eq!(f.eye_sockets, 0.0);
+        assert!(!f.lid_stop);
         let e = load(
             "[solver]
 eye_socket_mm = 80

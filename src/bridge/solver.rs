@@ -64,7 +64,7 @@ use glam::Vec3;
 pub use crate::deform::Followers;
 use crate::deform::{
     cluster, follow, ClusterError, ClusterInput, ClusterOptions, ClusterWeights, JawError,
-    JawHinge, Lbs, LbsError, MaskOffsets,
+    JawHinge, Lbs, LbsError, LidStop, MaskOffsets,
 };
 use crate::pipeline::{clock, HeadPose, MarkerFrame, SolvedFrame, SolvedLayout, Solver};
 use crate::retarget::{
@@ -234,6 +234,9 @@ pub struct AvatarDeformer {
     /// come after the feature points in the displacements the LBS takes
     /// ([`JawHinge::drive_into`] writes them).
     pub jaw: Option<JawHinge>,
+    /// Where each eye's lids meet under this deformation ([`Followers::lid_stop`]; empty when
+    /// off): applied to the feature points' displacements before the hinges and the LBS.
+    pub lids: LidStop,
 }
 
 /// Clusters the avatar's mask around its feature points `order` (avatar feature-point indices;
@@ -278,7 +281,21 @@ pub fn avatar_deformer(
         avatar: avatar.file.clone(),
         error,
     })?;
-    Ok(AvatarDeformer { weights, lbs, jaw })
+    let lids = if followers.lid_stop {
+        let rest: Vec<Vec3> = order
+            .iter()
+            .map(|&i| avatar.feature_points[i].position)
+            .collect();
+        LidStop::new(&avatar.mesh, &weights, &lbs, jaw.as_ref(), &fp_tags, &rest)
+    } else {
+        LidStop::none()
+    };
+    Ok(AvatarDeformer {
+        weights,
+        lbs,
+        jaw,
+        lids,
+    })
 }
 
 /// Counters the solver thread bumps (atomics: readable from the control side without a lock).
@@ -307,6 +324,8 @@ pub struct BridgeSolver {
     lbs: Lbs,
     /// The jaw's hinge (writes the cage displacements after the feature points').
     jaw: Option<JawHinge>,
+    /// The lids' stops at the closed eye (empty without a deformer).
+    lids: LidStop,
     names: Vec<String>,
     /// Per-frame scratch, allocated once.
     raw: Vec<Vec3>,
@@ -524,9 +543,9 @@ impl BridgeSolver {
             gaps,
             actor,
         } = fitter.fit(actor)?;
-        let (lbs, jaw) = if deformer {
+        let (lbs, jaw, lids) = if deformer {
             let d = avatar_deformer(avatar, &to_avatar, opts.cluster, opts.followers)?;
-            (d.lbs, d.jaw)
+            (d.lbs, d.jaw, d.lids)
         } else {
             // The neutral mesh and no mask vertex: nothing moves, nothing is clustered.
             let lbs = Lbs::rest(&avatar.mesh.positions, to_avatar.len()).map_err(|error| {
@@ -535,7 +554,7 @@ impl BridgeSolver {
                     error,
                 }
             })?;
-            (lbs, None)
+            (lbs, None, LidStop::none())
         };
         let n = actor_neutral.len();
         let smooth = match opts.smoothing {
@@ -553,6 +572,7 @@ impl BridgeSolver {
             displacements: vec![Vec3::ZERO; lbs.fp_count()],
             lbs,
             jaw,
+            lids,
             names,
             actor,
             rbf_options: opts.rbf,
@@ -771,6 +791,12 @@ impl Solver for BridgeSolver {
         // The points carry the shrunk displacement, and the displacement is recomputed from
         // them, so a sink blending `points − T0` itself gets the same bits.
         self.rbf.shrink_points_into(
+            &mut out.points,
+            &self.avatar_neutral,
+            &mut self.displacements,
+        );
+        // The lids stop at the avatar's closed eye (points and displacements, as above).
+        self.lids.apply_points(
             &mut out.points,
             &self.avatar_neutral,
             &mut self.displacements,

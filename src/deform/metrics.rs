@@ -347,6 +347,18 @@ pub fn drive_extended(
     let (weights, jaw) =
         super::follow(avatar, &weights, &all, followers).map_err(DriveError::Jaw)?;
     let lbs = Lbs::new(&avatar.mesh.positions, &weights).map_err(DriveError::Lbs)?;
+    let lids = if followers.lid_stop {
+        super::LidStop::new(
+            &avatar.mesh,
+            &weights,
+            &lbs,
+            jaw.as_ref(),
+            &avatar.fp_tags,
+            &avatar.fp_positions(),
+        )
+    } else {
+        super::LidStop::none()
+    };
     let order = actor
         .fp_names()
         .iter()
@@ -378,6 +390,7 @@ pub fn drive_extended(
         for (j, &i) in order.iter().enumerate() {
             d[i] = out.displacements[j];
         }
+        lids.apply(&mut d);
         if let Some(j) = &jaw {
             j.drive_into(&mut d).map_err(DriveError::Buffer)?;
         }

@@ -7,6 +7,7 @@
 
 pub mod cluster;
 pub mod lbs;
+pub mod lids;
 pub mod metrics;
 pub mod parts;
 
@@ -17,6 +18,7 @@ pub use cluster::{
     FIRST_ORDER_MAX,
 };
 pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
+pub use lids::{LidEye, LidStop};
 pub use parts::{
     follow, lid_turns, with_jaw, Followers, JawError, JawHinge, JawInput, LidTurn, EYE_SOCKET_DEPTH,
 };

@@ -47,6 +47,10 @@ pub struct Followers {
     /// The eye sockets follow the lid rims over this depth, metres ([`with_eye_sockets`]; 0 =
     /// off). [`EYE_SOCKET_DEPTH`] by default.
     pub eye_sockets: f32,
+    /// The lids stop where the avatar's eye closes ([`super::LidStop`]: the upper lid never
+    /// passes the lower one, however far the actor's lid travels). On by default. Not a part
+    /// that follows: a stop on the lid points' displacements, found on this deformation.
+    pub lid_stop: bool,
 }
 
 /// The default depth of [`Followers::eye_sockets`] (metres): docs/quality.md.
@@ -61,6 +65,7 @@ impl Followers {
         lid_followers: false,
         skirt: 0.0,
         eye_sockets: EYE_SOCKET_DEPTH,
+        lid_stop: true,
     };
     /// Nothing beside the mask (the deformation before session 6).
     pub const NONE: Followers = Followers {
@@ -70,6 +75,7 @@ impl Followers {
         lid_followers: false,
         skirt: 0.0,
         eye_sockets: 0.0,
+        lid_stop: false,
     };
 }
 

@@ -1,0 +1,125 @@
+//! The lids stop where the avatar's eye closes (`deform::LidStop`, `Followers::lid_stop`, on by
+//! default; docs/method.md §3 "Lids that stop at the closed eye"). The ICT performer's blink,
+//! retargeted through the RBF, moves MediaPipe's upper-lid point 9.3 mm where its eye is 6.7 mm
+//! open between the lid margins: without the stop the upper margin passes the lower one and the
+//! triangles that close the eye fold (10 per eye); Lee Perry-Smith's lid folds over its scan's
+//! still eye surface (14 at eyeBlink_L). Counted over the triangles round the eyes. With the stop nothing folds at any blink, and on ICT
+//! itself (the performer's own eye) the stop is never reached.
+
+use std::path::Path;
+
+use facebridge::bridge::solver::avatar_deformer;
+use facebridge::deform::metrics;
+use facebridge::deform::{ClusterOptions, Followers};
+use facebridge::rig::{Blendshapes, Rig};
+use facebridge::score::standard_expressions;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn rig(name: &str) -> Rig {
+    Rig::load(&root().join(format!("configs/rigs/{name}.toml"))).unwrap()
+}
+
+#[test]
+fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
+    let ict = rig("ict");
+    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
+        .unwrap()
+        .to_metres();
+    let mut ex = standard_expressions(&shapes);
+    // A held-out mix: half the jaw and a wink.
+    let mut w = vec![0.0; shapes.len()];
+    w[shapes.index_of("jawOpen").unwrap()] = 0.5;
+    w[shapes.index_of("eyeBlink_L").unwrap()] = 1.0;
+    ex.push(facebridge::score::Expression {
+        name: "half_jaw_blink".into(),
+        weights: w,
+    });
+    let blinks: Vec<usize> = ex
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| {
+            e.name.starts_with("eyeBlink") || e.name == "blink_both" || e.name == "half_jaw_blink"
+        })
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(blinks.len(), 4);
+    let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
+    for name in ["mediapipe", "lee_perry_smith", "ict"] {
+        let avatar = rig(name);
+        let order: Vec<usize> = (0..avatar.fp_count()).collect();
+        let d = avatar_deformer(
+            &avatar,
+            &order,
+            ClusterOptions::default(),
+            Followers::DEFAULT,
+        )
+        .unwrap();
+        assert_eq!(d.lids.eyes().len(), 2, "{name}: a stop per eye");
+        // The triangles round the eyes (within 25 mm of a lid point): Lee Perry-Smith's mouth
+        // folds outside its mask at jaw-open (docs/quality.md, session 8), which is not the lids'.
+        let lids: Vec<glam::Vec3> = avatar
+            .feature_points
+            .iter()
+            .filter(|f| f.name.contains("Lid"))
+            .map(|f| f.position)
+            .collect();
+        let eyes: Vec<[u32; 3]> = avatar
+            .mesh
+            .triangles
+            .iter()
+            .filter(|t| {
+                t.iter().any(|&v| {
+                    let p = avatar.mesh.positions[v as usize];
+                    lids.iter().any(|l| l.distance(p) < 0.025)
+                })
+            })
+            .copied()
+            .collect();
+        let run = |lid_stop| {
+            let f = Followers {
+                lid_stop,
+                ..Followers::DEFAULT
+            };
+            let d =
+                metrics::drive_extended(&ict, &shapes, &w, &avatar, ClusterOptions::default(), f)
+                    .unwrap();
+            let folds: Vec<usize> = blinks
+                .iter()
+                .map(|&i| {
+                    metrics::flipped_triangles(&eyes, &avatar.mesh.positions, &d.frames[i]).len()
+                })
+                .collect();
+            (d.frames, folds)
+        };
+        let (with, folds) = run(true);
+        let (without, folds_without) = run(false);
+        eprintln!(
+            "{name}: closing travel {:?} mm; folds at the blinks {folds:?}, without the stop {folds_without:?}",
+            d.lids.eyes().iter().map(|e| e.closing * 1e3).collect::<Vec<_>>()
+        );
+        if name == "ict" {
+            // The performer's own eye: the stop (12 mm) is past its blink (7.5 mm), so nothing
+            // changes, bit for bit, in any frame.
+            assert_eq!(with, without);
+            continue;
+        }
+        assert!(folds.iter().all(|&f| f == 0), "{name}: {folds:?}");
+        // Without the stop: MediaPipe 10 per blinking eye, Lee Perry-Smith 9-22.
+        assert!(
+            folds_without.iter().all(|&f| f >= 8),
+            "{name}: {folds_without:?}"
+        );
+        // Elsewhere (no blink) the stop changes nothing.
+        for i in (0..ex.len()).filter(|i| !blinks.contains(i) && !ex[*i].name.contains("squint")) {
+            let moved = with[i]
+                .iter()
+                .zip(&without[i])
+                .map(|(a, b)| a.distance(*b))
+                .fold(0f32, f32::max);
+            assert!(moved < 1e-6, "{name} {}: {moved}", ex[i].name);
+        }
+    }
+}
