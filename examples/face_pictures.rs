@@ -27,10 +27,11 @@
 //! `stable-*.png`.
 //!
 //! `parts` and `lids` draw what follows the mask on ICT (see [`parts`]); `eyes` draws ICT's left
-//! eye at a blink, a half blink, a narrowed eye and browDown (see [`eyes`]).
+//! eye at a blink, a half blink, a narrowed eye and browDown (see [`eyes`]); `stop` draws every
+//! avatar's left eye without and with the lids' stop at the closed eye (see [`stop`]).
 //!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes | border]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes | border | stop]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -96,6 +97,7 @@ fn main() -> ExitCode {
         Some("lids") => ("lids", ClusterOptions::default()),
         Some("eyes") => ("eyes", ClusterOptions::default()),
         Some("border") => ("border", ClusterOptions::default()),
+        Some("stop") => ("stop", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -117,16 +119,25 @@ fn main() -> ExitCode {
         ),
         Some(_) => {
             eprintln!(
-                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border]"
+                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop]"
             );
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
         eprintln!(
-            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border]"
+            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop]"
         );
         return ExitCode::from(2);
+    }
+    if before.0 == "stop" {
+        return match stop(Path::new(&args[1])) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
     }
     if before.0 == "border" {
         return match border(Path::new(&args[1])) {
@@ -504,6 +515,69 @@ fn border(out: &Path) -> Result<(), String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     write_png(&out.join("border-ict-mouth.png"), &column(&rows))
+}
+
+/// `stop`: the lids without their stop at the closed eye (`[solver] lid_stop = false`) beside
+/// the default (`deform::LidStop`). `stop-<avatar>.png`: the left eye; rows blink, half blink,
+/// half jaw + wink; columns (ICT: the truth,) without the stop, the default.
+fn stop(out: &Path) -> Result<(), String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let rig = |name: &str| shipped_rig(&root, name);
+    let (ict, shapes) = (rig("ict")?, ict_shapes(&root)?);
+    let weights = [
+        blend(&shapes, &[("eyeBlink_L", 1.0)])?,
+        blend(&shapes, &[("eyeBlink_L", 0.5)])?,
+        blend(&shapes, &[("jawOpen", 0.5), ("eyeBlink_L", 1.0)])?,
+    ];
+    let off = Followers {
+        lid_stop: false,
+        ..Followers::DEFAULT
+    };
+    for name in ["ict", "mediapipe", "lee_perry_smith"] {
+        let avatar = rig(name)?;
+        let mut shown = Vec::new();
+        if name == "ict" {
+            shown.push(truth(&ict, &shapes, &weights)?);
+        }
+        for f in [off, Followers::DEFAULT] {
+            let d =
+                metrics::drive_extended(&ict, &shapes, &weights, &avatar, Default::default(), f);
+            shown.push(d.map_err(|e| e.to_string())?.frames);
+        }
+        let eye = eye_view(&avatar);
+        let mut rows = Vec::new();
+        for i in 0..weights.len() {
+            let mut panels = Vec::new();
+            for m in &shown {
+                panels.push(render(&avatar.mesh.triangles, &m[i], eye, 300)?);
+            }
+            rows.push(row(&panels));
+        }
+        write_png(&out.join(format!("stop-{name}.png")), &column(&rows))?;
+    }
+    Ok(())
+}
+
+/// A shipped rig, `configs/rigs/<name>.toml`.
+fn shipped_rig(root: &Path, name: &str) -> Result<Rig, String> {
+    Rig::load(&root.join(format!("configs/rigs/{name}.toml"))).map_err(|e| e.to_string())
+}
+
+/// ICT-FaceKit's expression shapes, in metres.
+fn ict_shapes(root: &Path) -> Result<Blendshapes, String> {
+    let path = root.join("assets/ict_facekit/expressions.fbbs");
+    Ok(Blendshapes::load(&path)
+        .map_err(|e| e.to_string())?
+        .to_metres())
+}
+
+/// Blend weights over `shapes` from (shape name, weight) pairs.
+fn blend(shapes: &Blendshapes, parts: &[(&str, f32)]) -> Result<Vec<f32>, String> {
+    let mut w = vec![0.0; shapes.len()];
+    for (s, x) in parts {
+        w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
+    }
+    Ok(w)
 }
 
 /// The truth: the ICT mesh blended by each expression's weights.

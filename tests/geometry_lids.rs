@@ -97,8 +97,9 @@ fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
         let (with, folds) = run(true);
         let (without, folds_without) = run(false);
         eprintln!(
-            "{name}: closing travel {:?} mm; folds at the blinks {folds:?}, without the stop {folds_without:?}",
-            d.lids.eyes().iter().map(|e| e.closing * 1e3).collect::<Vec<_>>()
+            "{name}: closing travel {:?} mm, {} guarded triangles; folds at the blinks {folds:?}, without the stop {folds_without:?}",
+            d.lids.eyes().iter().map(|e| e.closing * 1e3).collect::<Vec<_>>(),
+            d.lids.guarded()
         );
         if name == "ict" {
             // The performer's own eye: the stop (12 mm) is past its blink (7.5 mm), so nothing

@@ -205,6 +205,11 @@ impl LidStop {
         &self.eyes
     }
 
+    /// How many triangles the per-frame guard watches, over all eyes.
+    pub fn guarded(&self) -> usize {
+        self.tris.len()
+    }
+
     /// Whether no eye has a stop.
     pub fn is_empty(&self) -> bool {
         self.eyes.is_empty()
