@@ -22,12 +22,15 @@ fn rig(name: &str) -> Rig {
     Rig::load(&root().join(format!("configs/rigs/{name}.toml"))).unwrap()
 }
 
+/// The ICT rig (the performer) and its expression shapes, in metres.
+fn ict_and_shapes() -> (Rig, Blendshapes) {
+    let path = root().join("assets/ict_facekit/expressions.fbbs");
+    (rig("ict"), Blendshapes::load(&path).unwrap().to_metres())
+}
+
 #[test]
 fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
-    let ict = rig("ict");
-    let shapes = Blendshapes::load(&root().join("assets/ict_facekit/expressions.fbbs"))
-        .unwrap()
-        .to_metres();
+    let (ict, shapes) = ict_and_shapes();
     let mut ex = standard_expressions(&shapes);
     // A held-out mix: half the jaw and a wink.
     let mut w = vec![0.0; shapes.len()];
@@ -121,6 +124,74 @@ fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
                 .map(|(a, b)| a.distance(*b))
                 .fold(0f32, f32::max);
             assert!(moved < 1e-6, "{name} {}: {moved}", ex[i].name);
+        }
+    }
+}
+
+/// Another person's face (the simulator's `warp:SEED` performers: the ICT face with ±15 % other
+/// proportions and local bumps, its eye openings other than ICT's), its own neutral as the actor,
+/// through the bridge's solver onto MediaPipe and Lee Perry-Smith: the stop is the avatar's, so
+/// whatever the performer's lids travel, no blink folds.
+#[test]
+fn warped_performers_blink_without_folds_through_the_bridge() {
+    use facebridge::bridge::{BridgeSolver, SolverOptions};
+    use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
+    use facebridge::rig::ActorRig;
+    use facebridge::sim::performer::Warp;
+
+    let (ict, shapes) = ict_and_shapes();
+    let mut blink = vec![0.0; shapes.len()];
+    blink[shapes.index_of("eyeBlink_L").unwrap()] = 1.0;
+    blink[shapes.index_of("eyeBlink_R").unwrap()] = 1.0;
+    let mut closed = vec![glam::Vec3::ZERO; ict.mesh.positions.len()];
+    shapes
+        .blend_into(&blink, &ict.mesh.positions, &mut closed)
+        .unwrap();
+    let fpv = ict.fp_vertices();
+    for name in ["mediapipe", "lee_perry_smith"] {
+        let avatar = rig(name);
+        for seed in 1..=3u64 {
+            let warp = Warp::new(seed, &ict.fp_positions());
+            let mut actor = ActorRig::from_rig(&ict);
+            for p in &mut actor.feature_points {
+                p.position = warp.apply(p.position);
+            }
+            let mut frame = MarkerFrame::default();
+            for (i, &v) in fpv.iter().enumerate() {
+                frame
+                    .push(Marker {
+                        slot: i as u16,
+                        position: warp.apply(closed[v as usize]).to_array(),
+                        valid: true,
+                    })
+                    .unwrap();
+            }
+            let mut folds = Vec::new();
+            for lid_stop in [true, false] {
+                let mut opts = SolverOptions::default();
+                opts.followers.lid_stop = lid_stop;
+                let mut solver = BridgeSolver::with_actor(&actor, &avatar, opts).unwrap();
+                let mut out = SolvedFrame::new(solver.layout());
+                solver.solve_into(&frame, &mut out).unwrap();
+                let mut mesh = avatar.mesh.positions.clone();
+                for (&v, p) in solver.mask().iter().zip(&out.vertices) {
+                    mesh[v as usize] = *p;
+                }
+                folds.push(
+                    metrics::flipped_triangles(
+                        &avatar.mesh.triangles,
+                        &avatar.mesh.positions,
+                        &mesh,
+                    )
+                    .len(),
+                );
+            }
+            eprintln!(
+                "{name} warp:{seed}: folds at the blink {} (without the stop {})",
+                folds[0], folds[1]
+            );
+            assert_eq!(folds[0], 0, "{name} warp:{seed}");
+            assert!(folds[1] > 0, "{name} warp:{seed}: the stop is needed");
         }
     }
 }
