@@ -338,9 +338,10 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
             assert!(inside <= 4, "{name}: {inside} folded triangles inside");
-            // 496 with the cuts still (568 with the mask ending 1 cm under the chin).
+            // 496 with the cuts still (568 with the mask ending 1 cm under the chin); 88 before
+            // the lids' stop (28 of them at the blinks).
             assert!(
-                folds <= 88 && folds_still >= 400,
+                folds <= 60 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -371,7 +372,10 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
         "smirk_brow" => 0.96,
         "mouthSmile_L" => 0.71,
         "pucker_browdown" => 0.72,
-        "eyeBlink_L" | "eyeBlink_R" | "blink_both" => 0.71,
+        // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
+        // length (0.30 without the stop, where the upper lid passes the lower one and folds);
+        // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
+        "eyeBlink_L" | "eyeBlink_R" | "blink_both" => 0.77,
         "browDown_L" | "browDown_R" => 0.41,
         _ => 0.0,
     };
@@ -381,18 +385,16 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
         "{name}: cuts' rims {cuts} vs {cut_bound}"
     );
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
-    assert!(fill <= 0.7, "{name}: the fill's far border {fill}");
+    // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
+    assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
     // Folds left: the inner face of the lower lip where the bag behind it turns down (27 at
-    // jaw-open, 23 at jaw + smile, 7 at surprise, 3 at half jaw + wink) and the lid lines at a
-    // blink (6 and 5); none elsewhere.
+    // jaw-open, 23 at jaw + smile, 7 at surprise, 3 at half jaw + wink); none elsewhere, the
+    // blinks included (the lid lines folded 6 and 5 before the lids' stop, tests/geometry_lids.rs).
     let most = match name {
         "jawOpen" => 27,
         "jaw_smile" => 23,
         "surprise" => 7,
-        "eyeBlink_L" => 6,
-        "eyeBlink_R" => 5,
-        "half_jaw_blink" => 9,
-        "blink_both" => 11,
+        "half_jaw_blink" => 3,
         _ => 0,
     };
     assert!(folded <= most, "{name}: {folded} folded, at most {most}");

@@ -111,9 +111,10 @@ fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
             continue;
         }
         assert!(folds.iter().all(|&f| f == 0), "{name}: {folds:?}");
-        // Without the stop: MediaPipe 10 per blinking eye, Lee Perry-Smith 9-22.
+        // Without the stop: MediaPipe 10 per blinking eye, Lee Perry-Smith 5-11 (its lid lines
+        // follow the lids, `[sockets] harmonic`, and the upper lid passes the lower one).
         assert!(
-            folds_without.iter().all(|&f| f >= 8),
+            folds_without.iter().all(|&f| f >= 5),
             "{name}: {folds_without:?}"
         );
         // Elsewhere (no blink) the stop changes nothing.
