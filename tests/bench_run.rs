@@ -182,6 +182,17 @@ fn bench_completes_with_every_figure() {
     assert_percentiles(&h["to_solver"], "bridge.handoffs.to_solver");
     assert_percentiles(&h["to_sinks"], "bridge.handoffs.to_sinks");
     assert_eq!(h["emitter_thread"], false, "{h}");
+    // On the solver thread the mesh sink deforms the frames itself; its split of osc out is
+    // reported (means over the window), and the relay has none.
+    let k = &json["bridge"]["sink"];
+    assert_eq!(k["deformed_in_sink"], true, "{k}");
+    assert!(num(k, &["frames"]) > 0.0, "{k}");
+    let (emit, send) = (
+        num(k, &["emit_us_per_frame"]),
+        num(k, &["send_us_per_frame"]),
+    );
+    assert!(emit > 0.0 && send > 0.0 && send <= emit, "{k}");
+    assert!(json["null_relay"]["sink"].is_null());
     let tp = &json["throughput"];
     assert!(num(tp, &["frames_per_second"]) > 0.0, "{tp}");
     // The lossless throughput phase gives the sinks an emitter thread (SinkThread::Auto).

@@ -128,6 +128,7 @@ fn the_solvers_offsets_send_the_sinks_bytes() {
         fp_neutral: solver.avatar_neutral().to_vec(),
         offsets: Some(offsets),
         jaw: solver.jaw(),
+        lbs: None,
     });
     // An expression from the simulator, solved with the offsets blended by the solver.
     let perf = Performance::load_ict(PerformanceConfig::default()).unwrap();

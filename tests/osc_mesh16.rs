@@ -501,6 +501,7 @@ fn the_bridges_mesh16_sends_only_the_moving_vertices_blended_from_the_points() {
         fp_neutral: fp_neutral.clone(),
         offsets: Some(Arc::new(lbs.offsets(&moving))),
         jaw: Some(jaw.clone()),
+        lbs: None,
     });
     // An expression: every feature point moved by up to 1 cm, the chin down and back by 3 cm
     // (the jaw opens); the jaw's cage completes the displacements.

@@ -165,6 +165,25 @@ pub struct Handoffs {
     pub emitter_thread: bool,
 }
 
+/// Where the bridge phase's OSC sink spent its time, from its counters over the measured
+/// window (`OscCounters::emit_ns` / `send_ns`): means, not percentiles (two clock readings a
+/// send, no histogram on the frame's path).
+#[derive(Debug, Clone, Serialize)]
+pub struct SinkTimes {
+    /// Frames the sink encoded in the window.
+    pub frames: u64,
+    /// Mean µs a frame in the sink's `emit`: encoding (and deforming or blending, where the
+    /// sink does it) plus the sends.
+    pub emit_us_per_frame: f64,
+    /// Of that, mean µs a frame inside the send system calls (the kernel's copy and loopback
+    /// delivery are charged to them).
+    pub send_us_per_frame: f64,
+    /// Whether the sink deformed the frames itself, into its datagrams (`mesh` on the solver
+    /// thread): the deform stage is then inside *osc out*, and the *deform* row is only what
+    /// is left of it on the solver (next to nothing).
+    pub deformed_in_sink: bool,
+}
+
 /// One latency phase (null relay or bridge).
 #[derive(Debug, Clone, Serialize)]
 pub struct PhaseReport {
@@ -190,6 +209,8 @@ pub struct PhaseReport {
     pub stages: Vec<StageReport>,
     /// The pipeline's hand-offs between threads (bridge only; empty for the null relay).
     pub handoffs: Handoffs,
+    /// The OSC sink's own split of its time (bridge only).
+    pub sink: Option<SinkTimes>,
     /// The pipeline's accounting.
     pub pipeline: PipelineCounts,
     /// The receiver's counts.
@@ -564,6 +585,21 @@ impl BenchReport {
                 row(&mut s, "hand-off reader→solver", &h.to_solver, None);
                 row(&mut s, to_sinks, &h.to_sinks, None);
                 let _ = writeln!(s, "  ({how})");
+                if let Some(k) = &phase.sink {
+                    let _ = writeln!(
+                        s,
+                        "  osc sink: {:.1} µs/frame in emit (mean over {} frames), {:.1} of it in the send syscalls, {:.1} encoding{}",
+                        k.emit_us_per_frame,
+                        k.frames,
+                        k.send_us_per_frame,
+                        k.emit_us_per_frame - k.send_us_per_frame,
+                        if k.deformed_in_sink {
+                            " and deforming: the sink deforms the frame straight into its datagrams, so the LBS is inside osc out, not in the deform row"
+                        } else {
+                            ""
+                        }
+                    );
+                }
             }
             for t in &phase.threads {
                 let _ = writeln!(

@@ -53,8 +53,8 @@ use super::machine::Machine;
 use super::receiver::{Receiver, ReceiverMode};
 use super::relay::relay;
 use super::report::{
-    analyze, BenchReport, BudgetCheck, Handoffs, PhaseReport, PipelineCounts, RunInfo, StageReport,
-    ThreadCpu, ThroughputFloor, ThroughputReport, Window, STAGES,
+    analyze, BenchReport, BudgetCheck, Handoffs, PhaseReport, PipelineCounts, RunInfo, SinkTimes,
+    StageReport, ThreadCpu, ThroughputFloor, ThroughputReport, Window, STAGES,
 };
 use super::summary::Percentiles;
 use super::wallclock::{Offset, WallToMono};
@@ -302,6 +302,7 @@ pub fn run(
                 s,
                 vec![Box::new(k)],
             )
+            .map(|p| (p, None))
             .map_err(|e| rt("relay pipeline")(&e))
         },
     )?;
@@ -331,7 +332,7 @@ pub fn run(
                     false => rt("bridge")(&e),
                 })?;
             layout_info = (b.mask.len(), b.fp_names.len());
-            Ok(b.pipeline)
+            Ok((b.pipeline, b.counters.osc.first().cloned()))
         },
     )?;
     notice.hear(bridge_phase.1, progress);
@@ -577,7 +578,9 @@ fn phase(
     config: &BenchConfig,
     sim: Option<&SimHandle>,
     mode: ReceiverMode,
-    start: impl FnOnce(SocketAddr) -> Result<Pipeline, BenchError>,
+    start: impl FnOnce(
+        SocketAddr,
+    ) -> Result<(Pipeline, Option<Arc<crate::io::osc::OscCounters>>), BenchError>,
 ) -> Result<(PhaseReport, RealtimeStatus), BenchError> {
     let expected = (config.rate_hz * config.duration.as_secs_f64() * 1.2) as usize + 1024;
     let receiver = Receiver::spawn(mode, 0, expected).map_err(|e| rt("receiver")(&e))?;
@@ -586,7 +589,7 @@ fn phase(
     }
     let offset_start = Offset::measure();
     let start_ns = clock::now_ns();
-    let mut pipeline = start(receiver.addr())?;
+    let (mut pipeline, osc) = start(receiver.addr())?;
     let realtime = pipeline.realtime();
     let emitter_thread = pipeline.has_emitter_thread();
     let t0 = Instant::now();
@@ -596,8 +599,10 @@ fn phase(
     let cpu0 = samples(&ids);
     let sent0 = sim.map_or(0, SimHandle::frames_sent);
     let stats0 = pipeline.stats();
+    let osc0 = osc.as_ref().map(|c| c.snapshot());
     wait_while_running(&pipeline, config.duration.saturating_sub(t0.elapsed()));
     let to_ns = clock::now_ns();
+    let osc1 = osc.as_ref().map(|c| c.snapshot());
     let cpu1 = samples(&ids);
     let sent1 = sim.map_or(0, SimHandle::frames_sent);
     let stats1 = pipeline.stats();
@@ -671,6 +676,16 @@ fn phase(
             to_sinks: windowed(&stats1.to_sinks, &stats0.to_sinks),
             emitter_thread,
         },
+        sink: osc0.zip(osc1).map(|(a, b)| {
+            let frames = b.frames.saturating_sub(a.frames);
+            let per = |x: u64, y: u64| y.saturating_sub(x) as f64 / 1e3 / frames.max(1) as f64;
+            SinkTimes {
+                frames,
+                emit_us_per_frame: per(a.emit_ns, b.emit_ns),
+                send_us_per_frame: per(a.send_ns, b.send_ns),
+                deformed_in_sink: b.deformed > a.deformed,
+            }
+        }),
         stages,
         pipeline: PipelineCounts::of(&stats),
         receiver: counts,

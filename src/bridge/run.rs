@@ -157,6 +157,23 @@ pub fn load_rigs(config: &BridgeConfig) -> Result<(ActorRig, Rig), StartError> {
     Ok((actor, avatar))
 }
 
+/// Whether the bridge's one `mesh` destination deforms the frames itself, into its datagrams
+/// ([`OscSinkConfig::deform`]), instead of the solver: on the live path, where the sinks run on
+/// the solver thread right after each solve, so deforming there costs the frame nothing extra
+/// and saves writing the vertices once and copying them again. Only when nothing else reads the vertices (one `mesh`
+/// destination, not retimed; no OBJ output; not [`BridgeConfig::always_deform`]). With an
+/// emitter thread (lossless replays, the bench's throughput phase) the solver deforms, so the
+/// two threads share the work.
+pub fn sink_deforms(config: &BridgeConfig, emitter_thread: bool) -> bool {
+    let mesh =
+        |d: &&crate::bridge::config::OscDestination| d.mode == crate::wire::osc::OscMode::Mesh;
+    !emitter_thread
+        && !config.always_deform
+        && !config.files.iter().any(|f| matches!(f, FileOutput::Obj(_)))
+        && config.osc.iter().filter(mesh).count() == 1
+        && config.osc.iter().filter(mesh).all(|d| d.retime.is_none())
+}
+
 /// `pipeline` tells the sinks about a replay's lossless / fixed-clock mode (file sinks wait
 /// instead of dropping; OSC `sent_unix_ns` from the log's clock).
 fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, StartError> {
@@ -204,6 +221,7 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         fp_neutral: solver.avatar_neutral().to_vec(),
         offsets: Some(Arc::new(solver.moving_offsets())),
         jaw: solver.jaw(),
+        lbs: Some(solver.deformer()),
     });
     // With an emitter thread (lossless replays, the bench's throughput phase) the solver
     // blends the mesh16 offsets and the emitter only quantises and sends them: blended in the
@@ -217,11 +235,18 @@ fn parts(config: &BridgeConfig, pipeline: &pipeline::Config) -> Result<Parts, St
         // Offsets over other displacements than the feature points' stay the sink's to blend.
         let _ = solver.set_offsets(avatar_layout.offsets.clone());
     }
+    let deform_in_sink = sink_deforms(config, emitter_thread);
+    if deform_in_sink {
+        // The one `mesh` destination deforms each frame straight into its datagrams: the
+        // solver skips the LBS.
+        solver.set_deform(false);
+    }
     for d in &config.osc {
         let mut c = OscSinkConfig::new(d.address, d.mode);
         c.clock = pipeline.clock;
         c.gso = config.osc_gso;
         c.retime = d.retime;
+        c.deform = deform_in_sink && d.mode == crate::wire::osc::OscMode::Mesh;
         c.packer = PackerConfig {
             prefix: config.osc_prefix.clone(),
             max_datagram: config.osc_max_datagram,

@@ -321,7 +321,9 @@ pub struct BridgeSolver {
     actor_neutral: Vec<Vec3>,
     /// T0, actor order.
     avatar_neutral: Vec<Vec3>,
-    lbs: Lbs,
+    /// Shared with `mesh` destinations that deform the frames themselves
+    /// ([`BridgeSolver::deformer`]).
+    lbs: Arc<Lbs>,
     /// The jaw's hinge (writes the cage displacements after the feature points').
     jaw: Option<JawHinge>,
     /// The lids' stops at the closed eye (empty without a deformer).
@@ -570,7 +572,7 @@ impl BridgeSolver {
             actor_neutral,
             avatar_neutral,
             displacements: vec![Vec3::ZERO; lbs.fp_count()],
-            lbs,
+            lbs: Arc::new(lbs),
             jaw,
             lids,
             names,
@@ -617,6 +619,14 @@ impl BridgeSolver {
     /// jaw, they take the displacements [`BridgeSolver::jaw`] completes.
     pub fn moving_offsets(&self) -> crate::deform::MaskOffsets {
         self.lbs.offsets(&self.lbs.moving())
+    }
+
+    /// The avatar's deformer (over [`BridgeSolver::mask`], taking the displacements
+    /// [`BridgeSolver::jaw`] completes), for `mesh` destinations that deform each frame into
+    /// their datagrams themselves ([`crate::io::osc::OscSinkConfig::deform`]; the bridge then
+    /// turns [`BridgeSolver::set_deform`] off).
+    pub fn deformer(&self) -> Arc<Lbs> {
+        self.lbs.clone()
     }
 
     /// The jaw's hinge, when the avatar's jaw parts follow ([`Followers::jaw`]).
@@ -808,7 +818,11 @@ impl Solver for BridgeSolver {
             translation: pose.translation,
         };
         out.solved_ns = clock::now_ns();
-        if let Some(j) = &self.jaw {
+        if let Some(j) = self
+            .jaw
+            .as_ref()
+            .filter(|_| self.deform || self.offsets.is_some())
+        {
             j.drive_into(&mut self.displacements)?;
         }
         if self.deform {

@@ -98,14 +98,14 @@ struct Run {
 
 /// Feature-point indices: one byte when there are at most 256 feature points (every shipped rig
 /// has 33), else two.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 enum Indices {
     Small(Vec<u8>),
     Wide(Vec<u16>),
 }
 
 /// A set-up LBS deformer: neutral mesh plus sparse, quantised weights.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Lbs {
     neutral: Vec<Vec3>,
     mask: Vec<u32>,
@@ -319,11 +319,7 @@ impl Lbs {
             4 if self.weights4.len() == self.mask.len() => {
                 let w4 = &self.weights4[at..at + n];
                 for (((o, &p0), i), &w) in out.iter_mut().zip(p0).zip(idx.chunks_exact(4)).zip(w4) {
-                    // The products and sums (and their order) of the `u16` loop below with
-                    // k = 4: the same bits (`k4_path_is_the_u16_blend_bit_for_bit`).
-                    let g = |j: usize, w: Vec4| t[i[j] as usize] * Vec3A::from_vec4(w);
-                    let s = (g(0, w.xxxx()) + g(1, w.yyyy())) + (g(2, w.zzzz()) + g(3, w.wwww()));
-                    *o = Vec3::from(p0 + s);
+                    *o = Vec3::from(blend4(t, i, w, p0));
                 }
             }
             _ => {
@@ -366,6 +362,105 @@ impl Lbs {
             }
             *o = Vec3::from(p0) + s * WEIGHT_SCALE;
         }
+    }
+}
+
+/// Eq. 5 for one vertex of the k = 4 `u8`-index path: the products and sums (and their order)
+/// of the `u16` loop of [`Lbs::blend_small`] with k = 4, so the same bits
+/// (`k4_path_is_the_u16_blend_bit_for_bit`). Shared by [`Lbs::deform_mask_into`] and
+/// [`MaskBlend::write_le`], so both write the same bits.
+#[inline(always)]
+fn blend4(t: &Table, i: &[u8], w: Vec4, p0: Vec3A) -> Vec3A {
+    let g = |j: usize, w: Vec4| t[i[j] as usize] * Vec3A::from_vec4(w);
+    let s = (g(0, w.xxxx()) + g(1, w.yyyy())) + (g(2, w.zzzz()) + g(3, w.wwww()));
+    p0 + s
+}
+
+/// Writes `v` as little-endian `f32` x, y, z: 12 bytes, the OSC `mesh` blob layout.
+#[inline(always)]
+fn put_le(o: &mut [u8], v: Vec3A) {
+    o[0..4].copy_from_slice(&v.x.to_le_bytes());
+    o[4..8].copy_from_slice(&v.y.to_le_bytes());
+    o[8..12].copy_from_slice(&v.z.to_le_bytes());
+}
+
+/// One frame's displacements made ready to deform any range of the mask straight into wire
+/// bytes ([`Lbs::with_frame`], [`MaskBlend::write_le`]): for an encoder that sends the deformed
+/// vertices (OSC `mesh`) and would otherwise copy [`Lbs::deform_mask_into`]'s output once more.
+/// The table lives on the caller's stack (4 kB); nothing is allocated.
+pub struct MaskBlend<'a> {
+    lbs: &'a Lbs,
+    table: &'a Table,
+    displacements: &'a [Vec3],
+}
+
+impl Lbs {
+    /// Runs `f` with this frame's displacements prepared for [`MaskBlend::write_le`] (the
+    /// `u8`-index table built once, as [`Lbs::deform_mask_into`] builds it). Per frame: no
+    /// allocation, no lock, no system call.
+    #[inline]
+    pub fn with_frame<R>(
+        &self,
+        displacements: &[Vec3],
+        f: impl FnOnce(&MaskBlend<'_>) -> R,
+    ) -> Result<R, LengthMismatch> {
+        LengthMismatch::check("LBS displacements", self.fp_count, displacements.len())?;
+        let t = match self.indices {
+            Indices::Small(_) => table(displacements),
+            Indices::Wide(_) => [Vec3A::ZERO; 256],
+        };
+        Ok(f(&MaskBlend {
+            lbs: self,
+            table: &t,
+            displacements,
+        }))
+    }
+}
+
+impl MaskBlend<'_> {
+    /// Deforms the mask vertices `at …` (as many as `out` has room for, 12 bytes each, and no
+    /// further than the mask's end) into `out` as little-endian `f32` x, y, z — the bits of
+    /// [`Lbs::deform_mask_into`]'s `out[at …]`, byte for byte (same weights, table, products
+    /// and order of additions); returns how many vertices it wrote. Bytes past them are left
+    /// alone.
+    #[inline]
+    pub fn write_le(&self, at: usize, out: &mut [u8]) -> usize {
+        let lbs = self.lbs;
+        let n = (out.len() / 12).min(lbs.mask.len().saturating_sub(at));
+        let out = &mut out[..12 * n];
+        match &lbs.indices {
+            Indices::Small(idx) if lbs.k == 4 && lbs.weights4.len() == lbs.mask.len() => {
+                let p0 = &lbs.mask_neutral[at..at + n];
+                let i = &idx[4 * at..4 * (at + n)];
+                let w4 = &lbs.weights4[at..at + n];
+                let rows = out
+                    .chunks_exact_mut(12)
+                    .zip(p0)
+                    .zip(i.chunks_exact(4))
+                    .zip(w4);
+                for (((o, &p0), i), &w) in rows {
+                    put_le(o, blend4(self.table, i, w, p0));
+                }
+            }
+            indices => {
+                // Other layouts: the general loops over a small stack buffer (same bits).
+                const STEP: usize = 64;
+                let mut buf = [Vec3::ZERO; STEP];
+                for (c, o) in out.chunks_mut(12 * STEP).enumerate() {
+                    let s = &mut buf[..o.len() / 12];
+                    match indices {
+                        Indices::Small(idx) => lbs.blend_small(idx, self.table, at + STEP * c, s),
+                        Indices::Wide(idx) => {
+                            lbs.blend_wide(idx, self.displacements, at + STEP * c, s)
+                        }
+                    }
+                    for (o, &v) in o.chunks_exact_mut(12).zip(s.iter()) {
+                        put_le(o, v.into());
+                    }
+                }
+            }
+        }
+        n
     }
 }
 
@@ -650,6 +745,53 @@ mod tests {
         lbs.deform_mask_into(&d, &mut m).unwrap();
         for (j, &v) in lbs.mask().iter().enumerate() {
             assert!((full[v as usize] - m[j]).length() < 1e-6);
+        }
+    }
+
+    /// [`MaskBlend::write_le`] writes the bytes of [`Lbs::deform_mask_into`]'s output as
+    /// little-endian `f32`, for any range, on every layout: k = 4 with `u8` indices (the fast
+    /// path), another k, and `u16` indices (more than 256 feature points).
+    #[test]
+    fn write_le_is_deform_mask_into_byte_for_byte() {
+        let mut rng = Lcg(11);
+        for (k, fps) in [(4usize, 33usize), (3, 33), (4, 300), (2, 300)] {
+            let n = 700usize;
+            let neutral: Vec<Vec3> = (0..n)
+                .map(|_| Vec3::new(rng.next() as f32, rng.next() as f32, rng.next() as f32))
+                .collect();
+            let mask: Vec<u32> = (0..n as u32).filter(|v| v % 3 != 0).collect();
+            let m = mask.len();
+            let idx: Vec<u32> = (0..m * k)
+                .map(|_| (rng.next() * fps as f64) as u32)
+                .collect();
+            let mut wts = Vec::new();
+            for _ in 0..m {
+                let row: Vec<f32> = (0..k).map(|_| rng.next() as f32).collect();
+                let sum: f32 = row.iter().sum::<f32>().max(1e-3);
+                wts.extend(row.iter().map(|x| x / sum));
+            }
+            let w = ClusterWeights::from_parts(n, fps, k, mask, idx, wts).unwrap();
+            let lbs = Lbs::new(&neutral, &w).unwrap();
+            let mut d: Vec<Vec3> = (0..fps)
+                .map(|_| (Vec3::new(rng.next() as f32, 1.0, rng.next() as f32) - 0.5) * 0.05)
+                .collect();
+            d[1] = Vec3::NAN;
+            let mut want = vec![Vec3::ZERO; m];
+            lbs.deform_mask_into(&d, &mut want).unwrap();
+            let want: Vec<u8> = want
+                .iter()
+                .flat_map(|v| v.to_array().map(f32::to_le_bytes))
+                .flatten()
+                .collect();
+            for (at, len) in [(0, m), (5, 130), (m - 7, 20), (m, 3)] {
+                let mut got = vec![0xAAu8; 12 * len + 5];
+                let wrote = lbs.with_frame(&d, |b| b.write_le(at, &mut got)).unwrap();
+                let fits = len.min(m - at);
+                assert_eq!(wrote, fits, "k {k} fps {fps} at {at}");
+                assert_eq!(&got[..12 * fits], &want[12 * at..12 * (at + fits)]);
+                assert!(got[12 * fits..].iter().all(|&b| b == 0xAA), "left alone");
+            }
+            assert!(lbs.with_frame(&d[1..], |_| ()).is_err());
         }
     }
 

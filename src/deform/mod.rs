@@ -17,7 +17,7 @@ pub use cluster::{
     ClusterOptions, ClusterVariant, ClusterWeights, Falloff, RegionReach, WeightsError,
     FIRST_ORDER_MAX,
 };
-pub use lbs::{Lbs, LbsError, MaskOffsets, WEIGHT_ONE};
+pub use lbs::{Lbs, LbsError, MaskBlend, MaskOffsets, WEIGHT_ONE};
 pub use lids::{LidEye, LidStop};
 pub use parts::{
     follow, lid_turns, with_jaw, Followers, JawError, JawHinge, JawInput, LidTurn, EYE_SOCKET_DEPTH,

@@ -48,6 +48,17 @@
 //! sinks have an emitter thread of their own), when it only quantises them
 //! ([`OscCounters::blended`] / [`OscCounters::preblended`] count which).
 //!
+//! # `mesh` deformed in the sink
+//!
+//! With [`OscSinkConfig::deform`] a `mesh` destination deforms each frame itself: it recomputes
+//! the solver's displacements from the frame's feature points (`points − fp_neutral`, the same
+//! bits), completes the jaw cage ([`AvatarLayout::jaw`]) and runs the LBS
+//! ([`AvatarLayout::lbs`], [`crate::deform::MaskBlend::write_le`]) chunk by chunk straight into
+//! the datagrams' blobs, so the vertices are written once instead of written into the frame and
+//! copied into the datagrams; the bytes are those of the solver's deformation encoded
+//! (`tests/osc_mesh_deform.rs`, [`OscCounters::deformed`] counts). The bridge does it on the
+//! live path, where the sinks run on the solver thread (docs/latency.md, session 8).
+//!
 //! # Retiming
 //!
 //! With [`OscSinkConfig::retime`] the sink predicts each frame forward to the renderer's "now"
@@ -67,7 +78,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::deform::{JawHinge, MaskOffsets};
+use crate::deform::{JawHinge, Lbs, MaskOffsets};
 use crate::pipeline::{
     ClockMode, Counts, MalformedReason, Sink, SinkError, SolvedFrame, SolvedLayout,
 };
@@ -141,6 +152,13 @@ pub struct OscSinkConfig {
     /// Predict each frame to the renderer's "now" before encoding ([`Retimer`]); `None` (the
     /// default): send frames as solved.
     pub retime: Option<RetimeOptions>,
+    /// `mesh` mode: deform the frame here, from its feature points through
+    /// [`AvatarLayout::lbs`], straight into the datagrams' blobs instead of encoding
+    /// [`SolvedFrame::vertices`], which is then not read (the bridge turns the solver's LBS
+    /// off): the vertices are written once instead of written and copied. Needs `lbs` and `fp_neutral` in
+    /// the layout and no retiming; the bytes are those of the solver's deformation encoded.
+    /// Off by default.
+    pub deform: bool,
 }
 
 impl OscSinkConfig {
@@ -157,6 +175,7 @@ impl OscSinkConfig {
             gso: GsoMode::Auto,
             gso_max_segments: GSO_MAX_SEGMENTS,
             retime: None,
+            deform: false,
         }
     }
 }
@@ -188,6 +207,10 @@ pub struct AvatarLayout {
     /// [`JawHinge::fp_count`] displacements, the feature points' and the jaw cage's that
     /// [`JawHinge::drive_into`] completes from them each frame.
     pub jaw: Option<JawHinge>,
+    /// The solver's deformer (its mask is `mask`), for `mesh` destinations that deform the
+    /// frame themselves ([`OscSinkConfig::deform`]); it takes the displacements `jaw`
+    /// completes, like `offsets`.
+    pub lbs: Option<Arc<Lbs>>,
 }
 
 /// Set-up failures of an OSC sink.
@@ -195,6 +218,9 @@ pub struct AvatarLayout {
 pub enum OscSinkError {
     /// The encoding configuration is invalid.
     Config(PackerError),
+    /// A `mesh` destination that deforms ([`OscSinkConfig::deform`]) needs the layout's
+    /// deformer over its mask, the feature points' rest positions and no retiming.
+    Deform,
     /// A `mesh16` destination needs a rest position per mask vertex.
     Rest {
         /// Rest positions given.
@@ -215,6 +241,11 @@ impl fmt::Display for OscSinkError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             OscSinkError::Config(e) => write!(f, "{e}"),
+            OscSinkError::Deform => write!(
+                f,
+                "a deforming mesh destination needs the avatar's deformer over its mask, the \
+                 feature points' rest positions and no retiming"
+            ),
             OscSinkError::Rest { rest, mask } => write!(
                 f,
                 "mesh16 needs the rest position of every mask vertex: got {rest} for {mask}"
@@ -260,6 +291,14 @@ pub struct OscCounters {
     /// `mesh16` frames whose offsets came blended with the frame ([`SolvedFrame::offsets`]:
     /// the solver's, when the sinks run on an emitter thread); the sink only quantised them.
     pub preblended: AtomicU64,
+    /// `mesh` frames this sink deformed itself, into the datagrams ([`OscSinkConfig::deform`]).
+    pub deformed: AtomicU64,
+    /// Nanoseconds spent in [`Sink::emit`] encoding and sending frames, summed (the mesh
+    /// description it repeats now and then not included).
+    pub emit_ns: AtomicU64,
+    /// Of `emit_ns`, nanoseconds in the frames' send system calls, summed: the rest is
+    /// encoding (and blending or deforming, where the sink does it).
+    pub send_ns: AtomicU64,
 }
 
 /// A plain copy of [`OscCounters`].
@@ -291,6 +330,12 @@ pub struct OscStats {
     pub blended: u64,
     /// `mesh16` frames whose offsets came blended with the frame.
     pub preblended: u64,
+    /// `mesh` frames the sink deformed itself.
+    pub deformed: u64,
+    /// Nanoseconds in `emit`, summed.
+    pub emit_ns: u64,
+    /// Nanoseconds in send system calls during `emit`, summed.
+    pub send_ns: u64,
 }
 
 impl OscCounters {
@@ -311,6 +356,9 @@ impl OscCounters {
             retimed: g(&self.retimed),
             blended: g(&self.blended),
             preblended: g(&self.preblended),
+            deformed: g(&self.deformed),
+            emit_ns: g(&self.emit_ns),
+            send_ns: g(&self.send_ns),
         }
     }
 }
@@ -328,6 +376,14 @@ pub struct OscSink {
     /// `mesh16` from the feature points ([`AvatarLayout::offsets`]): the avatar vertex ids sent
     /// (`…/desc/mask`), and the frame's displacements (allocated at set-up).
     fused: Option<Fused>,
+    /// `mesh` deformed here ([`OscSinkConfig::deform`]).
+    deform: Option<Deform>,
+}
+
+/// A `mesh` destination that deforms the frame into its datagrams.
+struct Deform {
+    lbs: Arc<Lbs>,
+    displacements: Vec<glam::Vec3>,
 }
 
 /// A `mesh16` destination that computes its offsets from the feature points.
@@ -546,6 +602,28 @@ impl OscSink {
                     .map_err(OscSinkError::Config)?,
             }
         }
+        let mut deform = None;
+        if config.deform {
+            let fp = layout.feature_points.len();
+            let blended = layout.jaw.as_ref().map_or(fp, |j| j.fp_count());
+            let jaw_fits = layout.jaw.as_ref().is_none_or(|j| j.first() == fp);
+            match &layout.lbs {
+                Some(lbs)
+                    if config.packer.mode == OscMode::Mesh
+                        && config.retime.is_none()
+                        && lbs.mask() == &layout.mask[..]
+                        && lbs.fp_count() == blended
+                        && jaw_fits
+                        && layout.fp_neutral.len() == fp =>
+                {
+                    deform = Some(Deform {
+                        lbs: lbs.clone(),
+                        displacements: vec![glam::Vec3::ZERO; blended],
+                    });
+                }
+                _ => return Err(OscSinkError::Deform),
+            }
+        }
         let sock_err = |error| OscSinkError::Socket {
             destination: config.destination,
             error,
@@ -592,6 +670,7 @@ impl OscSink {
             last_description_ns: None,
             clock: config.clock,
             fused,
+            deform,
         })
     }
 
@@ -678,18 +757,62 @@ impl Sink for OscSink {
                 }
             }
         }
-        let mut failed = (0u32, None);
-        let sender = &mut self.sender;
-        let r = match &mut self.fused {
-            Some(fused) => {
+        let t0 = crate::pipeline::clock::now_ns();
+        let counters = &*self.sender.counters;
+        // Which path this frame takes, counted before the sends borrow the sender.
+        let preblended = match &self.fused {
+            Some(fused) if self.deform.is_none() => {
                 // Blended by the solver (12 coordinates a block of four vertices), or here.
                 let blocks = fused.offsets.len().div_ceil(4);
                 let preblended = preblended.filter(|o| o.len() == 12 * blocks);
-                let c = &sender.counters;
                 match preblended {
-                    Some(_) => c.preblended.fetch_add(1, Ordering::Relaxed),
-                    None => c.blended.fetch_add(1, Ordering::Relaxed),
+                    Some(_) => counters.preblended.fetch_add(1, Ordering::Relaxed),
+                    None => counters.blended.fetch_add(1, Ordering::Relaxed),
                 };
+                preblended
+            }
+            _ => None,
+        };
+        if self.deform.is_some() {
+            counters.deformed.fetch_add(1, Ordering::Relaxed);
+        }
+        let mut send_ns = 0u64;
+        let mut failed = (0u32, None);
+        let sender = &mut self.sender;
+        let mut send = |b: Datagrams<'_>| {
+            let t = crate::pipeline::clock::now_ns();
+            sender.send_batch(b, &mut failed);
+            send_ns += crate::pipeline::clock::now_ns().saturating_sub(t);
+        };
+        let r = match (&mut self.fused, &mut self.deform) {
+            (_, Some(deform)) => {
+                // The solver's displacements, recomputed from the points (the same bits), the
+                // jaw cage completed from them, then each chunk deformed into its datagram.
+                for ((d, p), n) in deform
+                    .displacements
+                    .iter_mut()
+                    .zip(data.points)
+                    .zip(&self.layout.fp_neutral)
+                {
+                    *d = *p - *n;
+                }
+                if let Some(j) = &self.layout.jaw {
+                    // Lengths were matched at set-up, so this cannot fail.
+                    let _ = j.drive_into(&mut deform.displacements);
+                }
+                let (lbs, packer) = (&deform.lbs, &mut self.packer);
+                let n = lbs.mask().len();
+                let r = lbs.with_frame(&deform.displacements, |blend| {
+                    let mut fill = |at: usize, blob: &mut [u8]| blend.write_le(at, blob);
+                    packer.pack_frame_mesh_with(&data, n, &mut fill, &mut send)
+                });
+                // Lengths were matched at set-up, so `with_frame` cannot fail.
+                r.unwrap_or(Err(OscError::RestMismatch {
+                    rest: n,
+                    vertices: deform.displacements.len(),
+                }))
+            }
+            (Some(fused), None) => {
                 if preblended.is_none() {
                     for ((d, p), n) in fused
                         .displacements
@@ -727,21 +850,21 @@ impl Sink for OscSink {
                     }
                     saturated
                 };
-                self.packer
-                    .pack_frame16_with(&data, &mut fill, &mut |b| sender.send_batch(b, &mut failed))
+                self.packer.pack_frame16_with(&data, &mut fill, &mut send)
             }
-            None => self
-                .packer
-                .pack_frame_batches(&data, &mut |b| sender.send_batch(b, &mut failed)),
+            (None, None) => self.packer.pack_frame_batches(&data, &mut send),
         };
-        sender.counters.frames.fetch_add(1, Ordering::Relaxed);
+        let counters = &*self.sender.counters;
+        counters.frames.fetch_add(1, Ordering::Relaxed);
         if self.packer.config().mode == OscMode::Mesh16 {
             let n = self.packer.last_saturated();
-            sender
-                .counters
+            counters
                 .saturated
                 .fetch_add(u64::from(n), Ordering::Relaxed);
         }
+        let emit_ns = crate::pipeline::clock::now_ns().saturating_sub(t0);
+        counters.emit_ns.fetch_add(emit_ns, Ordering::Relaxed);
+        counters.send_ns.fetch_add(send_ns, Ordering::Relaxed);
         let sent = finish(r, failed);
         match (desc, sent) {
             (Ok(()), s) => s,

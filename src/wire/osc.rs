@@ -26,6 +26,12 @@
 //! [`Datagrams`] batches ([`FramePacker::pack_frame_batches`]): the OSC sink sends each run of
 //! equal-sized datagrams in one UDP GSO syscall straight from that buffer (`src/io/osc.rs`).
 //! The bytes of every datagram are the same whichever way they are sent.
+//!
+//! A frame's bulk is its `…/mesh` (`…/mesh16`) chunks, ~140 of them for ICT: they are written by
+//! [`Bundler::push_chunk`] from the address and type tags encoded once at set-up
+//! ([`chunk_prefix`]), with the blob written in place — by [`FramePacker::pack_frame_mesh_with`]'s
+//! caller, which deforms the vertices straight into it, or copied from the frame — the same
+//! bytes [`Bundler::push`] writes (`tests/osc_mesh_deform.rs`).
 
 use std::fmt;
 
@@ -401,6 +407,21 @@ impl<'b, 'o> Bundler<'b, 'o> {
         }
     }
 
+    /// Starts a bundle if none is being written, handing out the batch first when the buffer
+    /// has no room for another.
+    fn begin(&mut self) {
+        if self.len != 0 {
+            return;
+        }
+        if self.start + self.max > self.buf.len() || self.ends.len() == self.ends.capacity() {
+            self.hand_out();
+        }
+        let s = self.start;
+        self.buf[s..s + 8].copy_from_slice(b"#bundle\0");
+        self.buf[s + 8..s + 16].copy_from_slice(&self.timetag.to_be_bytes());
+        self.len = BUNDLE_HEADER_LEN;
+    }
+
     /// Bytes a message may take in the current bundle without starting a new one.
     pub fn room(&self) -> usize {
         let used = if self.len == 0 {
@@ -429,20 +450,56 @@ impl<'b, 'o> Bundler<'b, 'o> {
         if n > self.room() {
             self.flush();
         }
-        if self.len == 0 {
-            if self.start + self.max > self.buf.len() || self.ends.len() == self.ends.capacity() {
-                self.hand_out();
-            }
-            let s = self.start;
-            self.buf[s..s + 8].copy_from_slice(b"#bundle\0");
-            self.buf[s + 8..s + 16].copy_from_slice(&self.timetag.to_be_bytes());
-            self.len = BUNDLE_HEADER_LEN;
-        }
+        self.begin();
         let at = self.start + self.len;
         let body = at + ELEMENT_PREFIX_LEN;
         let written = encode_message(&mut self.buf[body..self.start + self.max], addr, args)?;
         self.buf[at..body].copy_from_slice(&(written as u32).to_be_bytes());
         self.len += ELEMENT_PREFIX_LEN + written;
+        Ok(())
+    }
+
+    /// Appends a chunk message — `prefix` (its address and type tags, encoded once by
+    /// [`chunk_prefix`]), then `ints` as int32 and a blob of `len` bytes that `fill` writes in
+    /// place, returning how many it wrote (the rest and the padding are zeroed) — with the bytes
+    /// [`Bundler::push`] would write for the same message, without validating and encoding its
+    /// address and type tags again or staging the blob: the frame's bulk (a mesh frame is ~140
+    /// chunks) costs one pass over its bytes.
+    pub fn push_chunk(
+        &mut self,
+        prefix: &[u8],
+        ints: [i32; 3],
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]) -> usize,
+    ) -> Result<(), OscError> {
+        if len > i32::MAX as usize {
+            return Err(OscError::BlobTooLong);
+        }
+        let p = prefix.len();
+        let n = p + 16 + pad4(len);
+        if n > self.capacity() {
+            return Err(OscError::MessageTooLarge {
+                len: n + BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN,
+                max: self.max,
+            });
+        }
+        if n > self.room() {
+            self.flush();
+        }
+        self.begin();
+        let at = self.start + self.len;
+        let body = at + ELEMENT_PREFIX_LEN;
+        let m = &mut self.buf[body..body + n];
+        m[..p].copy_from_slice(prefix);
+        for (k, v) in ints.into_iter().enumerate() {
+            m[p + 4 * k..p + 4 * k + 4].copy_from_slice(&v.to_be_bytes());
+        }
+        m[p + 12..p + 16].copy_from_slice(&(len as u32).to_be_bytes());
+        let blob = &mut m[p + 16..];
+        let put = fill(&mut blob[..len]).min(len);
+        blob[put..].fill(0);
+        self.buf[at..body].copy_from_slice(&(n as u32).to_be_bytes());
+        self.len += ELEMENT_PREFIX_LEN + n;
         Ok(())
     }
 
@@ -698,6 +755,9 @@ pub struct FramePacker {
     offsets: Vec<u8>,
     /// `mesh16`: coordinates clamped in the last frame.
     saturated: u32,
+    /// [`chunk_prefix`] of `…/mesh` and `…/mesh16`.
+    mesh_prefix: Vec<u8>,
+    mesh16_prefix: Vec<u8>,
 }
 
 /// A [`Bundler`] over a packer's batch buffer, first restoring the capacity of `ends` (a clone
@@ -710,6 +770,31 @@ fn batch_bundler<'b, 'o>(
 ) -> Bundler<'b, 'o> {
     ends.reserve((buf.len() / MIN_DATAGRAM + 1).saturating_sub(ends.len()));
     Bundler::new(buf, ends, config.max_datagram, config.timetag, out)
+}
+
+/// Writes the mesh vertices from `at` into a chunk's blob ([`FramePacker::pack_frame_mesh_with`]).
+type VertexFill<'a> = dyn FnMut(usize, &mut [u8]) -> usize + 'a;
+
+/// The encoded address and type tags (`,iiib`) of a chunk message at `addr`: what
+/// [`Bundler::push_chunk`] writes before the three ints and the blob.
+pub fn chunk_prefix(addr: &str) -> Result<Vec<u8>, OscError> {
+    let args = [Arg::Int(0), Arg::Int(0), Arg::Int(0), Arg::Blob(&[])];
+    let mut m = vec![0u8; message_len(addr, &args)];
+    let n = encode_message(&mut m, addr, &args)?;
+    m.truncate(n - 16);
+    Ok(m)
+}
+
+/// Writes `v` as consecutive little-endian `f32` x, y, z (12 bytes a point) into `out`, as many
+/// as fit; returns how many points.
+fn put_vec3s_le(out: &mut [u8], v: &[Vec3]) -> usize {
+    let n = v.len().min(out.len() / 12);
+    for (b, v) in out[..12 * n].chunks_exact_mut(12).zip(v) {
+        b[0..4].copy_from_slice(&v.x.to_le_bytes());
+        b[4..8].copy_from_slice(&v.y.to_le_bytes());
+        b[8..12].copy_from_slice(&v.z.to_le_bytes());
+    }
+    n
 }
 
 /// Fixed part of a `…/mesh` chunk message (everything but the blob payload).
@@ -814,13 +899,15 @@ impl FramePacker {
         let ends = Vec::with_capacity(buf.len() / MIN_DATAGRAM + 1);
         Ok(FramePacker {
             config,
-            addr,
             fp_names,
             buf,
             ends,
             quantizer: None,
             offsets: Vec::new(),
             saturated: 0,
+            mesh_prefix: chunk_prefix(&addr.mesh).map_err(PackerError::Prefix)?,
+            mesh16_prefix: chunk_prefix(&addr.mesh16).map_err(PackerError::Prefix)?,
+            addr,
         })
     }
 
@@ -905,7 +992,7 @@ impl FramePacker {
             }
             self.saturated = q.quantize_into(f.vertices, &mut self.offsets);
         }
-        self.pack_encoded(f, out)
+        self.pack_encoded(f, None, out)
     }
 
     /// `mesh16` mode: packs a frame whose offsets `fill` writes straight into the packer's
@@ -931,23 +1018,51 @@ impl FramePacker {
             }
         };
         self.saturated = fill(&mut self.offsets, q.inv);
-        self.pack_encoded(f, out)
+        self.pack_encoded(f, None, out)
     }
 
-    /// The frame's datagrams, the `mesh16` offsets already in `self.offsets`.
+    /// `mesh` mode: packs a frame of `vertices` mask vertices whose bytes `fill` writes straight
+    /// into the datagrams — `fill(at, blob)` writes vertices `at …` as little-endian `f32`
+    /// x, y, z, 12 bytes each, as many as `blob` holds, and returns how many vertices it wrote
+    /// (the rest of the blob is zeroed) — instead of copying `f.vertices`, which is not read. The OSC sink
+    /// deforms each chunk there ([`crate::deform::MaskBlend::write_le`]), so a frame's vertices
+    /// are written once, into the datagrams, instead of into the frame and then copied. The
+    /// datagrams are those of
+    /// [`FramePacker::pack_frame_batches`] with the vertices `fill` writes. Not allowed in the
+    /// other modes.
+    pub fn pack_frame_mesh_with(
+        &mut self,
+        f: &FrameData<'_>,
+        vertices: usize,
+        fill: &mut dyn FnMut(usize, &mut [u8]) -> usize,
+        out: &mut dyn FnMut(Datagrams<'_>),
+    ) -> Result<u32, OscError> {
+        if self.config.mode != OscMode::Mesh {
+            return Err(OscError::RestMismatch {
+                rest: 0,
+                vertices: f.vertices.len(),
+            });
+        }
+        self.pack_encoded(f, Some((vertices, fill)), out)
+    }
+
+    /// The frame's datagrams, the `mesh16` offsets already in `self.offsets`; `mesh`: the
+    /// vertices from `f.vertices`, or `fill`ed in place (`Some((count, fill))`).
     fn pack_encoded(
         &mut self,
         f: &FrameData<'_>,
+        mut mesh_fill: Option<(usize, &mut VertexFill<'_>)>,
         out: &mut dyn FnMut(Datagrams<'_>),
     ) -> Result<u32, OscError> {
         let mode = self.config.mode;
         let addr = &self.addr;
         let offsets = &self.offsets;
         let saturated = self.saturated;
-        let sent_vertices = match mode {
-            OscMode::Mesh => f.vertices.len(),
-            OscMode::Mesh16 => offsets.len() / 6,
-            OscMode::Points | OscMode::FeaturePoints => 0,
+        let sent_vertices = match (mode, &mesh_fill) {
+            (OscMode::Mesh, Some((n, _))) => *n,
+            (OscMode::Mesh, None) => f.vertices.len(),
+            (OscMode::Mesh16, _) => offsets.len() / 6,
+            (OscMode::Points | OscMode::FeaturePoints, _) => 0,
         };
         // A clone of the packer has an empty `ends` without capacity: restore it once.
         self.ends
@@ -995,22 +1110,23 @@ impl FramePacker {
         }
         if mode == OscMode::Mesh {
             let fixed = mesh_chunk_fixed(&addr.mesh);
-            let chunks = push_chunks(&mut b, fixed, f.vertices.len(), fit12, |b, at, n| {
-                b.push(
-                    &addr.mesh,
-                    &[
-                        Arg::Int(f.frame as i32),
-                        Arg::Int(at as i32),
-                        Arg::Int(n as i32),
-                        Arg::Vec3Blob(&f.vertices[at..at + n]),
-                    ],
-                )
+            let prefix = &self.mesh_prefix;
+            let chunks = push_chunks(&mut b, fixed, sent_vertices, fit12, |b, at, n| {
+                let ints = [f.frame as i32, at as i32, n as i32];
+                match &mut mesh_fill {
+                    None => b.push_chunk(prefix, ints, 12 * n, &mut |blob| {
+                        12 * put_vec3s_le(blob, &f.vertices[at..at + n])
+                    }),
+                    Some((_, fill)) => {
+                        b.push_chunk(prefix, ints, 12 * n, &mut |blob| 12 * fill(at, blob))
+                    }
+                }
             })?;
             b.push(
                 &addr.mesh_end,
                 &[
                     Arg::Int(f.frame as i32),
-                    Arg::Int(f.vertices.len() as i32),
+                    Arg::Int(sent_vertices as i32),
                     Arg::Int(chunks),
                 ],
             )?;
@@ -1018,16 +1134,14 @@ impl FramePacker {
         if mode == OscMode::Mesh16 {
             let total = sent_vertices;
             let fixed = mesh_chunk_fixed(&addr.mesh16);
+            let prefix = &self.mesh16_prefix;
             let chunks = push_chunks(&mut b, fixed, total, fit16, |b, at, n| {
-                b.push(
-                    &addr.mesh16,
-                    &[
-                        Arg::Int(f.frame as i32),
-                        Arg::Int(at as i32),
-                        Arg::Int(n as i32),
-                        Arg::Blob(&offsets[6 * at..6 * (at + n)]),
-                    ],
-                )
+                let ints = [f.frame as i32, at as i32, n as i32];
+                let src = &offsets[6 * at..6 * (at + n)];
+                b.push_chunk(prefix, ints, src.len(), &mut |blob| {
+                    blob.copy_from_slice(src);
+                    src.len()
+                })
             })?;
             b.push(
                 &addr.mesh16_end,
@@ -1474,6 +1588,63 @@ fn head_args(f: &FrameData<'_>) -> [Arg<'static>; 9] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`Bundler::push_chunk`] writes the bytes [`Bundler::push`] writes for the same chunk
+    /// message, blob padding included, and zeroes what `fill` leaves.
+    #[test]
+    fn push_chunk_writes_the_bytes_of_push() {
+        let bundle = |f: &mut dyn FnMut(&mut Bundler<'_, '_>)| {
+            let mut buf = vec![0xEEu8; 4096];
+            let mut ends = Vec::with_capacity(64);
+            let mut got = Vec::new();
+            let mut out = |d: Datagrams<'_>| got.extend(d.iter().map(<[u8]>::to_vec));
+            let mut b = Bundler::new(&mut buf, &mut ends, 1472, IMMEDIATELY, &mut out);
+            f(&mut b);
+            b.finish();
+            got
+        };
+        for (addr, len) in [
+            ("/facebridge/mesh", 120usize),
+            ("/p/mesh16", 6 * 7),
+            ("/x", 0),
+        ] {
+            let blob: Vec<u8> = (0..len).map(|i| (i * 7 + 1) as u8).collect();
+            let ints = [-3, 17, 1 << 20];
+            fn args(ints: [i32; 3], b: &[u8]) -> [Arg<'_>; 4] {
+                [
+                    Arg::Int(ints[0]),
+                    Arg::Int(ints[1]),
+                    Arg::Int(ints[2]),
+                    Arg::Blob(b),
+                ]
+            }
+            let want = bundle(&mut |b| {
+                b.push("/a", &[Arg::Int(1)]).unwrap();
+                b.push(addr, &args(ints, &blob)).unwrap();
+            });
+            let prefix = chunk_prefix(addr).unwrap();
+            let got = bundle(&mut |b| {
+                b.push("/a", &[Arg::Int(1)]).unwrap();
+                b.push_chunk(&prefix, ints, len, &mut |o| {
+                    o.copy_from_slice(&blob);
+                    len
+                })
+                .unwrap();
+            });
+            assert_eq!(got, want, "{addr}");
+            // What `fill` does not write is zero, as a blob of zeros there would be.
+            let zeros = vec![0u8; len];
+            let want = bundle(&mut |b| b.push(addr, &args(ints, &zeros)).unwrap());
+            let got = bundle(&mut |b| b.push_chunk(&prefix, ints, len, &mut |_| 0).unwrap());
+            assert_eq!(got, want, "{addr}, unfilled");
+        }
+        let prefix = chunk_prefix("/m").unwrap();
+        let too_big = bundle(&mut |b| {
+            let r = b.push_chunk(&prefix, [0; 3], 1472, &mut |_| 0);
+            assert!(matches!(r, Err(OscError::MessageTooLarge { .. })), "{r:?}");
+        });
+        assert!(too_big.is_empty());
+    }
 
     #[test]
     fn spec_example_bytes() {
