@@ -11,90 +11,31 @@
 mod common;
 
 use std::sync::Arc;
-use std::time::Duration;
 
 use facebridge::bridge::config::shipped_rig;
-use facebridge::bridge::run::{pipeline_config, sink_deforms};
+use facebridge::bridge::run::sink_deforms;
 use facebridge::bridge::solver::{BridgeSolver, SolverOptions};
-use facebridge::bridge::{Bridge, BridgeConfig, RawConfig};
-use facebridge::io::osc::{AvatarLayout, OscMode, OscSink, OscSinkConfig, OscSinkError};
-use facebridge::pipeline::{
-    ClockMode, Deadline, FrameDecoder, MarkerFrame, PacketKind, Received, Role, Sink, SinkThread,
-    SolvedFrame, Solver,
-};
-use facebridge::rig::{ActorRig, Rig};
-use facebridge::sim::natnet::{ServerConfig, ServerCore};
-use facebridge::sim::performance::{Performance, PerformanceConfig};
+use facebridge::bridge::RawConfig;
+use facebridge::io::osc::{AvatarLayout, OscMode, OscSink, OscSinkConfig, OscSinkError, OscStats};
+use facebridge::pipeline::{SinkThread, SolvedFrame, Solver, Stats};
+use facebridge::rig::Rig;
 
 use common::alloc;
-use common::session::SessionSource;
+use common::ict_frames::{datagrams_of, lossless_bridge, solver_layout, IctFrames, FRAMES};
 
-fn mark(_: Role) {
-    alloc::opt_in();
-}
-
-const WARMUP: u64 = 100;
-const FRAMES: u64 = 600;
-
-fn window(frame: u64) {
-    if frame == WARMUP {
-        alloc::arm();
-    }
-    if frame == FRAMES {
-        alloc::disarm();
-    }
-}
-
-fn source() -> SessionSource {
-    let perf = Performance::load_ict(PerformanceConfig::default()).unwrap();
-    SessionSource::new(
-        ServerCore::new(ServerConfig::default(), perf).unwrap(),
-        0,
-        FRAMES,
-    )
-}
-
-fn config(rx: &std::net::UdpSocket) -> BridgeConfig {
-    let mut raw = RawConfig::default();
-    raw.rigs.actor = Some(shipped_rig("ict"));
-    raw.rigs.avatar = Some(shipped_rig("ict"));
-    raw.osc.destinations = Some(vec![format!("{}=mesh", rx.local_addr().unwrap())]);
-    raw.validate().unwrap()
-}
-
-/// A lossless bridge (every frame counts) over the simulator's frames with `sinks` and `hook`:
-/// its final statistics and its OSC sink's counters.
-fn run(
-    sinks: SinkThread,
-    hook: Option<fn(Role)>,
-    s: SessionSource,
-) -> (facebridge::pipeline::Stats, facebridge::io::osc::OscStats) {
-    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let cfg = config(&rx);
-    let mut p = pipeline_config(&cfg);
-    p.lossless = true;
-    p.deadline = Deadline::None;
-    p.sink_thread = sinks;
-    p.thread_hook = hook;
-    let bridge = Bridge::start_with(&cfg, p, s, |s| s).unwrap();
-    let emitter = bridge.pipeline.has_emitter_thread();
-    assert_eq!(emitter, sinks != SinkThread::Solver);
-    assert_eq!(sink_deforms(&cfg, emitter), !emitter);
-    let osc = bridge.counters.osc[0].clone();
-    let stats = bridge.pipeline.wait().unwrap();
-    assert_eq!(stats.emitted, FRAMES, "{stats}");
-    let o = osc.snapshot();
-    assert_eq!(o.frames, FRAMES);
-    (stats, o)
+/// A lossless mesh bridge over the simulator's frames (counted or not): its statistics and
+/// sink counters; the sink deforms exactly when the sinks have no thread of their own.
+fn run(sinks: SinkThread, counted: bool) -> (Stats, OscStats) {
+    lossless_bridge("mesh", sinks, counted, |cfg, emitter| {
+        assert_eq!(sink_deforms(cfg, emitter), !emitter);
+    })
 }
 
 /// The sinks on the solver thread (the live layout; lossless here, so every frame counts): the
 /// mesh sink deforms every frame, and nothing is allocated on the threads after the warm-up.
 #[test]
 fn on_the_solver_thread_the_sink_deforms_and_nothing_allocates() {
-    let mut s = source();
-    s.on_frame = window;
-    let (stats, o) = run(SinkThread::Solver, Some(mark), s);
+    let (stats, o) = run(SinkThread::Solver, true);
     assert_eq!(o.deformed, FRAMES, "{o:?}");
     assert!(o.emit_ns > 0 && o.send_ns <= o.emit_ns, "{o:?}");
     assert_eq!(
@@ -107,7 +48,7 @@ fn on_the_solver_thread_the_sink_deforms_and_nothing_allocates() {
 /// With an emitter thread the solver deforms, so the two threads share the work.
 #[test]
 fn with_an_emitter_thread_the_solver_deforms() {
-    let (_, o) = run(SinkThread::Auto, None, source());
+    let (_, o) = run(SinkThread::Auto, false);
     assert_eq!(o.deformed, 0, "{o:?}");
 }
 
@@ -155,59 +96,29 @@ fn the_sink_deforms_only_where_nothing_else_reads_the_vertices() {
     assert!(!sink_deforms(&always, false));
 }
 
-/// An ICT frame (jaw, mouth socket and lashes following by default) solved at three moments of
-/// the simulator's performance: a sink that deforms it itself, from a frame whose vertices are
-/// blanked, sends the datagrams of a sink encoding the solver's vertices, byte for byte.
+/// An ICT frame (jaw, mouth socket, lashes and eye sockets following by default) solved at three
+/// moments of the simulator's performance: a sink that deforms it itself, from a frame whose
+/// vertices are blanked, sends the datagrams of a sink encoding the solver's vertices, byte
+/// for byte.
 #[test]
 fn the_sinks_deformation_sends_the_solvers_bytes() {
     let ict = Rig::load(&shipped_rig("ict")).unwrap();
     let mut solver = BridgeSolver::new(&ict, &ict, SolverOptions::default()).unwrap();
     assert!(solver.deforms() && solver.jaw().is_some());
-    let names = solver.fp_names().to_vec();
-    let mask = solver.mask().to_vec();
-    let neutral = solver.avatar_neutral_mesh();
     let layout = Arc::new(AvatarLayout {
-        feature_points: names,
-        vertex_count: neutral.len() as u32,
-        rest: mask.iter().map(|&i| neutral[i as usize]).collect(),
-        mask,
-        fp_neutral: solver.avatar_neutral().to_vec(),
-        jaw: solver.jaw(),
         lbs: Some(solver.deformer()),
-        ..Default::default()
+        ..solver_layout(&solver)
     });
-    let perf = Performance::load_ict(PerformanceConfig::default()).unwrap();
-    let mut core = ServerCore::new(ServerConfig::default(), perf).unwrap();
-    let actor = ActorRig::from_rig(&ict);
-    let mut dec = facebridge::bridge::decoder::NatNetDecoder::for_actor(&actor, Default::default());
-    let mut input = MarkerFrame::default();
-    for (i, b) in [
-        core.server_info_bytes().to_vec(),
-        core.model_def_bytes().to_vec(),
-    ]
-    .iter()
-    .enumerate()
-    {
-        let rx = Received {
-            len: b.len(),
-            recv_ns: i as u64,
-            kind: PacketKind::Command,
-        };
-        dec.decode(b, &rx, &mut input).unwrap();
-    }
-    let mut buf = vec![0u8; 65_536];
+    let mut frames = IctFrames::new(&ict);
     let mut frame = SolvedFrame::new(solver.layout());
+    let any: std::net::SocketAddr = "127.0.0.1:9".parse().unwrap();
+    let plain = OscSinkConfig::new(any, OscMode::Mesh);
+    let deforming = OscSinkConfig {
+        deform: true,
+        ..plain.clone()
+    };
     for at in [200u64, 700, 1300] {
-        core.prepare_frame(at, at, at);
-        let n = core.emit_frame(at, &mut buf).unwrap();
-        let rx = Received {
-            len: n,
-            recv_ns: at,
-            kind: PacketKind::Data,
-        };
-        input.clear();
-        dec.decode(&buf[..n], &rx, &mut input).unwrap();
-        solver.solve_into(&input, &mut frame).unwrap();
+        solver.solve_into(frames.at(at), &mut frame).unwrap();
         frame.sent_ns = 7 + at;
         let moved = frame
             .vertices
@@ -218,49 +129,12 @@ fn the_sinks_deformation_sends_the_solvers_bytes() {
         assert!(moved > 10_000, "the face moved: {moved} vertices");
         let mut blank = frame.clone();
         blank.vertices.fill(glam::Vec3::ZERO);
-        let (a, sa) = sent(&frame, &layout, false);
-        let (b, sb) = sent(&blank, &layout, true);
+        let (a, sa) = datagrams_of(plain.clone(), &layout, &frame);
+        let (b, sb) = datagrams_of(deforming.clone(), &layout, &blank);
         assert_eq!((sa.deformed, sb.deformed), (0, 2), "{sa:?} {sb:?}");
         assert!(a.len() > 100, "{} datagrams", a.len());
         assert_eq!(a, b, "frame at {at}: the same datagrams");
     }
-}
-
-/// The datagrams of `f` (its second emission: the description goes with the first) from a sink
-/// that deforms or not.
-fn sent(
-    f: &SolvedFrame,
-    layout: &Arc<AvatarLayout>,
-    deform: bool,
-) -> (Vec<Vec<u8>>, facebridge::io::osc::OscStats) {
-    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let _ = socket2::SockRef::from(&rx).set_recv_buffer_size(4 << 20);
-    rx.set_read_timeout(Some(Duration::from_millis(100)))
-        .unwrap();
-    let mut cfg = OscSinkConfig::new(rx.local_addr().unwrap(), OscMode::Mesh);
-    cfg.clock = ClockMode::Fixed { unix_at_zero_ns: 0 };
-    cfg.description_interval = Duration::from_secs(3600);
-    cfg.deform = deform;
-    let mut sink = OscSink::new(cfg, layout.clone()).unwrap();
-    let counters = sink.counters();
-    sink.emit(f).unwrap();
-    let mut d = vec![0u8; 65_536];
-    while rx.recv(&mut d).is_ok() {}
-    for _ in 0..20 {
-        let before = counters.snapshot();
-        sink.emit(f).unwrap();
-        let mut got = Vec::new();
-        while let Ok(n) = rx.recv(&mut d) {
-            got.push(d[..n].to_vec());
-        }
-        let after = counters.snapshot();
-        if after.would_block == before.would_block
-            && got.len() as u64 == after.datagrams - before.datagrams
-        {
-            return (got, after);
-        }
-    }
-    panic!("no frame arrived whole");
 }
 
 /// A deforming destination needs the deformer over its mask and no retiming: refused at set-up

@@ -705,6 +705,19 @@ impl OscSink {
     }
 }
 
+/// The solver's displacements recomputed from a frame's feature points (`points − fp_neutral`:
+/// the same bits, as the solver derives its own from the points) and the jaw cage completed
+/// from them: what [`AvatarLayout::offsets`] and [`AvatarLayout::lbs`] blend.
+fn displacements_into(d: &mut [glam::Vec3], points: &[glam::Vec3], layout: &AvatarLayout) {
+    for ((d, p), n) in d.iter_mut().zip(points).zip(&layout.fp_neutral) {
+        *d = *p - *n;
+    }
+    if let Some(j) = &layout.jaw {
+        // Lengths were matched at set-up, so this cannot fail.
+        let _ = j.drive_into(d);
+    }
+}
+
 fn finish(r: Result<u32, OscError>, failed: (u32, Option<io::ErrorKind>)) -> Result<(), SinkError> {
     match (r, failed) {
         (Err(_), (n, _)) => Err(SinkError {
@@ -786,20 +799,8 @@ impl Sink for OscSink {
         };
         let r = match (&mut self.fused, &mut self.deform) {
             (_, Some(deform)) => {
-                // The solver's displacements, recomputed from the points (the same bits), the
-                // jaw cage completed from them, then each chunk deformed into its datagram.
-                for ((d, p), n) in deform
-                    .displacements
-                    .iter_mut()
-                    .zip(data.points)
-                    .zip(&self.layout.fp_neutral)
-                {
-                    *d = *p - *n;
-                }
-                if let Some(j) = &self.layout.jaw {
-                    // Lengths were matched at set-up, so this cannot fail.
-                    let _ = j.drive_into(&mut deform.displacements);
-                }
+                // The solver's displacements, then each chunk deformed into its datagram.
+                displacements_into(&mut deform.displacements, data.points, &self.layout);
                 let (lbs, packer) = (&deform.lbs, &mut self.packer);
                 let n = lbs.mask().len();
                 let r = lbs.with_frame(&deform.displacements, |blend| {
@@ -814,18 +815,7 @@ impl Sink for OscSink {
             }
             (Some(fused), None) => {
                 if preblended.is_none() {
-                    for ((d, p), n) in fused
-                        .displacements
-                        .iter_mut()
-                        .zip(data.points)
-                        .zip(&self.layout.fp_neutral)
-                    {
-                        *d = *p - *n;
-                    }
-                    if let Some(j) = &self.layout.jaw {
-                        // Lengths were matched at set-up, so this cannot fail.
-                        let _ = j.drive_into(&mut fused.displacements);
-                    }
+                    displacements_into(&mut fused.displacements, data.points, &self.layout);
                 }
                 let (offsets, displacements) = (&fused.offsets, &fused.displacements);
                 let mut fill = |buf: &mut [u8], inv: f32| {

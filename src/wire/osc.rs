@@ -438,9 +438,10 @@ impl<'b, 'o> Bundler<'b, 'o> {
             .saturating_sub(BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN)
     }
 
-    /// Appends a message, finishing the current bundle first if the message does not fit it.
-    pub fn push(&mut self, addr: &str, args: &[Arg<'_>]) -> Result<(), OscError> {
-        let n = message_len(addr, args);
+    /// Makes room for a message of `n` bytes — refused if no bundle holds it, else the current
+    /// bundle is finished when it has no room left and a new one started — and returns where
+    /// the message's body goes (after its element size prefix).
+    fn place(&mut self, n: usize) -> Result<usize, OscError> {
         if n > self.capacity() {
             return Err(OscError::MessageTooLarge {
                 len: n + BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN,
@@ -451,8 +452,13 @@ impl<'b, 'o> Bundler<'b, 'o> {
             self.flush();
         }
         self.begin();
-        let at = self.start + self.len;
-        let body = at + ELEMENT_PREFIX_LEN;
+        Ok(self.start + self.len + ELEMENT_PREFIX_LEN)
+    }
+
+    /// Appends a message, finishing the current bundle first if the message does not fit it.
+    pub fn push(&mut self, addr: &str, args: &[Arg<'_>]) -> Result<(), OscError> {
+        let body = self.place(message_len(addr, args))?;
+        let at = body - ELEMENT_PREFIX_LEN;
         let written = encode_message(&mut self.buf[body..self.start + self.max], addr, args)?;
         self.buf[at..body].copy_from_slice(&(written as u32).to_be_bytes());
         self.len += ELEMENT_PREFIX_LEN + written;
@@ -477,18 +483,8 @@ impl<'b, 'o> Bundler<'b, 'o> {
         }
         let p = prefix.len();
         let n = p + 16 + pad4(len);
-        if n > self.capacity() {
-            return Err(OscError::MessageTooLarge {
-                len: n + BUNDLE_HEADER_LEN + ELEMENT_PREFIX_LEN,
-                max: self.max,
-            });
-        }
-        if n > self.room() {
-            self.flush();
-        }
-        self.begin();
-        let at = self.start + self.len;
-        let body = at + ELEMENT_PREFIX_LEN;
+        let body = self.place(n)?;
+        let at = body - ELEMENT_PREFIX_LEN;
         let m = &mut self.buf[body..body + n];
         m[..p].copy_from_slice(prefix);
         for (k, v) in ints.into_iter().enumerate() {

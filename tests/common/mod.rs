@@ -8,6 +8,7 @@ pub mod alloc;
 pub mod bridge;
 pub mod capture;
 pub mod cli;
+pub mod ict_frames;
 pub mod jsonl;
 pub mod obj;
 pub mod serial_sim;
