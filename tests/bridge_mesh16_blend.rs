@@ -40,11 +40,18 @@ fn with_an_emitter_thread_the_solver_blends_and_nothing_allocates() {
     );
 }
 
-/// The sinks on the solver thread (lossless here, so every frame counts): the sink blends.
+/// The sinks on the solver thread (lossless here, so every frame counts): the sink blends (in
+/// batches on the stack, `MaskOffsets::for_each_batch`), and nothing is allocated on the
+/// threads after the warm-up.
 #[test]
-fn on_the_solver_thread_the_sink_blends() {
-    let (_, o) = run(SinkThread::Solver, false);
+fn on_the_solver_thread_the_sink_blends_and_nothing_allocates() {
+    let (stats, o) = run(SinkThread::Solver, true);
     assert_eq!((o.preblended, o.blended), (0, FRAMES), "{o:?}");
+    assert_eq!(
+        alloc::opted_in(),
+        0,
+        "allocations on the frame path: {stats}"
+    );
 }
 
 /// One frame through two sinks: one given the solver's offsets, one blending them itself —

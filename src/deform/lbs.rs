@@ -651,7 +651,38 @@ impl MaskOffsets {
         }
         Ok(())
     }
+
+    /// [`MaskOffsets::for_each_block`]'s blocks, the same values in the same order, handed to
+    /// `f(first, blocks)` [`OFFSET_BATCH`] at a time (the last batch shorter) from a buffer on
+    /// the stack: a caller whose per-block work is large (the `mesh16` quantisation) then runs
+    /// it in a loop of its own, which the compiler keeps tight and vectorised, instead of
+    /// as a call from each step of the blend's loop (measured in docs/latency.md, session 9).
+    #[inline]
+    pub fn for_each_batch(
+        &self,
+        displacements: &[Vec3],
+        mut f: impl FnMut(usize, &[[f32; 12]]),
+    ) -> Result<(), LengthMismatch> {
+        let mut batch = [[0f32; 12]; OFFSET_BATCH];
+        let (mut first, mut n) = (0usize, 0usize);
+        self.for_each_block(displacements, |_, xyz| {
+            batch[n] = *xyz;
+            n += 1;
+            if n == OFFSET_BATCH {
+                f(first, &batch);
+                first += OFFSET_BATCH;
+                n = 0;
+            }
+        })?;
+        if n > 0 {
+            f(first, &batch[..n]);
+        }
+        Ok(())
+    }
 }
+
+/// Blocks of four vertices a [`MaskOffsets::for_each_batch`] call hands over at once (3 KiB).
+pub const OFFSET_BATCH: usize = 64;
 
 /// What every deformer needs of its neutral mesh and feature-point count.
 fn check(neutral: &[Vec3], fp_count: usize) -> Result<(), LbsError> {
@@ -851,7 +882,8 @@ mod tests {
     #[test]
     fn offsets_are_the_blend_without_the_neutral() {
         for (k, fps) in [(4usize, 5usize), (3, 5), (4, 300)] {
-            let n = 61;
+            // More moving vertices than one batch holds (checked below).
+            let n = 700;
             let neutral: Vec<Vec3> = (0..n)
                 .map(|i| Vec3::new(i as f32 * 0.013, 1.6 - i as f32 * 0.007, 0.1))
                 .collect();
@@ -900,7 +932,19 @@ mod tests {
                     "k={k}"
                 );
             }
+            assert!(moving.len() > 4 * OFFSET_BATCH, "{} moving", moving.len());
+            let mut batched = Vec::new();
+            o.for_each_batch(&d, |first, blocks| {
+                assert_eq!(first, batched.len() / 4);
+                assert!(blocks.len() <= OFFSET_BATCH && !blocks.is_empty());
+                for xyz in blocks {
+                    batched.extend(xyz.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])));
+                }
+            })
+            .unwrap();
+            assert_eq!(batched, got, "batches: the blocks, bit for bit");
             assert!(o.for_each_block(&d[..fps - 1], |_, _| {}).is_err());
+            assert!(o.for_each_batch(&d[..fps - 1], |_, _| {}).is_err());
             assert_eq!(lbs.offsets(&[3, 2, 9999]).select(), &[3]);
         }
     }

@@ -1463,46 +1463,63 @@ impl Quantizer {
 
 /// Quantises up to 12 offsets (rig units; four vertices' x, y, z) scaled by `inv` (1 / step)
 /// into `out` as LE i16 — `out.len() / 2` of them, at most 12 — and returns how many were
-/// clamped or not finite ([`quantize`] each). A fixed block of 12 independent coordinates is
-/// what the compiler vectorises.
+/// clamped or not finite ([`quantize`] each, the same values). A fixed block of 12 independent
+/// coordinates is what the compiler vectorises; the full block is narrowed to i16 through an
+/// i32 clamp (a no-op: [`quantize`]'s range is ±32767), which it packs with saturation
+/// (`packssdw`) instead of shuffling each lane's low half out.
 #[inline(always)]
 pub fn quantize_block(d: &[f32; 12], inv: f32, out: &mut [u8]) -> u32 {
-    let mut saturated = 0u32;
     if out.len() >= 24 {
-        for (&c, o) in d.iter().zip(out[..24].chunks_exact_mut(2)) {
-            let (q, s) = quantize(c * inv);
-            saturated += u32::from(s);
+        let mut q = [0i32; 12];
+        let mut s = [0u32; 12];
+        for ((q, s), &c) in q.iter_mut().zip(&mut s).zip(d) {
+            let (v, clamped) = quantize_i32(c * inv);
+            (*q, *s) = (v, u32::from(clamped));
+        }
+        for (o, q) in out[..24].chunks_exact_mut(2).zip(q) {
+            let q = q.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16;
             o.copy_from_slice(&q.to_le_bytes());
         }
+        s.iter().sum()
     } else {
+        let mut saturated = 0u32;
         for (&c, o) in d.iter().zip(out.chunks_exact_mut(2)) {
             let (q, s) = quantize(c * inv);
             saturated += u32::from(s);
             o.copy_from_slice(&q.to_le_bytes());
         }
+        saturated
     }
-    saturated
 }
 
 /// One coordinate's offset in steps, `c`, as `mesh16` sends it, and whether it had to be
 /// clamped or was not finite: `clamp(round(c), −32767, 32767)` with halves rounded away from
 /// zero (as `f32::round`), NaN as 0 — without a branch, a libm call or a float → int
-/// conversion, so the loop over a frame vectorises. After the clamp `|c| ≤ 32767 < 2²²`, so
-/// adding 1.5 · 2²³ rounds `c` to the nearest integer (ties to even) in the float's low
-/// mantissa bits, exactly; the remainder `c − n` (also exact) is ±½ only on a tie, which is then
-/// moved away from zero.
+/// conversion, so the loop over a frame vectorises ([`quantize_i32`]).
 #[inline(always)]
 pub fn quantize(c: f32) -> (i16, bool) {
+    let (q, s) = quantize_i32(c);
+    (q as i16, s)
+}
+
+/// [`quantize`] before the narrowing to i16 (within ±32767). The magnitude `a = |c|` is
+/// clamped first (NaN as 0), so `a ≤ 32767 < 2²²` and adding 1.5 · 2²³ rounds it to the nearest
+/// integer (ties to even) in the float's low mantissa bits, exactly; the remainder `a − n`
+/// (also exact) is +½ only on a tie that went down to the even integer, which is then moved up
+/// (away from zero; a tie that went up already is); the sign is put back last. Rounding the magnitude is rounding `c` (both are symmetric about 0), and −0.0 is 0.
+#[inline(always)]
+fn quantize_i32(c: f32) -> (i32, bool) {
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
     let max = f32::from(MESH16_MAX);
-    let saturated = c.is_nan() | (c.abs() > max);
-    let c = if c.is_nan() { 0.0 } else { c.clamp(-max, max) };
-    let m = c + MAGIC;
+    let nan = c.is_nan();
+    let a = c.abs();
+    let saturated = nan | (a > max);
+    let a = if nan { 0.0 } else { a.min(max) };
+    let m = a + MAGIC;
     let n = m - MAGIC;
-    let r = c - n;
-    let q = (m.to_bits() as i32 - MAGIC.to_bits() as i32) + i32::from((r == 0.5) & (c > 0.0))
-        - i32::from((r == -0.5) & (c < 0.0));
-    (q as i16, saturated)
+    let k = (m.to_bits() as i32 - MAGIC.to_bits() as i32) + i32::from(a - n == 0.5);
+    let neg = -i32::from(c < 0.0);
+    ((k ^ neg) - neg, saturated)
 }
 
 /// A `mesh16` coordinate triple decoded: `rest + q · step`.
@@ -1750,8 +1767,26 @@ mod tests {
             x ^= x << 5;
             special.push((x as f32 / u32::MAX as f32 - 0.5) * 70_000.0);
         }
-        for c in special {
+        for &c in &special {
             assert_eq!(quantize(c), reference(c), "{c:e} ({:#x})", c.to_bits());
+        }
+        // quantize_block: each coordinate's `quantize`, the full block and a short one alike.
+        for d in special.chunks_exact(12) {
+            let d: &[f32; 12] = d.try_into().unwrap();
+            for inv in [1.0f32, 0.37, 227_000.0] {
+                for len in [24usize, 14] {
+                    let mut out = [0u8; 24];
+                    let n = quantize_block(d, inv, &mut out[..len]);
+                    let mut want = [0u8; 24];
+                    let mut m = 0;
+                    for (&c, o) in d.iter().zip(want[..len].chunks_exact_mut(2)) {
+                        let (q, s) = quantize(c * inv);
+                        m += u32::from(s);
+                        o.copy_from_slice(&q.to_le_bytes());
+                    }
+                    assert_eq!((out, n), (want, m), "{d:?} × {inv}, {len} bytes");
+                }
+            }
         }
     }
 }
