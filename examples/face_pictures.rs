@@ -130,49 +130,37 @@ fn main() -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    if before.0 == "stop" {
-        return match stop(Path::new(&args[1])) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    if before.0 == "border" {
-        return match border(Path::new(&args[1])) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    if before.0 == "eyes" {
-        return match eyes(Path::new(&args[1])) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    if before.0 == "parts" || before.0 == "lids" {
-        return match parts(Path::new(&args[1]), before.0 == "lids") {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    match run(Path::new(&args[1]), before) {
+    let out = Path::new(&args[1]);
+    let done = match before.0 {
+        "stop" => stop(out),
+        "border" => border(out),
+        "eyes" => eyes(out),
+        "parts" | "lids" => parts(out, before.0 == "lids"),
+        _ => run(out, before),
+    };
+    match done {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
     }
+}
+
+/// One weight vector over `shapes` per expression (its shapes by name, each with its weight).
+fn shape_weights<'a>(
+    shapes: &Blendshapes,
+    expressions: impl IntoIterator<Item = &'a [(&'a str, f32)]>,
+) -> Result<Vec<Vec<f32>>, String> {
+    let mut weights = Vec::new();
+    for parts in expressions {
+        let mut w = vec![0.0; shapes.len()];
+        for (s, x) in parts {
+            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
+        }
+        weights.push(w);
+    }
+    Ok(weights)
 }
 
 fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), String> {
@@ -184,14 +172,7 @@ fn run(out: &Path, (prefix, before_opts): (&str, ClusterOptions)) -> Result<(), 
     let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
         .map_err(|e| e.to_string())?
         .to_metres();
-    let mut weights = Vec::new();
-    for (_, parts) in EXPRESSIONS {
-        let mut w = vec![0.0; shapes.len()];
-        for (s, x) in parts {
-            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
-        }
-        weights.push(w);
-    }
+    let weights = shape_weights(&shapes, EXPRESSIONS.iter().map(|e| e.1))?;
     for name in ["ict", "mediapipe", "lee_perry_smith"] {
         let avatar = load(name)?;
         // Both rows with what follows the mask by default (the jaw), so they differ in the mask.
@@ -290,15 +271,7 @@ fn parts(out: &Path, lids_only: bool) -> Result<(), String> {
     let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
         .map_err(|e| e.to_string())?
         .to_metres();
-    let picked = [0usize, 1, 5, 3, 4];
-    let mut weights = Vec::new();
-    for &i in &picked {
-        let mut w = vec![0.0; shapes.len()];
-        for (s, x) in EXPRESSIONS[i].1 {
-            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
-        }
-        weights.push(w);
-    }
+    let weights = shape_weights(&shapes, [0usize, 1, 5, 3, 4].map(|i| EXPRESSIONS[i].1))?;
     let drive = |f: Followers| {
         metrics::drive_extended(&ict, &shapes, &weights, &ict, ClusterOptions::default(), f)
             .map(|d| d.frames)
@@ -401,14 +374,7 @@ fn eyes(out: &Path) -> Result<(), String> {
         &[("eyeBlink_L", 0.35), ("browDown_L", 0.7)],
         &[("browDown_L", 1.0)],
     ];
-    let mut weights = Vec::new();
-    for parts in shown {
-        let mut w = vec![0.0; shapes.len()];
-        for (s, x) in parts {
-            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
-        }
-        weights.push(w);
-    }
+    let weights = shape_weights(&shapes, shown.iter().copied())?;
     let drive = |f: Followers| {
         metrics::drive_extended(&ict, &shapes, &weights, &ict, ClusterOptions::default(), f)
             .map(|d| d.frames)
@@ -450,15 +416,7 @@ fn border(out: &Path) -> Result<(), String> {
     let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
         .map_err(|e| e.to_string())?
         .to_metres();
-    let picked = [0usize, 1, 3, 4];
-    let mut weights = Vec::new();
-    for &i in &picked {
-        let mut w = vec![0.0; shapes.len()];
-        for (s, x) in EXPRESSIONS[i].1 {
-            w[shapes.index_of(s).ok_or(format!("no shape {s}"))?] = *x;
-        }
-        weights.push(w);
-    }
+    let weights = shape_weights(&shapes, [0usize, 1, 3, 4].map(|i| EXPRESSIONS[i].1))?;
     let still = Followers {
         socket: false,
         ..Followers::DEFAULT
