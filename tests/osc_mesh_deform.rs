@@ -156,3 +156,58 @@ fn a_deforming_sink_without_a_deformer_is_refused() {
         assert!(matches!(e, Some(OscSinkError::Deform)), "{mode}: {e:?}");
     }
 }
+
+/// ICT's performer blinking onto MediaPipe, whose eye is smaller: the lids' stop takes the
+/// retargeted lids back (`deform::LidStop`) on the frames of the blink, and a sink that deforms
+/// those frames itself (from the stopped points, as it recomputes `points − T0`) still sends the
+/// solver's bytes.
+#[test]
+fn the_sinks_deformation_sends_the_solvers_bytes_where_the_lids_stop() {
+    let ict = Rig::load(&shipped_rig("ict")).unwrap();
+    let mediapipe = Rig::load(&shipped_rig("mediapipe")).unwrap();
+    let mut solver = BridgeSolver::new(&ict, &mediapipe, SolverOptions::default()).unwrap();
+    let unstopped = SolverOptions {
+        followers: facebridge::deform::Followers {
+            lid_stop: false,
+            ..facebridge::deform::Followers::DEFAULT
+        },
+        ..SolverOptions::default()
+    };
+    let mut free = BridgeSolver::new(&ict, &mediapipe, unstopped).unwrap();
+    let layout = Arc::new(AvatarLayout {
+        lbs: Some(solver.deformer()),
+        ..solver_layout(&solver)
+    });
+    let mut frames = IctFrames::new(&ict);
+    let mut frame = SolvedFrame::new(solver.layout());
+    let mut other = SolvedFrame::new(free.layout());
+    let any: std::net::SocketAddr = "127.0.0.1:9".parse().unwrap();
+    let plain = OscSinkConfig::new(any, OscMode::Mesh);
+    let deforming = OscSinkConfig {
+        deform: true,
+        ..plain.clone()
+    };
+    // The performance blinks once in each 4 s slot (240 Hz: 960 frames); look over the first
+    // two slots for frames where the stop takes the lids back, and check every fourth of them.
+    let mut stopped = 0;
+    for at in 0..2_000u64 {
+        let input = frames.at(at);
+        free.solve_into(input, &mut other).unwrap();
+        solver.solve_into(input, &mut frame).unwrap();
+        if frame.points == other.points || stopped >= 3 || at % 4 != 0 {
+            continue;
+        }
+        stopped += 1;
+        frame.sent_ns = 7 + at;
+        let mut blank = frame.clone();
+        blank.vertices.fill(glam::Vec3::ZERO);
+        let (a, sa) = datagrams_of(plain.clone(), &layout, &frame);
+        let (b, sb) = datagrams_of(deforming.clone(), &layout, &blank);
+        assert_eq!((sa.deformed, sb.deformed), (0, 2), "{sa:?} {sb:?}");
+        assert_eq!(a, b, "frame at {at}: the same datagrams");
+    }
+    assert_eq!(
+        stopped, 3,
+        "the lids stopped on MediaPipe in the first blink"
+    );
+}
