@@ -2,7 +2,8 @@
 //! the shipped ICT rig (stabilise, gap filling, One Euro smoothing, RBF, LBS over 9409 mask
 //! vertices), a real OSC sink in mesh
 //! mode sending to a loopback receiver socket, and a JSON-lines file sink's emit side, over
-//! thousands of frames. A counting global allocator counts allocations made on the pipeline's
+//! thousands of frames; then the same in points mode onto MediaPipe (`points_only`, the lids'
+//! stop on: the ICT performer's blinks pass MediaPipe's closed eye). A counting global allocator counts allocations made on the pipeline's
 //! three threads (marked by `Config::thread_hook`) once the warm-up is over.
 //!
 //! The source replays frames encoded by the simulator's sans-IO core (server info and model
@@ -41,6 +42,14 @@ fn window(frame: u64) {
 
 #[test]
 fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
+    // One after the other: the armed window counts every opted-in thread.
+    run("ict", "mesh");
+    let stops = run("mediapipe", "points");
+    assert!(stops > 0, "the lids' stop ran in points mode");
+}
+
+/// One bridge of the ICT performance onto `avatar` in `mode`; the frames with a lid stop.
+fn run(avatar: &str, mode: &str) -> u64 {
     let perf = Performance::load_ict(PerformanceConfig {
         head_motion: true,
         noise_mm: 0.2,
@@ -53,8 +62,8 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     let dir = tempfile::tempdir().unwrap();
     let mut raw = RawConfig::default();
     raw.rigs.actor = Some(shipped_rig("ict"));
-    raw.rigs.avatar = Some(shipped_rig("ict"));
-    raw.osc.destinations = Some(vec![format!("{}=mesh", rx.local_addr().unwrap())]);
+    raw.rigs.avatar = Some(shipped_rig(avatar));
+    raw.osc.destinations = Some(vec![format!("{}={mode}", rx.local_addr().unwrap())]);
     // Gap filling (the default) and the One Euro filter run on the frame path too.
     raw.solver.smoothing = Some("one_euro".into());
     raw.output.files = Some(vec![format!(
@@ -62,6 +71,7 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
         dir.path().join("f.jsonl").display()
     )]);
     let cfg = raw.validate().unwrap();
+    assert_eq!(cfg.needs_deformer(), mode != "points", "{mode}");
     let mut p = pipeline_config(&cfg);
     p.thread_hook = Some(mark);
     p.deadline = Deadline::None;
@@ -81,7 +91,10 @@ fn real_solver_and_osc_sink_allocate_nothing_per_frame() {
     assert_eq!(
         alloc::opted_in(),
         0,
-        "allocations on the frame path: {stats}"
+        "{avatar} {mode}: allocations on the frame path: {stats}"
     );
     drop(rx);
+    let stops = solver.lid_stops.load(Ordering::Relaxed);
+    eprintln!("{avatar} {mode}: {stops} frames with a lid stop, {stats}");
+    stops
 }

@@ -28,6 +28,12 @@ fn ict_and_shapes() -> (Rig, Blendshapes) {
     (rig("ict"), Blendshapes::load(&path).unwrap().to_metres())
 }
 
+/// The avatar's deformer in its own feature-point order with the default clustering.
+fn deformer(avatar: &Rig, followers: Followers) -> facebridge::bridge::solver::AvatarDeformer {
+    let order: Vec<usize> = (0..avatar.fp_count()).collect();
+    avatar_deformer(avatar, &order, ClusterOptions::default(), followers).unwrap()
+}
+
 #[test]
 fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
     let (ict, shapes) = ict_and_shapes();
@@ -52,14 +58,7 @@ fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
     let w: Vec<Vec<f32>> = ex.iter().map(|e| e.weights.clone()).collect();
     for name in ["mediapipe", "lee_perry_smith", "ict"] {
         let avatar = rig(name);
-        let order: Vec<usize> = (0..avatar.fp_count()).collect();
-        let d = avatar_deformer(
-            &avatar,
-            &order,
-            ClusterOptions::default(),
-            Followers::DEFAULT,
-        )
-        .unwrap();
+        let d = deformer(&avatar, Followers::DEFAULT);
         assert_eq!(d.lids.eyes().len(), 2, "{name}: a stop per eye");
         // The triangles round the eyes (within 25 mm of a lid point): Lee Perry-Smith's mouth
         // folds outside its mask at jaw-open (docs/quality.md, session 8), which is not the lids'.
@@ -129,18 +128,17 @@ fn no_blink_folds_on_any_avatar_and_ict_never_reaches_its_stop() {
     }
 }
 
-/// Another person's face (the simulator's `warp:SEED` performers: the ICT face with ±15 % other
-/// proportions and local bumps, its eye openings other than ICT's), its own neutral as the actor,
-/// through the bridge's solver onto MediaPipe and Lee Perry-Smith: the stop is the avatar's, so
-/// whatever the performer's lids travel, no blink folds.
-#[test]
-fn warped_performers_blink_without_folds_through_the_bridge() {
-    use facebridge::bridge::{BridgeSolver, SolverOptions};
-    use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
+/// The ICT performer's blink (both eyes) with `warp:SEED`'s other proportions: the warped
+/// neutral as the actor and the warped closed face's feature points as one marker frame.
+fn warped_blink(
+    ict: &Rig,
+    shapes: &Blendshapes,
+    seed: u64,
+) -> (facebridge::rig::ActorRig, facebridge::pipeline::MarkerFrame) {
+    use facebridge::pipeline::{Marker, MarkerFrame};
     use facebridge::rig::ActorRig;
     use facebridge::sim::performer::Warp;
 
-    let (ict, shapes) = ict_and_shapes();
     let mut blink = vec![0.0; shapes.len()];
     blink[shapes.index_of("eyeBlink_L").unwrap()] = 1.0;
     blink[shapes.index_of("eyeBlink_R").unwrap()] = 1.0;
@@ -148,25 +146,50 @@ fn warped_performers_blink_without_folds_through_the_bridge() {
     shapes
         .blend_into(&blink, &ict.mesh.positions, &mut closed)
         .unwrap();
-    let fpv = ict.fp_vertices();
+    let warp = Warp::new(seed, &ict.fp_positions());
+    let mut actor = ActorRig::from_rig(ict);
+    for p in &mut actor.feature_points {
+        p.position = warp.apply(p.position);
+    }
+    let mut frame = MarkerFrame::default();
+    for (i, &v) in ict.fp_vertices().iter().enumerate() {
+        frame
+            .push(Marker {
+                slot: i as u16,
+                position: warp.apply(closed[v as usize]).to_array(),
+                valid: true,
+            })
+            .unwrap();
+    }
+    (actor, frame)
+}
+
+/// Another person's face (the simulator's `warp:SEED` performers: the ICT face with ±15 % other
+/// proportions and local bumps, its eye openings other than ICT's), its own neutral as the actor,
+/// through the bridge's solver onto MediaPipe and Lee Perry-Smith: the stop is the avatar's, so
+/// whatever the performer's lids travel, no blink folds. Points mode
+/// (`BridgeSolver::points_only`: the renderer skins `facebridge export`'s glTF with the feature
+/// points the bridge sends) stops the lids too: its points are the mesh-mode solver's, bit for
+/// bit, and the export's weights skinned with `points − T0` fold nothing (without the stop they
+/// do).
+#[test]
+fn warped_performers_blink_without_folds_through_the_bridge_and_points_mode() {
+    use facebridge::bridge::{BridgeSolver, SolverOptions};
+    use facebridge::pipeline::{SolvedFrame, Solver};
+    use std::sync::atomic::Ordering;
+
+    let (ict, shapes) = ict_and_shapes();
     for name in ["mediapipe", "lee_perry_smith"] {
         let avatar = rig(name);
+        let export = deformer(&avatar, facebridge::cli::export::FOLLOWERS);
+        assert_eq!(
+            export.lbs.fp_count(),
+            avatar.fp_count(),
+            "no jaw in the glTF"
+        );
         for seed in 1..=3u64 {
-            let warp = Warp::new(seed, &ict.fp_positions());
-            let mut actor = ActorRig::from_rig(&ict);
-            for p in &mut actor.feature_points {
-                p.position = warp.apply(p.position);
-            }
-            let mut frame = MarkerFrame::default();
-            for (i, &v) in fpv.iter().enumerate() {
-                frame
-                    .push(Marker {
-                        slot: i as u16,
-                        position: warp.apply(closed[v as usize]).to_array(),
-                        valid: true,
-                    })
-                    .unwrap();
-            }
+            let (actor, frame) = warped_blink(&ict, &shapes, seed);
+            // (mesh mode, the export's skin of points mode), with the stop and without.
             let mut folds = Vec::new();
             for lid_stop in [true, false] {
                 let mut opts = SolverOptions::default();
@@ -178,21 +201,46 @@ fn warped_performers_blink_without_folds_through_the_bridge() {
                 for (&v, p) in solver.mask().iter().zip(&out.vertices) {
                     mesh[v as usize] = *p;
                 }
-                folds.push(
-                    metrics::flipped_triangles(
-                        &avatar.mesh.triangles,
-                        &avatar.mesh.positions,
-                        &mesh,
-                    )
-                    .len(),
+                let t = std::time::Instant::now();
+                let mut points = BridgeSolver::points_only(&actor, &avatar, opts).unwrap();
+                let setup = t.elapsed();
+                let mut p = SolvedFrame::new(points.layout());
+                assert_eq!(p.vertices.len(), 0, "points mode deforms nothing");
+                points.solve_into(&frame, &mut p).unwrap();
+                assert_eq!(
+                    p.points, out.points,
+                    "{name} warp:{seed} lid_stop {lid_stop}"
+                );
+                assert_eq!(
+                    points.counters().lid_stops.load(Ordering::Relaxed),
+                    u64::from(lid_stop),
+                    "{name} warp:{seed}: the stop ran in points mode"
+                );
+                // What the renderer does: the export's skin driven by `points − T0`.
+                let mut d = vec![glam::Vec3::ZERO; avatar.fp_count()];
+                for (point, fp) in p.points.iter().zip(points.fp_names()) {
+                    let i = avatar.fp_index(fp).unwrap();
+                    d[i] = *point - avatar.feature_points[i].position;
+                }
+                let mut skinned = avatar.mesh.positions.clone();
+                export.lbs.deform_into(&d, &mut skinned).unwrap();
+                let count = |m: &[glam::Vec3]| {
+                    metrics::flipped_triangles(&avatar.mesh.triangles, &avatar.mesh.positions, m)
+                        .len()
+                };
+                folds.push((count(&mesh), count(&skinned)));
+                eprintln!(
+                    "{name} warp:{seed} lid_stop {lid_stop}: folds at the blink {:?} (mesh mode, \
+                     points mode by the export's weights); points_only set-up {:.1} ms",
+                    folds.last().unwrap(),
+                    setup.as_secs_f64() * 1e3
                 );
             }
-            eprintln!(
-                "{name} warp:{seed}: folds at the blink {} (without the stop {})",
-                folds[0], folds[1]
+            assert_eq!(folds[0], (0, 0), "{name} warp:{seed}");
+            assert!(
+                folds[1].0 > 0 && folds[1].1 > 0,
+                "{name} warp:{seed}: the stop is needed"
             );
-            assert_eq!(folds[0], 0, "{name} warp:{seed}");
-            assert!(folds[1] > 0, "{name} warp:{seed}: the stop is needed");
         }
     }
 }

@@ -319,7 +319,8 @@ impl BridgeConfig {
     /// Whether anything needs the avatar's deformer set up (its clustered weights): whatever
     /// [`Self::needs_vertices`], or a `mesh16` destination (it blends the offsets of the
     /// moving mask vertices from the weights). Without one the bridge builds
-    /// [`crate::bridge::BridgeSolver::points_only`] and skips the clustering.
+    /// [`crate::bridge::BridgeSolver::points_only`] and skips the clustering (unless the
+    /// lids' stop, [`crate::deform::Followers::lid_stop`], needs it).
     pub fn needs_deformer(&self) -> bool {
         self.needs_vertices()
             || self

@@ -14,10 +14,11 @@
 //!   with or without the affine term) is fitted S0 → T0.
 //! * The avatar's face mask is clustered around its feature points ([`crate::deform::cluster`];
 //!   variant and falloff from [`SolverOptions`]) and an [`Lbs`] deformer (paper Eq. 5) is built.
-//!   [`BridgeSolver::points_only`] skips that (most of the set-up's time, and nothing of a
-//!   frame's feature points depends on it): its mask is empty and it never deforms, for
-//!   bridges whose outputs read neither vertices nor weights
-//!   ([`crate::bridge::BridgeConfig::needs_deformer`]).
+//!   [`BridgeSolver::points_only`] keeps none of it (its mask is empty and it never deforms,
+//!   for bridges whose outputs read neither vertices nor weights,
+//!   [`crate::bridge::BridgeConfig::needs_deformer`]) but the lids' stop
+//!   ([`Followers::lid_stop`], found on the deformer, so its points are the mesh mode's); with
+//!   the stop off it skips the clustering, most of the set-up's time.
 //!
 //! Stabiliser and RBF are used as two separate stages instead of through
 //! [`crate::retarget::Retargeter`] because the gap policy below acts *between* them.
@@ -311,6 +312,8 @@ pub struct SolverCounters {
     pub frames_with_gaps: AtomicU64,
     /// Frames whose head pose was held (too few stable markers visible).
     pub pose_held: AtomicU64,
+    /// Frames in which an eye's lids were stopped at the avatar's closed eye ([`LidStop`]).
+    pub lid_stops: AtomicU64,
 }
 
 /// The bridge solver. See the module documentation.
@@ -326,7 +329,7 @@ pub struct BridgeSolver {
     lbs: Arc<Lbs>,
     /// The jaw's hinge (writes the cage displacements after the feature points').
     jaw: Option<JawHinge>,
-    /// The lids' stops at the closed eye (empty without a deformer).
+    /// The lids' stops at the closed eye (empty when [`Followers::lid_stop`] is off).
     lids: LidStop,
     names: Vec<String>,
     /// Per-frame scratch, allocated once.
@@ -479,7 +482,9 @@ impl BridgeSolver {
     }
 
     /// [`BridgeSolver::with_actor`] without the avatar's deformer: no clustering (four fifths
-    /// of a replay's set-up CPU on ICT), an empty [`BridgeSolver::mask`] (so
+    /// of a replay's set-up CPU on ICT) unless [`Followers::lid_stop`] (on by default) needs
+    /// it (the deformer is built for its [`LidStop`] and dropped), an empty
+    /// [`BridgeSolver::mask`] (so
     /// [`Solver::layout`] has no vertices), no jaw, empty [`BridgeSolver::moving_offsets`], and
     /// deforming stays off ([`BridgeSolver::set_deform`] cannot turn it on: there is nothing to
     /// deform). The solved feature points, confidences and head pose are those of
@@ -556,7 +561,15 @@ impl BridgeSolver {
                     error,
                 }
             })?;
-            (lbs, None, LidStop::none())
+            // The lids' stop is the deformer's (the same bits as a mesh-mode solver's points):
+            // a renderer skinning these points (`facebridge export`'s glTF) folds at a blink
+            // without it. Built from the whole deformer, then all but the stop dropped.
+            let lids = if opts.followers.lid_stop {
+                avatar_deformer(avatar, &to_avatar, opts.cluster, opts.followers)?.lids
+            } else {
+                LidStop::none()
+            };
+            (lbs, None, lids)
         };
         let n = actor_neutral.len();
         let smooth = match opts.smoothing {
@@ -806,11 +819,14 @@ impl Solver for BridgeSolver {
             &mut self.displacements,
         );
         // The lids stop at the avatar's closed eye (points and displacements, as above).
-        self.lids.apply_points(
+        let stopped = self.lids.apply_points(
             &mut out.points,
             &self.avatar_neutral,
             &mut self.displacements,
         );
+        if stopped > 0 {
+            self.counters.lid_stops.fetch_add(1, Ordering::Relaxed);
+        }
         let pose = self.stabilizer.pose();
         out.head = HeadPose {
             valid: matches!(status, PoseStatus::Fitted { .. }),

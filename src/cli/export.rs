@@ -80,19 +80,21 @@ pub struct ExportSummary {
     pub bytes: usize,
 }
 
+/// What the exported weights extend to: the mask and the cuts that follow its rims without a
+/// jaw (`[sockets]`: plain feature-point weights): a glTF skin's joints follow the feature
+/// points, which cannot turn the jaw's parts about their hinge (docs/bridge.md, export). The
+/// lids' stop is not the glTF's: the points the bridge sends are already stopped.
+pub const FOLLOWERS: Followers = Followers {
+    socket: true,
+    ..Followers::NONE
+};
+
 /// Builds the `.glb` bytes for a config (no file written).
 pub fn export_bytes(config: &ExportConfig) -> Result<(Vec<u8>, ExportSummary), CliError> {
     let rig = Rig::load(&config.avatar).map_err(|e| CliError::usage(e.to_string()))?;
     let order: Vec<usize> = (0..rig.fp_count()).collect();
-    // The mask and the cuts that follow its rims without a jaw (`[sockets]`: plain feature-point
-    // weights): a glTF skin's joints follow the feature points, which cannot turn the jaw's
-    // parts about their hinge (docs/bridge.md, export).
-    let followers = Followers {
-        socket: true,
-        ..Followers::NONE
-    };
     let AvatarDeformer { weights, lbs, .. } =
-        avatar_deformer(&rig, &order, config.cluster, followers)
+        avatar_deformer(&rig, &order, config.cluster, FOLLOWERS)
             .map_err(|e| CliError::usage(e.to_string()))?;
     let bytes = avatar_glb(&rig, &weights, &lbs)
         .map_err(|e| CliError::usage(format!("avatar rig {}: {e}", config.avatar.display())))?;
