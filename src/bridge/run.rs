@@ -90,11 +90,13 @@ impl fmt::Display for BridgeCounters {
         let g = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
         write!(
             f,
-            "gaps: {} filled feature points ({} lost) in {} frames, {} held head poses",
+            "gaps: {} filled feature points ({} lost) in {} frames, {} held head poses; \
+             lids stopped at the avatar's closed eye in {} frames",
             g(&self.solver.held_points),
             g(&self.solver.lost_points),
             g(&self.solver.frames_with_gaps),
-            g(&self.solver.pose_held)
+            g(&self.solver.pose_held),
+            g(&self.solver.lid_stops)
         )?;
         if let Some(s) = &self.source {
             write!(
@@ -434,5 +436,24 @@ impl Bridge {
     /// Stops every thread and returns the final statistics.
     pub fn stop(self) -> Result<Stats, PipelineError> {
         self.pipeline.stop()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The final counters line says how often the lids were stopped, beside the gaps.
+    #[test]
+    fn counters_line_names_the_lid_stops() {
+        let c = BridgeCounters::default();
+        c.solver.lid_stops.store(65, Ordering::Relaxed);
+        c.solver.pose_held.store(2, Ordering::Relaxed);
+        let s = c.to_string();
+        assert!(s.contains("2 held head poses"), "{s}");
+        assert!(
+            s.contains("lids stopped at the avatar's closed eye in 65 frames"),
+            "{s}"
+        );
     }
 }
