@@ -102,6 +102,8 @@ impl LidStop {
             ..LidStop::default()
         };
         let mut local: HashMap<u32, u32> = HashMap::new();
+        // A vertex outside the weights stays still: no slot moves it.
+        let still = (vec![0u32; weights.k()], vec![0f32; weights.k()]);
         let side = |t: Tags| t.0 & (Tags::LEFT.0 | Tags::RIGHT.0);
         for (u, tu) in fp_tags.iter().enumerate() {
             if !tu.contains(Tags::UPPER_LID) || u >= rest.len() {
@@ -137,8 +139,6 @@ impl LidStop {
             let first = stop.tris.len() as u32;
             for t in folding {
                 let tri = mesh.triangles[t];
-                // A vertex outside the weights stays still: no slot moves it.
-                let still = (vec![0u32; weights.k()], vec![0f32; weights.k()]);
                 let rows: Vec<(&[u32], &[f32])> = tri
                     .iter()
                     .map(|&v| {
