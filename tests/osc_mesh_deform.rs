@@ -96,6 +96,29 @@ fn the_sink_deforms_only_where_nothing_else_reads_the_vertices() {
     assert!(!sink_deforms(&always, false));
 }
 
+/// A sink that deforms `frame` itself, from a copy whose vertices are blanked, sends the
+/// datagrams of a sink encoding the solver's vertices, byte for byte (`at`: the frame, for the
+/// message). Returns how many datagrams.
+fn assert_the_sink_sends_the_solvers_bytes(
+    layout: &Arc<AvatarLayout>,
+    frame: &SolvedFrame,
+    at: u64,
+) -> usize {
+    let any: std::net::SocketAddr = "127.0.0.1:9".parse().unwrap();
+    let plain = OscSinkConfig::new(any, OscMode::Mesh);
+    let deforming = OscSinkConfig {
+        deform: true,
+        ..plain.clone()
+    };
+    let mut blank = frame.clone();
+    blank.vertices.fill(glam::Vec3::ZERO);
+    let (a, sa) = datagrams_of(plain, layout, frame);
+    let (b, sb) = datagrams_of(deforming, layout, &blank);
+    assert_eq!((sa.deformed, sb.deformed), (0, 2), "{sa:?} {sb:?}");
+    assert_eq!(a, b, "frame at {at}: the same datagrams");
+    a.len()
+}
+
 /// An ICT frame (jaw, mouth socket, lashes and eye sockets following by default) solved at three
 /// moments of the simulator's performance: a sink that deforms it itself, from a frame whose
 /// vertices are blanked, sends the datagrams of a sink encoding the solver's vertices, byte
@@ -111,12 +134,6 @@ fn the_sinks_deformation_sends_the_solvers_bytes() {
     });
     let mut frames = IctFrames::new(&ict);
     let mut frame = SolvedFrame::new(solver.layout());
-    let any: std::net::SocketAddr = "127.0.0.1:9".parse().unwrap();
-    let plain = OscSinkConfig::new(any, OscMode::Mesh);
-    let deforming = OscSinkConfig {
-        deform: true,
-        ..plain.clone()
-    };
     for at in [200u64, 700, 1300] {
         solver.solve_into(frames.at(at), &mut frame).unwrap();
         frame.sent_ns = 7 + at;
@@ -127,13 +144,8 @@ fn the_sinks_deformation_sends_the_solvers_bytes() {
             .filter(|(v, r)| v != r)
             .count();
         assert!(moved > 10_000, "the face moved: {moved} vertices");
-        let mut blank = frame.clone();
-        blank.vertices.fill(glam::Vec3::ZERO);
-        let (a, sa) = datagrams_of(plain.clone(), &layout, &frame);
-        let (b, sb) = datagrams_of(deforming.clone(), &layout, &blank);
-        assert_eq!((sa.deformed, sb.deformed), (0, 2), "{sa:?} {sb:?}");
-        assert!(a.len() > 100, "{} datagrams", a.len());
-        assert_eq!(a, b, "frame at {at}: the same datagrams");
+        let a = assert_the_sink_sends_the_solvers_bytes(&layout, &frame, at);
+        assert!(a > 100, "{a} datagrams");
     }
 }
 
@@ -181,12 +193,6 @@ fn the_sinks_deformation_sends_the_solvers_bytes_where_the_lids_stop() {
     let mut frames = IctFrames::new(&ict);
     let mut frame = SolvedFrame::new(solver.layout());
     let mut other = SolvedFrame::new(free.layout());
-    let any: std::net::SocketAddr = "127.0.0.1:9".parse().unwrap();
-    let plain = OscSinkConfig::new(any, OscMode::Mesh);
-    let deforming = OscSinkConfig {
-        deform: true,
-        ..plain.clone()
-    };
     // The performance blinks once in each 4 s slot (240 Hz: 960 frames); look over the first
     // two slots for frames where the stop takes the lids back, and check every fourth of them.
     let mut stopped = 0;
@@ -199,12 +205,7 @@ fn the_sinks_deformation_sends_the_solvers_bytes_where_the_lids_stop() {
         }
         stopped += 1;
         frame.sent_ns = 7 + at;
-        let mut blank = frame.clone();
-        blank.vertices.fill(glam::Vec3::ZERO);
-        let (a, sa) = datagrams_of(plain.clone(), &layout, &frame);
-        let (b, sb) = datagrams_of(deforming.clone(), &layout, &blank);
-        assert_eq!((sa.deformed, sb.deformed), (0, 2), "{sa:?} {sb:?}");
-        assert_eq!(a, b, "frame at {at}: the same datagrams");
+        assert_the_sink_sends_the_solvers_bytes(&layout, &frame, at);
     }
     assert_eq!(
         stopped, 3,
