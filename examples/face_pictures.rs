@@ -304,17 +304,8 @@ fn parts(out: &Path, lids_only: bool) -> Result<(), String> {
             drive(Followers::DEFAULT)?,
             drive(followed)?,
         ];
-        let rows = [3usize, 2]
-            .iter()
-            .map(|&i| {
-                shown
-                    .iter()
-                    .map(|m| render(tri, &m[i], eye, 300))
-                    .collect::<Result<Vec<_>, _>>()
-                    .map(|p| row(&p))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        return write_png(&out.join("lids-ict-blink.png"), &column(&rows));
+        let sheet = sheet(tri, &shown.each_ref(), [3, 2].map(|i| (i, eye)), 300)?;
+        return write_png(&out.join("lids-ict-blink.png"), &sheet);
     }
     let (mask, default, all, lidded, socket) = (
         drive(Followers::NONE)?,
@@ -324,38 +315,15 @@ fn parts(out: &Path, lids_only: bool) -> Result<(), String> {
         drive(Followers::DEFAULT)?,
     );
     let mouth = mouth_view(&ict);
-    let rows = (0..3)
-        .map(|i| {
-            [&truth[i], &mask[i], &default[i], &all[i]]
-                .iter()
-                .map(|m| render(tri, m, mouth, 260))
-                .collect::<Result<Vec<_>, _>>()
-                .map(|p| row(&p))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    write_png(&out.join("parts-ict-mouth.png"), &column(&rows))?;
-    let rows = [0usize, 1, 2, 4]
-        .iter()
-        .map(|&i| {
-            [&truth[i], &default[i], &socket[i]]
-                .iter()
-                .map(|m| render(tri, m, mouth, 260))
-                .collect::<Result<Vec<_>, _>>()
-                .map(|p| row(&p))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    write_png(&out.join("socket-ict-mouth.png"), &column(&rows))?;
-    let rows = [3usize, 2]
-        .iter()
-        .map(|&i| {
-            [&truth[i], &default[i], &lidded[i]]
-                .iter()
-                .map(|m| render(tri, m, eye, 300))
-                .collect::<Result<Vec<_>, _>>()
-                .map(|p| row(&p))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    write_png(&out.join("parts-ict-blink.png"), &column(&rows))
+    let columns = [&truth, &mask, &default, &all];
+    let parts_mouth = sheet(tri, &columns, (0..3).map(|i| (i, mouth)), 260)?;
+    write_png(&out.join("parts-ict-mouth.png"), &parts_mouth)?;
+    let columns = [&truth, &default, &socket];
+    let socket_mouth = sheet(tri, &columns, [0, 1, 2, 4].map(|i| (i, mouth)), 260)?;
+    write_png(&out.join("socket-ict-mouth.png"), &socket_mouth)?;
+    let columns = [&truth, &default, &lidded];
+    let blink = sheet(tri, &columns, [3, 2].map(|i| (i, eye)), 300)?;
+    write_png(&out.join("parts-ict-blink.png"), &blink)
 }
 
 /// The lid pictures of session 8 (the eye sockets that follow the lid rims):
@@ -390,16 +358,9 @@ fn eyes(out: &Path) -> Result<(), String> {
         drive(Followers::DEFAULT)?,
     ];
     let eye = eye_view(&ict);
-    let rows = (0..weights.len())
-        .map(|i| {
-            columns
-                .iter()
-                .map(|m| render(&ict.mesh.triangles, &m[i], eye, 300))
-                .collect::<Result<Vec<_>, _>>()
-                .map(|p| row(&p))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    write_png(&out.join("eyes-ict.png"), &column(&rows))
+    let rows = (0..weights.len()).map(|i| (i, eye));
+    let sheet = sheet(&ict.mesh.triangles, &columns.each_ref(), rows, 300)?;
+    write_png(&out.join("eyes-ict.png"), &sheet)
 }
 
 /// `border`: the cuts the masks leave, before (`[solver] socket = false`: still) beside after (the
@@ -438,17 +399,9 @@ fn border(out: &Path) -> Result<(), String> {
         let (before, after) = (drive(still)?, drive(Followers::DEFAULT)?);
         let tri = &avatar.mesh.triangles;
         let (mouth, eye) = (mouth_view(&avatar), eye_view(&avatar));
-        let rows = [(0usize, mouth), (1, mouth), (2, eye)]
-            .iter()
-            .map(|&(i, v)| {
-                [&before[i], &after[i]]
-                    .iter()
-                    .map(|m| render(tri, m, v, 300))
-                    .collect::<Result<Vec<_>, _>>()
-                    .map(|p| row(&p))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        write_png(&out.join(format!("border-{name}.png")), &column(&rows))?;
+        let rows = [(0, mouth), (1, mouth), (2, eye)];
+        let sheet = sheet(tri, &[&before, &after], rows, 300)?;
+        write_png(&out.join(format!("border-{name}.png")), &sheet)?;
     }
     let truth = truth(&ict, &shapes, &weights)?;
     let default = metrics::drive_extended(
@@ -462,17 +415,9 @@ fn border(out: &Path) -> Result<(), String> {
     .map_err(|e| e.to_string())?
     .frames;
     let mouth = mouth_view(&ict);
-    let rows = [0usize, 1, 3]
-        .iter()
-        .map(|&i| {
-            [&truth[i], &default[i]]
-                .iter()
-                .map(|m| render(&ict.mesh.triangles, m, mouth, 300))
-                .collect::<Result<Vec<_>, _>>()
-                .map(|p| row(&p))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    write_png(&out.join("border-ict-mouth.png"), &column(&rows))
+    let rows = [0, 1, 3].map(|i| (i, mouth));
+    let sheet = sheet(&ict.mesh.triangles, &[&truth, &default], rows, 300)?;
+    write_png(&out.join("border-ict-mouth.png"), &sheet)
 }
 
 /// `stop`: the lids without their stop at the closed eye (`[solver] lid_stop = false`) beside
@@ -615,6 +560,27 @@ fn eye_view(rig: &Rig) -> View {
 }
 
 /// Panels side by side (top-aligned, white where a panel is shorter).
+/// A sheet of panels `width` wide: one row per `(frame, view)`, one panel per column (the frames
+/// of one way of deforming), each column's frame drawn through that row's view.
+fn sheet(
+    triangles: &[[u32; 3]],
+    columns: &[&Vec<Vec<Vec3>>],
+    rows: impl IntoIterator<Item = (usize, View)>,
+    width: u32,
+) -> Result<Image, String> {
+    let rows = rows
+        .into_iter()
+        .map(|(i, v)| {
+            columns
+                .iter()
+                .map(|frames| render(triangles, &frames[i], v, width))
+                .collect::<Result<Vec<_>, _>>()
+                .map(|p| row(&p))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(column(&rows))
+}
+
 fn row(parts: &[Image]) -> Image {
     let h = parts.iter().map(|p| p.height).max().unwrap_or(0);
     let w = parts.iter().map(|p| p.width).sum();
