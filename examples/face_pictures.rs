@@ -28,10 +28,12 @@
 //!
 //! `parts` and `lids` draw what follows the mask on ICT (see [`parts`]); `eyes` draws ICT's left
 //! eye at a blink, a half blink, a narrowed eye and browDown (see [`eyes`]); `stop` draws every
-//! avatar's left eye without and with the lids' stop at the closed eye (see [`stop`]).
+//! avatar's left eye without and with the lids' stop at the closed eye (see [`stop`]);
+//! `placement` draws Lee Perry-Smith's mouth with its session-9 lip and chin points beside
+//! today's (see [`placement`]).
 //!
 //! ```text
-//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes | border | stop]
+//! cargo run --release --example face_pictures -- docs/img [reference | first-order | stable | parts | lids | eyes | border | stop | placement]
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -98,6 +100,7 @@ fn main() -> ExitCode {
         Some("eyes") => ("eyes", ClusterOptions::default()),
         Some("border") => ("border", ClusterOptions::default()),
         Some("stop") => ("stop", ClusterOptions::default()),
+        Some("placement") => ("placement", ClusterOptions::default()),
         Some("reference") => (
             "reference",
             facebridge::score::takes::reference_method().cluster,
@@ -119,14 +122,14 @@ fn main() -> ExitCode {
         ),
         Some(_) => {
             eprintln!(
-                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop]"
+                "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop | placement]"
             );
             return ExitCode::from(2);
         }
     };
     if args.len() < 2 || args.len() > 3 {
         eprintln!(
-            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop]"
+            "usage: face_pictures <output folder> [reference | first-order | stable | parts | lids | eyes | border | stop | placement]"
         );
         return ExitCode::from(2);
     }
@@ -134,6 +137,7 @@ fn main() -> ExitCode {
     let done = match before.0 {
         "stop" => stop(out),
         "border" => border(out),
+        "placement" => placement(out),
         "eyes" => eyes(out),
         "parts" | "lids" => parts(out, before.0 == "lids"),
         _ => run(out, before),
@@ -368,6 +372,70 @@ fn eyes(out: &Path) -> Result<(), String> {
 /// jawOpen, jawOpen + smile (the mouth), blink (the left eye); columns still, following. And
 /// `border-ict-mouth.png`: ICT's mouth at jawOpen, jawOpen + smile and smirk + brow, truth beside
 /// the default.
+/// Lee Perry-Smith's lip and chin points before session 10 (name, vertex): the lip points at the
+/// lips' contact, the chin 5 mm below its pogonion. `configs/rigs/lee_perry_smith.toml` places
+/// them where ICT's sit (the vermilion borders, the pogonion).
+const SESSION9_LIPS: [(&str, u32); 7] = [
+    ("UpperLipC", 2649),
+    ("UpperLipL", 2472),
+    ("UpperLipR", 7153),
+    ("LowerLipC", 2920),
+    ("LowerLipL", 2919),
+    ("LowerLipR", 7561),
+    ("Chin", 7458),
+];
+
+/// `placement-lee_perry_smith.png`: the mouth at jawOpen, jawOpen + smile and smirk + brow
+/// (rows), with the session-9 lip and chin points (left) and today's (right); both framed on
+/// today's points.
+fn placement(out: &Path) -> Result<(), String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let file = root.join("configs/rigs/lee_perry_smith.toml");
+    let load = |p: &Path| Rig::load(p).map_err(|e| e.to_string());
+    let (ict, today) = (load(&root.join("configs/rigs/ict.toml"))?, load(&file)?);
+    // The same rig file with the old vertices, beside it (its mesh path is relative).
+    let mut text =
+        std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    for (name, vertex) in SESSION9_LIPS {
+        let now = today.feature_points[today.fp_index(name).ok_or(name)?].vertex;
+        let (from, to) = (format!("\"{name}\","), format!("vertex = {now},"));
+        let at = text.find(&from).ok_or(name)?;
+        let end = at + text[at..].find('\n').ok_or(name)?;
+        let line = text[at..end].replacen(&to, &format!("vertex = {vertex},"), 1);
+        text.replace_range(at..end, &line);
+    }
+    let old_file = root.join("configs/rigs/.session9-lee_perry_smith.toml");
+    std::fs::write(&old_file, text).map_err(|e| format!("{}: {e}", old_file.display()))?;
+    let old = load(&old_file);
+    let _ = std::fs::remove_file(&old_file);
+    let old = old?;
+    let shapes = Blendshapes::load(&root.join("assets/ict_facekit/expressions.fbbs"))
+        .map_err(|e| e.to_string())?
+        .to_metres();
+    let weights = shape_weights(&shapes, [0usize, 1, 4].map(|i| EXPRESSIONS[i].1))?;
+    let drive = |avatar: &Rig| {
+        metrics::drive_extended(
+            &ict,
+            &shapes,
+            &weights,
+            avatar,
+            ClusterOptions::default(),
+            Followers::DEFAULT,
+        )
+        .map(|d| d.frames)
+        .map_err(|e| e.to_string())
+    };
+    let (before, after) = (drive(&old)?, drive(&today)?);
+    let mouth = mouth_view(&today);
+    let sheet = sheet(
+        &today.mesh.triangles,
+        &[&before, &after],
+        [(0, mouth), (1, mouth), (2, mouth)],
+        300,
+    )?;
+    write_png(&out.join("placement-lee_perry_smith.png"), &sheet)
+}
+
 fn border(out: &Path) -> Result<(), String> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let load = |name: &str| {

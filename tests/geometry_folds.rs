@@ -324,11 +324,12 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         );
         // Inside the rig's mask the weights are smoothed over 16 mm (ClusterOptions::SMOOTHING,
         // docs/method.md §3): MediaPipe folds nothing there (2 before the smoothing: its coarse
-        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 4 (the same 2 triangles
-        // at jaw-open and jaw + smile, under the chin: its falloff's envelope, the weight sum, is not smoothed
-        // and jumps by 0.1 between neighbours on its coarse mesh there while the chin drops
-        // 22-28 mm; the same 4 when its mask ended 1 cm under the chin, 167 before the smoothing). These
-        // bounds stop a regression.
+        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 2 (one triangle at
+        // jaw-open and jaw + smile, under the chin: its falloff's envelope, the weight sum, is not
+        // smoothed and jumps by 0.1 between neighbours on its coarse mesh there while the chin
+        // drops 22-28 mm; 4 before its lip and chin points sat where ICT's do, the same 4 when
+        // its mask ended 1 cm under the chin, 167 before the smoothing). These bounds stop a
+        // regression.
         assert!(
             inside < inside_uniform,
             "{name}: {inside} vs {inside_uniform}"
@@ -337,11 +338,12 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert_eq!(inside, 0);
             assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
-            assert!(inside <= 4, "{name}: {inside} folded triangles inside");
-            // 496 with the cuts still (568 with the mask ending 1 cm under the chin); 88 before
-            // the lids' stop (28 of them at the blinks).
+            assert!(inside <= 2, "{name}: {inside} folded triangles inside");
+            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 60 before
+            // the lip and chin points sat where ICT's do, 88 before the lids' stop (28 of them at
+            // the blinks).
             assert!(
-                folds <= 60 && folds_still >= 400,
+                folds <= 28 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -359,19 +361,21 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
         "{name}: outline {outline} vs {rim_bound}"
     );
     // The frames whose cut rims stretch past the yardstick, and how far. The mouth: the
-    // corners, where the mask's own edges stretch 1.9x at jaw-open (the retargeted lower lip
-    // drops 57 mm, the corners far less), so the rims beside them cannot do better. The lids:
-    // the lid lines, where the lid moves over the still surface behind it (browDown's yardstick
-    // is 0.09).
+    // corners, where the mask's own edges stretch at jaw-open (the retargeted lower lip drops
+    // 44 mm, the corners far less), so the rims beside them cannot do better. The lids: the lid
+    // lines, where the lid moves over the still surface behind it (browDown's yardstick is
+    // 0.09). Since the lip and chin points sit where ICT's do (session 10) the mouth frames'
+    // rims stretch less (jaw-open 2.85 -> 2.21) but the one-sided smiles' corners more (0.71 ->
+    // 0.89, 0.50 -> 0.65; docs/quality.md).
     let over = match name {
-        "jawOpen" => 2.86,
-        "jaw_smile" => 2.56,
-        "surprise" => 1.96,
-        "half_jaw_blink" => 1.36,
-        "smile_open" => 1.22,
-        "smirk_brow" => 0.96,
-        "mouthSmile_L" => 0.71,
-        "pucker_browdown" => 0.72,
+        "jawOpen" => 2.22,
+        "jaw_smile" => 2.11,
+        "surprise" => 1.51,
+        "half_jaw_blink" => 1.05,
+        "smile_open" => 1.03,
+        "smirk_brow" => 1.02,
+        "mouthSmile_L" => 0.89,
+        "mouthSmile_R" => 0.66,
         // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
         // length (0.30 without the stop, where the upper lid passes the lower one and folds);
         // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
@@ -387,14 +391,17 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
     // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
     assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
-    // Folds left: the inner face of the lower lip where the bag behind it turns down (27 at
-    // jaw-open, 23 at jaw + smile, 7 at surprise, 3 at half jaw + wink); none elsewhere, the
-    // blinks included (the lid lines folded 6 and 5 before the lids' stop, tests/geometry_lids.rs).
+    // Folds left: the inner face of the lower lip where the bag behind it turns down (4 at
+    // jaw-open, 6 at jaw + smile; 27 and 23 before the lip and chin points sat where ICT's do),
+    // 1 under the chin at those two frames, and 1-2 slivers in the lip crease at the left mouth
+    // corner (triangles 0.04-0.1 mm high at rest, 5 mm behind the corner; hidden) in the mouth
+    // frames; none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids'
+    // stop, tests/geometry_lids.rs).
     let most = match name {
-        "jawOpen" => 27,
-        "jaw_smile" => 23,
-        "surprise" => 7,
-        "half_jaw_blink" => 3,
+        "jawOpen" => 7,
+        "jaw_smile" => 9,
+        "surprise" | "half_jaw_blink" | "smile_open" | "mouthPucker" | "pucker_browdown" => 2,
+        "frown_pucker" | "smirk_brow" => 1,
         _ => 0,
     };
     assert!(folded <= most, "{name}: {folded} folded, at most {most}");
