@@ -76,11 +76,22 @@ fn bench_completes_with_every_figure() {
         mode: OscMode::Mesh,
         load: 1,
         throughput: Some(Duration::from_secs(1)),
+        keep_awake: true,
         ..BenchConfig::new()
     };
     let mut lines = Vec::new();
     let report = run(&config, &mut |l| lines.push(l.to_owned())).expect("bench runs");
     assert!(lines.iter().any(|l| l.contains("null relay")));
+    // `--keep-awake`: one SCHED_IDLE spinner per CPU for every phase, said and reported.
+    let cores = std::thread::available_parallelism().unwrap().get();
+    assert!(
+        lines.iter().any(|l| l.contains("SCHED_IDLE spinners")),
+        "{lines:?}"
+    );
+    assert_eq!(report.run.keep_awake, Some(cores));
+    assert!(report.text().contains(&format!(
+        "CPUs kept awake (--keep-awake) in every phase: {cores}"
+    )));
     let json: Value = serde_json::to_value(&report).unwrap();
 
     assert!(num(&json, &["machine", "cores"]) >= 1.0);

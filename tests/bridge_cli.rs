@@ -161,17 +161,20 @@ fn run_against_the_simulator_writes_frames_and_final_stats() {
             &out_arg,
             "--duration",
             "1.5",
+            "--keep-awake",
         ])
         .output()
         .unwrap();
     sim.stop().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
     assert!(stdout.contains("final: received"), "{stdout}");
+    // `--keep-awake` says what it started (the spinners stop with the bridge: the process exits).
+    assert!(
+        stderr.contains("SCHED_IDLE spinners (they yield to every other thread)"),
+        "{stderr}"
+    );
     let lines = std::fs::read_to_string(&jsonl).unwrap().lines().count();
     assert!(lines > 50, "{lines} lines\n{stdout}");
 }

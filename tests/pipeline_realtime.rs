@@ -275,3 +275,38 @@ fn config_key_and_run_flag_set_the_priority() {
     let e = args.into_config().unwrap_err();
     assert!(e.to_string().contains("--realtime"), "{e}");
 }
+
+/// `[pipeline] keep_awake` and `run --keep-awake` (the flag over the file); a value that is not a
+/// boolean is an error naming the file and the key.
+#[test]
+fn keep_awake_key_and_run_flag() {
+    use facebridge::bridge::RawConfig;
+    use facebridge::cli::run::RunArgs;
+    let dir = tempfile::tempdir().unwrap();
+    for (i, (text, want)) in [
+        ("", false),
+        ("[pipeline]\nkeep_awake = false\n", false),
+        ("[pipeline]\nkeep_awake = true\n", true),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let path = dir.path().join(format!("k{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let c = RawConfig::load(&path).unwrap().validate().unwrap();
+        assert_eq!(c.keep_awake, want, "{text}");
+        let args = RunArgs {
+            config: Some(path),
+            keep_awake: true,
+            ..RunArgs::default()
+        };
+        assert!(args.into_config().unwrap().keep_awake, "{text}");
+    }
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, "[pipeline]\nkeep_awake = 2\n").unwrap();
+    let text = RawConfig::load(&path).unwrap_err().to_string();
+    assert!(
+        text.contains("bad.toml") && text.contains("keep_awake"),
+        "{text}"
+    );
+}

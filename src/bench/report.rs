@@ -311,6 +311,9 @@ pub struct RunInfo {
     pub realtime_requested: Option<u8>,
     /// Whether the pipeline threads of every phase ran under `SCHED_FIFO`.
     pub realtime_in_effect: bool,
+    /// `--keep-awake`: the `SCHED_IDLE` spinners that kept the CPUs out of their idle state
+    /// in every phase (`None`: not requested).
+    pub keep_awake: Option<usize>,
     /// Datagrams the null relay sends a frame: 1, or as many as the bridge's frame in this
     /// mode has (the same-bytes floor, `src/bench/relay.rs`).
     pub floor_datagrams: usize,
@@ -522,6 +525,13 @@ impl BenchReport {
                 ),
             }
         );
+        if let Some(n) = r.keep_awake {
+            let _ = writeln!(
+                s,
+                "CPUs kept awake (--keep-awake) in every phase: {n} SCHED_IDLE spinners of {}",
+                m.cores
+            );
+        }
         let head = format!(
             "{:<22} {:>9} {:>9} {:>9} {:>9} {:>9}   ×floor p50 / p99 / p99.9",
             "µs", "p50", "p90", "p99", "p99.9", "max"

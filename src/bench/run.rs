@@ -111,6 +111,9 @@ pub struct BenchConfig {
     /// Which thread runs the sinks in every phase (`--sinks-on`): by default the solver thread
     /// in the live phases and an emitter thread in the (lossless) throughput phase.
     pub sink_thread: SinkThread,
+    /// Keep every CPU out of its idle state in every phase, null relay included
+    /// (`--keep-awake`, [`crate::pipeline::KeepAwake`]).
+    pub keep_awake: bool,
 }
 
 impl BenchConfig {
@@ -139,6 +142,7 @@ impl BenchConfig {
             realtime: None,
             throughput_log: None,
             sink_thread: SinkThread::Auto,
+            keep_awake: false,
         }
     }
 }
@@ -254,6 +258,11 @@ pub fn run(
     let log = config.throughput_log.as_deref().map(load_log).transpose()?;
     let machine = Machine::current();
     let load = Load::start(config.load).map_err(|e| rt("start --load threads")(&e))?;
+    // For every phase, before the first: the floor and the bridge run on CPUs kept alike.
+    let awake = config.keep_awake.then(crate::pipeline::KeepAwake::start);
+    if let Some(a) = &awake {
+        progress(&a.to_string());
+    }
     let mut notice = RealtimeNotice { said: false };
 
     let sim = match config.server {
@@ -397,7 +406,9 @@ pub fn run(
         layout_info,
     );
     report.run.floor_datagrams = fillers.len() + 1;
+    report.run.keep_awake = awake.as_ref().map(|a| a.started());
     report.retime = Some(retime);
+    drop(awake);
     Ok(report)
 }
 
@@ -1068,6 +1079,7 @@ fn assemble(
                 "release".into()
             },
             realtime_requested: config.realtime.map(|r| r.priority),
+            keep_awake: None,
             realtime_in_effect: relay.realtime
                 && bridge.realtime
                 && throughput.as_ref().is_none_or(|t| t.realtime),

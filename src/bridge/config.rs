@@ -191,6 +191,7 @@ pub enum RawRealtime {
 #[serde(deny_unknown_fields)]
 pub struct RawPipeline {
     pub realtime: Option<RawRealtime>,
+    pub keep_awake: Option<bool>,
 }
 
 /// The configuration as written (file, then flags on top). Every field optional.
@@ -284,6 +285,9 @@ pub struct BridgeConfig {
     /// `SCHED_FIFO` priority for the pipeline threads (`None`: normal scheduling);
     /// see [`crate::pipeline::realtime`].
     pub realtime: Option<u8>,
+    /// Keep every CPU out of its idle state while bridging (`pipeline.keep_awake`,
+    /// `--keep-awake`): [`crate::pipeline::KeepAwake`].
+    pub keep_awake: bool,
     /// Calibrate the actor on the first this-long of the stream before bridging
     /// (`run.calibrate_s`, `--calibrate`; the actor rig is then the template: labels, names,
     /// stable set). See [`crate::bridge::calibrating`].
@@ -932,6 +936,7 @@ impl RawConfig {
             duration,
             stats_interval,
             realtime,
+            keep_awake: self.pipeline.keep_awake.unwrap_or(false),
             calibrate,
             calibrate_out: r.calibrate_out.clone(),
             recalibrate,

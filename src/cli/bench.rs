@@ -58,6 +58,11 @@ pub struct BenchArgs {
     /// solver in the live phases, an emitter thread in the lossless throughput phase).
     #[arg(long, value_name = "auto|solver|emitter", default_value = "auto")]
     pub sinks_on: String,
+    /// Keep every CPU out of its idle state in every phase, null relay included: one
+    /// SCHED_IDLE spinner per CPU, which yields to every other thread (a woken thread then
+    /// starts at once on a running CPU; costs power, both cores show busy). See docs/latency.md.
+    #[arg(long)]
+    pub keep_awake: bool,
     /// NatNet bitstream version the simulator streams (3.0 or newer carries the transmit
     /// timestamp the end-to-end figures need).
     #[arg(long, default_value = "3.0")]
@@ -179,6 +184,7 @@ impl BenchArgs {
                 realtime,
                 throughput_log: self.throughput_log,
                 sink_thread,
+                keep_awake: self.keep_awake,
             },
             json: self.json,
             plot: self.plot,

@@ -188,6 +188,13 @@ pub struct RunArgs {
     #[arg(long, value_name = "PRIO", num_args = 0..=1, require_equals = true,
           default_missing_value = "10")]
     pub realtime: Option<u8>,
+
+    /// Keep every CPU out of its idle state while bridging: one SCHED_IDLE spinner per CPU,
+    /// which yields to every other thread, so a woken pipeline thread starts at once on a
+    /// running CPU (on the 2-vCPU test VM: end-to-end p50 about 80 µs sooner in mesh mode). Costs
+    /// power: every core shows busy. [pipeline.keep_awake]
+    #[arg(long)]
+    pub keep_awake: bool,
 }
 
 impl RunArgs {
@@ -283,6 +290,9 @@ fn apply_flags(raw: &mut RawConfig, a: RunArgs) -> Result<(), CliError> {
             )));
         }
         raw.pipeline.realtime = Some(crate::bridge::config::RawRealtime::Priority(i64::from(p)));
+    }
+    if a.keep_awake {
+        raw.pipeline.keep_awake = Some(true);
     }
     if let Some(s) = a.calibrate {
         if !(s.is_finite() && s > 0.0 && s < 3600.0) {
@@ -571,6 +581,11 @@ pub fn run_with(
     );
     if config.realtime.is_some() {
         eprintln!("facebridge: {}", bridge.pipeline.realtime());
+    }
+    // Held until the bridge has stopped (dropped at the end of this function).
+    let awake = config.keep_awake.then(crate::pipeline::KeepAwake::start);
+    if let Some(a) = &awake {
+        eprintln!("facebridge: {a}");
     }
     let handle = handle.ok_or_else(|| CliError::runtime("the calibrator did not start"))?;
     let quiet = globals.verbosity < 0;

@@ -79,6 +79,7 @@
 //! of different kinds. The traits are object-safe and implemented for `Box<T>`, so a run-time
 //! choice of source is a `Box<dyn PacketSource + Send>`.
 
+pub mod awake;
 pub mod clock;
 mod frame;
 pub mod realtime;
@@ -86,6 +87,7 @@ mod run;
 mod stats;
 mod traits;
 
+pub use awake::KeepAwake;
 pub use frame::{
     FrameFull, HeadPose, Marker, MarkerFrame, SolvedFrame, SolvedLayout, SourceTime, MAX_MARKERS,
 };
