@@ -793,3 +793,98 @@ fn the_eye_sockets_follow_the_lid_rims() {
         assert!(flips <= flips_before, "{name}: {flips} vs {flips_before}");
     }
 }
+
+/// Folds over the score's own takes through the bridge (not only the clean frames above): the
+/// random combinations on a moving head with 0.2 mm marker noise (the rig as the actor) and the
+/// three warped performers calibrated from their own 0.5 s neutral (`facebridge score`'s takes,
+/// frame for frame), solved by `BridgeSolver` onto every shipped avatar with the defaults and
+/// counted over the whole mesh; on ICT a triangle the truth turns over too does not count.
+/// MediaPipe folds nothing. ICT and Lee Perry-Smith do not meet the zero yet
+/// (docs/quality.md, session 10): ICT's lower-lip rim beside the lips' contact and its mouth
+/// corners, 0.5 mm² triangles, in 3 of the 40 random combinations and in warped performers'
+/// random frames; and behind its upper lip, in the mouth socket, at warp:3's jaw-open. These
+/// bounds stop a regression.
+#[test]
+fn folds_over_the_score_takes_through_the_bridge() {
+    use facebridge::bridge::{BridgeSolver, SolverOptions};
+    use facebridge::pipeline::{Marker, MarkerFrame, SolvedFrame, Solver};
+    use facebridge::rig::ActorRig;
+    use facebridge::score::takes::{
+        product_calibration, standard_takes, ActorNeutral, Scorer, TakeKind, TakeSize,
+    };
+
+    let (ict, shapes) = load_ict();
+    let scorer = Scorer::new(&ict, &shapes).unwrap();
+    let takes: Vec<_> = standard_takes(&ict, &shapes, TakeSize::Full)
+        .unwrap()
+        .into_iter()
+        .filter(|t| {
+            t.kind == TakeKind::HeadNoise
+                || (t.kind == TakeKind::Warped && t.actor == ActorNeutral::Calibrated)
+        })
+        .collect();
+    assert_eq!(takes.len(), 4);
+    let calibrate = product_calibration(&ict);
+    let avatars = [rig("ict"), rig("mediapipe"), rig("lee_perry_smith")];
+    // Today's counts per take (HeadNoise, warp:1, warp:2, warp:3), per avatar.
+    let most: [[usize; 4]; 3] = [[11, 2, 15, 15], [0; 4], [92, 32, 49, 61]];
+    let mut truth = ict.mesh.positions.clone();
+    for (ti, take) in takes.iter().enumerate() {
+        let frames = scorer.frames(take).unwrap();
+        let mut actor = ActorRig::from_rig(&ict);
+        if take.actor == ActorNeutral::Calibrated {
+            let s0 = calibrate(&frames.neutral).unwrap();
+            for (p, s) in actor.feature_points.iter_mut().zip(s0) {
+                p.position = s;
+            }
+        }
+        for (ai, avatar) in avatars.iter().enumerate() {
+            let mut solver =
+                BridgeSolver::with_actor(&actor, avatar, SolverOptions::default()).unwrap();
+            let mut out = SolvedFrame::new(solver.layout());
+            let mut mesh = avatar.mesh.positions.clone();
+            let (mut folds, mut frames_folding) = (0, Vec::new());
+            for (e, markers) in take.expressions.iter().zip(&frames.markers) {
+                let mut frame = MarkerFrame::default();
+                for (slot, p) in markers.iter().enumerate() {
+                    frame
+                        .push(Marker {
+                            slot: slot as u16,
+                            position: p.to_array(),
+                            valid: true,
+                        })
+                        .unwrap();
+                }
+                solver.solve_into(&frame, &mut out).unwrap();
+                for (&v, p) in solver.mask().iter().zip(&out.vertices) {
+                    mesh[v as usize] = *p;
+                }
+                let rest = &avatar.mesh.positions;
+                let mut f = metrics::flipped_triangles(&avatar.mesh.triangles, rest, &mesh);
+                if ai == 0 {
+                    shapes.blend_into(&e.weights, rest, &mut truth).unwrap();
+                    let t = metrics::flipped_triangles(&avatar.mesh.triangles, rest, &truth);
+                    f.retain(|x| !t.contains(x));
+                }
+                if !f.is_empty() {
+                    frames_folding.push(format!("{} {}", e.name, f.len()));
+                }
+                folds += f.len();
+            }
+            eprintln!(
+                "{}, {}: {folds} folded over {} frames ({})",
+                take.name,
+                avatar.name,
+                take.expressions.len(),
+                frames_folding.join(", ")
+            );
+            assert!(
+                folds <= most[ai][ti],
+                "{} {}: {folds} folded, at most {}",
+                take.name,
+                avatar.name,
+                most[ai][ti]
+            );
+        }
+    }
+}

@@ -379,12 +379,15 @@ pub struct FrameScore {
 /// A take's frames, doing nothing's scores, and S0 or why there is none.
 type OpenTake = (TakeFrames, Vec<FrameScore>, Result<Vec<Vec3>, String>);
 
-/// A take's frames: markers, truth, and the do-nothing error.
+/// A take's frames as the score runs them ([`Scorer::frames`]).
 #[derive(Debug, Clone)]
-struct TakeFrames {
-    neutral: Vec<NeutralFrame>,
-    markers: Vec<Vec<Vec3>>,
-    truth_mask: Vec<Vec<Vec3>>,
+pub struct TakeFrames {
+    /// The neutral frames before the expressions (0.5 s; none when the rig is the actor).
+    pub neutral: Vec<NeutralFrame>,
+    /// Per expression, the markers in the rig's feature-point order (metres, mocap space).
+    pub markers: Vec<Vec<Vec3>>,
+    /// Per expression, the true expression at the rig's mask vertices.
+    pub truth_mask: Vec<Vec<Vec3>>,
 }
 
 /// One take scored with several methods.
@@ -482,7 +485,10 @@ impl<'a> Scorer<'a> {
         Ok(())
     }
 
-    fn frames(&self, take: &Take) -> Result<TakeFrames, ScoreError> {
+    /// The take's frames as the simulator would stream them: its performer's markers (head
+    /// motion and noise as the take says) for the neutral and for each expression, and the
+    /// truth on this rig.
+    pub fn frames(&self, take: &Take) -> Result<TakeFrames, ScoreError> {
         let perf = Performance::from_rig(
             self.rig,
             self.shapes.clone(),
