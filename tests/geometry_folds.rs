@@ -300,14 +300,15 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert_eq!(g.mask_border_strain, 0.0, "{}", e.name);
             assert!(outline.is_empty() && fill == 0.0, "{}", e.name);
             assert!(g.zero_border_strain <= bound, "{name} {}: {g:?}", e.name);
-            // Its rims within ICT's truth + 10 %, but for the one-sided smiles (0.58 and 0.65
-            // where the yardstick gives 0.52 and 0.58: the lip corners, as on ICT itself, whose
-            // rims stretch 0.64 where its truth's stretch 0.45; docs/quality.md).
+            // Its rims within ICT's truth + 10 %, but for the one-sided smiles (0.60 and 0.72
+            // where the yardstick gives 0.51 and 0.58: the lip corners, as on ICT itself, whose
+            // rims stretch 0.64 where its truth's stretch 0.45; 0.58 and 0.65 before the
+            // first-order weights faded their dropped slot, session 10; docs/quality.md).
             let one_sided = matches!(
                 e.name.as_str(),
                 "mouthSmile_L" | "mouthSmile_R" | "smirk_brow"
             );
-            let bound = yard[i] * 1.1 + if one_sided { 0.1 } else { 0.02 };
+            let bound = yard[i] * 1.1 + if one_sided { 0.16 } else { 0.02 };
             assert!(
                 strain <= bound,
                 "{name} {}: rim strain {strain}, bound {bound}",
@@ -339,11 +340,11 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
             assert!(inside <= 2, "{name}: {inside} folded triangles inside");
-            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 60 before
-            // the lip and chin points sat where ICT's do, 88 before the lids' stop (28 of them at
-            // the blinks).
+            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 28 before
+            // the first-order weights faded their dropped slot, 60 before the lip and chin points
+            // sat where ICT's do, 88 before the lids' stop (28 of them at the blinks).
             assert!(
-                folds <= 28 && folds_still >= 400,
+                folds <= 25 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -368,19 +369,19 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // rims stretch less (jaw-open 2.85 -> 2.21) but the one-sided smiles' corners more (0.71 ->
     // 0.89, 0.50 -> 0.65; docs/quality.md).
     let over = match name {
-        "jawOpen" => 2.22,
-        "jaw_smile" => 2.11,
-        "surprise" => 1.51,
-        "half_jaw_blink" => 1.05,
+        "jawOpen" => 2.23,
+        "jaw_smile" => 2.13,
+        "surprise" => 1.53,
+        "half_jaw_blink" => 1.06,
         "smile_open" => 1.03,
-        "smirk_brow" => 1.02,
-        "mouthSmile_L" => 0.89,
-        "mouthSmile_R" => 0.66,
+        "smirk_brow" => 1.08,
+        "mouthSmile_L" => 0.95,
+        "mouthSmile_R" => 0.69,
         // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
         // length (0.30 without the stop, where the upper lid passes the lower one and folds);
         // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
         "eyeBlink_L" | "eyeBlink_R" | "blink_both" => 0.77,
-        "browDown_L" | "browDown_R" => 0.41,
+        "browDown_L" | "browDown_R" => 0.42,
         _ => 0.0,
     };
     let cut_bound = rim_bound.max(over);
@@ -391,17 +392,17 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
     // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
     assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
-    // Folds left: the inner face of the lower lip where the bag behind it turns down (4 at
-    // jaw-open, 6 at jaw + smile; 27 and 23 before the lip and chin points sat where ICT's do),
-    // 1 under the chin at those two frames, and 1-2 slivers in the lip crease at the left mouth
-    // corner (triangles 0.04-0.1 mm high at rest, 5 mm behind the corner; hidden) in the mouth
-    // frames; none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids'
-    // stop, tests/geometry_lids.rs).
+    // Folds left (8 at jaw-open, 11 at jaw + smile; 27 and 23 before the lip and chin points sat
+    // where ICT's do): the inner face of the lower lip where the bag behind it turns down, 1
+    // under the chin at those two frames, and slivers in the lip crease at the left mouth corner
+    // (triangles 0.04-0.1 mm high at rest, 5 mm behind the corner; hidden) in the mouth frames;
+    // none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids' stop,
+    // tests/geometry_lids.rs).
     let most = match name {
-        "jawOpen" => 7,
-        "jaw_smile" => 9,
-        "surprise" | "half_jaw_blink" | "smile_open" | "mouthPucker" | "pucker_browdown" => 2,
-        "frown_pucker" | "smirk_brow" => 1,
+        "jawOpen" => 8,
+        "jaw_smile" => 11,
+        "surprise" | "half_jaw_blink" => 2,
+        "mouthPucker" | "pucker_browdown" => 1,
         _ => 0,
     };
     assert!(folded <= most, "{name}: {folded} folded, at most {most}");
@@ -799,11 +800,13 @@ fn the_eye_sockets_follow_the_lid_rims() {
 /// three warped performers calibrated from their own 0.5 s neutral (`facebridge score`'s takes,
 /// frame for frame), solved by `BridgeSolver` onto every shipped avatar with the defaults and
 /// counted over the whole mesh; on ICT a triangle the truth turns over too does not count.
-/// MediaPipe folds nothing. ICT and Lee Perry-Smith do not meet the zero yet
-/// (docs/quality.md, session 10): ICT's lower-lip rim beside the lips' contact and its mouth
-/// corners, 0.5 mm² triangles, in 3 of the 40 random combinations and in warped performers'
-/// random frames; and behind its upper lip, in the mouth socket, at warp:3's jaw-open. These
-/// bounds stop a regression.
+/// ICT and MediaPipe fold nothing. Before the first-order weights faded the slot they drop
+/// (session 10, `deform::cluster`'s `FirstOrder`) ICT folded 11 / 2 / 15 / 15 triangles here:
+/// its upper-lip rim beside the lips' contact and its mouth corners (0.5 mm² triangles whose
+/// neighbours 1 mm apart kept different fourth feature points: 0.05-0.09 of the Chin, a
+/// lower-lip or a nostril point) and, at warp:3's jaw-open, the mouth socket behind the upper
+/// lip. Lee Perry-Smith does not meet the zero yet (docs/quality.md); its bounds stop
+/// a regression.
 #[test]
 fn folds_over_the_score_takes_through_the_bridge() {
     use facebridge::bridge::{BridgeSolver, SolverOptions};
@@ -827,7 +830,7 @@ fn folds_over_the_score_takes_through_the_bridge() {
     let calibrate = product_calibration(&ict);
     let avatars = [rig("ict"), rig("mediapipe"), rig("lee_perry_smith")];
     // Today's counts per take (HeadNoise, warp:1, warp:2, warp:3), per avatar.
-    let most: [[usize; 4]; 3] = [[11, 2, 15, 15], [0; 4], [92, 32, 49, 61]];
+    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [93, 19, 46, 62]];
     let mut truth = ict.mesh.positions.clone();
     for (ti, take) in takes.iter().enumerate() {
         let frames = scorer.frames(take).unwrap();

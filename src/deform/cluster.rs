@@ -1738,8 +1738,12 @@ const FIRST_ORDER_RIDGE: f64 = 0.3;
 /// eigenvalue: the normal direction, which the neighbours do not span, gets none). First-order LBS `v = v₀ + Σ_i w_i (d_i + α G_i (v₀ − p_i))`
 /// is then linear in the displacements: `v = v₀ + Σ_j W_j d_j` with one scalar per feature point,
 /// `W_j = w_j + α Σ_i w_i (c_ij · (v₀ − p_i) − δ_ij Σ_l c_il · (v₀ − p_i))`, so it is applied
-/// here, once, to the weights: each vertex's `W` is clamped at 0, its `k` largest kept (ties by the lower feature
-/// point) and scaled back to the vertex's weight sum before the correction; a neighbour whose
+/// here, once, to the weights: each vertex's `W` is clamped at 0, its `k` largest kept (ties by
+/// the lower feature point) less the `(k+1)`-th largest — so a row changes continuously where its
+/// set of `k` changes, as the smoothing's does: a plain cut jumped by the dropped weight between
+/// neighbours 1 mm apart (0.05–0.09 of the Chin, a lower-lip or a nostril point on ICT's upper-lip
+/// rim, 2–3 mm at jaw-open) and folded the rim in 3 of the score's 40 random combinations — and
+/// scaled back to the vertex's weight sum before the correction; a neighbour whose
 /// tags conflict with the vertex's is left out of its correction (a partition of unity
 /// stays one, a vertex beyond every support stays still). The LBS, `mesh16`'s offsets, the
 /// followers and the points-mode skin see ordinary weights.
@@ -1873,7 +1877,14 @@ impl FirstOrder<'_> {
             }
             acc.retain(|&(_, x)| x > 0.0);
             acc.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            if acc.len() > k {
+                let next = acc[k].1;
+                for a in &mut acc[..k] {
+                    a.1 -= next;
+                }
+            }
             acc.truncate(k);
+            acc.retain(|&(_, x)| x > 0.0);
             let kept: f64 = acc.iter().map(|&(_, x)| x).sum();
             if kept <= 0.0 {
                 continue;
