@@ -340,11 +340,11 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
             assert!(inside <= 2, "{name}: {inside} folded triangles inside");
-            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 28 before
-            // the first-order weights faded their dropped slot, 60 before the lip and chin points
+            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 25 before
+            // the pockets' rows faded their dropped slot, 28 before the first-order weights did, 60 before the lip and chin points
             // sat where ICT's do, 88 before the lids' stop (28 of them at the blinks).
             assert!(
-                folds <= 25 && folds_still >= 400,
+                folds <= 23 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -369,14 +369,14 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // rims stretch less (jaw-open 2.85 -> 2.21) but the one-sided smiles' corners more (0.71 ->
     // 0.89, 0.50 -> 0.65; docs/quality.md).
     let over = match name {
-        "jawOpen" => 2.23,
-        "jaw_smile" => 2.13,
-        "surprise" => 1.53,
-        "half_jaw_blink" => 1.06,
+        "jawOpen" => 2.22,
+        "jaw_smile" => 2.12,
+        "surprise" => 1.52,
+        "half_jaw_blink" => 1.05,
         "smile_open" => 1.03,
-        "smirk_brow" => 1.08,
-        "mouthSmile_L" => 0.95,
-        "mouthSmile_R" => 0.69,
+        "smirk_brow" => 0.95,
+        "mouthSmile_L" => 0.81,
+        "mouthSmile_R" => 0.68,
         // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
         // length (0.30 without the stop, where the upper lid passes the lower one and folds);
         // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
@@ -392,17 +392,17 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
     // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
     assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
-    // Folds left (8 at jaw-open, 11 at jaw + smile; 27 and 23 before the lip and chin points sat
+    // Folds left (7 at jaw-open, 10 at jaw + smile; 27 and 23 before the lip and chin points sat
     // where ICT's do): the inner face of the lower lip where the bag behind it turns down, 1
     // under the chin at those two frames, and slivers in the lip crease at the left mouth corner
     // (triangles 0.04-0.1 mm high at rest, 5 mm behind the corner; hidden) in the mouth frames;
     // none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids' stop,
     // tests/geometry_lids.rs).
     let most = match name {
-        "jawOpen" => 8,
-        "jaw_smile" => 11,
-        "surprise" | "half_jaw_blink" => 2,
-        "mouthPucker" | "pucker_browdown" => 1,
+        "jawOpen" => 7,
+        "jaw_smile" => 10,
+        "surprise" => 2,
+        "half_jaw_blink" | "mouthPucker" | "pucker_browdown" | "frown_pucker" => 1,
         _ => 0,
     };
     assert!(folded <= most, "{name}: {folded} folded, at most {most}");
@@ -830,7 +830,7 @@ fn folds_over_the_score_takes_through_the_bridge() {
     let calibrate = product_calibration(&ict);
     let avatars = [rig("ict"), rig("mediapipe"), rig("lee_perry_smith")];
     // Today's counts per take (HeadNoise, warp:1, warp:2, warp:3), per avatar.
-    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [93, 19, 46, 62]];
+    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [79, 19, 37, 56]];
     let mut truth = ict.mesh.positions.clone();
     for (ti, take) in takes.iter().enumerate() {
         let frames = scorer.frames(take).unwrap();

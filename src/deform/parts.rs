@@ -1125,7 +1125,8 @@ const FILL_ITERATIONS: usize = 2000;
 /// Perry-Smith's lip crease and the bag behind its lips, its lid lines, which also touch the
 /// mask's hidden, still parts behind the lids): there the nearest-rim split tears where the upper
 /// and lower chains meet and folds the pocket. Seam duplicates (zero-length edges) share one
-/// value. Each row keeps its `k` largest weights, scaled to the row's sum. Set-up only (a
+/// value. Each row keeps its `k` largest weights less the next largest (continuous where its
+/// set of `k` changes), scaled to the row's sum. Set-up only (a
 /// conjugate-gradient solve per feature point over the cut's vertices).
 pub fn with_harmonic_fill(
     avatar: &Rig,
@@ -1312,7 +1313,18 @@ pub fn with_harmonic_fill(
             .collect();
         let total: f32 = slots.iter().map(|s| s.1).sum();
         slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        // The k kept weights less the (k+1)-th largest: a row changes continuously where its
+        // set of k does (a plain cut jumps by the dropped weight, 0.02 between Lee Perry-Smith's
+        // lip-corner vertices 0.4 mm apart), as the smoothing and the first-order weights keep
+        // theirs (docs/quality.md, session 10).
+        if slots.len() > k {
+            let next = slots[k].1;
+            for s in &mut slots[..k] {
+                s.1 -= next;
+            }
+        }
         slots.truncate(k);
+        slots.retain(|s| s.1 > 0.0);
         let kept: f32 = slots.iter().map(|s| s.1).sum();
         if kept <= 1e-6 {
             continue;
