@@ -960,6 +960,32 @@ fn cluster_with(
     })
 }
 
+/// Keeps the `k` largest of `slots` (feature point, weight; weight descending, ties by the lower
+/// feature point), each less the `(k+1)`-th largest, so a row changes continuously where its set
+/// of `k` changes (a plain cut jumps by the dropped weight); drops those left at 0 and returns
+/// the sum kept. The weights must be positive and finite. Set-up only: the smoothing, the
+/// first-order weights and the harmonic fill ([`crate::deform::parts::with_harmonic_fill`])
+/// keep their rows this way.
+pub(crate) fn keep_k_largest<W>(slots: &mut Vec<(u32, W)>, k: usize) -> W
+where
+    W: Copy + PartialOrd + Default + std::ops::SubAssign + std::iter::Sum<W>,
+{
+    slots.sort_by(|a, b| {
+        b.1.partial_cmp(&a.1)
+            .unwrap_or(std::cmp::Ordering::Equal)
+            .then(a.0.cmp(&b.0))
+    });
+    if slots.len() > k {
+        let next = slots[k].1;
+        for s in &mut slots[..k] {
+            s.1 -= next;
+        }
+    }
+    slots.truncate(k);
+    slots.retain(|s| s.1 > W::default());
+    slots.iter().map(|s| s.1).sum()
+}
+
 /// The most mask vertices one vertex's smoothing averages over (the nearest by path length;
 /// ICT's 16 mm ball holds a few hundred).
 const SMOOTHING_BALL: usize = 1024;
@@ -1040,7 +1066,7 @@ impl Smoothing<'_> {
         let mut touched: Vec<u32> = Vec::new();
         let mut out_i = vec![0u32; nm * k];
         let mut out_w = vec![0f32; nm * k];
-        let mut top: Vec<(f64, u32)> = Vec::new();
+        let mut top: Vec<(u32, f64)> = Vec::new();
         let ball = (SMOOTHING_WORK / nm.max(1)).clamp(32, SMOOTHING_BALL);
         for v in 0..nm {
             for &i in &dirty {
@@ -1107,7 +1133,7 @@ impl Smoothing<'_> {
                 let x = (blocked_at[f] / r).min(1.0);
                 let w = acc[f] / total * x * x * (3.0 - 2.0 * x);
                 if w > 0.0 {
-                    top.push((w, f as u32));
+                    top.push((f as u32, w));
                 }
             }
             for &f in &touched {
@@ -1118,15 +1144,13 @@ impl Smoothing<'_> {
             for &f in forbid.iter().flatten() {
                 blocked_at[f as usize] = f64::INFINITY;
             }
-            top.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-            let cut = top.get(k).map_or(0.0, |c| c.0);
-            let kept: f64 = top.iter().take(k).map(|c| c.0 - cut).sum();
+            let kept = keep_k_largest(&mut top, k);
             if kept > 0.0 && sum > 0.0 {
                 let scale = sum / kept;
-                for (j, c) in top.iter().take(k).enumerate() {
-                    let w = ((c.0 - cut) * scale) as f32;
+                for (j, &(f, x)) in top.iter().enumerate() {
+                    let w = (x * scale) as f32;
                     if w > 0.0 {
-                        out_i[v * k + j] = c.1;
+                        out_i[v * k + j] = f;
                         out_w[v * k + j] = w.clamp(0.0, 1.0);
                     }
                 }
@@ -1876,16 +1900,7 @@ impl FirstOrder<'_> {
                 }
             }
             acc.retain(|&(_, x)| x > 0.0);
-            acc.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-            if acc.len() > k {
-                let next = acc[k].1;
-                for a in &mut acc[..k] {
-                    a.1 -= next;
-                }
-            }
-            acc.truncate(k);
-            acc.retain(|&(_, x)| x > 0.0);
-            let kept: f64 = acc.iter().map(|&(_, x)| x).sum();
+            let kept = keep_k_largest(&mut acc, k);
             if kept <= 0.0 {
                 continue;
             }

@@ -1312,20 +1312,9 @@ pub fn with_harmonic_fill(
             .filter(|s| s.1 > 0.0)
             .collect();
         let total: f32 = slots.iter().map(|s| s.1).sum();
-        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        // The k kept weights less the (k+1)-th largest: a row changes continuously where its
-        // set of k does (a plain cut jumps by the dropped weight, 0.02 between Lee Perry-Smith's
-        // lip-corner vertices 0.4 mm apart), as the smoothing and the first-order weights keep
-        // theirs (docs/quality.md, session 10).
-        if slots.len() > k {
-            let next = slots[k].1;
-            for s in &mut slots[..k] {
-                s.1 -= next;
-            }
-        }
-        slots.truncate(k);
-        slots.retain(|s| s.1 > 0.0);
-        let kept: f32 = slots.iter().map(|s| s.1).sum();
+        // Continuous where the row's set of k changes (a plain cut jumped by 0.02 between Lee
+        // Perry-Smith's lip-corner vertices 0.4 mm apart; docs/quality.md, session 10).
+        let kept = super::cluster::keep_k_largest(&mut slots, k);
         if kept <= 1e-6 {
             continue;
         }
