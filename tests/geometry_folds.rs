@@ -340,11 +340,13 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
             assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
         } else {
             assert!(inside <= 2, "{name}: {inside} folded triangles inside");
-            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 25 before
-            // the pockets' rows faded their dropped slot, 28 before the first-order weights did, 60 before the lip and chin points
-            // sat where ICT's do, 88 before the lids' stop (28 of them at the blinks).
+            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 23 before
+            // the mouth pocket got a floor and its slivers moved as one (session 11), 25 before
+            // the pockets' rows faded their dropped slot, 28 before the first-order weights did,
+            // 60 before the lip and chin points sat where ICT's do, 88 before the lids' stop (28
+            // of them at the blinks).
             assert!(
-                folds <= 23 && folds_still >= 400,
+                folds <= 2 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -392,17 +394,15 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
     // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
     assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
-    // Folds left (7 at jaw-open, 10 at jaw + smile; 27 and 23 before the lip and chin points sat
-    // where ICT's do): the inner face of the lower lip where the bag behind it turns down, 1
-    // under the chin at those two frames, and slivers in the lip crease at the left mouth corner
-    // (triangles 0.04-0.1 mm high at rest, 5 mm behind the corner; hidden) in the mouth frames;
+    // Folds left: 1 under the chin at jaw-open and at jaw + smile (its falloff's envelope);
     // none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids' stop,
-    // tests/geometry_lids.rs).
+    // tests/geometry_lids.rs). Before the mouth pocket got a floor and its slivers moved as one
+    // (session 11): 7 at jaw-open and 10 at jaw + smile (27 and 23 before the lip and chin points
+    // sat where ICT's do), the inner face of the lower lip where the bag behind it turns down
+    // and slivers 0.04 mm high in the bag at the left mouth corner, and 1 or 2 in five other
+    // mouth frames.
     let most = match name {
-        "jawOpen" => 7,
-        "jaw_smile" => 10,
-        "surprise" => 2,
-        "half_jaw_blink" | "mouthPucker" | "pucker_browdown" | "frown_pucker" => 1,
+        "jawOpen" | "jaw_smile" => 1,
         _ => 0,
     };
     assert!(folded <= most, "{name}: {folded} folded, at most {most}");
@@ -805,8 +805,8 @@ fn the_eye_sockets_follow_the_lid_rims() {
 /// its upper-lip rim beside the lips' contact and its mouth corners (0.5 mm² triangles whose
 /// neighbours 1 mm apart kept different fourth feature points: 0.05-0.09 of the Chin, a
 /// lower-lip or a nostril point) and, at warp:3's jaw-open, the mouth socket behind the upper
-/// lip. Lee Perry-Smith does not meet the zero yet (docs/quality.md); its bounds stop
-/// a regression.
+/// lip. Lee Perry-Smith does not meet the zero yet (docs/quality.md: its triangle under
+/// the chin, and the crease and bag at its left mouth corner); its bounds stop a regression.
 #[test]
 fn folds_over_the_score_takes_through_the_bridge() {
     use facebridge::bridge::{BridgeSolver, SolverOptions};
@@ -830,7 +830,9 @@ fn folds_over_the_score_takes_through_the_bridge() {
     let calibrate = product_calibration(&ict);
     let avatars = [rig("ict"), rig("mediapipe"), rig("lee_perry_smith")];
     // Today's counts per take (HeadNoise, warp:1, warp:2, warp:3), per avatar.
-    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [79, 19, 37, 56]];
+    // Lee Perry-Smith: 79 / 19 / 37 / 56 before its mouth pocket got a floor and its slivers
+    // moved as one (session 11, `deform::parts::with_harmonic_fill`).
+    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [10, 2, 8, 5]];
     let mut truth = ict.mesh.positions.clone();
     for (ti, take) in takes.iter().enumerate() {
         let frames = scorer.frames(take).unwrap();

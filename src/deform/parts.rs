@@ -1115,6 +1115,17 @@ pub fn with_rim_followers(weights: &ClusterWeights, socket: &Socket) -> ClusterW
 /// Conjugate-gradient iterations at most per feature point ([`with_harmonic_fill`]).
 const FILL_ITERATIONS: usize = 2000;
 
+/// A pocket's triangles lower than this (metres, the altitude on the longest edge) and wholly
+/// outside the mask move as one ([`with_harmonic_fill`]): Lee Perry-Smith's bag has such slivers
+/// (0.04 mm high) at its mouth corners, which turned over in about half the frames that folded.
+pub const POCKET_SLIVER: f64 = 5e-5;
+
+/// How far above the mouth pocket's lowest point (metres) its floor reaches: the vertices that
+/// keep the lower rim's mean row ([`with_harmonic_fill`]). Lee Perry-Smith: 5 vertices, 40 mm
+/// below its rims (a larger floor folded more: its lowest quarter, 101 vertices, 4 folds on the
+/// fold test's frames against 2, and its mouth corners stretched 5 % more).
+pub const POCKET_FLOOR: f64 = 1e-3;
+
 /// Extends `weights` with the cut the mask leaves between two rims (`cut`; a rig without `[jaw]`)
 /// filled *harmonically* (docs/method.md §3, "Cuts without a jaw"): every vertex outside the mask
 /// reached over the mesh outside it from the cut's tagged rims within `depth` (path length,
@@ -1125,9 +1136,14 @@ const FILL_ITERATIONS: usize = 2000;
 /// Perry-Smith's lip crease and the bag behind its lips, its lid lines, which also touch the
 /// mask's hidden, still parts behind the lids): there the nearest-rim split tears where the upper
 /// and lower chains meet and folds the pocket. Seam duplicates (zero-length edges) share one
-/// value. Each row keeps its `k` largest weights less the next largest (continuous where its
-/// set of `k` changes), scaled to the row's sum. Set-up only (a
-/// conjugate-gradient solve per feature point over the cut's vertices).
+/// value, and so do the corners of a sliver wholly outside the mask (altitude under
+/// [`POCKET_SLIVER`]: it cannot turn over if its corners move as one). The mouth's pocket also
+/// has a floor: its vertices within [`POCKET_FLOOR`] of its lowest point keep the lower rim's
+/// mean row, as the floor of a mouth goes with the jaw (left to the rims alone, it took their
+/// mean, half the lower lip's drop, and the pocket's inner face behind the lower lip turned
+/// over at jaw-open). Each row keeps its `k` largest
+/// weights less the next largest (continuous where its set of `k` changes), scaled to the row's
+/// sum. Set-up only (a conjugate-gradient solve per feature point over the cut's vertices).
 pub fn with_harmonic_fill(
     avatar: &Rig,
     weights: &ClusterWeights,
@@ -1162,6 +1178,20 @@ pub fn with_harmonic_fill(
             }
         }
     }
+    // Slivers wholly outside the mask: their corners share one value.
+    for t in &mesh.triangles {
+        let (a, b, c) = (pos(t[0]), pos(t[1]), pos(t[2]));
+        let longest = a.distance(b).max(b.distance(c)).max(c.distance(a));
+        let low = (b - a).cross(c - a).length() < POCKET_SLIVER * longest;
+        if longest > 0.0 && low && !t.iter().any(|&v| in_mask(v)) {
+            for &w in &t[1..] {
+                let (x, y) = (root(&mut class, t[0]), root(&mut class, w));
+                if x != y {
+                    class[x.max(y) as usize] = x.min(y);
+                }
+            }
+        }
+    }
     for v in 0..nv as u32 {
         class[v as usize] = root(&mut class, v);
     }
@@ -1183,12 +1213,26 @@ pub fn with_harmonic_fill(
             fixed[c] = Some(v);
         }
     }
+    let k = weights.k();
+    let (floor, floor_row) = match cut {
+        Cut::Mouth => pocket_floor(
+            avatar,
+            weights,
+            &adj,
+            &dist,
+            &class,
+            &fixed,
+            (upper_tag, lower_tag),
+        ),
+        Cut::Eyes => (vec![false; nv], Vec::new()),
+    };
     let mut unknown = vec![u32::MAX; nv];
     let mut classes: Vec<u32> = Vec::new();
     for v in 0..nv as u32 {
         let c = class[v as usize];
         if dist[v as usize].is_finite()
             && fixed[c as usize].is_none()
+            && !floor[c as usize]
             && unknown[c as usize] == u32::MAX
         {
             unknown[c as usize] = classes.len() as u32;
@@ -1211,6 +1255,8 @@ pub fn with_harmonic_fill(
     let mut diag = vec![0f64; n];
     let mut off: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
     let mut rhs_of: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
+    // Per unknown, the summed edge weights to the floor (whose row is `floor_row`).
+    let mut to_floor = vec![0f64; n];
     for (i, ms) in members.iter().enumerate() {
         for &v in ms {
             for &w in &adj[v as usize] {
@@ -1222,6 +1268,8 @@ pub fn with_harmonic_fill(
                 diag[i] += c;
                 if let Some(m) = fixed[cw as usize] {
                     rhs_of[i].push((m, c));
+                } else if floor[cw as usize] {
+                    to_floor[i] += c;
                 } else if unknown[cw as usize] != u32::MAX {
                     off[i].push((unknown[cw as usize], c));
                 }
@@ -1236,6 +1284,7 @@ pub fn with_harmonic_fill(
             .filter_map(|&(m, _)| weights.of_vertex(m))
             .flat_map(|(idx, w)| idx.iter().zip(w).filter(|p| *p.1 > 0.0).map(|p| *p.0))
             .collect();
+        f.extend(floor_row.iter().map(|s| s.0));
         f.sort_unstable();
         f.dedup();
         f
@@ -1252,20 +1301,28 @@ pub fn with_harmonic_fill(
     let mut field: Vec<Vec<f64>> = Vec::with_capacity(fps.len());
     let (mut r, mut z, mut p, mut q) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for &f in &fps {
+        let on_floor: f64 = floor_row
+            .iter()
+            .filter(|s| s.0 == f)
+            .map(|s| f64::from(s.1))
+            .sum();
         let b: Vec<f64> = rhs_of
             .iter()
-            .map(|row| {
-                row.iter()
-                    .map(|&(m, c)| {
-                        let (idx, w) = weights.of_vertex(m).unwrap_or((&[], &[]));
-                        c * idx
-                            .iter()
-                            .zip(w)
-                            .filter(|p| *p.0 == f)
-                            .map(|p| f64::from(*p.1))
-                            .sum::<f64>()
-                    })
-                    .sum()
+            .zip(&to_floor)
+            .map(|(row, &c_floor)| {
+                c_floor * on_floor
+                    + row
+                        .iter()
+                        .map(|&(m, c)| {
+                            let (idx, w) = weights.of_vertex(m).unwrap_or((&[], &[]));
+                            c * idx
+                                .iter()
+                                .zip(w)
+                                .filter(|p| *p.0 == f)
+                                .map(|p| f64::from(*p.1))
+                                .sum::<f64>()
+                        })
+                        .sum::<f64>()
             })
             .collect();
         // Jacobi-preconditioned conjugate gradients from x = b / diag.
@@ -1302,8 +1359,12 @@ pub fn with_harmonic_fill(
         }
         field.push(x);
     }
-    let k = weights.k();
     let mut rows: Vec<Row> = Vec::new();
+    for v in 0..nv as u32 {
+        if floor[class[v as usize] as usize] && !in_mask(v) {
+            rows.push((v, floor_row.clone()));
+        }
+    }
     for (i, ms) in members.iter().enumerate() {
         let mut slots: Vec<(u32, f32)> = fps
             .iter()
@@ -1329,6 +1390,82 @@ pub fn with_harmonic_fill(
     }
     rows.sort_unstable_by_key(|r| r.0);
     with_extra_rows(weights, 0, &rows)
+}
+
+/// The mouth pocket's floor for [`with_harmonic_fill`]: per class (of `class`), whether it lies
+/// in the pocket (reached, `dist` finite, not `fixed` to a mask row) within [`POCKET_FLOOR`] of
+/// the pocket's lowest point (below the rims' mean height), and the row it keeps: the mean of
+/// the lower rim's rows (the mask vertices tagged `lower` next to the pocket), cut to the
+/// weights' `k` as the fill's rows are. No floor when the pocket has no lower and upper rim or
+/// does not reach below them.
+fn pocket_floor(
+    avatar: &Rig,
+    weights: &ClusterWeights,
+    adj: &[Vec<u32>],
+    dist: &[f64],
+    class: &[u32],
+    fixed: &[Option<u32>],
+    (upper, lower): (crate::rig::Tags, crate::rig::Tags),
+) -> (Vec<bool>, Vec<(u32, f32)>) {
+    let nv = adj.len();
+    let y = |v: u32| f64::from(avatar.mesh.positions[v as usize].y);
+    let mut none = (vec![false; nv], Vec::new());
+    let in_pocket = |v: u32| {
+        weights.of_vertex(v).is_none()
+            && dist[v as usize].is_finite()
+            && fixed[class[v as usize] as usize].is_none()
+    };
+    let (mut heights, mut sides) = (0.0, [0usize; 2]);
+    let mut sum: std::collections::BTreeMap<u32, f64> = Default::default();
+    for &v in weights.mask() {
+        let t = avatar.vertex_tags[v as usize].0;
+        let side = match (t & lower.0 != 0, t & upper.0 != 0) {
+            (true, _) => 1,
+            (false, true) => 0,
+            _ => continue,
+        };
+        if !adj[v as usize].iter().any(|&w| in_pocket(w)) {
+            continue;
+        }
+        sides[side] += 1;
+        heights += y(v);
+        if side == 1 {
+            let (idx, w) = weights.of_vertex(v).unwrap_or((&[], &[]));
+            for (&i, &x) in idx.iter().zip(w) {
+                *sum.entry(i).or_default() += f64::from(x);
+            }
+        }
+    }
+    if sides[0] == 0 || sides[1] == 0 {
+        return none;
+    }
+    let mid = heights / (sides[0] + sides[1]) as f64;
+    let lowest = (0..nv as u32)
+        .filter(|&v| in_pocket(v))
+        .map(|v| y(v) - mid)
+        .fold(0.0, f64::min);
+    if lowest >= 0.0 {
+        return none;
+    }
+    let mut row: Vec<(u32, f32)> = sum
+        .iter()
+        .map(|(&i, &x)| (i, (x / sides[1] as f64) as f32))
+        .filter(|s| s.1 > 0.0)
+        .collect();
+    let total: f32 = row.iter().map(|s| s.1).sum();
+    let kept = super::cluster::keep_k_largest(&mut row, weights.k());
+    if kept <= 1e-6 {
+        return none;
+    }
+    for s in &mut row {
+        s.1 *= total / kept;
+    }
+    for v in 0..nv as u32 {
+        if in_pocket(v) && y(v) - mid < lowest + POCKET_FLOOR {
+            none.0[class[v as usize] as usize] = true;
+        }
+    }
+    (none.0, row)
 }
 
 /// A mesh vertex's weight row: `(feature point, weight)` slots.
@@ -1726,5 +1863,51 @@ mod tests {
         assert!(worst < 0.25, "{worst}");
         // No cut, no depth: unchanged.
         assert_eq!(with_harmonic_fill(&rig, &w, Cut::Mouth, 0.0), w);
+    }
+
+    /// The mouth pocket's floor keeps the lower rim's mean row (not the rims' mean, which
+    /// dropped it half as far as the lower lip), and a pocket's slivers move as one.
+    #[test]
+    fn the_mouth_pocket_has_a_floor_and_its_slivers_move_as_one() {
+        let (rig, w) = shipped("lee_perry_smith");
+        let mouth = with_harmonic_fill(&rig, &w, Cut::Mouth, f64::from(rig.sockets.mouth));
+        let y = |v: u32| rig.mesh.positions[v as usize].y;
+        let filled: Vec<u32> = mouth
+            .mask()
+            .iter()
+            .copied()
+            .filter(|&v| !rig.in_mask[v as usize])
+            .collect();
+        let lowest = filled.iter().map(|&v| y(v)).fold(f32::INFINITY, f32::min);
+        let floor: Vec<u32> = filled
+            .iter()
+            .copied()
+            .filter(|&v| f64::from(y(v) - lowest) < POCKET_FLOOR)
+            .collect();
+        assert_eq!(floor, [5650, 5651, 5659, 5660, 5666]);
+        let lower_lip_c = rig
+            .feature_points
+            .iter()
+            .position(|f| f.name == "LowerLipC")
+            .unwrap() as u32;
+        let share = |v: u32| {
+            let (i, x) = mouth.of_vertex(v).unwrap();
+            i.iter()
+                .zip(x)
+                .filter(|p| *p.0 == lower_lip_c)
+                .map(|p| *p.1)
+                .sum::<f32>()
+        };
+        for &v in &floor {
+            assert_eq!(mouth.of_vertex(v), mouth.of_vertex(floor[0]), "{v}");
+            // The lower rim's mean: LowerLipC 0.47 of it, the sides 0.23 and 0.21.
+            assert!(share(v) > 0.4, "{v}: {}", share(v));
+        }
+        // A sliver 0.04 mm high at the left mouth corner, wholly in the pocket.
+        let sliver = [2309u32, 2311, 2310];
+        assert!(sliver.iter().all(|&v| !rig.in_mask[v as usize]));
+        for &v in &sliver[1..] {
+            assert_eq!(mouth.of_vertex(v), mouth.of_vertex(sliver[0]), "{v}");
+        }
     }
 }
