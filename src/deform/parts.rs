@@ -1097,10 +1097,8 @@ pub fn with_rim_followers(weights: &ClusterWeights, socket: &Socket) -> ClusterW
             }
         }
         let total: f32 = slots.iter().map(|s| s.1).sum();
-        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        slots.truncate(k);
-        let kept: f32 = slots.iter().map(|s| s.1).sum();
-        if kept <= 0.0 {
+        let kept = super::cluster::keep_k_largest(&mut slots, k);
+        if kept <= 1e-6 {
             continue;
         }
         for s in &mut slots {
@@ -1803,8 +1801,9 @@ mod tests {
         let f = with_rim_followers(&w, &s);
         assert_eq!(f.fp_count(), w.fp_count());
         assert_eq!(f.mask().len(), w.mask().len() + 32);
-        // Through the LBS: a contour vertex that one rim gives everything moves as that rim
-        // vertex times its share.
+        // Through the LBS: a contour vertex that one rim gives nearly everything moves as that
+        // rim vertex times its share (to 0.1 mm: its row keeps its k largest less the
+        // (k+1)-th, the other rim's largest, 0.04 mm here).
         let lbs = Lbs::new(&rig.mesh.positions, &f).unwrap();
         let mut d = vec![Vec3::ZERO; f.fp_count()];
         let lid = rig.fp_index("UpperLidL").unwrap();
@@ -1815,7 +1814,7 @@ mod tests {
         let r = row(386);
         let want = moved(s.upper[r.upper.0 as usize]) * r.upper.1;
         assert!(
-            moved(386).distance(want) < 2e-5,
+            moved(386).distance(want) < 1e-4,
             "{:?} {want:?}",
             moved(386)
         );
