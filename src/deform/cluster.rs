@@ -389,6 +389,27 @@ pub struct ClusterWeights {
 }
 
 impl ClusterWeights {
+    /// These rows scaled to the weight sums of `other`'s (same mask and `k`; set-up only): the
+    /// shares of one clustering with the envelope of another ([`cluster`]). Rows that are all 0
+    /// stay 0.
+    fn with_row_sums_of(mut self, other: &ClusterWeights) -> ClusterWeights {
+        let k = self.k;
+        if other.k != k || other.mask != self.mask {
+            return self;
+        }
+        let rows = self
+            .weights
+            .chunks_exact_mut(k)
+            .zip(other.weights.chunks_exact(k));
+        for (row, theirs) in rows {
+            let (sum, target) = (row.iter().sum::<f32>(), theirs.iter().sum::<f32>());
+            if sum > 0.0 {
+                row.iter_mut().for_each(|w| *w *= target / sum);
+            }
+        }
+        self
+    }
+
     /// Builds weights from raw arrays (synthetic rigs, benchmarks, tests). Validates shapes,
     /// ranges and `w ∈ [0, 1]`.
     pub fn from_parts(
@@ -543,7 +564,36 @@ pub fn cluster(
     input: ClusterInput<'_>,
     opts: ClusterOptions,
 ) -> Result<ClusterWeights, ClusterError> {
-    cluster_with(input, opts, Search::Bounded)
+    let chin = input.fp_tags.iter().any(|t| t.contains(Tags::CHIN));
+    if opts.variant != ClusterVariant::GeodesicRegions || !chin {
+        return cluster_with(input, opts, Search::Bounded, Jaw::Free);
+    }
+    if !(opts.stable_share.is_finite() && (0.0..=1.0).contains(&opts.stable_share)) {
+        return Err(ClusterError::BadRadiusScale);
+    }
+    // The shares with the chin on the jaw's side, the envelope as if it were not; the stable
+    // points' share after both (it scales weights, not rows).
+    let whole = ClusterOptions {
+        stable_share: 1.0,
+        ..opts
+    };
+    let shares = cluster_with(input, whole, Search::Bounded, Jaw::ChinOffUpperLip)?;
+    let cover = cluster_with(input, whole, Search::Bounded, Jaw::Free)?;
+    let mut w = shares.with_row_sums_of(&cover);
+    share_stable(&mut w, input.stable, opts.stable_share);
+    Ok(w)
+}
+
+/// Whether the regions metric keeps the chin off the upper lip ([`cluster`]): the chin, like the
+/// lower lip, is on the jaw, and its long reach (×4) gave the upper lip's inner rim 0.08–0.13 of
+/// its motion (the rim dropped 6 mm at ICT's jaw-open where the truth's drops 2.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Jaw {
+    /// Tags as the rig gives them.
+    Free,
+    /// Feature points tagged `chin` count as `lower_lip` too, so upper-lip vertices get no
+    /// share of them (their envelope is restored from a [`Jaw::Free`] run by [`cluster`]).
+    ChinOffUpperLip,
 }
 
 /// Whether a compact support bounds each feature point's search (the unbounded search is the
@@ -559,6 +609,7 @@ fn cluster_with(
     input: ClusterInput<'_>,
     opts: ClusterOptions,
     search: Search,
+    jaw: Jaw,
 ) -> Result<ClusterWeights, ClusterError> {
     let mesh = input.mesh;
     let nv = mesh.positions.len();
@@ -635,7 +686,13 @@ fn cluster_with(
     }
     let regions = opts.variant == ClusterVariant::GeodesicRegions;
     let vtag = |v: usize| input.vertex_tags.get(v).copied().unwrap_or(Tags::NONE);
-    let ftag = |f: usize| input.fp_tags.get(f).copied().unwrap_or(Tags::NONE);
+    let ftag = |f: usize| {
+        let t = input.fp_tags.get(f).copied().unwrap_or(Tags::NONE);
+        match jaw {
+            Jaw::ChinOffUpperLip if t.contains(Tags::CHIN) => t.union(Tags::LOWER_LIP),
+            _ => t,
+        }
+    };
 
     // Local (mask) numbering.
     let nm = input.mask.len();
@@ -936,20 +993,7 @@ fn cluster_with(
         );
         (indices, weights) = first.run(&nb, &indices, &weights, |f, v| ftag(f).conflicts(vtag(v)));
     }
-    if opts.stable_share < 1.0 {
-        let mut stable = vec![false; nfp];
-        for &f in input.stable {
-            if let Some(s) = stable.get_mut(f) {
-                *s = true;
-            }
-        }
-        for (w, &i) in weights.iter_mut().zip(&indices) {
-            if stable.get(i as usize).copied().unwrap_or(false) {
-                *w *= opts.stable_share;
-            }
-        }
-    }
-    Ok(ClusterWeights {
+    let mut w = ClusterWeights {
         vertex_count: nv,
         fp_count: nfp,
         k,
@@ -957,7 +1001,27 @@ fn cluster_with(
         indices,
         weights,
         radii,
-    })
+    };
+    share_stable(&mut w, input.stable, opts.stable_share);
+    Ok(w)
+}
+
+/// Scales the weights of the `stable` feature points by `share` ([`ClusterOptions::stable_share`];
+/// 1: unchanged).
+fn share_stable(w: &mut ClusterWeights, stable: &[usize], share: f32) {
+    if share < 1.0 {
+        let mut is_stable = vec![false; w.fp_count];
+        for &f in stable {
+            if let Some(s) = is_stable.get_mut(f) {
+                *s = true;
+            }
+        }
+        for (x, &i) in w.weights.iter_mut().zip(&w.indices) {
+            if is_stable.get(i as usize).copied().unwrap_or(false) {
+                *x *= share;
+            }
+        }
+    }
 }
 
 /// Keeps the `k` largest of `slots` (feature point, weight; weight descending, ties by the lower
@@ -2107,6 +2171,47 @@ mod tests {
         }
     }
 
+    /// The regions clustering gives the upper lip no share of the chin (on ICT's default, the
+    /// upper lip's inner rim held up to 0.13 of it), while every row keeps the weight sum it has
+    /// with the chin free (its envelope), and the other metrics are as they were.
+    #[test]
+    fn the_chin_gives_the_upper_lip_no_share_and_keeps_its_envelope() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ict_input(&rig, &fpv);
+        let chin = rig.fp_index("Chin").unwrap() as u32;
+        let opts = ClusterOptions::default();
+        let w = cluster(input, opts).unwrap();
+        let free = cluster_with(input, opts, Search::Bounded, Jaw::Free).unwrap();
+        let share = |w: &ClusterWeights, v: u32| {
+            let (i, x) = w.of_vertex(v).unwrap();
+            i.iter()
+                .zip(x)
+                .filter(|p| *p.0 == chin)
+                .map(|p| *p.1)
+                .sum::<f32>()
+        };
+        let (mut upper, mut most_before) = (0, 0f32);
+        for &v in &rig.mask {
+            let sum = |w: &ClusterWeights| w.of_vertex(v).unwrap().1.iter().sum::<f32>();
+            assert!((sum(&w) - sum(&free)).abs() < 1e-5, "{v}");
+            if rig.vertex_tags[v as usize].contains(Tags::UPPER_LIP) {
+                upper += 1;
+                assert_eq!(share(&w, v), 0.0, "{v}");
+                most_before = most_before.max(share(&free, v));
+            }
+        }
+        assert!(upper > 300 && most_before > 0.1, "{upper} {most_before}");
+        let geodesic = ClusterOptions {
+            variant: ClusterVariant::Geodesic,
+            ..opts
+        };
+        assert_eq!(
+            cluster(input, geodesic).unwrap(),
+            cluster_with(input, geodesic, Search::Bounded, Jaw::Free).unwrap()
+        );
+    }
+
     /// The bounded searches (grid ball queries, Dijkstra stopped at the support radius) must give
     /// bit-identical weights to visiting every mask vertex from every feature point.
     #[test]
@@ -2133,8 +2238,8 @@ mod tests {
                         stable_share: 1.0,
                         ..ClusterOptions::default()
                     };
-                    let a = cluster_with(input, opts, Search::Bounded).unwrap();
-                    let b = cluster_with(input, opts, Search::Unbounded).unwrap();
+                    let a = cluster_with(input, opts, Search::Bounded, Jaw::Free).unwrap();
+                    let b = cluster_with(input, opts, Search::Unbounded, Jaw::Free).unwrap();
                     assert!(a == b, "{opts:?}");
                     assert!(a.weights().iter().filter(|&&w| w > 0.0).count() > 1000);
                 }
@@ -2157,8 +2262,11 @@ mod tests {
                 stable_share: 1.0,
                 ..ClusterOptions::default()
             };
-            let a = cluster_with(one, opts, Search::Bounded).unwrap();
-            assert_eq!(a, cluster_with(one, opts, Search::Unbounded).unwrap());
+            let a = cluster_with(one, opts, Search::Bounded, Jaw::Free).unwrap();
+            assert_eq!(
+                a,
+                cluster_with(one, opts, Search::Unbounded, Jaw::Free).unwrap()
+            );
             assert!(a.weights().iter().filter(|&&w| w > 0.0).count() > 1000);
         }
     }

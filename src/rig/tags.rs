@@ -3,7 +3,9 @@
 //! Tags come in mutually exclusive pairs (upper / lower lip, upper / lower eyelid, left / right). A
 //! feature point may influence a vertex unless the two carry opposite tags of some pair: that is how
 //! the clustering keeps the upper lip's markers from moving the lower lip (the paper's future work).
-//! `chin` has no opposite: it marks the chin feature point, whose falloff reaches further.
+//! `chin` has no opposite pair: it marks the chin feature point, whose falloff reaches further,
+//! and which the regions clustering treats as the jaw's side, as the lower lip
+//! (`deform::cluster::cluster`: no share of the upper lip).
 
 /// A set of region tags, as bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
