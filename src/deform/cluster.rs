@@ -577,8 +577,17 @@ pub fn cluster(
         stable_share: 1.0,
         ..opts
     };
-    let shares = cluster_with(input, whole, Search::Bounded, Jaw::ChinOffUpperLip)?;
-    let cover = cluster_with(input, whole, Search::Bounded, Jaw::Free)?;
+    // The two runs side by side (set-up: one run's wall time on two free cores; ICT ~0.26 s).
+    let (shares, cover) = std::thread::scope(|s| {
+        let cover = s.spawn(|| cluster_with(input, whole, Search::Bounded, Jaw::Free));
+        let shares = cluster_with(input, whole, Search::Bounded, Jaw::ChinOffUpperLip);
+        (shares, cover.join())
+    });
+    let cover = match cover {
+        Ok(c) => c?,
+        Err(panic) => std::panic::resume_unwind(panic),
+    };
+    let shares = shares?;
     let mut w = shares.with_row_sums_of(&cover);
     share_stable(&mut w, input.stable, opts.stable_share);
     Ok(w)
