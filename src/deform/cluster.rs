@@ -568,7 +568,7 @@ pub fn cluster(
     if opts.variant != ClusterVariant::GeodesicRegions || !chin {
         return cluster_with(input, opts, Search::Bounded, Jaw::Free);
     }
-    if !(opts.stable_share.is_finite() && (0.0..=1.0).contains(&opts.stable_share)) {
+    if !stable_share_ok(opts.stable_share) {
         return Err(ClusterError::BadRadiusScale);
     }
     // The shares with the chin on the jaw's side, the envelope as if it were not; the stable
@@ -638,7 +638,7 @@ fn cluster_with(
     if !(opts.first_order.is_finite() && (0.0..=FIRST_ORDER_MAX).contains(&opts.first_order)) {
         return Err(ClusterError::BadRadiusScale);
     }
-    if !(opts.stable_share.is_finite() && (0.0..=1.0).contains(&opts.stable_share)) {
+    if !stable_share_ok(opts.stable_share) {
         return Err(ClusterError::BadRadiusScale);
     }
     if let Some(radius_scale) = opts.falloff.radius_scale() {
@@ -1013,6 +1013,11 @@ fn cluster_with(
     };
     share_stable(&mut w, input.stable, opts.stable_share);
     Ok(w)
+}
+
+/// Whether `share` is a [`ClusterOptions::stable_share`] the clustering takes (0 to 1).
+fn stable_share_ok(share: f32) -> bool {
+    share.is_finite() && (0.0..=1.0).contains(&share)
 }
 
 /// Scales the weights of the `stable` feature points by `share` ([`ClusterOptions::stable_share`];

@@ -1096,13 +1096,8 @@ pub fn with_rim_followers(weights: &ClusterWeights, socket: &Socket) -> ClusterW
                 }
             }
         }
-        let total: f32 = slots.iter().map(|s| s.1).sum();
-        let kept = super::cluster::keep_k_largest(&mut slots, k);
-        if kept <= 1e-6 {
+        if !keep_k_at_sum(&mut slots, k) {
             continue;
-        }
-        for s in &mut slots {
-            s.1 *= total / kept;
         }
         rows.push((r.vertex, slots));
     }
@@ -1139,9 +1134,9 @@ pub const POCKET_FLOOR: f64 = 1e-3;
 /// has a floor: its vertices within [`POCKET_FLOOR`] of its lowest point keep the lower rim's
 /// mean row, as the floor of a mouth goes with the jaw (left to the rims alone, it took their
 /// mean, half the lower lip's drop, and the pocket's inner face behind the lower lip turned
-/// over at jaw-open). Each row keeps its `k` largest
-/// weights less the next largest (continuous where its set of `k` changes), scaled to the row's
-/// sum. Set-up only (a conjugate-gradient solve per feature point over the cut's vertices).
+/// over at jaw-open). Each row keeps its `k` largest weights less the next largest (continuous
+/// where its set of `k` changes), scaled to the row's sum. Set-up only (a conjugate-gradient
+/// solve per feature point over the cut's vertices).
 pub fn with_harmonic_fill(
     avatar: &Rig,
     weights: &ClusterWeights,
@@ -1166,13 +1161,16 @@ pub fn with_harmonic_fill(
         }
         v
     }
+    fn join(class: &mut [u32], v: u32, w: u32) {
+        let (a, b) = (root(class, v), root(class, w));
+        if a != b {
+            class[a.max(b) as usize] = a.min(b);
+        }
+    }
     for v in 0..nv as u32 {
         for &w in &adj[v as usize] {
             if pos(v) == pos(w) {
-                let (a, b) = (root(&mut class, v), root(&mut class, w));
-                if a != b {
-                    class[a.max(b) as usize] = a.min(b);
-                }
+                join(&mut class, v, w);
             }
         }
     }
@@ -1183,10 +1181,7 @@ pub fn with_harmonic_fill(
         let low = (b - a).cross(c - a).length() < POCKET_SLIVER * longest;
         if longest > 0.0 && low && !t.iter().any(|&v| in_mask(v)) {
             for &w in &t[1..] {
-                let (x, y) = (root(&mut class, t[0]), root(&mut class, w));
-                if x != y {
-                    class[x.max(y) as usize] = x.min(y);
-                }
+                join(&mut class, t[0], w);
             }
         }
     }
@@ -1370,15 +1365,10 @@ pub fn with_harmonic_fill(
             .map(|(&f, x)| (f, x[i].clamp(0.0, 1.0) as f32))
             .filter(|s| s.1 > 0.0)
             .collect();
-        let total: f32 = slots.iter().map(|s| s.1).sum();
         // Continuous where the row's set of k changes (a plain cut jumped by 0.02 between Lee
         // Perry-Smith's lip-corner vertices 0.4 mm apart; docs/quality.md, session 10).
-        let kept = super::cluster::keep_k_largest(&mut slots, k);
-        if kept <= 1e-6 {
+        if !keep_k_at_sum(&mut slots, k) {
             continue;
-        }
-        for s in &mut slots {
-            s.1 *= total / kept;
         }
         for &v in ms {
             if !in_mask(v) {
@@ -1407,7 +1397,7 @@ fn pocket_floor(
 ) -> (Vec<bool>, Vec<(u32, f32)>) {
     let nv = adj.len();
     let y = |v: u32| f64::from(avatar.mesh.positions[v as usize].y);
-    let mut none = (vec![false; nv], Vec::new());
+    let none = || (vec![false; nv], Vec::new());
     let in_pocket = |v: u32| {
         weights.of_vertex(v).is_none()
             && dist[v as usize].is_finite()
@@ -1435,7 +1425,7 @@ fn pocket_floor(
         }
     }
     if sides[0] == 0 || sides[1] == 0 {
-        return none;
+        return none();
     }
     let mid = heights / (sides[0] + sides[1]) as f64;
     let lowest = (0..nv as u32)
@@ -1443,27 +1433,38 @@ fn pocket_floor(
         .map(|v| y(v) - mid)
         .fold(0.0, f64::min);
     if lowest >= 0.0 {
-        return none;
+        return none();
     }
     let mut row: Vec<(u32, f32)> = sum
         .iter()
         .map(|(&i, &x)| (i, (x / sides[1] as f64) as f32))
         .filter(|s| s.1 > 0.0)
         .collect();
-    let total: f32 = row.iter().map(|s| s.1).sum();
-    let kept = super::cluster::keep_k_largest(&mut row, weights.k());
-    if kept <= 1e-6 {
-        return none;
+    if !keep_k_at_sum(&mut row, weights.k()) {
+        return none();
     }
-    for s in &mut row {
-        s.1 *= total / kept;
-    }
+    let mut floor = vec![false; nv];
     for v in 0..nv as u32 {
         if in_pocket(v) && y(v) - mid < lowest + POCKET_FLOOR {
-            none.0[class[v as usize] as usize] = true;
+            floor[class[v as usize] as usize] = true;
         }
     }
-    (none.0, row)
+    (floor, row)
+}
+
+/// Keeps a row's `k` largest weights less the `(k+1)`-th
+/// ([`super::cluster::keep_k_largest`]), scaled back to the row's sum; `false` (the row is
+/// dropped) when next to nothing is kept. Set-up only.
+fn keep_k_at_sum(slots: &mut Vec<(u32, f32)>, k: usize) -> bool {
+    let total: f32 = slots.iter().map(|s| s.1).sum();
+    let kept = super::cluster::keep_k_largest(slots, k);
+    if kept <= 1e-6 {
+        return false;
+    }
+    for s in slots.iter_mut() {
+        s.1 *= total / kept;
+    }
+    true
 }
 
 /// A mesh vertex's weight row: `(feature point, weight)` slots.
