@@ -325,29 +325,31 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         );
         // Inside the rig's mask the weights are smoothed over 16 mm (ClusterOptions::SMOOTHING,
         // docs/method.md §3): MediaPipe folds nothing there (2 before the smoothing: its coarse
-        // lower lip-chin strip, 8.5 mm tall, at jaw-open); Lee Perry-Smith 2 (one triangle at
-        // jaw-open and jaw + smile, under the chin: its falloff's envelope, the weight sum, is not
-        // smoothed and jumps by 0.1 between neighbours on its coarse mesh there while the chin
-        // drops 22-28 mm; 4 before its lip and chin points sat where ICT's do, the same 4 when
-        // its mask ended 1 cm under the chin, 167 before the smoothing). These bounds stop a
-        // regression.
+        // lower lip-chin strip, 8.5 mm tall, at jaw-open); nor does Lee Perry-Smith since the
+        // geodesics took the unfolded diagonals (session 12, `deform::cluster`): before, 2 (one
+        // triangle under the chin at jaw-open and jaw + smile, whose corner 1.9 mm off the
+        // opposite edge lay 0.05 lower in the falloff's envelope than its neighbours — the edge
+        // paths' error on its 5-12 mm triangles — while the chin drops 22-28 mm; 4 before its
+        // lip and chin points sat where ICT's do, 167 before the smoothing).
         assert!(
             inside < inside_uniform,
             "{name}: {inside} vs {inside_uniform}"
         );
         if name == "mediapipe" {
             assert_eq!(inside, 0);
-            assert!(folds == 0 && folds_still >= 144, "{folds} vs {folds_still}");
+            assert!(folds == 0 && folds_still >= 140, "{folds} vs {folds_still}");
         } else {
-            assert!(inside <= 2, "{name}: {inside} folded triangles inside");
-            // 482 with the cuts still (568 with the mask ending 1 cm under the chin); 2 before the
+            assert_eq!(inside, 0, "{name}: {inside} folded triangles inside");
+            // 491 with the cuts still (568 with the mask ending 1 cm under the chin); 3 before
+            // the unfolded diagonals (session 12: the triangle under the chin at jaw-open and
+            // jaw + smile, a bag triangle at the right smile), 2 before the
             // chin was kept off the upper lip (the bag at the right corner, session 11), 23 before
             // the mouth pocket got a floor and its slivers moved as one (session 11), 25 before
             // the pockets' rows faded their dropped slot, 28 before the first-order weights did,
             // 60 before the lip and chin points sat where ICT's do, 88 before the lids' stop (28
             // of them at the blinks).
             assert!(
-                folds <= 3 && folds_still >= 400,
+                folds == 0 && folds_still >= 400,
                 "{name}: {folds} vs {folds_still}"
             );
         }
@@ -370,16 +372,17 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // lines, where the lid moves over the still surface behind it (browDown's yardstick is
     // 0.09). Since the lip and chin points sit where ICT's do (session 10) the mouth frames'
     // rims stretch less (jaw-open 2.85 -> 2.21) but the one-sided smiles' corners more (0.71 ->
-    // 0.89, 0.50 -> 0.65; docs/quality.md).
+    // 0.89, 0.50 -> 0.65; docs/quality.md). Since the unfolded diagonals (session 12) a little
+    // less again (jaw-open 2.20 -> 2.17, the left smile 0.77 -> 0.72).
     let over = match name {
-        "jawOpen" => 2.22,
-        "jaw_smile" => 2.12,
-        "surprise" => 1.52,
-        "half_jaw_blink" => 1.05,
-        "smile_open" => 1.03,
-        "smirk_brow" => 0.95,
-        "mouthSmile_L" => 0.81,
-        "mouthSmile_R" => 0.68,
+        "jawOpen" => 2.17,
+        "jaw_smile" => 2.06,
+        "surprise" => 1.47,
+        "half_jaw_blink" => 1.02,
+        "smile_open" => 1.01,
+        "smirk_brow" => 0.89,
+        "mouthSmile_L" => 0.72,
+        "mouthSmile_R" => 0.66,
         // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
         // length (0.30 without the stop, where the upper lid passes the lower one and folds);
         // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
@@ -395,19 +398,14 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // Where the lid lines' fill meets the still surface behind the lids (0.69 at a blink).
     // (0.69 at a blink without the lids' stop; 0.77 with it, the closed lid line's compression.)
     assert!(fill <= 0.77, "{name}: the fill's far border {fill}");
-    // Folds left: 1 under the chin at jaw-open and at jaw + smile (its falloff's envelope), 1 in
-    // the bag at the right mouth corner at the right smile (a 1.2 mm² triangle 15 mm behind the
-    // lips, since the chin is kept off the upper lip, session 11); none elsewhere, the blinks included (the lid lines folded 6 and 5 before the lids' stop,
-    // tests/geometry_lids.rs). Before the mouth pocket got a floor and its slivers moved as one
-    // (session 11): 7 at jaw-open and 10 at jaw + smile (27 and 23 before the lip and chin points
-    // sat where ICT's do), the inner face of the lower lip where the bag behind it turns down
-    // and slivers 0.04 mm high in the bag at the left mouth corner, and 1 or 2 in five other
-    // mouth frames.
-    let most = match name {
-        "jawOpen" | "jaw_smile" | "mouthSmile_R" => 1,
-        _ => 0,
-    };
-    assert!(folded <= most, "{name}: {folded} folded, at most {most}");
+    // No fold, the blinks' included (the lid lines folded 6 and 5 before the lids' stop,
+    // tests/geometry_lids.rs). Before the unfolded diagonals (session 12): 1 under the chin at
+    // jaw-open and at jaw + smile and 1 in the bag at the right smile. Before the mouth pocket
+    // got a floor and its slivers moved as one (session 11): 7 at jaw-open and 10 at jaw + smile
+    // (27 and 23 before the lip and chin points sat where ICT's do), the inner face of the lower
+    // lip where the bag behind it turns down and slivers 0.04 mm high in the bag at the left
+    // mouth corner, and 1 or 2 in five other mouth frames.
+    assert_eq!(folded, 0, "{name}: {folded} folded");
 }
 
 /// ICT driven by its own expressions twice: with the default deformation and with `followers`.
@@ -807,8 +805,9 @@ fn the_eye_sockets_follow_the_lid_rims() {
 /// its upper-lip rim beside the lips' contact and its mouth corners (0.5 mm² triangles whose
 /// neighbours 1 mm apart kept different fourth feature points: 0.05-0.09 of the Chin, a
 /// lower-lip or a nostril point) and, at warp:3's jaw-open, the mouth socket behind the upper
-/// lip. Lee Perry-Smith does not meet the zero yet (docs/quality.md: its triangle under
-/// the chin, and the crease and bag at its left mouth corner); its bounds stop a regression.
+/// lip. Lee Perry-Smith does not meet the zero yet (docs/quality.md: the crease and bag
+/// at its left mouth corner; its triangle under the chin no longer folds since the unfolded
+/// diagonals, session 12); its bounds stop a regression.
 #[test]
 fn folds_over_the_score_takes_through_the_bridge() {
     use facebridge::bridge::{BridgeSolver, SolverOptions};
@@ -835,8 +834,10 @@ fn folds_over_the_score_takes_through_the_bridge() {
     // Lee Perry-Smith: 79 / 19 / 37 / 56 before its mouth pocket got a floor and its slivers
     // moved as one (session 11, `deform::parts::with_harmonic_fill`), then 10 / 2 / 8 / 5 before
     // the chin was kept off the upper lip (session 11, `deform::cluster`: its bag at the right
-    // mouth corner at the right smiles).
-    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [11, 2, 8, 10]];
+    // mouth corner at the right smiles), 11 / 2 / 8 / 10 before the geodesics took the unfolded
+    // diagonals (session 12: the triangle under the chin, 12 of them, and the bag); left, the
+    // crease and bag at its left mouth corner in five random combinations.
+    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [3, 0, 4, 3]];
     let mut truth = ict.mesh.positions.clone();
     for (ti, take) in takes.iter().enumerate() {
         let frames = scorer.frames(take).unwrap();

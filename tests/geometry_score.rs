@@ -428,9 +428,11 @@ fn generalisation_table_on_small_takes() {
     assert!(d.stats.lips_lids.blinks >= 2, "{:?}", d.stats.lips_lids);
     assert!(d.stats.lips_lids.gap_error.is_finite());
     // The reference is the reading of issue 10's words nearest its figures: one radius, 1.5×
-    // the mean marker spacing (0.482 of doing nothing on the full shapes take, the issue 0.46),
+    // the mean marker spacing (0.479 of doing nothing on the full shapes take, the issue 0.46),
     // lips never glued. The session-4 reading (each point's own spacing) scored 0.63 there and
-    // glued every jaw-open frame: its lip supports stop short of the lower lip's inner surface.
+    // its lips part by half the truth's opening or less: its lip supports stop short of the
+    // lower lip's inner surface (it glued every jaw-open frame before the geodesics took the
+    // unfolded diagonals, session 12).
     let r = g.row(TakeKind::Shapes, "reference").next().unwrap();
     println!("reference on the shapes: {:.3}", r.stats.mean_ratio);
     assert!(r.stats.mean_ratio < 0.55, "{r:?}");
@@ -443,7 +445,10 @@ fn generalisation_table_on_small_takes() {
         .next()
         .unwrap();
     assert!(old.stats.mean_ratio > r.stats.mean_ratio + 0.05, "{old:?}");
-    assert_eq!(old.stats.lips_lids.glued, old.stats.lips_lids.jaw_open);
+    assert!(
+        old.stats.lips_lids.gap_error > 4.0 * r.stats.lips_lids.gap_error,
+        "{old:?} vs {r:?}"
+    );
     // On the simulator's own performance the default's lips part whenever the truth's do.
     let perf = g.row(TakeKind::Performance, "default").next().unwrap();
     assert!(

@@ -12,9 +12,15 @@
 //!   the mouth or eye openings: the upper lip is far from the lower lip's feature points.
 //!   `GeodesicRegions` additionally forbids a feature point to influence — or to propagate its
 //!   distance through — any vertex carrying an opposite region tag ([`Tags::conflicts`]).
-//!   Edge-graph Dijkstra overestimates true geodesics by a few percent on irregular meshes; the
-//!   error is the same for every feature point and the falloff radius below is measured in the
-//!   same metric, so the bias largely cancels in the weights.
+//!   The graph is the mask's edges plus their *unfolded diagonals* (each edge's two triangles
+//!   laid flat, the straight line between the vertices opposite it where it crosses the edge):
+//!   Dijkstra over the edges alone overestimates the surface's distances, by 8 % in some
+//!   directions on a regular mesh and unevenly on a coarse one — on Lee Perry-Smith's chin, 5 to
+//!   12 mm triangles, a vertex lay 0.05 further out in the falloff's envelope than both of its
+//!   neighbours and its triangle folded at jaw-open. With the diagonals the worst case on a
+//!   regular mesh is 2.7 %; the shipped rigs' distances within 40 mm of a feature point are
+//!   about 5 % shorter than over the edges alone. A diagonal is never taken between two
+//!   vertices the search may not enter (a region border one vertex wide still stops it).
 //! * **Weights** ([`Falloff`]): `Partition` is the paper's Σw = 1 everywhere, as Franke–Little
 //!   modified Shepard weights over the k nearest, `w_i ∝ ((R − d_i)/(R d_i))²` with `R` the
 //!   distance to the (k+1)-th nearest feature point (continuous where the neighbour set changes;
@@ -241,6 +247,12 @@ impl ClusterOptions {
     /// The default smoothing radius (metres): see [`ClusterOptions::default`].
     pub const SMOOTHING: f32 = 0.016;
 
+    /// The default compact support, in feature-point spacings (before each region's reach):
+    /// 1.5 until the geodesics took the unfolded diagonals (session 12), which shortened the
+    /// distances within 40 mm of the feature points by about 5 % on every shipped rig
+    /// (docs/quality.md).
+    pub const RADIUS_SCALE: f32 = 1.45;
+
     /// The default strength of the first-order correction: see [`ClusterOptions::default`].
     pub const FIRST_ORDER: f32 = 0.5;
 
@@ -251,7 +263,8 @@ impl ClusterOptions {
 }
 
 impl Default for ClusterOptions {
-    /// Geodesic + regions, compact ×1.5 of the feature-point spacing with the lips' support ×2.5
+    /// Geodesic + regions, compact ×1.45 ([`ClusterOptions::RADIUS_SCALE`]) of the feature-point
+    /// spacing with the lips' support ×2.5
     /// and the chin's ×4 ([`RegionReach::default`]), k = 4, the weight field smoothed over 16 mm
     /// ([`ClusterOptions::SMOOTHING`]: no triangle folds on MediaPipe, 167 → 7 on Lee Perry-Smith,
     /// docs/quality.md). Chosen on held-out expressions
@@ -261,7 +274,9 @@ impl Default for ClusterOptions {
         ClusterOptions {
             variant: ClusterVariant::GeodesicRegions,
             k: 4,
-            falloff: Falloff::Compact { radius_scale: 1.5 },
+            falloff: Falloff::Compact {
+                radius_scale: ClusterOptions::RADIUS_SCALE,
+            },
             reach: RegionReach::default(),
             shepard_power: 1.5,
             smoothing: ClusterOptions::SMOOTHING,
@@ -1992,17 +2007,25 @@ impl FirstOrder<'_> {
     }
 }
 
-/// The mask's edge graph in compressed sparse rows (local vertex numbering).
+/// The mask's edge graph in compressed sparse rows (local vertex numbering), with the
+/// unfolded diagonals of its edges ([`unfolded_diagonals`]): an entry whose `via` is not
+/// `[NO_VIA; 2]` is the straight path over the two triangles of edge `via` to the vertex
+/// opposite it.
 struct MaskGraph {
     start: Vec<u32>,
     to: Vec<u32>,
     len: Vec<f64>,
+    via: Vec<[u32; 2]>,
 }
+
+/// The `via` of a mesh edge's entry in [`MaskGraph`].
+const NO_VIA: u32 = u32::MAX;
 
 impl MaskGraph {
     fn new(mesh: &Mesh, local: &[u32], pos: &[Vec3]) -> Result<MaskGraph, ClusterError> {
         let nv = mesh.positions.len();
-        let mut edges: Vec<(u32, u32)> = Vec::new();
+        // (from, to, length, via)
+        let mut edges: Vec<(u32, u32, f64, [u32; 2])> = Vec::new();
         for (t, tri) in mesh.triangles.iter().enumerate() {
             if tri.iter().any(|&v| v as usize >= nv) {
                 return Err(ClusterError::TriangleOutOfRange { triangle: t });
@@ -2010,31 +2033,40 @@ impl MaskGraph {
             for e in 0..3 {
                 let (a, b) = (local[tri[e] as usize], local[tri[(e + 1) % 3] as usize]);
                 if a != u32::MAX && b != u32::MAX && a != b {
-                    edges.push((a, b));
-                    edges.push((b, a));
+                    let l = pos[a as usize]
+                        .as_dvec3()
+                        .distance(pos[b as usize].as_dvec3());
+                    edges.push((a, b, l, [NO_VIA; 2]));
+                    edges.push((b, a, l, [NO_VIA; 2]));
                 }
             }
         }
-        edges.sort_unstable();
-        edges.dedup();
+        for (c, d, l, via) in unfolded_diagonals(mesh, local, pos) {
+            edges.push((c, d, l, via));
+            edges.push((d, c, l, via));
+        }
+        // Per (from, to) the shortest entry; a mesh edge before a diagonal of the same length.
+        edges.sort_unstable_by(|x, y| {
+            (x.0, x.1)
+                .cmp(&(y.0, y.1))
+                .then(x.2.total_cmp(&y.2))
+                .then((x.3[0] != NO_VIA).cmp(&(y.3[0] != NO_VIA)))
+        });
+        edges.dedup_by(|next, kept| (next.0, next.1) == (kept.0, kept.1));
         let n = pos.len();
         let mut start = vec![0u32; n + 1];
-        for &(a, _) in &edges {
-            start[a as usize + 1] += 1;
+        for e in &edges {
+            start[e.0 as usize + 1] += 1;
         }
         for i in 0..n {
             start[i + 1] += start[i];
         }
-        let to: Vec<u32> = edges.iter().map(|&(_, b)| b).collect();
-        let len: Vec<f64> = edges
-            .iter()
-            .map(|&(a, b)| {
-                pos[a as usize]
-                    .as_dvec3()
-                    .distance(pos[b as usize].as_dvec3())
-            })
-            .collect();
-        Ok(MaskGraph { start, to, len })
+        Ok(MaskGraph {
+            start,
+            to: edges.iter().map(|e| e.1).collect(),
+            len: edges.iter().map(|e| e.2).collect(),
+            via: edges.iter().map(|e| e.3).collect(),
+        })
     }
 
     /// Single-source shortest paths; `blocked` vertices are never entered, and with a `limit`
@@ -2071,12 +2103,19 @@ impl MaskGraph {
                 self.start[v as usize] as usize,
                 self.start[v as usize + 1] as usize,
             );
-            for (&u, &l) in self.to[s..e].iter().zip(&self.len[s..e]) {
+            for ((&u, &l), via) in self.to[s..e]
+                .iter()
+                .zip(&self.len[s..e])
+                .zip(&self.via[s..e])
+            {
                 let nd = d + l;
                 if limit.is_some_and(|r| nd / r >= 1.0) {
                     continue;
                 }
-                if nd < dist[u as usize] && !blocked(u) {
+                // A diagonal passes between the ends of the edge it crosses: never between
+                // two vertices the search may not enter (a one-vertex-wide border).
+                let crosses_blocked = via[0] != NO_VIA && (blocked(via[0]) || blocked(via[1]));
+                if nd < dist[u as usize] && !blocked(u) && !crosses_blocked {
                     if dist[u as usize] == f64::INFINITY {
                         reached.push(u);
                     }
@@ -2086,6 +2125,60 @@ impl MaskGraph {
             }
         }
     }
+}
+
+/// The unfolded diagonals of the mask's edges (local numbering): for every edge `(a, b)` of two
+/// mask triangles `(a, b, c)` and `(b, a, d)`, the two triangles laid flat side by side, and,
+/// where the straight line from `c` to `d` crosses the edge between its ends, that line — the
+/// geodesic over the two triangles, which the edge path `c → a → d` or `c → b → d` overestimates
+/// (by up to 40 % on a coarse mesh's skinny triangles). Returned as `(c, d, length, [a, b])`.
+fn unfolded_diagonals(mesh: &Mesh, local: &[u32], pos: &[Vec3]) -> Vec<(u32, u32, f64, [u32; 2])> {
+    let mut opposite: Vec<([u32; 2], u32)> = Vec::new();
+    for tri in &mesh.triangles {
+        let l = tri.map(|v| local.get(v as usize).copied().unwrap_or(u32::MAX));
+        if l.contains(&u32::MAX) || l[0] == l[1] || l[1] == l[2] || l[0] == l[2] {
+            continue;
+        }
+        for e in 0..3 {
+            let (a, b) = (l[e], l[(e + 1) % 3]);
+            opposite.push(([a.min(b), a.max(b)], l[(e + 2) % 3]));
+        }
+    }
+    opposite.sort_unstable();
+    let mut out = Vec::new();
+    let p = |v: u32| pos[v as usize].as_dvec3();
+    for group in opposite.chunk_by(|x, y| x.0 == y.0) {
+        let [a, b] = group[0].0;
+        let ab = p(b) - p(a);
+        let len = ab.length();
+        if len == 0.0 {
+            continue;
+        }
+        let axis = ab / len;
+        // Each opposite vertex in the edge's frame: along it, and its distance off it.
+        let flat = |c: u32| {
+            let ac = p(c) - p(a);
+            let x = ac.dot(axis);
+            (x, (ac - x * axis).length())
+        };
+        for (i, &(_, c)) in group.iter().enumerate() {
+            for &(_, d) in &group[i + 1..] {
+                if c == d {
+                    continue;
+                }
+                let ((cx, cy), (dx, dy)) = (flat(c), flat(d));
+                if cy <= 0.0 || dy <= 0.0 {
+                    continue;
+                }
+                let x = cx + (dx - cx) * cy / (cy + dy);
+                if x > 0.0 && x < len {
+                    let l = ((dx - cx).powi(2) + (cy + dy).powi(2)).sqrt();
+                    out.push((c, d, l, [a, b]));
+                }
+            }
+        }
+    }
+    out
 }
 
 /// A uniform grid over the mask positions (compressed rows of vertex ids per cell), for the
@@ -2627,5 +2720,101 @@ mod tests {
         let mut n = 0;
         Grid::new(&[Vec3::ONE]).ball(DVec3::ONE, 0.5, |_| n += 1);
         assert_eq!(n, 1);
+    }
+
+    /// A flat `n × n` sheet of unit squares, each cut along one diagonal (every vertex in the
+    /// mask): the true geodesic is the straight line.
+    fn sheet(n: u32) -> (Mesh, Vec<u32>, Vec<Vec3>) {
+        let id = |x: u32, y: u32| y * n + x;
+        let positions: Vec<Vec3> = (0..n * n)
+            .map(|i| Vec3::new((i % n) as f32, (i / n) as f32, 0.0))
+            .collect();
+        let mut triangles = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                triangles.push([id(x, y), id(x + 1, y), id(x + 1, y + 1)]);
+                triangles.push([id(x, y), id(x + 1, y + 1), id(x, y + 1)]);
+            }
+        }
+        let local: Vec<u32> = (0..n * n).collect();
+        let mesh = Mesh {
+            positions: positions.clone(),
+            triangles,
+        };
+        (mesh, local, positions)
+    }
+
+    /// Shortest paths from vertex `source` over `g` (`blocked` never entered).
+    fn paths(g: &MaskGraph, source: u32, blocked: impl Fn(u32) -> bool) -> Vec<f64> {
+        let mut dist = vec![f64::INFINITY; g.start.len() - 1];
+        let (mut reached, mut heap) = (Vec::new(), BinaryHeap::new());
+        g.dijkstra(
+            source,
+            None,
+            &mut dist,
+            &mut reached,
+            &mut heap,
+            blocked,
+            |_, _| false,
+        );
+        dist
+    }
+
+    /// The unfolded diagonals bring the graph's distances to the surface's: on a flat sheet of
+    /// cut squares the edge path overestimates the straight line by up to 8 % (a knight's move,
+    /// 1 + √2 for √5); with them by under 3 %, and never below it.
+    #[test]
+    fn unfolded_diagonals_bring_graph_distances_to_the_surface() {
+        let n = 24;
+        let (mesh, local, pos) = sheet(n);
+        let g = MaskGraph::new(&mesh, &local, &pos).unwrap();
+        // The same graph without its diagonals: the mesh's edges alone.
+        let mut edges_only = MaskGraph {
+            start: vec![0],
+            to: Vec::new(),
+            len: Vec::new(),
+            via: Vec::new(),
+        };
+        for v in 0..g.start.len() - 1 {
+            for e in g.start[v] as usize..g.start[v + 1] as usize {
+                if g.via[e][0] == NO_VIA {
+                    edges_only.to.push(g.to[e]);
+                    edges_only.len.push(g.len[e]);
+                    edges_only.via.push(g.via[e]);
+                }
+            }
+            edges_only.start.push(edges_only.to.len() as u32);
+        }
+        assert!(edges_only.to.len() < g.to.len());
+        let worst = |g: &MaskGraph| {
+            let d = paths(g, 0, |_| false);
+            d.iter()
+                .zip(&pos)
+                .skip(1)
+                .map(|(d, p)| d / f64::from(p.length()))
+                .fold((f64::INFINITY, 0f64), |(lo, hi), r| (lo.min(r), hi.max(r)))
+        };
+        let (lo_edges, hi_edges) = worst(&edges_only);
+        let (lo, hi) = worst(&g);
+        eprintln!("edges alone {lo_edges:.4}..{hi_edges:.4}, with the diagonals {lo:.4}..{hi:.4}");
+        assert!(
+            hi_edges > 1.07 && lo_edges > 1.0 - 1e-6,
+            "{lo_edges} {hi_edges}"
+        );
+        assert!(hi < 1.03 && lo > 1.0 - 1e-6, "{lo} {hi}");
+    }
+
+    /// A diagonal never passes between two vertices the search may not enter: a line of blocked
+    /// vertices one vertex wide still cuts the sheet in two.
+    #[test]
+    fn unfolded_diagonals_do_not_cross_a_blocked_line() {
+        let n = 12;
+        let (mesh, local, pos) = sheet(n);
+        let g = MaskGraph::new(&mesh, &local, &pos).unwrap();
+        let d = paths(&g, 0, |v| v % n == 5);
+        for (v, d) in d.iter().enumerate() {
+            let x = v as u32 % n;
+            assert_eq!(d.is_finite(), x < 5, "vertex {v} at x = {x}: {d}");
+        }
     }
 }
