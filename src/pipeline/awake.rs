@@ -176,6 +176,13 @@ mod tests {
             "{awake}"
         );
         drop(awake);
-        assert!(spinners().is_empty());
+        // `join` returns when a thread has cleared its id, a moment before the kernel reaps
+        // it and its `/proc/self/task` entry goes: on a loaded machine the list can still show
+        // it (CI, session 12). Bounded: gone within 2 s.
+        let t0 = std::time::Instant::now();
+        while !spinners().is_empty() && t0.elapsed() < std::time::Duration::from_secs(2) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert!(spinners().is_empty(), "{:?}", spinners());
     }
 }
