@@ -323,7 +323,7 @@ fn other_avatars_fold_nothing_and_tear_no_more_than_ict_truth() {
         eprintln!(
             "{name}: {folds} folded triangles over all frames ({inside} inside the rig's mask, {inside_uniform} with the session-2 weights), {folds_still} with the cuts still"
         );
-        // Inside the rig's mask the weights are smoothed over 16 mm (ClusterOptions::SMOOTHING,
+        // Inside the rig's mask the weights are smoothed over 17 mm (ClusterOptions::SMOOTHING,
         // docs/method.md §3): MediaPipe folds nothing there (2 before the smoothing: its coarse
         // lower lip-chin strip, 8.5 mm tall, at jaw-open); nor does Lee Perry-Smith since the
         // geodesics took the unfolded diagonals (session 12, `deform::cluster`): before, 2 (one
@@ -372,22 +372,23 @@ fn lee_perry_smith_frame(name: &str, folded: usize, rim_bound: f64, strains: [f6
     // lines, where the lid moves over the still surface behind it (browDown's yardstick is
     // 0.09). Since the lip and chin points sit where ICT's do (session 10) the mouth frames'
     // rims stretch less (jaw-open 2.85 -> 2.21) but the one-sided smiles' corners more (0.71 ->
-    // 0.89, 0.50 -> 0.65; docs/quality.md). Since the unfolded diagonals (session 12) a little
-    // less again (jaw-open 2.20 -> 2.17, the left smile 0.77 -> 0.72).
+    // 0.89, 0.50 -> 0.65; docs/quality.md). Since the unfolded diagonals and the 17 mm smoothing
+    // (session 12) about as before (jaw-open 2.20 -> 2.17, the left smile 0.77 -> 0.74), but the
+    // right lid line at browDown 0.42 -> 0.43.
     let over = match name {
-        "jawOpen" => 2.17,
-        "jaw_smile" => 2.06,
-        "surprise" => 1.47,
-        "half_jaw_blink" => 1.02,
-        "smile_open" => 1.01,
-        "smirk_brow" => 0.89,
-        "mouthSmile_L" => 0.72,
-        "mouthSmile_R" => 0.66,
+        "jawOpen" => 2.18,
+        "jaw_smile" => 2.09,
+        "surprise" => 1.50,
+        "half_jaw_blink" => 1.04,
+        "smile_open" => 1.0,
+        "smirk_brow" => 0.90,
+        "mouthSmile_L" => 0.75,
+        "mouthSmile_R" => 0.65,
         // At a blink the lid line closes (`deform::LidStop`): its edges shorten to 0.24 of their
         // length (0.30 without the stop, where the upper lid passes the lower one and folds);
         // the largest stretch falls (1.26-1.33 -> 1.21-1.23).
         "eyeBlink_L" | "eyeBlink_R" | "blink_both" => 0.77,
-        "browDown_L" | "browDown_R" => 0.42,
+        "browDown_L" | "browDown_R" => 0.44,
         _ => 0.0,
     };
     let cut_bound = rim_bound.max(over);
@@ -837,7 +838,7 @@ fn folds_over_the_score_takes_through_the_bridge() {
     // mouth corner at the right smiles), 11 / 2 / 8 / 10 before the geodesics took the unfolded
     // diagonals (session 12: the triangle under the chin, 12 of them, and the bag); left, the
     // crease and bag at its left mouth corner in five random combinations.
-    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [3, 0, 4, 3]];
+    let most: [[usize; 4]; 3] = [[0; 4], [0; 4], [3, 0, 5, 3]];
     let mut truth = ict.mesh.positions.clone();
     for (ti, take) in takes.iter().enumerate() {
         let frames = scorer.frames(take).unwrap();

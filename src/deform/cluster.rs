@@ -244,8 +244,12 @@ impl ClusterOptions {
         stable_share: 1.0,
     };
 
-    /// The default smoothing radius (metres): see [`ClusterOptions::default`].
-    pub const SMOOTHING: f32 = 0.016;
+    /// The default smoothing radius (metres, over the mesh's edges): see
+    /// [`ClusterOptions::default`]. 16 mm until session 12, when the falloff's distances took
+    /// the unfolded diagonals and the smoothing kept the edges alone: 17 mm then parts ICT's
+    /// lips better on the held-out shapes (lip-gap error 0.62 / 1.20 → 0.53 / 1.06 mm) and keeps
+    /// MediaPipe's mouth rims within ICT's truth at smile + jaw (docs/quality.md).
+    pub const SMOOTHING: f32 = 0.017;
 
     /// The default compact support, in feature-point spacings (before each region's reach):
     /// 1.5 until the geodesics took the unfolded diagonals (session 12), which shortened the
@@ -265,7 +269,7 @@ impl ClusterOptions {
 impl Default for ClusterOptions {
     /// Geodesic + regions, compact ×1.45 ([`ClusterOptions::RADIUS_SCALE`]) of the feature-point
     /// spacing with the lips' support ×2.5
-    /// and the chin's ×4 ([`RegionReach::default`]), k = 4, the weight field smoothed over 16 mm
+    /// and the chin's ×4 ([`RegionReach::default`]), k = 4, the weight field smoothed over 17 mm
     /// ([`ClusterOptions::SMOOTHING`]: no triangle folds on MediaPipe, 167 → 7 on Lee Perry-Smith,
     /// docs/quality.md). Chosen on held-out expressions
     /// (docs/quality.md): the lips part at jaw-open, the chin's motion fades down the neck instead
@@ -592,9 +596,16 @@ pub fn cluster(
         stable_share: 1.0,
         ..opts
     };
-    // The two runs side by side (set-up: one run's wall time on two free cores; ICT ~0.26 s).
+    // The envelope run without the smoothing and the first-order weights: both keep every
+    // row's sum (to 2e-7 on the shipped rigs), and the smoothing is most of the set-up.
+    let envelope = ClusterOptions {
+        smoothing: 0.0,
+        first_order: 0.0,
+        ..whole
+    };
+    // The two runs side by side.
     let (shares, cover) = std::thread::scope(|s| {
-        let cover = s.spawn(|| cluster_with(input, whole, Search::Bounded, Jaw::Free));
+        let cover = s.spawn(|| cluster_with(input, envelope, Search::Bounded, Jaw::Free));
         let shares = cluster_with(input, whole, Search::Bounded, Jaw::ChinOffUpperLip);
         (shares, cover.join())
     });
@@ -1083,6 +1094,26 @@ where
 /// ICT's 16 mm ball holds a few hundred).
 const SMOOTHING_BALL: usize = 1024;
 
+/// Masks from this many vertices smooth their two halves on two threads ([`Smoothing`]).
+const SMOOTHING_SPLIT: usize = 2048;
+
+/// A test's override of [`SMOOTHING_SPLIT`] (0: none).
+#[cfg(test)]
+static SMOOTHING_SPLIT_TEST: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(0);
+
+/// The mask size from which the smoothing splits ([`SMOOTHING_SPLIT`]).
+fn smoothing_split() -> usize {
+    #[cfg(test)]
+    {
+        let o = SMOOTHING_SPLIT_TEST.load(std::sync::atomic::Ordering::Relaxed);
+        if o != 0 {
+            return o;
+        }
+    }
+    SMOOTHING_SPLIT
+}
+
 /// The set-up budget of the smoothing, in vertices visited over the whole mask: a mask of `n`
 /// vertices averages each vertex over at most `SMOOTHING_WORK / n` (clamped to 32 ..=
 /// [`SMOOTHING_BALL`]) nearest vertices, so on meshes much denser than the shipped ones (above
@@ -1150,104 +1181,126 @@ impl Smoothing<'_> {
             };
             forbid_of[l] = id;
         }
-        let mut dist = vec![f64::INFINITY; nm];
-        let mut reached: Vec<u32> = Vec::new();
-        let mut dirty: Vec<u32> = Vec::new();
-        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
-        let mut acc = vec![0f64; nfp];
-        let mut blocked_at = vec![f64::INFINITY; nfp];
-        let mut touched: Vec<u32> = Vec::new();
+        let ball = (SMOOTHING_WORK / nm.max(1)).clamp(32, SMOOTHING_BALL);
+        // The rows of mask vertices `first..` into `out_i` / `out_w` (each vertex's row depends
+        // only on the input weights: the halves on two threads give the same bits).
+        let rows = |first: usize, out_i: &mut [u32], out_w: &mut [f32]| {
+            let mut dist = vec![f64::INFINITY; nm];
+            let mut reached: Vec<u32> = Vec::new();
+            let mut dirty: Vec<u32> = Vec::new();
+            let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+            let mut acc = vec![0f64; nfp];
+            let mut blocked_at = vec![f64::INFINITY; nfp];
+            let mut touched: Vec<u32> = Vec::new();
+            let mut top: Vec<(u32, f64)> = Vec::new();
+            for v in first..first + out_w.len() / k.max(1) {
+                let o = v - first;
+                for &i in &dirty {
+                    dist[i as usize] = f64::INFINITY;
+                }
+                dirty.clear();
+                reached.clear();
+                heap.clear();
+                dist[v] = 0.0;
+                dirty.push(v as u32);
+                heap.push(Reverse((0f64.to_bits(), v as u32)));
+                // Dijkstra within `r`: the settled vertices, nearest first, at most `ball`.
+                while let Some(Reverse((bits, u))) = heap.pop() {
+                    let d = f64::from_bits(bits);
+                    if d > dist[u as usize] {
+                        continue;
+                    }
+                    if reached.len() == ball {
+                        break;
+                    }
+                    reached.push(u);
+                    let g = self.graph;
+                    let (s, e) = (
+                        g.start[u as usize] as usize,
+                        g.start[u as usize + 1] as usize,
+                    );
+                    // Over the mesh's edges only: the unfolded diagonals shorten paths by ~5 %,
+                    // which widens every ball (the lower lip's inner rim then parted 0.2 mm less well
+                    // at jaw-open, blinks scored 0.01 worse; docs/quality.md, session 12), and they
+                    // are half the entries to walk.
+                    let e = e.min(g.diagonals[u as usize] as usize);
+                    for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
+                        let nd = d + len;
+                        if nd < r && nd < dist[x as usize] {
+                            if dist[x as usize] == f64::INFINITY {
+                                dirty.push(x);
+                            }
+                            dist[x as usize] = nd;
+                            heap.push(Reverse((nd.to_bits(), x)));
+                        }
+                    }
+                }
+                let mut total = 0.0;
+                for &u in &reached {
+                    let u = u as usize;
+                    let q = dist[u] / r;
+                    let t = 1.0 - q * q;
+                    let phi = t * t * area[u].max(f64::MIN_POSITIVE);
+                    total += phi;
+                    for j in 0..k {
+                        let w = weights[u * k + j];
+                        if w > 0.0 {
+                            let f = indices[u * k + j] as usize;
+                            if acc[f] == 0.0 {
+                                touched.push(f as u32);
+                            }
+                            acc[f] += phi * w as f64;
+                        }
+                    }
+                    for &f in &forbid[forbid_of[u] as usize] {
+                        let b = &mut blocked_at[f as usize];
+                        *b = b.min(dist[u]);
+                    }
+                }
+                let sum: f64 = weights[v * k..(v + 1) * k].iter().map(|&w| w as f64).sum();
+                top.clear();
+                for &f in &touched {
+                    let f = f as usize;
+                    let x = (blocked_at[f] / r).min(1.0);
+                    let w = acc[f] / total * x * x * (3.0 - 2.0 * x);
+                    if w > 0.0 {
+                        top.push((f as u32, w));
+                    }
+                }
+                for &f in &touched {
+                    acc[f as usize] = 0.0;
+                }
+                touched.clear();
+                // A handful of distinct tag sets: resetting every list is cheap.
+                for &f in forbid.iter().flatten() {
+                    blocked_at[f as usize] = f64::INFINITY;
+                }
+                let kept = keep_k_largest(&mut top, k);
+                if kept > 0.0 && sum > 0.0 {
+                    let scale = sum / kept;
+                    for (j, &(f, x)) in top.iter().enumerate() {
+                        let w = (x * scale) as f32;
+                        if w > 0.0 {
+                            out_i[o * k + j] = f;
+                            out_w[o * k + j] = w.clamp(0.0, 1.0);
+                        }
+                    }
+                }
+            }
+        };
         let mut out_i = vec![0u32; nm * k];
         let mut out_w = vec![0f32; nm * k];
-        let mut top: Vec<(u32, f64)> = Vec::new();
-        let ball = (SMOOTHING_WORK / nm.max(1)).clamp(32, SMOOTHING_BALL);
-        for v in 0..nm {
-            for &i in &dirty {
-                dist[i as usize] = f64::INFINITY;
-            }
-            dirty.clear();
-            reached.clear();
-            heap.clear();
-            dist[v] = 0.0;
-            dirty.push(v as u32);
-            heap.push(Reverse((0f64.to_bits(), v as u32)));
-            // Dijkstra within `r`: the settled vertices, nearest first, at most `ball`.
-            while let Some(Reverse((bits, u))) = heap.pop() {
-                let d = f64::from_bits(bits);
-                if d > dist[u as usize] {
-                    continue;
-                }
-                if reached.len() == ball {
-                    break;
-                }
-                reached.push(u);
-                let g = self.graph;
-                let (s, e) = (
-                    g.start[u as usize] as usize,
-                    g.start[u as usize + 1] as usize,
-                );
-                for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
-                    let nd = d + len;
-                    if nd < r && nd < dist[x as usize] {
-                        if dist[x as usize] == f64::INFINITY {
-                            dirty.push(x);
-                        }
-                        dist[x as usize] = nd;
-                        heap.push(Reverse((nd.to_bits(), x)));
-                    }
-                }
-            }
-            let mut total = 0.0;
-            for &u in &reached {
-                let u = u as usize;
-                let q = dist[u] / r;
-                let t = 1.0 - q * q;
-                let phi = t * t * area[u].max(f64::MIN_POSITIVE);
-                total += phi;
-                for j in 0..k {
-                    let w = weights[u * k + j];
-                    if w > 0.0 {
-                        let f = indices[u * k + j] as usize;
-                        if acc[f] == 0.0 {
-                            touched.push(f as u32);
-                        }
-                        acc[f] += phi * w as f64;
-                    }
-                }
-                for &f in &forbid[forbid_of[u] as usize] {
-                    let b = &mut blocked_at[f as usize];
-                    *b = b.min(dist[u]);
-                }
-            }
-            let sum: f64 = weights[v * k..(v + 1) * k].iter().map(|&w| w as f64).sum();
-            top.clear();
-            for &f in &touched {
-                let f = f as usize;
-                let x = (blocked_at[f] / r).min(1.0);
-                let w = acc[f] / total * x * x * (3.0 - 2.0 * x);
-                if w > 0.0 {
-                    top.push((f as u32, w));
-                }
-            }
-            for &f in &touched {
-                acc[f as usize] = 0.0;
-            }
-            touched.clear();
-            // A handful of distinct tag sets: resetting every list is cheap.
-            for &f in forbid.iter().flatten() {
-                blocked_at[f as usize] = f64::INFINITY;
-            }
-            let kept = keep_k_largest(&mut top, k);
-            if kept > 0.0 && sum > 0.0 {
-                let scale = sum / kept;
-                for (j, &(f, x)) in top.iter().enumerate() {
-                    let w = (x * scale) as f32;
-                    if w > 0.0 {
-                        out_i[v * k + j] = f;
-                        out_w[v * k + j] = w.clamp(0.0, 1.0);
-                    }
-                }
-            }
+        // Two threads where the mask is large enough to pay for one (ICT: 9,409 vertices).
+        let half = if nm >= smoothing_split() { nm / 2 } else { nm };
+        let (i0, i1) = out_i.split_at_mut(half * k);
+        let (w0, w1) = out_w.split_at_mut(half * k);
+        if i1.is_empty() {
+            rows(0, i0, w0);
+        } else {
+            std::thread::scope(|s| {
+                s.spawn(|| rows(half, i1, w1));
+                rows(0, i0, w0);
+            });
         }
         (out_i, out_w)
     }
@@ -2010,9 +2063,10 @@ impl FirstOrder<'_> {
 /// The mask's edge graph in compressed sparse rows (local vertex numbering), with the
 /// unfolded diagonals of its edges ([`unfolded_diagonals`]): an entry whose `via` is not
 /// `[NO_VIA; 2]` is the straight path over the two triangles of edge `via` to the vertex
-/// opposite it.
+/// opposite it. Each vertex's mesh edges come first, its diagonals from `diagonals[v]` on.
 struct MaskGraph {
     start: Vec<u32>,
+    diagonals: Vec<u32>,
     to: Vec<u32>,
     len: Vec<f64>,
     via: Vec<[u32; 2]>,
@@ -2053,16 +2107,24 @@ impl MaskGraph {
                 .then((x.3[0] != NO_VIA).cmp(&(y.3[0] != NO_VIA)))
         });
         edges.dedup_by(|next, kept| (next.0, next.1) == (kept.0, kept.1));
+        // Per vertex its mesh edges first (in the order of their far ends), then its diagonals.
+        edges.sort_by_key(|e| (e.0, e.3[0] != NO_VIA));
         let n = pos.len();
         let mut start = vec![0u32; n + 1];
+        let mut diagonals = vec![0u32; n];
         for e in &edges {
             start[e.0 as usize + 1] += 1;
+            if e.3[0] == NO_VIA {
+                diagonals[e.0 as usize] += 1;
+            }
         }
         for i in 0..n {
+            diagonals[i] += start[i];
             start[i + 1] += start[i];
         }
         Ok(MaskGraph {
             start,
+            diagonals,
             to: edges.iter().map(|e| e.1).collect(),
             len: edges.iter().map(|e| e.2).collect(),
             via: edges.iter().map(|e| e.3).collect(),
@@ -2771,6 +2833,7 @@ mod tests {
         // The same graph without its diagonals: the mesh's edges alone.
         let mut edges_only = MaskGraph {
             start: vec![0],
+            diagonals: Vec::new(),
             to: Vec::new(),
             len: Vec::new(),
             via: Vec::new(),
@@ -2784,6 +2847,7 @@ mod tests {
                 }
             }
             edges_only.start.push(edges_only.to.len() as u32);
+            edges_only.diagonals.push(edges_only.to.len() as u32);
         }
         assert!(edges_only.to.len() < g.to.len());
         let worst = |g: &MaskGraph| {
@@ -2816,5 +2880,20 @@ mod tests {
             let x = v as u32 % n;
             assert_eq!(d.is_finite(), x < 5, "vertex {v} at x = {x}: {d}");
         }
+    }
+
+    /// The smoothing's two halves on two threads give the same bits as one thread.
+    #[test]
+    fn smoothing_on_two_threads_is_bit_identical() {
+        let rig = Rig::load(&crate::bridge::config::shipped_rig("ict")).unwrap();
+        let fpv = rig.fp_vertices();
+        let input = ict_input(&rig, &fpv);
+        assert!(rig.mask.len() >= SMOOTHING_SPLIT);
+        let opts = ClusterOptions::default();
+        let two = cluster_with(input, opts, Search::Bounded, Jaw::Free).unwrap();
+        SMOOTHING_SPLIT_TEST.store(usize::MAX, std::sync::atomic::Ordering::Relaxed);
+        let one = cluster_with(input, opts, Search::Bounded, Jaw::Free);
+        SMOOTHING_SPLIT_TEST.store(0, std::sync::atomic::Ordering::Relaxed);
+        assert_eq!(one.unwrap(), two);
     }
 }
