@@ -268,10 +268,10 @@ impl ClusterOptions {
 
 impl Default for ClusterOptions {
     /// Geodesic + regions, compact ×1.45 ([`ClusterOptions::RADIUS_SCALE`]) of the feature-point
-    /// spacing with the lips' support ×2.5
-    /// and the chin's ×4 ([`RegionReach::default`]), k = 4, the weight field smoothed over 17 mm
-    /// ([`ClusterOptions::SMOOTHING`]: no triangle folds on MediaPipe, 167 → 7 on Lee Perry-Smith,
-    /// docs/quality.md). Chosen on held-out expressions
+    /// spacing with the lips' support ×2.5 and the chin's ×4 ([`RegionReach::default`]), k = 4,
+    /// the weight field smoothed over 17 mm ([`ClusterOptions::SMOOTHING`]; smoothing took
+    /// MediaPipe's folds to none, Lee Perry-Smith's 167 → 7 in session 5, docs/quality.md).
+    /// Chosen on held-out expressions
     /// (docs/quality.md): the lips part at jaw-open, the chin's motion fades down the neck instead
     /// of folding the skin under it, and a blink's lid motion stays below the brow.
     fn default() -> Self {
@@ -1091,7 +1091,7 @@ where
 }
 
 /// The most mask vertices one vertex's smoothing averages over (the nearest by path length;
-/// ICT's 16 mm ball holds a few hundred).
+/// ICT's 17 mm ball holds a few hundred).
 const SMOOTHING_BALL: usize = 1024;
 
 /// Masks from this many vertices smooth their two halves on two threads ([`Smoothing`]).
@@ -1220,9 +1220,9 @@ impl Smoothing<'_> {
                         g.start[u as usize + 1] as usize,
                     );
                     // Over the mesh's edges only: the unfolded diagonals shorten paths by ~5 %,
-                    // which widens every ball (the lower lip's inner rim then parted 0.2 mm less well
-                    // at jaw-open, blinks scored 0.01 worse; docs/quality.md, session 12), and they
-                    // are half the entries to walk.
+                    // which widened every ball (ICT's lower inner lip rim then parted 0.2 mm
+                    // less well at jaw-open; docs/quality.md, session 12), and they are half
+                    // the entries to walk.
                     let e = e.min(g.diagonals[u as usize] as usize);
                     for (&x, &len) in g.to[s..e].iter().zip(&g.len[s..e]) {
                         let nd = d + len;
