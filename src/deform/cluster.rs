@@ -19,8 +19,8 @@
 //!   12 mm triangles, a vertex lay 0.05 further out in the falloff's envelope than both of its
 //!   neighbours and its triangle folded at jaw-open. With the diagonals the worst case on a
 //!   regular mesh is 2.7 %; the shipped rigs' distances within 40 mm of a feature point are
-//!   about 5 % shorter than over the edges alone. A diagonal is never taken between two
-//!   vertices the search may not enter (a region border one vertex wide still stops it).
+//!   about 5 % shorter than over the edges alone. A diagonal is never taken across an edge
+//!   with an end the search may not enter (a region border one vertex wide still stops it).
 //! * **Weights** ([`Falloff`]): `Partition` is the paper's Σw = 1 everywhere, as Franke–Little
 //!   modified Shepard weights over the k nearest, `w_i ∝ ((R − d_i)/(R d_i))²` with `R` the
 //!   distance to the (k+1)-th nearest feature point (continuous where the neighbour set changes;
@@ -1193,7 +1193,7 @@ impl Smoothing<'_> {
             let mut blocked_at = vec![f64::INFINITY; nfp];
             let mut touched: Vec<u32> = Vec::new();
             let mut top: Vec<(u32, f64)> = Vec::new();
-            for v in first..first + out_w.len() / k.max(1) {
+            for v in first..first + out_w.len() / k {
                 let o = v - first;
                 for &i in &dirty {
                     dist[i as usize] = f64::INFINITY;
@@ -2174,8 +2174,8 @@ impl MaskGraph {
                 if limit.is_some_and(|r| nd / r >= 1.0) {
                     continue;
                 }
-                // A diagonal passes between the ends of the edge it crosses: never between
-                // two vertices the search may not enter (a one-vertex-wide border).
+                // A diagonal passes between the ends of the edge it crosses: never across an
+                // edge with an end the search may not enter (a one-vertex-wide border holds).
                 let crosses_blocked = via[0] != NO_VIA && (blocked(via[0]) || blocked(via[1]));
                 if nd < dist[u as usize] && !blocked(u) && !crosses_blocked {
                     if dist[u as usize] == f64::INFINITY {
@@ -2192,8 +2192,8 @@ impl MaskGraph {
 /// The unfolded diagonals of the mask's edges (local numbering): for every edge `(a, b)` of two
 /// mask triangles `(a, b, c)` and `(b, a, d)`, the two triangles laid flat side by side, and,
 /// where the straight line from `c` to `d` crosses the edge between its ends, that line — the
-/// geodesic over the two triangles, which the edge path `c → a → d` or `c → b → d` overestimates
-/// (by up to 40 % on a coarse mesh's skinny triangles). Returned as `(c, d, length, [a, b])`.
+/// geodesic over the two triangles, which the edge path `c → a → d` or `c → b → d` overestimates.
+/// Returned as `(c, d, length, [a, b])`.
 fn unfolded_diagonals(mesh: &Mesh, local: &[u32], pos: &[Vec3]) -> Vec<(u32, u32, f64, [u32; 2])> {
     let mut opposite: Vec<([u32; 2], u32)> = Vec::new();
     for tri in &mesh.triangles {
@@ -2868,7 +2868,7 @@ mod tests {
         assert!(hi < 1.03 && lo > 1.0 - 1e-6, "{lo} {hi}");
     }
 
-    /// A diagonal never passes between two vertices the search may not enter: a line of blocked
+    /// A diagonal never crosses an edge with an end the search may not enter: a line of blocked
     /// vertices one vertex wide still cuts the sheet in two.
     #[test]
     fn unfolded_diagonals_do_not_cross_a_blocked_line() {
